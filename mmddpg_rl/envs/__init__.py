@@ -1,0 +1,57 @@
+"""Disturbed MuJoCo envs: the force adversary, model mismatch, cost keys (SPEC §1–2)."""
+
+from __future__ import annotations
+
+from torchrl.envs import EnvBase, InitTracker, TransformedEnv
+
+from ..errors import bad_value
+from .disturbance import ForceDisturbance, make_gym_env
+from .specs import TASKS, TaskSpec, task_spec
+from .torchrl_env import ADVERSARY_ACTION, USER_ACTION, DisturbedMujocoEnv
+
+__all__ = [
+    "ADVERSARY_ACTION",
+    "USER_ACTION",
+    "TASKS",
+    "DisturbedMujocoEnv",
+    "ForceDisturbance",
+    "TaskSpec",
+    "make_env",
+    "make_gym_env",
+    "task_spec",
+]
+
+
+def make_env(
+    name: str,
+    *,
+    seed: int | None = None,
+    gear_scale: float = 1.0,
+    damping_scale: float = 1.0,
+    num_envs: int = 1,
+    adversary_force: bool = True,
+    init_tracker: bool = True,
+) -> EnvBase:
+    """The TorchRL env of task ``name`` ("reacher" or "pusher").
+
+    Keys: ``"observation"``, ``("user","action")``, ``("adversary","action")`` (a force in
+    newtons, present unless ``adversary_force=False``), and per step ``("next","reward")``,
+    ``("next","cost")`` = −reward, ``("next","disturbance_cost")`` = ‖w‖².
+    ``init_tracker`` adds TorchRL's ``InitTracker`` (``is_init``), which the OU noise
+    modules need to reset at episode start.
+    """
+    task = task_spec(name)
+    if not isinstance(num_envs, int) or num_envs < 1:
+        raise bad_value("num_envs", num_envs, "an integer >= 1")
+    env: EnvBase = DisturbedMujocoEnv(
+        task,
+        num_envs=num_envs,
+        gear_scale=gear_scale,
+        damping_scale=damping_scale,
+        adversary_force=adversary_force,
+    )
+    if init_tracker:
+        env = TransformedEnv(env, InitTracker())
+    if seed is not None:
+        env.set_seed(seed)
+    return env

@@ -1,0 +1,169 @@
+"""TorchRL env over one or many disturbed MuJoCo instances stepped in lockstep.
+
+One ``EnvBase`` owns ``num_envs`` Gymnasium instances and steps them in a plain loop, so the
+TorchRL bookkeeping (specs, TensorDict assembly) is paid once per step for the whole batch,
+not once per instance: the evaluation suite runs hundreds of episodes this way.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from .disturbance import make_gym_env
+from .specs import TaskSpec
+
+USER_ACTION = ("user", "action")
+ADVERSARY_ACTION = ("adversary", "action")
+
+
+class DisturbedMujocoEnv(EnvBase):
+    """Two-player MuJoCo task: the user drives the actuators, the adversary pushes a body.
+
+    With ``adversary_force=False`` the env has no adversary channel (DDPG and the
+    action-robust baselines, whose adversary acts through the user's action instead).
+    """
+
+    def __init__(
+        self,
+        task: TaskSpec,
+        *,
+        num_envs: int = 1,
+        gear_scale: float | Sequence[float] = 1.0,
+        damping_scale: float | Sequence[float] = 1.0,
+        adversary_force: bool = True,
+        device: str | torch.device = "cpu",
+    ):
+        batch_size = torch.Size([num_envs]) if num_envs > 1 else torch.Size([])
+        super().__init__(batch_size=batch_size, device=device)
+        self.task = task
+        self.num_envs = num_envs
+        self.adversary_force = adversary_force
+        self.gym_envs = [make_gym_env(task) for _ in range(num_envs)]
+        self.set_mismatch(gear_scale, damping_scale)
+        self._elapsed = np.zeros(num_envs, dtype=np.int64)
+        self._obs = np.zeros((num_envs, self.gym_envs[0].observation_space.shape[0]), np.float32)
+        self._make_specs()
+
+    # ------------------------------------------------------------------ specs
+    def _make_specs(self) -> None:
+        bs = self.batch_size
+        space = self.gym_envs[0].action_space
+        obs_dim = self._obs.shape[1]
+        self.observation_spec = Composite(
+            observation=Unbounded(bs + (obs_dim,), dtype=torch.float32), shape=bs
+        )
+        action = {
+            "user": Composite(
+                action=Bounded(
+                    torch.as_tensor(space.low, dtype=torch.float32).expand(bs + space.shape),
+                    torch.as_tensor(space.high, dtype=torch.float32).expand(bs + space.shape),
+                    bs + space.shape,
+                    dtype=torch.float32,
+                ),
+                shape=bs,
+            )
+        }
+        if self.adversary_force:
+            # The bound is the *training* bound the adversary policy emits; the env itself
+            # applies whatever force it is given (evaluation goes far beyond it).
+            b = self.task.force_bound
+            action["adversary"] = Composite(
+                action=Bounded(-b, b, bs + (self.task.force_dim,), dtype=torch.float32),
+                shape=bs,
+            )
+        self.action_spec = Composite(action, shape=bs)
+        scalar = bs + (1,)
+        self.reward_spec = Composite(
+            reward=Unbounded(scalar, dtype=torch.float32),
+            cost=Unbounded(scalar, dtype=torch.float32),
+            disturbance_cost=Unbounded(scalar, dtype=torch.float32),
+            shape=bs,
+        )
+        self.done_spec = Composite(
+            done=Categorical(2, scalar, dtype=torch.bool),
+            terminated=Categorical(2, scalar, dtype=torch.bool),
+            truncated=Categorical(2, scalar, dtype=torch.bool),
+            shape=bs,
+        )
+
+    # ------------------------------------------------------------------ mismatch
+    def set_mismatch(self, gear_scale=1.0, damping_scale=1.0) -> None:
+        """Scalars apply to every instance; sequences give one value per instance."""
+        gears = np.broadcast_to(np.asarray(gear_scale, dtype=np.float64), (self.num_envs,))
+        damps = np.broadcast_to(np.asarray(damping_scale, dtype=np.float64), (self.num_envs,))
+        for env, g, d in zip(self.gym_envs, gears, damps):
+            env.set_mismatch(float(g), float(d))
+
+    # ------------------------------------------------------------------ dynamics
+    def _shaped(self, array: np.ndarray, trailing: tuple[int, ...]) -> torch.Tensor:
+        return torch.from_numpy(array).reshape(self.batch_size + trailing)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        mask = None
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict.get("_reset").reshape(-1).cpu().numpy()
+        for i, env in enumerate(self.gym_envs):
+            if mask is None or mask[i]:
+                self._obs[i] = env.reset()[0]
+                self._elapsed[i] = 0
+        false = torch.zeros(self.batch_size + (1,), dtype=torch.bool)
+        return TensorDict(
+            {
+                "observation": self._shaped(self._obs.copy(), (self._obs.shape[1],)),
+                "done": false,
+                "terminated": false.clone(),
+                "truncated": false.clone(),
+            },
+            batch_size=self.batch_size,
+        )
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        n = self.num_envs
+        user = tensordict.get(USER_ACTION).detach().cpu().numpy().reshape(n, -1)
+        force = None
+        if self.adversary_force:
+            force = tensordict.get(ADVERSARY_ACTION).detach().cpu().numpy().reshape(n, -1)
+        reward = np.empty(n, np.float32)
+        dist = np.empty(n, np.float32)
+        term = np.empty(n, bool)
+        for i, env in enumerate(self.gym_envs):
+            obs, r, te, _, info = env.step(user[i], None if force is None else force[i])
+            self._obs[i] = obs
+            reward[i] = r
+            dist[i] = info["disturbance_cost"]
+            term[i] = te
+        self._elapsed += 1
+        trunc = self._elapsed >= self.task.max_episode_steps
+        r = self._shaped(reward, (1,))
+        terminated = self._shaped(term, (1,))
+        truncated = self._shaped(trunc, (1,))
+        return TensorDict(
+            {
+                "observation": self._shaped(self._obs.copy(), (self._obs.shape[1],)),
+                "reward": r,
+                # SPEC §1: the one place where reward becomes cost.
+                "cost": -r,
+                "disturbance_cost": self._shaped(dist, (1,)),
+                "done": terminated | truncated,
+                "terminated": terminated,
+                "truncated": truncated,
+            },
+            batch_size=self.batch_size,
+        )
+
+    def _set_seed(self, seed: int | None) -> None:
+        # Each instance gets its own stream; a later plain reset() continues it.
+        for i, env in enumerate(self.gym_envs):
+            env.reset(seed=None if seed is None else int(seed) + i)
+            self._elapsed[i] = 0
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        for env in self.gym_envs:
+            env.close()
+        super().close(raise_if_closed=raise_if_closed)
