@@ -498,12 +498,6 @@ def test_non_positive_scale_is_config_error(kwargs):
         make_gym_env(task_spec("reacher"), **kwargs)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="DisturbedMujocoEnv.set_mismatch passes a wrong-length per-instance list to "
-    "np.broadcast_to, which raises numpy's plain ValueError naming neither the key nor "
-    "num_envs instead of a ConfigError",
-)
 def test_wrong_length_per_instance_scales_is_config_error():
     env = make_env("reacher", num_envs=3)
     with pytest.raises(ConfigError, match="gear_scale"):

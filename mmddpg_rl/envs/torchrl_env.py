@@ -15,6 +15,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from ..errors import bad_value
 from .disturbance import make_gym_env
 from .specs import TaskSpec
 
@@ -48,6 +49,7 @@ class DisturbedMujocoEnv(EnvBase):
         self.set_mismatch(gear_scale, damping_scale)
         self._elapsed = np.zeros(num_envs, dtype=np.int64)
         self._obs = np.zeros((num_envs, self.gym_envs[0].observation_space.shape[0]), np.float32)
+        self._rng_before_reset: list[dict | None] = [None] * num_envs
         self._make_specs()
 
     # ------------------------------------------------------------------ specs
@@ -94,10 +96,23 @@ class DisturbedMujocoEnv(EnvBase):
 
     # ------------------------------------------------------------------ mismatch
     def set_mismatch(self, gear_scale=1.0, damping_scale=1.0) -> None:
-        """Scalars apply to every instance; sequences give one value per instance."""
-        gears = np.broadcast_to(np.asarray(gear_scale, dtype=np.float64), (self.num_envs,))
-        damps = np.broadcast_to(np.asarray(damping_scale, dtype=np.float64), (self.num_envs,))
-        for env, g, d in zip(self.gym_envs, gears, damps):
+        """Scalars apply to every instance; sequences give one value per instance.
+
+        Every value is checked before any instance changes, so a bad call leaves the env as
+        it was.
+        """
+        scales = {}
+        for key, value in (("gear_scale", gear_scale), ("damping_scale", damping_scale)):
+            arr = np.asarray(value, dtype=np.float64)
+            if arr.ndim > 1 or (arr.ndim == 1 and arr.shape[0] != self.num_envs):
+                raise bad_value(
+                    key, value, f"a number > 0 or a sequence of {self.num_envs} numbers > 0"
+                )
+            arr = np.broadcast_to(arr, (self.num_envs,))
+            if not (np.isfinite(arr) & (arr > 0)).all():
+                raise bad_value(key, value, "finite numbers > 0")
+            scales[key] = arr
+        for env, g, d in zip(self.gym_envs, scales["gear_scale"], scales["damping_scale"]):
             env.set_mismatch(float(g), float(d))
 
     # ------------------------------------------------------------------ dynamics
@@ -110,6 +125,7 @@ class DisturbedMujocoEnv(EnvBase):
             mask = tensordict.get("_reset").reshape(-1).cpu().numpy()
         for i, env in enumerate(self.gym_envs):
             if mask is None or mask[i]:
+                self._rng_before_reset[i] = env.unwrapped.np_random.bit_generator.state
                 self._obs[i] = env.reset()[0]
                 self._elapsed[i] = 0
         false = torch.zeros(self.batch_size + (1,), dtype=torch.bool)
@@ -162,6 +178,23 @@ class DisturbedMujocoEnv(EnvBase):
         for i, env in enumerate(self.gym_envs):
             env.reset(seed=None if seed is None else int(seed) + i)
             self._elapsed[i] = 0
+
+    # ------------------------------------------------------------------ resume
+    def reset_rng_state(self) -> list[dict]:
+        """Each instance's RNG state as it was just before its most recent reset.
+
+        A checkpoint taken at an episode boundary stores this; restoring it into a new env
+        (``set_reset_rng_state``) makes the new env's first reset draw the same initial state
+        the interrupted run drew, so training continues exactly.
+        """
+        return [
+            s if s is not None else env.unwrapped.np_random.bit_generator.state
+            for s, env in zip(self._rng_before_reset, self.gym_envs)
+        ]
+
+    def set_reset_rng_state(self, states: list[dict]) -> None:
+        for env, state in zip(self.gym_envs, states):
+            env.unwrapped.np_random.bit_generator.state = state
 
     def close(self, *, raise_if_closed: bool = True) -> None:
         for env in self.gym_envs:

@@ -1,0 +1,21 @@
+# MMDDPG: fractional minimax objective, user vs force adversary (SPEC §3).
+# Sources: [T2] paper Table II; [S] SPEC §3; [ours] our choice.
+defaults:
+  - mmddpg_schema
+  - _self_
+
+name: mmddpg
+eps: 1.0e-6            # [S] D = max(M, 0) + eps
+gamma: 0.99            # [T2]
+tau: 0.005             # [T2] all four targets, every gradient step
+critic_lr: 1.0e-3      # [T2] both critics
+user_lr: 1.0e-4        # [T2]
+adversary_lr: 1.0e-4   # [T2]
+actor_hidden: [256, 256]   # [T2]
+critic_hidden: [256, 256]  # [T2]
+actor_activation: tanh     # [T2]
+critic_activation: relu    # [ours]
+exploration:
+  sigma: 0.2           # [T2] per player, in units of its bound
+  theta: 0.15          # [S]
+  dt: 0.01             # [S]

@@ -1,0 +1,37 @@
+# Training config: one (env, algo, seed) run. Defaults = paper Table II (SPEC §3).
+# `python recipes/train.py env=reacher algo=mmddpg seed=0`
+defaults:
+  - train_schema
+  - env: reacher
+  - algo: ddpg
+  - _self_
+
+seed: 0
+total_steps: 100000       # paper: 100k env steps
+learning_starts: 5000     # uniform random actions for the first steps (SPEC §3)
+batch_size: 128           # paper Table II
+buffer_size: 1000000      # paper Table II
+updates_per_step: 1       # one gradient step per env step (paper)
+checkpoint_every: 5000    # env steps; taken at the next episode boundary
+resume: null              # a checkpoint directory (or a run's checkpoint root)
+checkpoint_dir: null      # null: <project>/checkpoints/<mlflow run id>
+keep_checkpoints: 2
+log_every: 1000
+torch_threads: 0          # 0 keeps torch's default
+device: cpu
+progress: auto            # auto: a bar on a terminal, log lines otherwise
+evaluate_at_end: false    # run the full robustness suite when training ends
+
+mlflow:
+  tracking_uri: null      # null: $MLFLOW_TRACKING_URI, else sqlite:///<project>/mlflow.db
+  experiment: mmddpg_rl
+  run_name: null
+
+hydra:
+  run:
+    dir: outputs/${env.name}/${algo.name}/seed${seed}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${env.name}-${algo.name}-seed${seed}
+  job:
+    chdir: false

@@ -1,0 +1,160 @@
+"""Name → algorithm registry: how each algorithm builds its networks, loss and policy.
+
+An algorithm is a function ``build(cfg, env) -> Parts``. ``Parts`` says everything the one
+shared training loop needs: the loss, the exploration policy the collector runs, the user
+policy that evaluation runs alone, which parameters each learning rate applies to, and which
+``loss_*`` entries take a gradient step at a given update.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import torch
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torchrl.data import Bounded
+
+from .envs import ADVERSARY_ACTION, USER_ACTION
+from .exploration import PlayerOUNoise
+from .models import make_actor, make_critic
+from .objectives import CostLoss, DDPGCostLoss, FractionalMinimaxLoss
+
+
+@dataclass
+class Parts:
+    loss: CostLoss
+    policy: TensorDictModule  # what the collector runs (with exploration)
+    user_actor: TensorDictModule  # deterministic user policy, for evaluation
+    groups: dict[str, tuple[list[torch.nn.Parameter], float]]  # group -> (params, lr)
+    # loss key -> group it trains; the trainer sums the active losses and steps once
+    loss_groups: dict[str, str]
+    # update index -> loss keys that take a step (default: all of them, every update)
+    schedule: Callable[[int], tuple[str, ...]] | None = None
+    adversary_bound: float | None = None
+    extras: dict = field(default_factory=dict)
+
+    def active_losses(self, update: int) -> tuple[str, ...]:
+        return tuple(self.loss_groups) if self.schedule is None else self.schedule(update)
+
+
+@dataclass(frozen=True)
+class Algorithm:
+    name: str
+    build: Callable[..., Parts]
+    uses_force: bool  # does the env carry the adversary's force channel?
+    description: str = ""
+
+
+# --------------------------------------------------------------------------- helpers
+def _spec(env, key) -> Bounded:
+    return env.full_action_spec[key]
+
+
+def obs_dim(env) -> int:
+    return env.observation_spec["observation"].shape[-1]
+
+
+def user_actor_for(env, algo_cfg) -> TensorDictModule:
+    spec = _spec(env, USER_ACTION)
+    return make_actor(
+        obs_dim(env), spec.space.low, spec.space.high, out_key=USER_ACTION,
+        hidden=algo_cfg.actor_hidden, hidden_activation=algo_cfg.actor_activation,
+    )
+
+
+def adversary_actor_for(env, algo_cfg, spec: Bounded) -> TensorDictModule:
+    return make_actor(
+        obs_dim(env), spec.space.low, spec.space.high, out_key=ADVERSARY_ACTION,
+        hidden=algo_cfg.actor_hidden, hidden_activation=algo_cfg.actor_activation,
+    )
+
+
+def critic_for(env, algo_cfg, keys, out_key) -> TensorDictModule:
+    spec = env.full_action_spec
+    width = obs_dim(env) + sum(spec[k].shape[-1] for k in keys if k != "observation")
+    return make_critic(
+        ["observation", *keys], width, out_key=out_key,
+        hidden=algo_cfg.critic_hidden, hidden_activation=algo_cfg.critic_activation,
+    )
+
+
+def ou(player: str, spec: Bounded, algo_cfg) -> PlayerOUNoise:
+    ex = algo_cfg.exploration
+    return PlayerOUNoise(player, spec, sigma=ex.sigma, theta=ex.theta, dt=ex.dt)
+
+
+def params_of(loss: CostLoss, *names: str) -> list[torch.nn.Parameter]:
+    return [p for n in names for p in getattr(loss, f"{n}_params").values(True, True)]
+
+
+# --------------------------------------------------------------------------- algorithms
+def build_ddpg(cfg, env) -> Parts:
+    a = cfg.algo
+    actor = user_actor_for(env, a)
+    critic = critic_for(env, a, [USER_ACTION], "state_action_value")
+    loss = DDPGCostLoss(actor, critic, gamma=a.gamma)
+    return Parts(
+        loss=loss,
+        policy=TensorDictSequential(actor, ou("user", _spec(env, USER_ACTION), a)),
+        user_actor=actor,
+        groups={
+            "critic": (params_of(loss, "critic"), a.critic_lr),
+            "user": (params_of(loss, "user_actor"), a.user_lr),
+        },
+        loss_groups={"loss_critic": "critic", "loss_user": "user"},
+    )
+
+
+def build_mmddpg(cfg, env) -> Parts:
+    a = cfg.algo
+    adv_spec = _spec(env, ADVERSARY_ACTION)
+    user = user_actor_for(env, a)
+    adversary = adversary_actor_for(env, a, adv_spec)
+    q1 = critic_for(env, a, [USER_ACTION, ADVERSARY_ACTION], "cost_value")
+    q2 = critic_for(env, a, [ADVERSARY_ACTION], "disturbance_value")
+    bound = float(adv_spec.space.high.max())
+    loss = FractionalMinimaxLoss(user, adversary, q1, q2, eps=a.eps, gamma=a.gamma,
+                                 adversary_bound=bound)
+    policy = TensorDictSequential(
+        user, ou("user", _spec(env, USER_ACTION), a), adversary, ou("adversary", adv_spec, a)
+    )
+    return Parts(
+        loss=loss,
+        policy=policy,
+        user_actor=user,
+        groups={
+            "critic": (params_of(loss, "cost_critic", "disturbance_critic"), a.critic_lr),
+            "user": (params_of(loss, "user_actor"), a.user_lr),
+            "adversary": (params_of(loss, "adversary_actor"), a.adversary_lr),
+        },
+        loss_groups={
+            "loss_cost_critic": "critic",
+            "loss_disturbance_critic": "critic",
+            "loss_user": "user",
+            "loss_adversary": "adversary",
+        },
+        adversary_bound=bound,
+    )
+
+
+REGISTRY: dict[str, Algorithm] = {}
+
+
+def register(algo: Algorithm) -> Algorithm:
+    REGISTRY[algo.name] = algo
+    return algo
+
+
+register(Algorithm("ddpg", build_ddpg, uses_force=False, description="DDPG on cost, no adversary"))
+register(Algorithm("mmddpg", build_mmddpg, uses_force=True,
+                   description="fractional minimax DDPG with a force adversary"))
+
+
+def get_algorithm(name: str) -> Algorithm:
+    from .errors import bad_value
+
+    try:
+        return REGISTRY[name]
+    except KeyError:
+        raise bad_value("algo", name, f"one of {sorted(REGISTRY)}") from None

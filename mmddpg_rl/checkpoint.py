@@ -1,0 +1,85 @@
+"""Checkpoints that restore a run exactly, and load without executing code.
+
+A checkpoint is a directory:
+
+- ``state.pt`` — tensors only (every network and target, optimiser state, torch RNG), read
+  back with ``torch.load(..., weights_only=True)``;
+- ``meta.json`` — counters, the MLflow run id, the env's reset RNG state, the resolved config;
+- ``buffer/`` — the replay buffer in TensorDict's memmap format (omitted from the copies
+  logged to MLflow, which are for evaluation and inspection).
+
+Directories are written under a temporary name and renamed, so a crash mid-write leaves the
+previous checkpoint intact.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from .errors import ConfigError
+
+STATE = "state.pt"
+META = "meta.json"
+BUFFER = "buffer"
+
+
+def save_checkpoint(root: Path, step: int, state: dict[str, Any], meta: dict[str, Any],
+                    buffer=None, keep: int = 2) -> Path:
+    root.mkdir(parents=True, exist_ok=True)
+    final = root / f"step_{step:09d}"
+    tmp = root / f".tmp_step_{step:09d}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    torch.save(state, tmp / STATE)
+    (tmp / META).write_text(json.dumps(meta, indent=1, sort_keys=True))
+    if buffer is not None:
+        buffer.dumps(tmp / BUFFER)
+    shutil.rmtree(final, ignore_errors=True)
+    tmp.rename(final)
+    for old in sorted(root.glob("step_*"))[:-keep]:
+        shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+def resolve_checkpoint(path: str | Path) -> Path:
+    """A checkpoint directory, or a run's checkpoint root (its latest checkpoint)."""
+    path = Path(path)
+    if (path / META).exists():
+        return path
+    found = sorted(path.glob("step_*/" + META))
+    if not found:
+        raise ConfigError(f"resume={str(path)!r} holds no checkpoint (no {META} found)")
+    return found[-1].parent
+
+
+def load_checkpoint(path: str | Path) -> tuple[dict[str, Any], dict[str, Any], Path]:
+    path = resolve_checkpoint(path)
+    state = torch.load(path / STATE, map_location="cpu", weights_only=True)
+    meta = json.loads((path / META).read_text())
+    return state, meta, path
+
+
+def load_user_policy(path: str | Path):
+    """The trained user actor of a checkpoint (deterministic, no exploration) and its config.
+
+    Networks are rebuilt from the stored config and filled from tensors only.
+    """
+    from omegaconf import OmegaConf
+
+    from .algorithms import get_algorithm
+    from .envs import make_env
+
+    state, meta, _ = load_checkpoint(path)
+    cfg = OmegaConf.create(meta["config"])
+    algo = get_algorithm(cfg.algo.name)
+    env = make_env(cfg.env.name, adversary_force=algo.uses_force, init_tracker=False)
+    parts = algo.build(cfg, env)
+    parts.loss.load_state_dict(state["loss"])
+    env.close()
+    parts.user_actor.eval()
+    return parts.user_actor, meta

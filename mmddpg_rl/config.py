@@ -1,0 +1,233 @@
+"""Typed schemas behind the Hydra config tree, and the checks run before any work.
+
+Each config group (``env``, ``algo``) is backed by a dataclass in Hydra's ConfigStore, so a
+misspelt key is a composition error rather than a silently ignored value. Adding an
+algorithm is one dataclass here (or in its own module), one YAML under ``conf/algo`` and one
+registry entry in :mod:`mmddpg_rl.algorithms`.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Optional
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
+
+from .errors import ConfigError, bad_value
+
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+
+
+@dataclass
+class EnvConfig:
+    name: str = MISSING
+    gear_scale: float = 1.0
+    damping_scale: float = 1.0
+
+
+@dataclass
+class ExplorationConfig:
+    """Ornstein–Uhlenbeck noise, σ in units of each player's bound (SPEC §3)."""
+
+    sigma: float = 0.2
+    theta: float = 0.15
+    dt: float = 0.01
+
+
+@dataclass
+class AlgoConfig:
+    """Settings shared by every algorithm (paper Table II)."""
+
+    name: str = MISSING
+    gamma: float = 0.99
+    tau: float = 0.005
+    critic_lr: float = 1e-3
+    user_lr: float = 1e-4
+    adversary_lr: float = 1e-4
+    actor_hidden: list[int] = field(default_factory=lambda: [256, 256])
+    critic_hidden: list[int] = field(default_factory=lambda: [256, 256])
+    actor_activation: str = "tanh"
+    critic_activation: str = "relu"
+    exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
+
+
+@dataclass
+class DDPGConfig(AlgoConfig):
+    name: str = "ddpg"
+
+
+@dataclass
+class MMDDPGConfig(AlgoConfig):
+    name: str = "mmddpg"
+    eps: float = 1e-6
+
+
+@dataclass
+class RARLConfig(AlgoConfig):
+    name: str = "rarl"
+    # 0: simultaneous updates every step (paper Algorithm 2). N > 0: N user steps, then N
+    # adversary steps, as the original RARL alternates its players.
+    alternate_every: int = 0
+
+
+@dataclass
+class ActionRobustConfig(AlgoConfig):
+    name: str = MISSING
+    alpha: float = 0.1
+    # user gradient steps per adversary gradient step; Tessler et al.'s code uses 10.
+    user_steps_per_adversary_step: int = 1
+
+
+@dataclass
+class PRDDPGConfig(ActionRobustConfig):
+    name: str = "pr_ddpg"
+
+
+@dataclass
+class NRDDPGConfig(ActionRobustConfig):
+    name: str = "nr_ddpg"
+
+
+@dataclass
+class MlflowConfig:
+    # None: $MLFLOW_TRACKING_URI if set, else sqlite:///<project>/mlflow.db
+    tracking_uri: Optional[str] = None
+    experiment: str = "mmddpg_rl"
+    run_name: Optional[str] = None
+    # tags added to the run (e.g. sweep ids); values must be strings
+    tags: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass
+class TrainConfig:
+    env: EnvConfig = MISSING
+    algo: AlgoConfig = MISSING
+    seed: int = 0
+    total_steps: int = 100_000
+    learning_starts: int = 5_000
+    batch_size: int = 128
+    buffer_size: int = 1_000_000
+    updates_per_step: int = 1
+    checkpoint_every: int = 5_000
+    # checkpoint directory, or the run's checkpoint root; null starts a new run
+    resume: Optional[str] = None
+    checkpoint_dir: Optional[str] = None  # null: <project>/checkpoints
+    keep_checkpoints: int = 2
+    log_every: int = 1_000
+    torch_threads: int = 0  # 0: leave torch's default
+    device: str = "cpu"
+    progress: str = "auto"  # auto | bar | log | none
+    evaluate_at_end: bool = False
+    mlflow: MlflowConfig = field(default_factory=MlflowConfig)
+
+
+ALGO_SCHEMAS: dict[str, type[AlgoConfig]] = {
+    "ddpg": DDPGConfig,
+    "mmddpg": MMDDPGConfig,
+    "rarl": RARLConfig,
+    "pr_ddpg": PRDDPGConfig,
+    "nr_ddpg": NRDDPGConfig,
+}
+
+
+def register_configs() -> None:
+    cs = ConfigStore.instance()
+    cs.store(name="train_schema", node=TrainConfig)
+    cs.store(group="env", name="env_schema", node=EnvConfig)
+    for name, schema in ALGO_SCHEMAS.items():
+        cs.store(group="algo", name=f"{name}_schema", node=schema)
+
+
+# --------------------------------------------------------------------------- validation
+def _positive(key: str, value: Any, *, integer: bool = False) -> None:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if integer:
+        ok = ok and float(value).is_integer()
+    if not ok or value <= 0:
+        kind = "an integer" if integer else "a finite number"
+        raise bad_value(key, value, f"{kind} > 0")
+
+
+def validate(cfg) -> None:
+    """Raise ``ConfigError`` for any value that cannot work, before anything is built."""
+    from .envs import TASKS
+    from .models import _ACTIVATIONS
+
+    if cfg.env.name not in TASKS:
+        raise bad_value("env", cfg.env.name, f"one of {sorted(TASKS)}")
+    if cfg.algo.name not in ALGO_SCHEMAS:
+        raise bad_value("algo", cfg.algo.name, f"one of {sorted(ALGO_SCHEMAS)}")
+    for key in ("total_steps", "batch_size", "buffer_size", "checkpoint_every", "log_every",
+                "updates_per_step", "keep_checkpoints"):
+        _positive(key, cfg[key], integer=True)
+    if not isinstance(cfg.learning_starts, int) or cfg.learning_starts < 0:
+        raise bad_value("learning_starts", cfg.learning_starts, "an integer >= 0")
+    if cfg.learning_starts > cfg.total_steps:
+        raise bad_value("learning_starts", cfg.learning_starts,
+                        f"at most total_steps={cfg.total_steps}")
+    if cfg.batch_size > cfg.buffer_size:
+        raise bad_value("batch_size", cfg.batch_size, f"at most buffer_size={cfg.buffer_size}")
+    if not isinstance(cfg.seed, int) or cfg.seed < 0:
+        raise bad_value("seed", cfg.seed, "an integer >= 0")
+    if not isinstance(cfg.torch_threads, int) or cfg.torch_threads < 0:
+        raise bad_value("torch_threads", cfg.torch_threads, "an integer >= 0 (0 = default)")
+    if cfg.progress not in ("auto", "bar", "log", "none"):
+        raise bad_value("progress", cfg.progress, "one of auto, bar, log, none")
+    if cfg.device != "cpu" and not cfg.device.startswith("cuda"):
+        raise bad_value("device", cfg.device, "cpu or cuda[:N]")
+    a = cfg.algo
+    for key in ("critic_lr", "user_lr", "adversary_lr", "tau", "gamma"):
+        _positive(f"algo.{key}", a[key])
+    for key in ("tau", "gamma"):
+        if a[key] > 1:
+            raise bad_value(f"algo.{key}", a[key], "a number in (0, 1]")
+    for key in ("actor_hidden", "critic_hidden"):
+        if len(a[key]) == 0 or any(not isinstance(h, int) or h <= 0 for h in a[key]):
+            raise bad_value(f"algo.{key}", list(a[key]), "a non-empty list of integers > 0")
+    for key in ("actor_activation", "critic_activation"):
+        if a[key] not in _ACTIVATIONS:
+            raise bad_value(f"algo.{key}", a[key], f"one of {sorted(_ACTIVATIONS)}")
+    ex = a.exploration
+    for key in ("theta", "dt"):
+        _positive(f"algo.exploration.{key}", ex[key])
+    if not isinstance(ex.sigma, (int, float)) or ex.sigma < 0:
+        raise bad_value("algo.exploration.sigma", ex.sigma, "a number >= 0")
+    if "eps" in a:
+        _positive("algo.eps", a.eps)
+    if "alpha" in a and not (0 <= a.alpha <= 1):
+        raise bad_value("algo.alpha", a.alpha, "a number in [0, 1]")
+    if "user_steps_per_adversary_step" in a:
+        _positive("algo.user_steps_per_adversary_step", a.user_steps_per_adversary_step,
+                  integer=True)
+    if "alternate_every" in a and (not isinstance(a.alternate_every, int) or a.alternate_every < 0):
+        raise bad_value("algo.alternate_every", a.alternate_every, "an integer >= 0 (0 = off)")
+    for key in ("gear_scale", "damping_scale"):
+        _positive(f"env.{key}", cfg.env[key])
+    if cfg.resume is not None and not Path(cfg.resume).exists():
+        raise bad_value("resume", cfg.resume, "an existing checkpoint directory")
+
+
+def tracking_uri(cfg_uri: str | None) -> str:
+    """Config value, else ``$MLFLOW_TRACKING_URI``, else the project's SQLite store."""
+    if cfg_uri:
+        return cfg_uri
+    env = os.environ.get("MLFLOW_TRACKING_URI")
+    if env:
+        return env
+    return f"sqlite:///{PROJECT_ROOT / 'mlflow.db'}"
+
+
+__all__ = [
+    "ALGO_SCHEMAS",
+    "AlgoConfig",
+    "ConfigError",
+    "EnvConfig",
+    "TrainConfig",
+    "register_configs",
+    "tracking_uri",
+    "validate",
+]

@@ -1,0 +1,248 @@
+"""The robustness evaluation suite (SPEC §4): ``evaluate`` and the frames built around it."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import pandas as pd
+from tqdm.auto import tqdm
+
+from ..envs import USER_ACTION, task_spec
+from ..errors import bad_value
+from .grids import GAMMA, PAPER_EPISODES, check_protocol, config_columns, protocol_grid
+from .rollout import LockstepRunner, discounted_cost, policy_mode
+from .sampling import check_seed, episode_draws, forces_from_draws
+
+#: Default most episodes stepped in lockstep (one batched env of this many instances).
+DEFAULT_NUM_ENVS = 500
+
+FORCE_COLUMNS = ("force_x", "force_y", "force_z")
+
+
+def _check_count(key: str, value, *, allow_none: bool) -> int | None:
+    if value is None and allow_none:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        allowed = "an integer >= 1" + (" or None" if allow_none else "")
+        raise bad_value(key, value, allowed)
+    return int(value)
+
+
+def _check_gamma(gamma) -> float:
+    if isinstance(gamma, bool) or not isinstance(gamma, (int, float)) or not 0.0 < gamma <= 1.0:
+        raise bad_value("gamma", gamma, "a number in (0, 1]")
+    return float(gamma)
+
+
+def _check_policy(policy) -> None:
+    if not callable(policy):
+        raise bad_value("policy", policy, "a TensorDict module reading 'observation'")
+    out_keys = getattr(policy, "out_keys", None)
+    if out_keys is not None:
+        keys = [tuple(k) if isinstance(k, (tuple, list)) else (k,) for k in out_keys]
+        if USER_ACTION not in keys:
+            raise bad_value("policy", policy, f"a module that writes {USER_ACTION!r}; it writes {list(out_keys)}")
+    in_keys = getattr(policy, "in_keys", None)
+    if in_keys is not None and "observation" not in list(in_keys):
+        raise bad_value("policy", policy, f"a module that reads 'observation'; it reads {list(in_keys)}")
+
+
+def plan_episodes(
+    env: str, protocol: str, *, episodes: int | None = None, seed: int = 0
+) -> pd.DataFrame:
+    """Every episode ``evaluate`` plays, one row each, in evaluation order.
+
+    Columns: the configuration's own columns, ``config`` (its index in ``protocol_grid``),
+    ``episode`` (0-based within the configuration), ``reset_seed`` (the Gymnasium reset
+    seed), ``force_x``, ``force_y`` [, ``force_z``] (the force in newtons, held constant for
+    the whole episode; zero under mismatch), ``gear_scale`` and ``damping_scale``. A pure
+    function of its arguments (see ``mmddpg_rl.evaluation.sampling`` for the scheme).
+    """
+    task = task_spec(env)
+    check_protocol(protocol)
+    episodes = _check_count("episodes", episodes, allow_none=True) or PAPER_EPISODES[protocol]
+    seed = check_seed(seed)
+    grid = protocol_grid(env, protocol)
+    cols = config_columns(env, protocol)
+    reset_seeds, angles, normals = episode_draws(seed, episodes)
+    force_cols = list(FORCE_COLUMNS[: task.force_dim])
+    blocks = []
+    for c, config in enumerate(grid):
+        if protocol == "disturbance":
+            forces = forces_from_draws(env, config, angles, normals)
+        else:
+            forces = np.zeros((episodes, task.force_dim))
+        block = {k: np.full(episodes, config[k], np.float64) for k in cols}
+        block["config"] = np.full(episodes, c, np.int64)
+        block["episode"] = np.arange(episodes, dtype=np.int64)
+        block["reset_seed"] = reset_seeds
+        block.update({name: forces[:, j] for j, name in enumerate(force_cols)})
+        for k in ("gear_scale", "damping_scale"):
+            block.setdefault(k, np.ones(episodes))
+        blocks.append(pd.DataFrame(block))
+    return pd.concat(blocks, ignore_index=True)
+
+
+def evaluate(
+    policy,
+    env: str,
+    protocol: str,
+    *,
+    episodes: int | None = None,
+    seed: int = 0,
+    num_envs: int | None = None,
+    progress: bool = True,
+    gamma: float = GAMMA,
+    threads: int = 1,
+    torch_threads: int | None = 1,
+) -> pd.DataFrame:
+    """Score a deterministic user ``policy`` on every configuration of ``protocol``.
+
+    Args:
+        policy: a TensorDict module reading ``"observation"`` and writing
+            ``("user", "action")``; run alone (no adversary, no exploration) in eval mode,
+            under ``torch.no_grad()`` and the deterministic interaction type.
+        env: ``"reacher"`` or ``"pusher"``.
+        protocol: ``"disturbance"`` (a random force, drawn once per episode and held constant
+            on the task's body) or ``"mismatch"`` (gear × arm-damping scales, no force).
+        episodes: per configuration; ``None`` is the paper's count (``PAPER_EPISODES``:
+            500 per disturbance configuration, 100 per mismatch cell).
+        seed: evaluation seed (integer >= 0). Episode ``e`` of every configuration draws its
+            reset seed and force from ``(seed, e)``; the numbers never depend on
+            ``num_envs`` or ``threads``, and a rerun gives the same numbers.
+        num_envs: most episodes stepped in lockstep in one batched env (default
+            ``DEFAULT_NUM_ENVS`` = 500); the episodes of all configurations are chunked
+            through it in plan order.
+        progress: show a tqdm bar over configurations.
+        gamma: discount of the score ``sum_k gamma^k c_{k+1}`` over the full episode.
+        threads: shards of the batched env stepped in a thread pool (1 = no threads).
+        torch_threads: torch intra-op threads during the evaluation, restored after
+            (``None`` keeps the current setting). One thread is the default because the
+            forwards are small and multi-threaded ones stall badly on a busy machine.
+
+    Returns:
+        One row per configuration (``protocol_grid`` order): the configuration's columns
+        (``mean_magnitude``, ``std`` | ``std_x``, ``std_y``, ``std_z`` | ``gear_scale``,
+        ``damping_scale``), then ``mean_cost``, ``std_cost`` (population std over episodes,
+        ``ddof=0``) and ``episodes``. ``attrs`` holds ``env``, ``protocol``, ``seed``,
+        ``gamma``, ``episodes``, ``config_columns`` and ``episode_costs``: one list per row
+        of the discounted cost of each episode, in episode order (plain lists, so frames
+        still concatenate). ``episode_frame(result)`` gives them in long format.
+    """
+    # -------- every check before any work
+    _check_policy(policy)
+    task = task_spec(env)
+    check_protocol(protocol)
+    episodes = _check_count("episodes", episodes, allow_none=True) or PAPER_EPISODES[protocol]
+    seed = check_seed(seed)
+    num_envs = _check_count("num_envs", num_envs, allow_none=True) or DEFAULT_NUM_ENVS
+    threads = _check_count("threads", threads, allow_none=False)
+    torch_threads = _check_count("torch_threads", torch_threads, allow_none=True)
+    gamma = _check_gamma(gamma)
+    if not isinstance(progress, bool):
+        raise bad_value("progress", progress, "True or False")
+
+    plan = plan_episodes(env, protocol, episodes=episodes, seed=seed)
+    grid = protocol_grid(env, protocol)
+    cols = config_columns(env, protocol)
+    total = len(plan)
+    n_chunks = -(-total // num_envs)
+    lockstep = -(-total // n_chunks)  # equal chunks: at most n_chunks - 1 padded instances
+    force_cols = list(FORCE_COLUMNS[: task.force_dim])
+    disturbed = protocol == "disturbance"
+    reset_seeds = plan["reset_seed"].to_numpy()
+    forces = plan[force_cols].to_numpy() if disturbed else None
+    gears = plan["gear_scale"].to_numpy()
+    damps = plan["damping_scale"].to_numpy()
+
+    scores = np.empty(total, np.float64)
+    bar = tqdm(total=len(grid), desc=f"{env}/{protocol}", unit="config", disable=not progress)
+    runner = LockstepRunner(task, lockstep, adversary_force=disturbed, threads=threads)
+    try:
+        with policy_mode(policy, torch_threads):
+            for start in range(0, total, lockstep):
+                sl = slice(start, min(start + lockstep, total))
+                costs = runner.run(
+                    policy,
+                    reset_seeds[sl],
+                    None if forces is None else forces[sl],
+                    gears[sl],
+                    damps[sl],
+                )
+                scores[sl] = discounted_cost(costs, gamma)
+                done = sl.stop // episodes
+                bar.update(done - bar.n)
+    finally:
+        runner.close()
+        bar.close()
+
+    per_config = scores.reshape(len(grid), episodes)
+    result = pd.DataFrame(grid)[cols]
+    result["mean_cost"] = per_config.mean(axis=1)
+    result["std_cost"] = per_config.std(axis=1)
+    result["episodes"] = episodes
+    result.attrs = {
+        "env": task.name,
+        "protocol": protocol,
+        "seed": seed,
+        "gamma": gamma,
+        "episodes": episodes,
+        "config_columns": cols,
+        "episode_costs": per_config.tolist(),
+    }
+    return result
+
+
+def episode_frame(result: pd.DataFrame) -> pd.DataFrame:
+    """Long format of an ``evaluate`` result: one row per episode.
+
+    Columns: the configuration's columns, ``config``, ``episode``, ``reset_seed``, the force
+    columns, ``gear_scale``/``damping_scale`` (as in ``plan_episodes``) and
+    ``discounted_cost``. Rebuilt from ``result.attrs`` (the plan is a pure function of env,
+    protocol, seed and episodes), so it works on a result loaded back from pickle.
+    """
+    attrs = result.attrs
+    missing = [k for k in ("env", "protocol", "seed", "episodes", "episode_costs") if k not in attrs]
+    if missing:
+        raise bad_value(
+            "result", f"<frame without attrs {missing}>", "a frame returned by evaluate()"
+        )
+    plan = plan_episodes(
+        attrs["env"], attrs["protocol"], episodes=attrs["episodes"], seed=attrs["seed"]
+    )
+    costs = np.asarray(attrs["episode_costs"], dtype=np.float64)
+    if costs.shape != (plan["config"].nunique(), attrs["episodes"]):
+        raise bad_value("result.attrs['episode_costs']", costs.shape, "one list per configuration")
+    plan["discounted_cost"] = costs.reshape(-1)
+    return plan
+
+
+def across_seeds(results: Sequence[pd.DataFrame], *, ddof: int = 1) -> pd.DataFrame:
+    """Per configuration, the mean and std over seeds of the per-seed mean costs.
+
+    ``results`` are ``evaluate`` frames of one (env, protocol, algorithm) with different
+    training seeds. Returns the configuration columns, ``mean_cost`` (mean of the per-seed
+    means), ``std_cost`` (their std, ``ddof=1`` by default: the paper's error bars) and
+    ``seeds``.
+    """
+    if not results:
+        raise bad_value("results", results, "a non-empty list of evaluate() frames")
+    cols = results[0].attrs.get("config_columns") or [
+        c for c in results[0].columns if c not in ("mean_cost", "std_cost", "episodes")
+    ]
+    means = np.stack([r["mean_cost"].to_numpy(np.float64) for r in results])
+    for r in results[1:]:
+        if not r[cols].reset_index(drop=True).equals(results[0][cols].reset_index(drop=True)):
+            raise bad_value("results", "<frames of different grids>", "frames of one grid")
+    out = results[0][cols].reset_index(drop=True).copy()
+    out["mean_cost"] = means.mean(axis=0)
+    out["std_cost"] = means.std(axis=0, ddof=ddof) if len(results) > ddof else np.nan
+    out["seeds"] = len(results)
+    out.attrs = {}
+    return out
+
+
+def worst_case(result: pd.DataFrame) -> pd.Series:
+    """The row of the configuration with the highest ``mean_cost``."""
+    return result.loc[result["mean_cost"].idxmax()]

@@ -1,0 +1,107 @@
+"""Machinery shared by the cost-minimising losses.
+
+Every loss here minimises cost for the user (and maximises it for an adversary), holds each
+network as functional parameters with a target copy (``convert_to_functional``, so one
+``SoftUpdate`` finds them all), and bootstraps every cost stream through a TorchRL value
+estimator (TD0 by default, swappable with ``make_value_estimator``) that masks by
+``terminated`` only, so time-limit truncation keeps bootstrapping.
+
+Losses return a TensorDict whose ``loss_*`` entries are routed so that each one sends
+gradient only to its own player's or critic's parameters; the trainer can therefore sum them
+and take one backward pass.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule
+from torchrl.objectives import LossModule
+from torchrl.objectives.utils import ValueEstimators
+from torchrl.objectives.value import TD0Estimator, TD1Estimator, TDLambdaEstimator
+
+_ESTIMATORS = {
+    ValueEstimators.TD0: TD0Estimator,
+    ValueEstimators.TD1: TD1Estimator,
+    ValueEstimators.TDLambda: TDLambdaEstimator,
+}
+
+
+class CostLoss(LossModule):
+    """Base class: functional networks with targets, one TD estimator per cost stream.
+
+    Subclasses list the ``("next", stream)`` entries they bootstrap in ``cost_streams``.
+    """
+
+    default_value_estimator = ValueEstimators.TD0
+    cost_streams: tuple[str, ...] = ("cost",)
+
+    def __init__(self, *, gamma: float = 0.99):
+        super().__init__()
+        self.gamma = gamma
+        self.__dict__["_estimators"] = {}
+
+    # ----------------------------------------------------------- networks
+    def _add_network(self, module: TensorDictModule, name: str) -> None:
+        self.convert_to_functional(module, name, create_target_params=True)
+
+    def _run(self, name: str, td: TensorDictBase, *, target: bool = False, frozen: bool = False):
+        """Run network ``name`` on ``td`` with its live, target or gradient-free parameters.
+
+        ``frozen`` detaches the parameters: gradients still flow to the *inputs* (an actor's
+        output), never into this network.
+        """
+        params = getattr(self, f"target_{name}_params" if target else f"{name}_params")
+        if frozen:
+            params = params.detach()
+        module = getattr(self, name)
+        with params.to_module(module):
+            return module(td)
+
+    # ----------------------------------------------------------- value targets
+    def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
+        value_type, hp = self._prepare_value_estimator_kwargs(value_type, **hyperparams)
+        if value_type is None:
+            return self
+        if value_type not in _ESTIMATORS:
+            raise NotImplementedError(
+                f"{type(self).__name__} supports {sorted(v.name for v in _ESTIMATORS)}, "
+                f"not {value_type}"
+            )
+        hp.pop("device", None)
+        self.gamma = float(hp.get("gamma", self.gamma))
+        estimators = {}
+        for stream in self.cost_streams:
+            est = _ESTIMATORS[value_type](value_network=None, **hp)
+            est.set_keys(reward=stream, done="done", terminated="terminated")
+            estimators[stream] = est
+        self.__dict__["_estimators"] = estimators
+        self._value_estimator = estimators[self.cost_streams[0]]
+        return self
+
+    def td_target(self, batch: TensorDictBase, stream: str, next_value: torch.Tensor):
+        """``y = stream + γ(1 − terminated)·next_value`` through the stream's estimator."""
+        if not self._estimators:
+            self._default_value_estimator()
+        est = self._estimators[stream]
+        return est.value_estimate(batch, next_value=next_value).squeeze(-1)
+
+    @staticmethod
+    def next_state(batch: TensorDictBase) -> TensorDictBase:
+        return batch.get("next").select("observation").copy()
+
+    @staticmethod
+    def state(batch: TensorDictBase, *keys) -> TensorDictBase:
+        return batch.select("observation", *keys).detach().copy()
+
+    def _output(self, **entries) -> TensorDict:
+        return TensorDict(entries, batch_size=[])
+
+
+def half_mse(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    return 0.5 * (pred - target).pow(2).mean()
+
+
+def saturation(action: torch.Tensor, bound: float, tol: float = 0.01) -> torch.Tensor:
+    """Fraction of action components within ``tol`` (relative) of a symmetric bound."""
+    return (action.abs() >= (1 - tol) * bound).float().mean()

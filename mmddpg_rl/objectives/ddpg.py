@@ -1,0 +1,46 @@
+"""DDPG on cost (SPEC §3): y = c + γ(1−term)·Q'(s', π'(s')); the user minimises Q(s, π(s))."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase, TensorDictParams
+from tensordict.nn import TensorDictModule
+
+from .common import CostLoss, half_mse
+
+
+class DDPGCostLoss(CostLoss):
+    user_actor: TensorDictModule
+    critic: TensorDictModule
+    user_actor_params: TensorDictParams
+    critic_params: TensorDictParams
+    target_user_actor_params: TensorDictParams
+    target_critic_params: TensorDictParams
+
+    """Deterministic policy gradient that *minimises* cost, with target actor and critic.
+
+    TorchRL's ``DDPGLoss`` maximises reward and has no target actor by default; this one
+    keeps the project's cost convention and always bootstraps through π'.
+    """
+
+    def __init__(self, actor: TensorDictModule, critic: TensorDictModule, *, gamma: float = 0.99):
+        super().__init__(gamma=gamma)
+        self._add_network(actor, "user_actor")
+        self._add_network(critic, "critic")
+        self.q_key = critic.out_keys[0]
+        self.critic_in_keys = list(critic.in_keys)
+
+    def forward(self, batch: TensorDictBase):
+        with torch.no_grad():
+            nxt = self._run("user_actor", self.next_state(batch), target=True)
+            next_q = self._run("critic", nxt, target=True).get(self.q_key)
+            y = self.td_target(batch, "cost", next_q)
+        q = self._run("critic", self.state(batch, *self.critic_in_keys)).get(self.q_key).squeeze(-1)
+        pi = self._run("user_actor", self.state(batch))
+        q_pi = self._run("critic", pi, frozen=True).get(self.q_key)
+        return self._output(
+            loss_critic=half_mse(q, y),
+            loss_user=q_pi.mean(),
+            q_value=q.detach().mean(),
+            target_value=y.mean(),
+        )

@@ -1,0 +1,103 @@
+"""MMDDPG's fractional minimax loss (SPEC §3 "MMDDPG").
+
+Critics: Q1(s,a,w) on cost, Q2(s,w) on squared disturbance. The players share one objective
+
+    L(θ, φ) = mean_B [ Q1(s, π(s), μ(s)) / D1 − Q2(s, μ(s)) / D2 ],   D = max(M, 0) + ε,
+
+with M1, M2 the detached batch means of Q1, Q2 at the *buffer* actions. The user descends it
+in θ, the adversary ascends it in φ. Each player's term holds the other's action fixed and no
+actor loss reaches a critic's parameters.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase, TensorDictParams
+from tensordict.nn import TensorDictModule
+
+from ..envs import ADVERSARY_ACTION, USER_ACTION
+from .common import CostLoss, half_mse, saturation
+
+
+class FractionalMinimaxLoss(CostLoss):
+    cost_streams = ("cost", "disturbance_cost")
+    user_actor: TensorDictModule
+    user_actor_params: TensorDictParams
+    target_user_actor_params: TensorDictParams
+    adversary_actor: TensorDictModule
+    adversary_actor_params: TensorDictParams
+    target_adversary_actor_params: TensorDictParams
+    cost_critic: TensorDictModule
+    cost_critic_params: TensorDictParams
+    target_cost_critic_params: TensorDictParams
+    disturbance_critic: TensorDictModule
+    disturbance_critic_params: TensorDictParams
+    target_disturbance_critic_params: TensorDictParams
+
+    def __init__(
+        self,
+        user_actor: TensorDictModule,
+        adversary_actor: TensorDictModule,
+        cost_critic: TensorDictModule,
+        disturbance_critic: TensorDictModule,
+        *,
+        eps: float = 1e-6,
+        gamma: float = 0.99,
+        adversary_bound: float | None = None,
+    ):
+        super().__init__(gamma=gamma)
+        if not eps > 0:
+            raise ValueError(f"eps={eps!r} is not allowed: it must be > 0")
+        self._add_network(user_actor, "user_actor")
+        self._add_network(adversary_actor, "adversary_actor")
+        self._add_network(cost_critic, "cost_critic")
+        self._add_network(disturbance_critic, "disturbance_critic")
+        self.q1_key = cost_critic.out_keys[0]
+        self.q2_key = disturbance_critic.out_keys[0]
+        self.eps = eps
+        self.adversary_bound = adversary_bound
+
+    def forward(self, batch: TensorDictBase):
+        with torch.no_grad():
+            nxt = self._run("user_actor", self.next_state(batch), target=True)
+            nxt = self._run("adversary_actor", nxt, target=True)
+            next_q1 = self._run("cost_critic", nxt, target=True).get(self.q1_key)
+            next_q2 = self._run("disturbance_critic", nxt, target=True).get(self.q2_key)
+            y1 = self.td_target(batch, "cost", next_q1)
+            y2 = self.td_target(batch, "disturbance_cost", next_q2)
+
+        # Critics at the buffer actions (a, w).
+        stored = self.state(batch, USER_ACTION, ADVERSARY_ACTION)
+        q1 = self._run("cost_critic", stored).get(self.q1_key).squeeze(-1)
+        q2 = self._run("disturbance_critic", stored).get(self.q2_key).squeeze(-1)
+        m1, m2 = q1.detach().mean(), q2.detach().mean()
+        d1 = m1.clamp_min(0) + self.eps
+        d2 = m2.clamp_min(0) + self.eps
+
+        # Fresh actions of both players at s.
+        acts = self._run("adversary_actor", self._run("user_actor", self.state(batch)))
+        pi, mu = acts.get(USER_ACTION), acts.get(ADVERSARY_ACTION)
+
+        # User's term: descend Q1(s, π(s), sg μ(s)) / D1 in θ.
+        user_td = acts.select("observation").set(USER_ACTION, pi).set(ADVERSARY_ACTION, mu.detach())
+        q1_user = self._run("cost_critic", user_td, frozen=True).get(self.q1_key)
+        # Adversary's term: ascend Q1(s, sg π(s), μ(s))/D1 − Q2(s, μ(s))/D2 in φ.
+        adv_td = acts.select("observation").set(USER_ACTION, pi.detach()).set(ADVERSARY_ACTION, mu)
+        q1_adv = self._run("cost_critic", adv_td, frozen=True).get(self.q1_key)
+        q2_adv = self._run("disturbance_critic", adv_td, frozen=True).get(self.q2_key)
+        objective = q1_adv / d1 - q2_adv / d2
+
+        out = dict(
+            loss_cost_critic=half_mse(q1, y1),
+            loss_disturbance_critic=half_mse(q2, y2),
+            loss_user=(q1_user / d1).mean(),
+            loss_adversary=-objective.mean(),
+            M1=m1,
+            M2=m2,
+            M1_nonpositive=(m1 <= 0).float(),
+            objective=objective.detach().mean(),
+            adversary_norm=mu.detach().norm(dim=-1).mean(),
+        )
+        if self.adversary_bound is not None:
+            out["adversary_saturation"] = saturation(mu.detach(), self.adversary_bound)
+        return self._output(**out)

@@ -1,0 +1,141 @@
+"""MLflow tracking: one SQLite store for all runs, batched metric writes, safe resume.
+
+The default store is ``sqlite:///<project>/mlflow.db`` (absolute, so Hydra's per-job working
+directories all write into one database) with artifacts under ``<project>/mlartifacts``;
+``MLFLOW_TRACKING_URI`` or ``mlflow.tracking_uri=`` replaces it.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import mlflow
+from mlflow.entities import Metric, Param, RunTag
+from mlflow.tracking import MlflowClient
+
+from .config import PROJECT_ROOT, tracking_uri
+
+_PARAMS_PER_CALL = 100  # MLflow's limit per log_batch call
+
+
+def _retry(fn, *args, attempts: int = 20, **kwargs):
+    """SQLite under concurrent writers answers "database is locked"; wait and retry."""
+    for i in range(attempts):
+        try:
+            return fn(*args, **kwargs)
+        except Exception as exc:  # MLflow wraps sqlite errors in several types
+            msg = str(exc).lower()
+            if i == attempts - 1 or not ("locked" in msg or "duplicate column" in msg):
+                raise
+            time.sleep(0.2 * (i + 1))
+
+
+def _default_artifact_root(uri: str) -> str | None:
+    # Only for the project's own SQLite store: keep artifacts beside it, not in the CWD.
+    if uri.startswith("sqlite:///") and Path(uri[len("sqlite:///"):]).parent == PROJECT_ROOT:
+        return (PROJECT_ROOT / "mlartifacts").as_uri()
+    if uri.startswith("sqlite:///"):
+        return (Path(uri[len("sqlite:///"):]).parent / "mlartifacts").as_uri()
+    return None
+
+
+def ensure_experiment(uri: str, name: str) -> str:
+    """Create the store and experiment if needed; return the experiment id."""
+    client = MlflowClient(tracking_uri=uri)
+    exp = _retry(client.get_experiment_by_name, name)
+    if exp is not None:
+        return exp.experiment_id
+    try:
+        return _retry(client.create_experiment, name, artifact_location=_default_artifact_root(uri))
+    except Exception:
+        exp = client.get_experiment_by_name(name)  # created concurrently by another job
+        if exp is None:
+            raise
+        return exp.experiment_id
+
+
+def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
+    out: dict[str, str] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(flatten(v, key + "."))
+        else:
+            out[key] = str(v)
+    return out
+
+
+class RunTracker:
+    """One MLflow run: params and tags once, metrics in batches, resume without duplicates.
+
+    On resume it reads back the last logged step of every metric and drops anything at or
+    before it, so steps replayed after a crash are never written twice.
+    """
+
+    def __init__(self, uri: str | None, experiment: str, *, run_id: str | None = None,
+                 run_name: str | None = None, tags: Mapping[str, str] | None = None):
+        self.uri = tracking_uri(uri)
+        self.client = MlflowClient(tracking_uri=self.uri)
+        self.experiment_id = ensure_experiment(self.uri, experiment)
+        self._last_step: dict[str, int] = {}
+        self._pending: list[Metric] = []
+        if run_id is None:
+            run = _retry(self.client.create_run, self.experiment_id, run_name=run_name,
+                         tags=dict(tags or {}))
+            self.run_id = run.info.run_id
+            self.resumed = False
+        else:
+            self.run_id = run_id
+            self.resumed = True
+            _retry(self.client.update_run, run_id, status="RUNNING")
+            run = self.client.get_run(run_id)
+            for key in run.data.metrics:
+                hist = self.client.get_metric_history(run_id, key)
+                self._last_step[key] = max(m.step for m in hist)
+
+    @property
+    def artifact_uri(self) -> str:
+        return self.client.get_run(self.run_id).info.artifact_uri
+
+    def log_params(self, params: Mapping[str, Any]) -> None:
+        if self.resumed:
+            return  # params are immutable in MLflow and were logged by the first attempt
+        items = [Param(k, str(v)[:6000]) for k, v in flatten(params).items()]
+        for i in range(0, len(items), _PARAMS_PER_CALL):
+            _retry(self.client.log_batch, self.run_id, params=items[i:i + _PARAMS_PER_CALL])
+
+    def set_tags(self, tags: Mapping[str, Any]) -> None:
+        _retry(self.client.log_batch, self.run_id,
+               tags=[RunTag(k, str(v)) for k, v in tags.items()])
+
+    def log_metrics(self, metrics: Mapping[str, float], step: int) -> None:
+        now = int(time.time() * 1000)
+        for k, v in metrics.items():
+            if step <= self._last_step.get(k, -1):
+                continue
+            self._pending.append(Metric(k, float(v), now, int(step)))
+            self._last_step[k] = step
+
+    def flush(self) -> None:
+        for i in range(0, len(self._pending), 1000):
+            _retry(self.client.log_batch, self.run_id, metrics=self._pending[i:i + 1000])
+        self._pending = []
+
+    def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
+        _retry(self.client.log_artifact, self.run_id, str(path), artifact_path)
+
+    def log_artifacts(self, path: str | Path, artifact_path: str | None = None) -> None:
+        _retry(self.client.log_artifacts, self.run_id, str(path), artifact_path)
+
+    def finish(self, status: str = "FINISHED") -> None:
+        self.flush()
+        _retry(self.client.set_terminated, self.run_id, status)
+
+
+def download_run_file(uri: str | None, run_id: str, artifact_path: str, dst: str | Path) -> Path:
+    return Path(mlflow.artifacts.download_artifacts(
+        run_id=run_id, artifact_path=artifact_path, dst_path=str(dst),
+        tracking_uri=tracking_uri(uri)))

@@ -1,0 +1,32 @@
+"""Train one (env, algo, seed) run: `python recipes/train.py env=reacher algo=mmddpg seed=0`.
+
+Hydra composes conf/train.yaml; `-m ... seed='range(10)'` sweeps seeds. Runs land in the
+MLflow store given by `mlflow.tracking_uri` (default: the project's SQLite database).
+"""
+
+import sys
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig
+
+from mmddpg_rl.config import register_configs
+from mmddpg_rl.errors import ConfigError
+from mmddpg_rl.trainer import train
+
+register_configs()
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="train")
+def main(cfg: DictConfig) -> None:
+    explicit = [o.split("=", 1)[0] for o in HydraConfig.get().overrides.task]
+    try:
+        run_id = train(cfg, explicit)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    print(f"mlflow run id: {run_id}")
+
+
+if __name__ == "__main__":
+    main()
