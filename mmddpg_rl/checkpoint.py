@@ -77,7 +77,8 @@ def load_user_policy(path: str | Path):
     state, meta, _ = load_checkpoint(path)
     cfg = OmegaConf.create(meta["config"])
     algo = get_algorithm(cfg.algo.name)
-    env = make_env(cfg.env.name, adversary_force=algo.uses_force, init_tracker=False)
+    env = make_env(cfg.env.name, adversary_force=algo.uses_force, init_tracker=False,
+                   body=cfg.env.get("body"), arm_joints=cfg.env.get("arm_joints"))
     parts = algo.build(cfg, env)
     parts.loss.load_state_dict(state["loss"])
     env.close()

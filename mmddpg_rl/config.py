@@ -27,6 +27,8 @@ class EnvConfig:
     name: str = MISSING
     gear_scale: float = 1.0
     damping_scale: float = 1.0
+    body: Optional[str] = None  # null: the task's own (SPEC §2)
+    arm_joints: Optional[list[str]] = None  # null: the task's arm joints
 
 
 @dataclass

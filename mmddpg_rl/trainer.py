@@ -121,7 +121,8 @@ def train(cfg: DictConfig, explicit: Iterable[str] = ()) -> str:
 
     torch.manual_seed(cfg.seed)
     env = make_env(cfg.env.name, seed=cfg.seed, gear_scale=cfg.env.gear_scale,
-                   damping_scale=cfg.env.damping_scale, adversary_force=algo.uses_force)
+                   damping_scale=cfg.env.damping_scale, adversary_force=algo.uses_force,
+                   body=cfg.env.body, arm_joints=cfg.env.arm_joints)
     parts = algo.build(cfg, env)
     loss = parts.loss
     loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.algo.gamma)

@@ -7,3 +7,5 @@ defaults:
 name: pusher
 gear_scale: 1.0
 damping_scale: 1.0
+body: null        # null: the task's disturbed body (SPEC §2)
+arm_joints: null  # null: the task's arm joints (damping mismatch)

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import replace
+
 from torchrl.envs import EnvBase, InitTracker, TransformedEnv
 
 from ..errors import bad_value
@@ -31,6 +34,8 @@ def make_env(
     num_envs: int = 1,
     adversary_force: bool = True,
     init_tracker: bool = True,
+    body: str | None = None,
+    arm_joints: Sequence[str] | None = None,
 ) -> EnvBase:
     """The TorchRL env of task ``name`` ("reacher" or "pusher").
 
@@ -38,9 +43,15 @@ def make_env(
     newtons, present unless ``adversary_force=False``), and per step ``("next","reward")``,
     ``("next","cost")`` = −reward, ``("next","disturbance_cost")`` = ‖w‖².
     ``init_tracker`` adds TorchRL's ``InitTracker`` (``is_init``), which the OU noise
-    modules need to reset at episode start.
+    modules need to reset at episode start. ``body`` / ``arm_joints`` replace the task's
+    disturbed body and the joints whose damping the mismatch scales (names are checked
+    against the MuJoCo model).
     """
     task = task_spec(name)
+    if body is not None:
+        task = replace(task, body=body)
+    if arm_joints is not None:
+        task = replace(task, arm_joints=tuple(arm_joints))
     if not isinstance(num_envs, int) or num_envs < 1:
         raise bad_value("num_envs", num_envs, "an integer >= 1")
     env: EnvBase = DisturbedMujocoEnv(

@@ -1,0 +1,34 @@
+# `make train` / `make test` set everything up in .venv (created if missing) and run.
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed-stamp
+PYTEST_ARGS ?=
+
+.PHONY: setup train test bench ui clean
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	# torch first, pinned to the machines' local CPU build, so no multi-GB CUDA wheel is pulled
+	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q -e ".[test]"
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+# The main job: MMDDPG on Reacher, paper defaults (100k steps), logged to mlflow.db.
+train: $(STAMP)
+	$(PY) recipes/train.py env=reacher algo=mmddpg seed=0
+
+test: $(STAMP)
+	RL_WARNINGS=0 $(PY) -m pytest -q $(PYTEST_ARGS)
+
+bench: $(STAMP)
+	$(PY) bench/evaluate_speed.py
+
+# MLflow UI on the project's store, loopback only.
+ui: $(STAMP)
+	$(VENV)/bin/mlflow ui --backend-store-uri sqlite:///$(CURDIR)/mlflow.db --host 127.0.0.1 --port 5000
+
+clean:
+	rm -rf outputs multirun checkpoints mlartifacts mlflow.db

@@ -1,0 +1,59 @@
+"""Shared fixtures: a real SQLite MLflow store per test and Hydra-composed configs."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+os.environ.setdefault("RL_WARNINGS", "0")
+
+
+@pytest.fixture
+def store(tmp_path) -> str:
+    return f"sqlite:///{tmp_path / 'mlflow.db'}"
+
+
+def tiny_overrides(tmp_path, uri, **extra) -> list[str]:
+    """A small but real training budget writing into ``tmp_path``."""
+    values = dict(total_steps=300, learning_starts=100, checkpoint_every=100, log_every=50,
+                  batch_size=32, buffer_size=10_000, progress="log", torch_threads=1)
+    values.update(extra)
+    out = [f"{k}={v}" for k, v in values.items()]
+    return out + [f"mlflow.tracking_uri={uri}", f"checkpoint_dir={tmp_path / 'ck'}"]
+
+
+def compose(overrides: list[str]):
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    from mmddpg_rl.config import register_configs
+
+    register_configs()
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        return hydra_compose("train", overrides=overrides)
+
+
+def run_recipe(script: str, args: list[str], cwd: Path, timeout: float = 600, check=True,
+               **popen):
+    """Run a recipe exactly as a user would, from ``cwd``."""
+    env = {**os.environ, "RL_WARNINGS": "0", "HYDRA_FULL_ERROR": "0"}
+    proc = subprocess.run([sys.executable, str(ROOT / "recipes" / script), *args], cwd=cwd,
+                          env=env, capture_output=True, text=True, timeout=timeout, **popen)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"{script} {args} failed ({proc.returncode}):\n"
+                             f"{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
+    return proc
+
+
+def only_run(uri: str):
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=uri)
+    runs = client.search_runs([e.experiment_id for e in client.search_experiments()])
+    assert len(runs) == 1, [r.info.run_id for r in runs]
+    return client, runs[0]
