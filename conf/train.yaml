@@ -20,7 +20,8 @@ log_every: 1000
 torch_threads: 0          # 0 keeps torch's default
 device: cpu
 progress: auto            # auto: a bar on a terminal, log lines otherwise
-evaluate_at_end: false    # run the full robustness suite when training ends
+evaluate_at_end: false    # run the robustness suite (SPEC §4) when training ends
+eval_episodes: null       # episodes per configuration then; null: the paper's 500 / 100
 
 mlflow:
   tracking_uri: null      # null: $MLFLOW_TRACKING_URI, else sqlite:///<project>/mlflow.db

@@ -124,6 +124,20 @@ class TrainConfig:
     device: str = "cpu"
     progress: str = "auto"  # auto | bar | log | none
     evaluate_at_end: bool = False
+    eval_episodes: Optional[int] = None  # per configuration at the end; null: the paper's
+    mlflow: MlflowConfig = field(default_factory=MlflowConfig)
+
+
+@dataclass
+class EvaluateConfig:
+    run_id: Optional[str] = None
+    checkpoint: Optional[str] = None
+    protocols: list[str] = field(default_factory=lambda: ["disturbance", "mismatch"])
+    episodes: Optional[int] = None
+    seed: int = 0
+    num_envs: Optional[int] = None
+    progress: bool = True
+    output_dir: Optional[str] = None
     mlflow: MlflowConfig = field(default_factory=MlflowConfig)
 
 
@@ -139,6 +153,7 @@ ALGO_SCHEMAS: dict[str, type[AlgoConfig]] = {
 def register_configs() -> None:
     cs = ConfigStore.instance()
     cs.store(name="train_schema", node=TrainConfig)
+    cs.store(name="evaluate_schema", node=EvaluateConfig)
     cs.store(group="env", name="env_schema", node=EnvConfig)
     for name, schema in ALGO_SCHEMAS.items():
         cs.store(group="algo", name=f"{name}_schema", node=schema)
@@ -209,6 +224,8 @@ def validate(cfg) -> None:
         raise bad_value("algo.alternate_every", a.alternate_every, "an integer >= 0 (0 = off)")
     for key in ("gear_scale", "damping_scale"):
         _positive(f"env.{key}", cfg.env[key])
+    if cfg.eval_episodes is not None:
+        _positive("eval_episodes", cfg.eval_episodes, integer=True)
     if cfg.resume is not None and not Path(cfg.resume).exists():
         raise bad_value("resume", cfg.resume, "an existing checkpoint directory")
 

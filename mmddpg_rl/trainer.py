@@ -31,7 +31,7 @@ from .tracking import RunTracker
 
 # Settings a resumed run may change; everything else comes from the checkpoint's config.
 RESUME_OVERRIDABLE = ("total_steps", "progress", "torch_threads", "log_every",
-                      "checkpoint_every", "keep_checkpoints", "evaluate_at_end")
+                      "checkpoint_every", "keep_checkpoints", "evaluate_at_end", "eval_episodes")
 
 
 @dataclass
@@ -182,7 +182,9 @@ def train(cfg: DictConfig, explicit: Iterable[str] = ()) -> str:
             _loop(cfg, parts, collector, buffer, keys, optimizer, updater, counters, stats,
                   tracker, progress, checkpoint)
             collector.shutdown()
-        checkpoint(final=True)
+        final = checkpoint(final=True)
+        if cfg.evaluate_at_end:
+            _evaluate_at_end(cfg, parts, final, tracker)
         tracker.finish("FINISHED")
     except KeyboardInterrupt:
         tracker.finish("KILLED")
@@ -194,6 +196,23 @@ def train(cfg: DictConfig, explicit: Iterable[str] = ()) -> str:
         progress.close()
         env.close(raise_if_closed=False)
     return tracker.run_id
+
+
+def _evaluate_at_end(cfg, parts, final: Path, tracker) -> None:
+    import json
+
+    from .run_evaluation import evaluate_tracked_run
+
+    tracker.flush()
+    meta = json.loads((final / "meta.json").read_text())
+    evaluate_tracked_run(parts.user_actor, meta, uri=tracker.uri, out_dir=final / "eval",
+                         episodes=cfg.eval_episodes, seed=0, progress=progress_bar(cfg))
+
+
+def progress_bar(cfg) -> bool:
+    import sys
+
+    return cfg.progress == "bar" or (cfg.progress == "auto" and sys.stderr.isatty())
 
 
 def _loop(cfg, parts, collector, buffer, keys, optimizer, updater, counters, stats, tracker,

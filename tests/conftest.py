@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -13,9 +14,35 @@ ROOT = Path(__file__).resolve().parent.parent
 os.environ.setdefault("RL_WARNINGS", "0")
 
 
+@pytest.fixture(scope="session")
+def _template_store(tmp_path_factory) -> Path:
+    """An empty, fully migrated MLflow SQLite store, made once per session.
+
+    Creating a store runs MLflow's schema migrations (several seconds); tests copy this file
+    instead. Each copy is still a real, independent store.
+    """
+    from mlflow.tracking import MlflowClient
+
+    path = tmp_path_factory.mktemp("template") / "mlflow.db"
+    MlflowClient(tracking_uri=f"sqlite:///{path}").search_experiments()
+    return path
+
+
 @pytest.fixture
-def store(tmp_path) -> str:
-    return f"sqlite:///{tmp_path / 'mlflow.db'}"
+def new_store(_template_store):
+    """``new_store(directory) -> uri`` of a fresh store in ``directory``."""
+
+    def make(directory: Path) -> str:
+        directory.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(_template_store, directory / "mlflow.db")
+        return f"sqlite:///{directory / 'mlflow.db'}"
+
+    return make
+
+
+@pytest.fixture
+def store(tmp_path, new_store) -> str:
+    return new_store(tmp_path)
 
 
 def tiny_overrides(tmp_path, uri, **extra) -> list[str]:

@@ -75,11 +75,10 @@ def test_mmddpg_diagnostics_logged(tmp_path, store):
     assert run_id == run.info.run_id
 
 
-def test_same_seed_same_metrics(tmp_path):
+def test_same_seed_same_metrics(tmp_path, new_store):
     runs = []
     for name in ("a", "b"):
-        uri = f"sqlite:///{tmp_path / name / 'm.db'}"
-        (tmp_path / name).mkdir()
+        uri = new_store(tmp_path / name)
         cfg = compose(["algo=mmddpg", *tiny_overrides(tmp_path / name, uri, total_steps=250)])
         train(cfg)
         runs.append(only_run(uri))
@@ -90,10 +89,9 @@ def test_same_seed_same_metrics(tmp_path):
         assert history(ca, ra.info.run_id, key) == history(cb, rb.info.run_id, key), key
 
 
-def test_resume_continues_exactly(tmp_path, store):
+def test_resume_continues_exactly(tmp_path, store, new_store):
     """Stop half way, resume from the checkpoint: the same parameters as an unbroken run."""
-    ref_uri = f"sqlite:///{tmp_path / 'ref.db'}"
-    (tmp_path / "ref").mkdir()
+    ref_uri = new_store(tmp_path / "ref")
     train(compose(["algo=mmddpg", *tiny_overrides(tmp_path / "ref", ref_uri, total_steps=400)]))
     _, ref_run = only_run(ref_uri)
     ref_state, _, _ = load_checkpoint(tmp_path / "ref" / "ck" / ref_run.info.run_id)
@@ -179,7 +177,11 @@ def test_bad_input_is_a_clear_error(tmp_path, store, overrides, needle):
     with pytest.raises(ConfigError) as err:
         train(cfg)
     assert needle in str(err.value)
-    assert not (tmp_path / "mlflow.db").exists(), "no run may start on bad input"
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=store)
+    runs = client.search_runs([e.experiment_id for e in client.search_experiments()])
+    assert not runs, "no run may start on bad input"
 
 
 @pytest.mark.parametrize("args,needle", [

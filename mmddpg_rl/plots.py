@@ -1,0 +1,103 @@
+"""The paper's figures: disturbance bar charts and gear × damping heatmaps (SPEC §4).
+
+Every function takes evaluation tables (``mmddpg_rl.evaluation.evaluate`` frames, or their
+across-seed summaries) and returns a matplotlib Figure; nothing here trains or evaluates, so
+every figure can be rebuilt from the tables stored in MLflow.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+FORCE_LABELS = {
+    "reacher": lambda r: f"m={r['mean_magnitude']:g}\nσ={r['std']:g}",
+    "pusher": lambda r: f"σ=[{r['std_x']:g},{r['std_y']:g},{r['std_z']:g}]",
+}
+
+
+def disturbance_bars(tables: Mapping[str, pd.DataFrame], env: str, *, title: str | None = None,
+                     ylabel: str = "discounted cost"):
+    """Grouped bars: one group per disturbance configuration, one bar per algorithm.
+
+    ``tables`` maps an algorithm label to a frame with the configuration columns,
+    ``mean_cost`` and ``std_cost`` (±1 std error bars).
+    """
+    labels = list(tables)
+    first = next(iter(tables.values())).reset_index(drop=True)
+    names = [FORCE_LABELS[env](row) for _, row in first.iterrows()]
+    x = np.arange(len(names))
+    width = 0.8 / max(len(labels), 1)
+    fig, ax = plt.subplots(figsize=(max(6, 0.7 * len(names) * max(1, len(labels) / 2)), 4.2))
+    for i, label in enumerate(labels):
+        t = tables[label].reset_index(drop=True)
+        ax.bar(x + (i - (len(labels) - 1) / 2) * width, t["mean_cost"], width,
+               yerr=t["std_cost"].fillna(0), capsize=2, label=label)
+    ax.set_xticks(x, names, fontsize=7)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title or f"{env}: constant force per episode")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def mismatch_grid(table: pd.DataFrame) -> pd.DataFrame:
+    """``mean_cost`` pivoted: rows damping scale (ascending), columns gear scale."""
+    return table.pivot_table(index="damping_scale", columns="gear_scale", values="mean_cost")
+
+
+def mismatch_heatmaps(tables: Mapping[str, pd.DataFrame], env: str, *,
+                      vmin: float | None = None, vmax: float | None = None):
+    """One 5×5 heatmap per algorithm (x gear scale, y damping scale) on a shared colour scale."""
+    grids = {k: mismatch_grid(v) for k, v in tables.items()}
+    values = np.concatenate([g.to_numpy().ravel() for g in grids.values()])
+    vmin = np.nanmin(values) if vmin is None else vmin
+    vmax = np.nanmax(values) if vmax is None else vmax
+    n = len(grids)
+    fig, axes = plt.subplots(1, n, figsize=(3.6 * n + 1, 3.6), squeeze=False)
+    im = None
+    for ax, (label, grid) in zip(axes[0], grids.items()):
+        im = ax.imshow(grid.to_numpy(), origin="lower", cmap="viridis", vmin=vmin, vmax=vmax)
+        ax.set_xticks(range(grid.shape[1]), [f"{g:g}" for g in grid.columns])
+        ax.set_yticks(range(grid.shape[0]), [f"{d:g}" for d in grid.index])
+        ax.set_xlabel("gear scale")
+        ax.set_ylabel("damping scale")
+        ax.set_title(f"{env}: {label}", fontsize=9)
+        for (i, j), v in np.ndenumerate(grid.to_numpy()):
+            ax.text(j, i, f"{v:.1f}", ha="center", va="center", fontsize=6,
+                    color="white" if v < (vmin + vmax) / 2 else "black")
+    fig.colorbar(im, ax=axes[0].tolist(), label="mean discounted cost", shrink=0.85)
+    return fig
+
+
+def learning_curves(curves: Mapping[str, pd.DataFrame], env: str, *, metric: str):
+    """Mean and ±1 std band across seeds of ``metric`` vs env steps, one line per algorithm.
+
+    ``curves`` maps an algorithm label to a frame with columns ``step``, ``mean``, ``std``.
+    """
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for label, c in curves.items():
+        ax.plot(c["step"], c["mean"], label=label)
+        ax.fill_between(c["step"], c["mean"] - c["std"].fillna(0),
+                        c["mean"] + c["std"].fillna(0), alpha=0.2)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel(metric)
+    ax.set_title(env)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def save(fig, path_stem) -> list[str]:
+    """Write ``<stem>.png`` and ``<stem>.svg``; returns the paths."""
+    paths = [f"{path_stem}.png", f"{path_stem}.svg"]
+    fig.savefig(paths[0], dpi=130, bbox_inches="tight")
+    fig.savefig(paths[1], bbox_inches="tight")
+    plt.close(fig)
+    return paths

@@ -1,0 +1,129 @@
+"""Evaluate a tracked training run: find its policy, run the protocols, store everything.
+
+Used by ``recipes/evaluate.py`` and by training's ``evaluate_at_end``. Outputs per protocol:
+``<protocol>.csv`` (one row per configuration), ``<protocol>_episodes.csv`` (one row per
+episode), a figure (PNG + SVG), and ``eval/<protocol>/...`` metrics in the training run.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import pandas as pd
+from mlflow.entities import Metric
+from mlflow.tracking import MlflowClient
+
+from . import plots
+from .checkpoint import load_user_policy
+from .config import tracking_uri
+from .errors import ConfigError, bad_value
+from .evaluation import PROTOCOLS, episode_frame, evaluate, worst_case
+
+NOMINAL = {
+    ("reacher", "disturbance"): {"mean_magnitude": 0.0, "std": 0.0},
+    ("reacher", "mismatch"): {"gear_scale": 1.0, "damping_scale": 1.0},
+    ("pusher", "mismatch"): {"gear_scale": 1.0, "damping_scale": 1.0},
+}
+
+
+def checkpoint_artifact(client: MlflowClient, run_id: str) -> str:
+    """The run's final checkpoint artifact path, else its latest periodic one."""
+    try:
+        entries = [a.path for a in client.list_artifacts(run_id, "checkpoints")]
+    except Exception as exc:
+        raise ConfigError(f"run_id={run_id!r} is not a run in the tracking store ({exc})") from None
+    if "checkpoints/final" in entries:
+        return "checkpoints/final"
+    steps = sorted(e for e in entries if e.startswith("checkpoints/step_"))
+    if not steps:
+        raise ConfigError(f"run_id={run_id!r} has no checkpoint artifacts (checkpoints/*): "
+                          "was it trained with this library and did it reach a checkpoint?")
+    return steps[-1]
+
+
+def resolve_policy(*, run_id: str | None = None, checkpoint: str | None = None,
+                   uri: str | None = None):
+    """``(user_actor, meta)`` from a checkpoint path, or from a run id's artifacts."""
+    if (run_id is None) == (checkpoint is None):
+        raise ConfigError("give exactly one of run_id=<mlflow run id> or checkpoint=<path>")
+    if checkpoint is not None:
+        if not Path(checkpoint).exists():
+            raise bad_value("checkpoint", checkpoint, "an existing checkpoint directory")
+        return load_user_policy(checkpoint)
+    client = MlflowClient(tracking_uri=tracking_uri(uri))
+    path = checkpoint_artifact(client, run_id)
+    with tempfile.TemporaryDirectory() as tmp:
+        local = client.download_artifacts(run_id, path, tmp)
+        return load_user_policy(local)
+
+
+def summary_metrics(result: pd.DataFrame, env: str, protocol: str) -> dict[str, float]:
+    cols = result.attrs["config_columns"]
+    out = {
+        f"eval/{protocol}/mean_cost": float(result["mean_cost"].mean()),
+        f"eval/{protocol}/worst_cost": float(worst_case(result)["mean_cost"]),
+    }
+    nominal = NOMINAL.get((env, protocol))
+    if nominal is not None:
+        mask = pd.Series(True, index=result.index)
+        for k, v in nominal.items():
+            mask &= result[k] == v
+        out[f"eval/{protocol}/nominal_cost"] = float(result.loc[mask, "mean_cost"].iloc[0])
+    for _, row in result.iterrows():
+        name = "_".join(f"{c}{row[c]:g}" for c in cols)
+        out[f"eval/{protocol}/{name}"] = float(row["mean_cost"])
+    return out
+
+
+def evaluate_policy(actor, env: str, *, protocols: Sequence[str] = PROTOCOLS,
+                    episodes: int | None = None, seed: int = 0, num_envs: int | None = None,
+                    out_dir: str | Path, progress: bool = True, label: str = "policy"):
+    """Run ``protocols``, write tables and figures into ``out_dir``; return (results, metrics)."""
+    for p in protocols:
+        if p not in PROTOCOLS:
+            raise bad_value("protocols", list(protocols), f"a list drawn from {list(PROTOCOLS)}")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results, metrics = {}, {}
+    for protocol in protocols:
+        result = evaluate(actor, env, protocol, episodes=episodes, seed=seed,
+                          num_envs=num_envs, progress=progress)
+        results[protocol] = result
+        result.to_csv(out_dir / f"{protocol}.csv", index=False)
+        episode_frame(result).to_csv(out_dir / f"{protocol}_episodes.csv", index=False)
+        if protocol == "disturbance":
+            fig = plots.disturbance_bars({label: result}, env,
+                                         title=f"{env} / {label}: constant force per episode")
+        else:
+            fig = plots.mismatch_heatmaps({label: result}, env)
+        plots.save(fig, out_dir / protocol)
+        metrics.update(summary_metrics(result, env, protocol))
+    return results, metrics
+
+
+def evaluate_tracked_run(actor, meta: dict, *, uri: str | None, out_dir: str | Path,
+                         **kwargs):
+    """Evaluate and log tables, figures and ``eval/...`` metrics into the training run."""
+    from .tracking import _retry
+
+    cfg = meta["config"]
+    label = f"{cfg['algo']['name']} seed {cfg['seed']}"
+    results, metrics = evaluate_policy(actor, cfg["env"]["name"], out_dir=out_dir,
+                                       label=label, **kwargs)
+    client = MlflowClient(tracking_uri=tracking_uri(uri))
+    run_id = meta["run_id"]
+    try:
+        client.get_run(run_id)
+    except Exception:
+        return results, metrics, None  # not in this store: local outputs only
+    now = int(time.time() * 1000)
+    step = int(meta["counters"]["step"])
+    batch = [Metric(k, v, now, step) for k, v in metrics.items()]
+    for i in range(0, len(batch), 1000):
+        _retry(client.log_batch, run_id, metrics=batch[i:i + 1000])
+    _retry(client.log_artifacts, run_id, str(out_dir), "eval")
+    _retry(client.set_tag, run_id, "evaluated", "true")
+    return results, metrics, run_id

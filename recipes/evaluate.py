@@ -1,0 +1,40 @@
+"""Evaluate a trained run on the paper's protocols and store the results in its MLflow run.
+
+`python recipes/evaluate.py run_id=<id>` (or `checkpoint=<dir>`); `protocols=[mismatch]`,
+`episodes=50` for a quicker look.
+"""
+
+import sys
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig
+
+from mmddpg_rl.config import register_configs
+from mmddpg_rl.errors import ConfigError
+from mmddpg_rl.run_evaluation import evaluate_tracked_run, resolve_policy
+
+register_configs()
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="evaluate")
+def main(cfg: DictConfig) -> None:
+    try:
+        actor, meta = resolve_policy(run_id=cfg.run_id, checkpoint=cfg.checkpoint,
+                                     uri=cfg.mlflow.tracking_uri)
+        out_dir = cfg.output_dir or HydraConfig.get().runtime.output_dir
+        _, metrics, run_id = evaluate_tracked_run(
+            actor, meta, uri=cfg.mlflow.tracking_uri, out_dir=out_dir,
+            protocols=list(cfg.protocols), episodes=cfg.episodes, seed=cfg.seed,
+            num_envs=cfg.num_envs, progress=cfg.progress)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    for key in sorted(k for k in metrics if k.count("/") == 2 and k.split("/")[2].endswith("_cost")):
+        print(f"{key}: {metrics[key]:.3f}")
+    where = f"run {run_id}" if run_id else "local files only (run not in this store)"
+    print(f"results in {out_dir}; logged to {where}")
+
+
+if __name__ == "__main__":
+    main()

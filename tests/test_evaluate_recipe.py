@@ -1,0 +1,87 @@
+"""recipes/evaluate.py on a tiny trained run: tables, figures and metrics land in MLflow."""
+
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+
+from conftest import compose, only_run, run_recipe, tiny_overrides
+from mmddpg_rl.errors import ConfigError
+from mmddpg_rl.run_evaluation import resolve_policy
+from mmddpg_rl.trainer import train
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, _template_store):
+    import shutil
+
+    tmp = tmp_path_factory.mktemp("trained")
+    shutil.copyfile(_template_store, tmp / "mlflow.db")
+    uri = f"sqlite:///{tmp / 'mlflow.db'}"
+    run_id = train(compose(["algo=rarl", *tiny_overrides(tmp, uri, total_steps=150,
+                                                         learning_starts=100)]))
+    return tmp, uri, run_id
+
+
+def test_evaluate_recipe_logs_into_the_training_run(trained):
+    tmp, uri, run_id = trained
+    out = tmp / "eval_out"
+    proc = run_recipe("evaluate.py", [f"run_id={run_id}", f"mlflow.tracking_uri={uri}",
+                                      "episodes=3", "progress=false", f"output_dir={out}"],
+                      cwd=tmp)
+    assert "eval/disturbance/worst_cost" in proc.stdout
+    client, run = only_run(uri)
+    m = run.data.metrics
+    for protocol in ("disturbance", "mismatch"):
+        for stat in ("mean_cost", "worst_cost", "nominal_cost"):
+            assert f"eval/{protocol}/{stat}" in m
+    table = pd.read_csv(out / "disturbance.csv")
+    assert len(table) == 20 and (table["episodes"] == 3).all()
+    assert m["eval/disturbance/worst_cost"] == pytest.approx(table["mean_cost"].max())
+    heat = pd.read_csv(out / "mismatch.csv")
+    assert len(heat) == 25
+    episodes = pd.read_csv(out / "mismatch_episodes.csv")
+    assert len(episodes) == 75 and "discounted_cost" in episodes
+    arts = {a.path for a in client.list_artifacts(run_id, "eval")}
+    for name in ("disturbance.csv", "disturbance_episodes.csv", "disturbance.png",
+                 "disturbance.svg", "mismatch.csv", "mismatch.png"):
+        assert f"eval/{name}" in arts
+    assert run.data.tags["evaluated"] == "true"
+
+
+def test_evaluate_from_checkpoint_path(trained, tmp_path):
+    tmp, uri, run_id = trained
+    proc = run_recipe("evaluate.py", [f"checkpoint={tmp / 'ck' / run_id}", "protocols=[mismatch]",
+                                      f"mlflow.tracking_uri={uri}", "episodes=2",
+                                      "progress=false", f"output_dir={tmp_path}"], cwd=tmp_path)
+    assert "eval/mismatch/worst_cost" in proc.stdout
+    assert (tmp_path / "mismatch.png").exists() and not (tmp_path / "disturbance.csv").exists()
+
+
+def test_clear_errors(trained, store, tmp_path):
+    tmp, uri, run_id = trained
+    with pytest.raises(ConfigError, match="exactly one"):
+        resolve_policy()
+    with pytest.raises(ConfigError, match="nope"):
+        resolve_policy(run_id="nope", uri=uri)
+    # a run that exists but never reached a checkpoint
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=store)
+    exp = client.create_experiment("x")
+    empty = client.create_run(exp).info.run_id
+    with pytest.raises(ConfigError, match="no checkpoint"):
+        resolve_policy(run_id=empty, uri=store)
+    proc = run_recipe("evaluate.py", [f"run_id={run_id}", f"mlflow.tracking_uri={uri}",
+                                      "protocols=[wind]", f"output_dir={tmp_path}"],
+                      cwd=tmp_path, check=False)
+    assert proc.returncode == 2 and "wind" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_training_can_evaluate_at_end(tmp_path, store):
+    run_id = train(compose(["algo=ddpg", "evaluate_at_end=true", "eval_episodes=2",
+                            *tiny_overrides(tmp_path, store, total_steps=150,
+                                            learning_starts=100)]))
+    client, run = only_run(store)
+    assert "eval/mismatch/worst_cost" in run.data.metrics
+    assert "eval/disturbance.csv" in {a.path for a in client.list_artifacts(run_id, "eval")}
