@@ -1,10 +1,10 @@
 """Running many fixed-length evaluation episodes in lockstep, and the plain reference loop.
 
-``LockstepRunner`` owns one batched ``DisturbedMujocoEnv`` (or a few shards of one, see
-``threads``) and plays a chunk of episodes at once: every instance is reset with its own
-episode's seed, model mismatch and force, then all of them step ``max_episode_steps`` times
-with one batched policy forward per step. The per-step costs come from the env's
-``("next", "cost")`` key (the env layer is the one place where reward becomes cost).
+``LockstepRunner`` owns one batched ``DisturbedMujocoEnv`` and plays a chunk of episodes at
+once: every instance is reset with its own episode's seed, model mismatch and force, then all
+of them step ``max_episode_steps`` times with one batched policy forward per step. The
+per-step costs come from the env's ``("next", "cost")`` key (the env layer is the one place
+where reward becomes cost).
 
 ``run_reference_episode`` is the naive one-episode-at-a-time Gymnasium loop that the tests
 and the speed bench compare against.
@@ -12,8 +12,7 @@ and the speed bench compare against.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Sequence
 from contextlib import contextmanager
 
 import numpy as np
@@ -98,51 +97,30 @@ def _act(policy, obs: torch.Tensor, device: torch.device) -> np.ndarray:
     return torch.cat(actions)[:n].numpy()
 
 
-def _split(total: int, parts: int) -> list[int]:
-    base, extra = divmod(total, parts)
-    return [base + (i < extra) for i in range(parts)]
-
-
 class LockstepRunner:
-    """``num_envs`` instances of ``task`` stepped in lockstep, split into ``threads`` shards.
+    """``num_envs`` instances of ``task`` in one batched ``DisturbedMujocoEnv``, in lockstep.
 
-    With ``threads > 1`` the shards step in a thread pool (MuJoCo releases the GIL while it
-    simulates, so the physics of one shard overlaps the Python of another); results are the
-    same for any ``threads``.
+    No threads: MuJoCo's bindings release the GIL only inside ``mj_step``, about half of a
+    Gymnasium step here (the rest is Python), and on the shared 2-core test machine two
+    stepping threads were no faster than one. To use more cores, evaluate several policies
+    in separate processes.
     """
 
-    def __init__(self, task: TaskSpec, num_envs: int, *, adversary_force: bool, threads: int = 1):
-        if threads < 1 or threads > num_envs:
-            threads = max(1, min(threads, num_envs))
+    def __init__(self, task: TaskSpec, num_envs: int, *, adversary_force: bool):
         self.task = task
         self.num_envs = num_envs
         self.adversary_force = adversary_force
-        self.sizes = _split(num_envs, threads)
-        self.shards = [
-            DisturbedMujocoEnv(task, num_envs=n, adversary_force=adversary_force)
-            for n in self.sizes
-        ]
-        bounds = np.cumsum([0, *self.sizes])
-        self.slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
-        self.obs_dim = self.shards[0].observation_spec["observation"].shape[-1]
-        self._pool = ThreadPoolExecutor(len(self.shards)) if len(self.shards) > 1 else None
+        self.env = DisturbedMujocoEnv(task, num_envs=num_envs, adversary_force=adversary_force)
+        self.obs_dim = self.env.observation_spec["observation"].shape[-1]
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown()
-        for env in self.shards:
-            env.close(raise_if_closed=False)
+        self.env.close(raise_if_closed=False)
 
     def __enter__(self):
         return self
 
     def __exit__(self, *exc):
         self.close()
-
-    def _map(self, fn: Callable[[int], object]) -> list:
-        if self._pool is None:
-            return [fn(0)]
-        return list(self._pool.map(fn, range(len(self.shards))))
 
     def run(
         self,
@@ -156,52 +134,42 @@ class LockstepRunner:
 
         Instance ``i`` plays an episode reset with Gymnasium seed ``reset_seeds[i]`` under
         mismatch ``(gear_scales[i], damping_scales[i])`` with the force ``forces[i]`` applied
-        on every step. Rows beyond ``n`` of the batch are padding, played and discarded.
-        The caller holds the policy in ``policy_mode``.
+        on every step. Instances beyond ``n`` replay the chunk's first episodes as padding and
+        are discarded. The caller holds the policy in ``policy_mode``.
         """
         n = len(reset_seeds)
         if not 1 <= n <= self.num_envs:
             raise ValueError(f"{n} episodes do not fit {self.num_envs} lockstep envs")
-        pad = np.arange(self.num_envs) % n  # padding repeats the chunk's own episodes
+        env, bs = self.env, self.env.batch_size
+        pad = np.arange(self.num_envs) % n
         seeds = np.asarray(reset_seeds, dtype=np.int64)[pad]
         gears = np.broadcast_to(np.asarray(gear_scales, np.float64), (n,))[pad]
         damps = np.broadcast_to(np.asarray(damping_scales, np.float64), (n,))[pad]
         force = None
         if self.adversary_force:
             f = np.zeros((n, self.task.force_dim)) if forces is None else np.asarray(forces)
-            force = torch.as_tensor(f[pad], dtype=torch.float32)
+            force = torch.as_tensor(f[pad], dtype=torch.float32).reshape(bs + (-1,))
         elif forces is not None and np.any(np.asarray(forces) != 0):
             raise ValueError("this runner has no adversary channel: forces must be None")
         device = _policy_device(policy)
         steps = self.task.max_episode_steps
         costs = np.empty((self.num_envs, steps), np.float64)
-        obs = torch.empty(self.num_envs, self.obs_dim, dtype=torch.float32)
 
-        def reset(k: int) -> None:
-            env, sl = self.shards[k], self.slices[k]
-            env.set_mismatch(gears[sl], damps[sl])
-            for g, s in zip(env.gym_envs, seeds[sl]):
-                # Same generator state as ``g.reset(seed=s)``; the TorchRL reset below then
-                # draws the initial state from it and keeps the env's own buffers consistent.
-                g.unwrapped.np_random = seeding.np_random(int(s))[0]
-            obs[sl] = env.reset().get("observation").reshape(-1, self.obs_dim)
-
-        self._map(reset)
+        env.set_mismatch(gears, damps)  # per instance, before the reset of this chunk
+        for g, s in zip(env.gym_envs, seeds):
+            # Same generator state as ``g.reset(seed=s)``; the TorchRL reset below then draws
+            # the initial state from it and keeps the env's own buffers and counters right.
+            g.unwrapped.np_random = seeding.np_random(int(s))[0]
+        obs = env.reset().get("observation").reshape(self.num_envs, self.obs_dim)
         for t in range(steps):
-            action = torch.from_numpy(_act(policy, obs, device))
-
-            def step(k: int) -> bool:
-                env, sl = self.shards[k], self.slices[k]
-                bs = env.batch_size
-                td = TensorDict({USER_ACTION: action[sl].reshape(bs + action.shape[1:])}, bs)
-                if force is not None:
-                    td.set(ADVERSARY_ACTION, force[sl].reshape(bs + force.shape[1:]))
-                nxt = env.step(td).get("next")
-                obs[sl] = nxt.get("observation").reshape(-1, self.obs_dim)
-                costs[sl, t] = nxt.get("cost").reshape(-1).numpy()
-                return bool(nxt.get("terminated").any())
-
-            if any(self._map(step)):
+            action = torch.from_numpy(_act(policy, obs, device)).reshape(bs + (-1,))
+            td = TensorDict({USER_ACTION: action}, bs)
+            if force is not None:
+                td.set(ADVERSARY_ACTION, force)
+            nxt = env.step(td).get("next")
+            obs = nxt.get("observation").reshape(self.num_envs, self.obs_dim)
+            costs[:, t] = nxt.get("cost").reshape(-1).numpy()
+            if nxt.get("terminated").any():
                 raise RuntimeError(
                     f"{self.task.gym_id} terminated an episode early; the evaluation scores "
                     "full fixed-length episodes only"

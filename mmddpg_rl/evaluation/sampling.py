@@ -38,7 +38,8 @@ def check_seed(seed) -> int:
 
 def episode_rng(seed: int, episode: int) -> np.random.Generator:
     """The generator that owns all randomness of episode ``episode`` under ``seed``."""
-    return np.random.default_rng(np.random.SeedSequence(check_seed(seed), spawn_key=(int(episode),)))
+    sequence = np.random.SeedSequence(check_seed(seed), spawn_key=(int(episode),))
+    return np.random.default_rng(sequence)
 
 
 def episode_draws(
