@@ -12,6 +12,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 from mlflow.entities import Metric
 from mlflow.tracking import MlflowClient
@@ -58,6 +59,18 @@ def resolve_policy(*, run_id: str | None = None, checkpoint: str | None = None,
     with tempfile.TemporaryDirectory() as tmp:
         local = client.download_artifacts(run_id, path, tmp)
         return load_user_policy(local)
+
+
+def nominal_cost(actor, env: str, *, episodes: int = 50, seed: int = 0) -> np.ndarray:
+    """Discounted cost of ``episodes`` deterministic episodes on the nominal task, no force."""
+    from .envs import task_spec
+    from .evaluation.rollout import LockstepRunner, discounted_cost, policy_mode
+    from .evaluation.sampling import episode_draws
+
+    reset_seeds = episode_draws(seed, episodes)[0]
+    with LockstepRunner(task_spec(env), episodes, adversary_force=False) as runner:
+        with policy_mode(actor, 1):
+            return discounted_cost(runner.run(actor, reset_seeds))
 
 
 def summary_metrics(result: pd.DataFrame, env: str, protocol: str) -> dict[str, float]:
