@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 
 import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
@@ -18,7 +19,14 @@ from torchrl.data import Bounded
 from .envs import ADVERSARY_ACTION, USER_ACTION
 from .exploration import PlayerOUNoise
 from .models import make_actor, make_critic
-from .objectives import CostLoss, DDPGCostLoss, FractionalMinimaxLoss
+from .objectives import (
+    ActionRobustLoss,
+    ActionRobustMixing,
+    CostLoss,
+    DDPGCostLoss,
+    FractionalMinimaxLoss,
+    RARLLoss,
+)
 
 
 @dataclass
@@ -158,3 +166,110 @@ def get_algorithm(name: str) -> Algorithm:
         return REGISTRY[name]
     except KeyError:
         raise bad_value("algo", name, f"one of {sorted(REGISTRY)}") from None
+
+
+# --------------------------------------------------------------------------- baselines
+def _alternating(update: int, *, every: int, always: tuple[str, ...], first: tuple[str, ...],
+                 second: tuple[str, ...]) -> tuple[str, ...]:
+    """``always`` every update; ``first`` for ``every`` updates, then ``second`` for as many."""
+    return always + (first if (update // every) % 2 == 0 else second)
+
+
+def _every_nth(update: int, *, n: int, always: tuple[str, ...],
+               sometimes: tuple[str, ...]) -> tuple[str, ...]:
+    """``always`` every update, ``sometimes`` on updates 0, n, 2n, ..."""
+    return always + (sometimes if update % n == 0 else ())
+
+
+def build_rarl(cfg, env) -> Parts:
+    """RARL, DDPG form (SPEC §3): Q1(s,a) for the user, Q2(s,w) for the force adversary."""
+    a = cfg.algo
+    adv_spec = _spec(env, ADVERSARY_ACTION)
+    user = user_actor_for(env, a)
+    adversary = adversary_actor_for(env, a, adv_spec)
+    q1 = critic_for(env, a, [USER_ACTION], "user_value")
+    q2 = critic_for(env, a, [ADVERSARY_ACTION], "adversary_value")
+    bound = float(adv_spec.space.high.max())
+    loss = RARLLoss(user, adversary, q1, q2, gamma=a.gamma, adversary_bound=bound)
+    policy = TensorDictSequential(
+        user, ou("user", _spec(env, USER_ACTION), a), adversary, ou("adversary", adv_spec, a)
+    )
+    schedule = None  # alternate_every = 0: every loss every update (paper Algorithm 2)
+    if a.alternate_every:
+        schedule = partial(_alternating, every=int(a.alternate_every),
+                           always=("loss_user_critic", "loss_adversary_critic"),
+                           first=("loss_user",), second=("loss_adversary",))
+    return Parts(
+        loss=loss,
+        policy=policy,
+        user_actor=user,
+        groups={
+            "critic": (params_of(loss, "user_critic", "adversary_critic"), a.critic_lr),
+            "user": (params_of(loss, "user_actor"), a.user_lr),
+            "adversary": (params_of(loss, "adversary_actor"), a.adversary_lr),
+        },
+        loss_groups={
+            "loss_user_critic": "critic",
+            "loss_adversary_critic": "critic",
+            "loss_user": "user",
+            "loss_adversary": "adversary",
+        },
+        schedule=schedule,
+        adversary_bound=bound,
+    )
+
+
+def _build_action_robust(cfg, env, mode: str) -> Parts:
+    """PR-/NR-DDPG (SPEC §3): the adversary acts in the user's action space, no force."""
+    a = cfg.algo
+    if ADVERSARY_ACTION in env.full_action_spec.keys(True, True):
+        raise ValueError(
+            f"{a.name} needs an env without a force channel (make_env(..., "
+            f"adversary_force=False)): its adversary acts through the user's action"
+        )
+    user_spec = _spec(env, USER_ACTION)
+    user = user_actor_for(env, a)
+    adversary = adversary_actor_for(env, a, user_spec)  # same dim and bounds as the user
+    critic = critic_for(env, a, [USER_ACTION], "state_action_value")  # Q(s, executed action)
+    bound = float(user_spec.space.high.max())
+    loss = ActionRobustLoss(user, adversary, critic, mode=mode, alpha=a.alpha, gamma=a.gamma,
+                            adversary_bound=bound)
+    # user + OU noise -> adversary (no noise) -> executed action at ("user", "action")
+    policy = TensorDictSequential(
+        user, ou("user", user_spec, a), adversary, ActionRobustMixing(mode, a.alpha)
+    )
+    n = int(a.user_steps_per_adversary_step)
+    schedule = None  # n = 1: every loss every update
+    if n > 1:
+        schedule = partial(_every_nth, n=n, always=("loss_critic", "loss_user"),
+                           sometimes=("loss_adversary",))
+    return Parts(
+        loss=loss,
+        policy=policy,
+        user_actor=user,
+        groups={
+            "critic": (params_of(loss, "critic"), a.critic_lr),
+            "user": (params_of(loss, "user_actor"), a.user_lr),
+            "adversary": (params_of(loss, "adversary_actor"), a.adversary_lr),
+        },
+        loss_groups={"loss_critic": "critic", "loss_user": "user",
+                     "loss_adversary": "adversary"},
+        schedule=schedule,
+        adversary_bound=bound,
+    )
+
+
+def build_pr_ddpg(cfg, env) -> Parts:
+    return _build_action_robust(cfg, env, "pr")
+
+
+def build_nr_ddpg(cfg, env) -> Parts:
+    return _build_action_robust(cfg, env, "nr")
+
+
+register(Algorithm("rarl", build_rarl, uses_force=True,
+                   description="RARL (DDPG form): two critics on the cost, force adversary"))
+register(Algorithm("pr_ddpg", build_pr_ddpg, uses_force=False,
+                   description="PR-MDP DDPG: the adversary takes over the action w.p. alpha"))
+register(Algorithm("nr_ddpg", build_nr_ddpg, uses_force=False,
+                   description="NR-MDP DDPG: executed action (1-alpha)·user + alpha·adversary"))

@@ -1,0 +1,91 @@
+"""RARL in its DDPG form (SPEC §3 "RARL", the paper's Algorithm 2).
+
+Two independent critics on the *same* cost:
+
+    Q1(s, a):  y1 = c + γ(1−term)·Q1'(s', π'(s')),   the user minimises mean Q1(s, π(s));
+    Q2(s, w):  y2 = c + γ(1−term)·Q2'(s', μ'(s')),   the adversary maximises mean Q2(s, μ(s)).
+
+``w`` is the force stored in the buffer at ``("adversary", "action")``. Each actor loss goes
+through its own critic with frozen parameters, so no actor loss reaches a critic, and the two
+players' losses share no network at all.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase, TensorDictParams
+from tensordict.nn import TensorDictModule
+
+from ..envs import ADVERSARY_ACTION, USER_ACTION
+from .common import CostLoss, half_mse, saturation
+
+
+class RARLLoss(CostLoss):
+    user_actor: TensorDictModule
+    user_actor_params: TensorDictParams
+    target_user_actor_params: TensorDictParams
+    adversary_actor: TensorDictModule
+    adversary_actor_params: TensorDictParams
+    target_adversary_actor_params: TensorDictParams
+    user_critic: TensorDictModule
+    user_critic_params: TensorDictParams
+    target_user_critic_params: TensorDictParams
+    adversary_critic: TensorDictModule
+    adversary_critic_params: TensorDictParams
+    target_adversary_critic_params: TensorDictParams
+
+    def __init__(
+        self,
+        user_actor: TensorDictModule,
+        adversary_actor: TensorDictModule,
+        user_critic: TensorDictModule,
+        adversary_critic: TensorDictModule,
+        *,
+        gamma: float = 0.99,
+        adversary_bound: float | None = None,
+    ):
+        super().__init__(gamma=gamma)
+        self._add_network(user_actor, "user_actor")
+        self._add_network(adversary_actor, "adversary_actor")
+        self._add_network(user_critic, "user_critic")
+        self._add_network(adversary_critic, "adversary_critic")
+        self.q1_key = user_critic.out_keys[0]
+        self.q2_key = adversary_critic.out_keys[0]
+        self.adversary_bound = adversary_bound
+
+    def forward(self, batch: TensorDictBase):
+        with torch.no_grad():
+            nxt = self._run("user_actor", self.next_state(batch), target=True)
+            nxt = self._run("adversary_actor", nxt, target=True)
+            next_q1 = self._run("user_critic", nxt, target=True).get(self.q1_key)
+            next_q2 = self._run("adversary_critic", nxt, target=True).get(self.q2_key)
+            y1 = self.td_target(batch, "cost", next_q1)
+            y2 = self.td_target(batch, "cost", next_q2)
+
+        # Critics at the buffer actions: Q1(s, a), Q2(s, w).
+        q1 = self._run("user_critic", self.state(batch, USER_ACTION)).get(self.q1_key).squeeze(-1)
+        q2 = self._run("adversary_critic", self.state(batch, ADVERSARY_ACTION)).get(
+            self.q2_key
+        ).squeeze(-1)
+
+        # Each player through its own critic, critic parameters frozen.
+        pi = self._run("user_actor", self.state(batch))
+        q1_pi = self._run("user_critic", pi, frozen=True).get(self.q1_key)
+        mu = self._run("adversary_actor", self.state(batch))
+        q2_mu = self._run("adversary_critic", mu, frozen=True).get(self.q2_key)
+        w = mu.get(ADVERSARY_ACTION).detach()
+
+        out = dict(
+            loss_user_critic=half_mse(q1, y1),
+            loss_adversary_critic=half_mse(q2, y2),
+            loss_user=q1_pi.mean(),
+            loss_adversary=-q2_mu.mean(),
+            user_q_value=q1.detach().mean(),
+            adversary_q_value=q2.detach().mean(),
+            user_target_value=y1.mean(),
+            adversary_target_value=y2.mean(),
+            adversary_norm=w.norm(dim=-1).mean(),
+        )
+        if self.adversary_bound is not None:
+            out["adversary_saturation"] = saturation(w, self.adversary_bound)
+        return self._output(**out)
