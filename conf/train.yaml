@@ -17,7 +17,7 @@ resume: null              # a checkpoint directory (or a run's checkpoint root)
 checkpoint_dir: null      # null: <project>/checkpoints/<mlflow run id>
 keep_checkpoints: 2
 log_every: 1000
-torch_threads: 0          # 0 keeps torch's default
+torch_threads: 1          # small matmuls: 1 thread is as fast and never stalls; 0 = torch's default
 device: cpu
 progress: auto            # auto: a bar on a terminal, log lines otherwise
 evaluate_at_end: false    # run the robustness suite (SPEC §4) when training ends
@@ -27,8 +27,13 @@ mlflow:
   tracking_uri: null      # null: $MLFLOW_TRACKING_URI, else sqlite:///<project>/mlflow.db
   experiment: mmddpg_rl
   run_name: null
+  tags: {}                # extra run tags, e.g. +mlflow.tags.note=baseline
+  parent_run_id: null     # nest under this run in the UI (sweeps and studies set it)
 
 hydra:
+  callbacks:
+    mlflow_sweep:  # multirun: one MLflow parent run per sweep, jobs nested under it
+      _target_: mmddpg_rl.sweeps.SweepCallback
   run:
     dir: outputs/${env.name}/${algo.name}/seed${seed}/${now:%Y-%m-%d_%H-%M-%S}
   sweep:

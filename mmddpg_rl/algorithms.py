@@ -93,7 +93,9 @@ def ou(player: str, spec: Bounded, algo_cfg) -> PlayerOUNoise:
 
 
 def params_of(loss: CostLoss, *names: str) -> list[torch.nn.Parameter]:
-    return [p for n in names for p in getattr(loss, f"{n}_params").values(True, True)]
+    # trainable leaves only: the actors' ScaledTanh buffers live in the same tensordict
+    return [p for n in names for p in getattr(loss, f"{n}_params").values(True, True)
+            if p.requires_grad]
 
 
 # --------------------------------------------------------------------------- algorithms

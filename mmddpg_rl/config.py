@@ -102,6 +102,7 @@ class MlflowConfig:
     run_name: Optional[str] = None
     # tags added to the run (e.g. sweep ids); values must be strings
     tags: dict[str, str] = field(default_factory=dict)
+    parent_run_id: Optional[str] = None  # nest the run under this one in the UI
 
 
 @dataclass
@@ -120,7 +121,7 @@ class TrainConfig:
     checkpoint_dir: Optional[str] = None  # null: <project>/checkpoints
     keep_checkpoints: int = 2
     log_every: int = 1_000
-    torch_threads: int = 0  # 0: leave torch's default
+    torch_threads: int = 1  # 0: leave torch's default
     device: str = "cpu"
     progress: str = "auto"  # auto | bar | log | none
     evaluate_at_end: bool = False
@@ -141,6 +142,24 @@ class EvaluateConfig:
     mlflow: MlflowConfig = field(default_factory=MlflowConfig)
 
 
+@dataclass
+class StudyConfig:
+    """The paper's grid: every (env, algo, seed), trained then evaluated."""
+
+    name: str = "paper"
+    envs: list[str] = field(default_factory=lambda: ["reacher", "pusher"])
+    algos: list[str] = field(default_factory=lambda: ["ddpg", "mmddpg", "rarl", "pr_ddpg",
+                                                      "nr_ddpg"])
+    seeds: int = 10  # seeds 0 .. seeds-1
+    total_steps: int = 100_000
+    eval_episodes: Optional[int] = None  # null: the paper's 500 / 100 per configuration
+    jobs: int = 1  # runs in parallel (processes)
+    torch_threads: int = 1  # per run
+    train_overrides: list[str] = field(default_factory=list)  # extra recipes/train.py args
+    dry_run: bool = False  # list what would run, run nothing
+    mlflow: MlflowConfig = field(default_factory=MlflowConfig)
+
+
 ALGO_SCHEMAS: dict[str, type[AlgoConfig]] = {
     "ddpg": DDPGConfig,
     "mmddpg": MMDDPGConfig,
@@ -154,6 +173,7 @@ def register_configs() -> None:
     cs = ConfigStore.instance()
     cs.store(name="train_schema", node=TrainConfig)
     cs.store(name="evaluate_schema", node=EvaluateConfig)
+    cs.store(name="study_schema", node=StudyConfig)
     cs.store(group="env", name="env_schema", node=EnvConfig)
     for name, schema in ALGO_SCHEMAS.items():
         cs.store(group="algo", name=f"{name}_schema", node=schema)

@@ -24,8 +24,9 @@ from torchrl.objectives.utils import ValueEstimators
 from .algorithms import Parts, get_algorithm
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import PROJECT_ROOT, validate
-from .envs import make_env
+from .envs import USER_ACTION, make_env
 from .errors import ConfigError
+from .objectives.action_robust import USER_POLICY_ACTION
 from .progress import Progress
 from .tracking import RunTracker
 
@@ -50,12 +51,14 @@ class EpisodeStats:
         self._zero()
 
     def _zero(self):
+        self.action_gap = 0.0
         self.cost = 0.0
         self.discounted = 0.0
         self.force_norm = 0.0
         self.length = 0
 
-    def add(self, cost: float, disturbance_cost: float) -> None:
+    def add(self, cost: float, disturbance_cost: float, action_gap: float = 0.0) -> None:
+        self.action_gap += action_gap
         self.cost += cost
         self.discounted += self.gamma ** self.length * cost
         self.force_norm += disturbance_cost ** 0.5
@@ -66,6 +69,8 @@ class EpisodeStats:
             "train/episode_cost": self.cost,
             "train/episode_discounted_cost": self.discounted,
             "train/episode_force_norm": self.force_norm / max(self.length, 1),
+            # action-robust baselines: how far the executed action is from the user's own
+            "train/episode_action_perturbation": self.action_gap / max(self.length, 1),
         }
         self.recent.append(self.discounted)
         self._zero()
@@ -145,7 +150,9 @@ def train(cfg: DictConfig, explicit: Iterable[str] = ()) -> str:
         run_id=resume_meta["run_id"] if resume_meta else None,
         run_name=cfg.mlflow.run_name or f"{cfg.env.name}-{cfg.algo.name}-s{cfg.seed}",
         tags={"env": cfg.env.name, "algo": cfg.algo.name, "seed": str(cfg.seed),
-              **dict(cfg.mlflow.tags)},
+              **dict(cfg.mlflow.tags),
+              **({"mlflow.parentRunId": cfg.mlflow.parent_run_id}
+                 if cfg.mlflow.get("parent_run_id") else {})},
     )
     ckpt_root = Path(cfg.checkpoint_dir or PROJECT_ROOT / "checkpoints") / tracker.run_id
     if not tracker.resumed:
@@ -225,7 +232,10 @@ def _loop(cfg, parts, collector, buffer, keys, optimizer, updater, counters, sta
         buffer.extend(data.select(*keys))
         counters.step += 1
         nxt = data.get("next")
-        stats.add(nxt.get("cost").item(), nxt.get("disturbance_cost").item())
+        gap = 0.0
+        if USER_POLICY_ACTION in data.keys(True):
+            gap = (data.get(USER_ACTION) - data.get(USER_POLICY_ACTION)).norm(dim=-1).mean().item()
+        stats.add(nxt.get("cost").item(), nxt.get("disturbance_cost").item(), gap)
         done = bool(nxt.get("done").any())
 
         if counters.step > cfg.learning_starts:

@@ -8,10 +8,11 @@ import sys
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig
+from omegaconf import DictConfig, open_dict
 
 from mmddpg_rl.config import register_configs
 from mmddpg_rl.errors import ConfigError
+from mmddpg_rl.sweeps import job_tags
 from mmddpg_rl.trainer import train
 
 register_configs()
@@ -20,6 +21,8 @@ register_configs()
 @hydra.main(version_base="1.3", config_path="../conf", config_name="train")
 def main(cfg: DictConfig) -> None:
     explicit = [o.split("=", 1)[0] for o in HydraConfig.get().overrides.task]
+    with open_dict(cfg):  # multirun jobs: nest under the sweep's parent run
+        cfg.mlflow.tags.update(job_tags())
     try:
         run_id = train(cfg, explicit)
     except ConfigError as err:

@@ -605,12 +605,6 @@ def test_one_adam_step_reaches_the_collector_policy(algo, reacher_envs):
         assert (getattr(loss, f"target_{name}_params") == before).all(), name
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "algorithms.params_of lists values(True, True) of the params tensordict, which includes "
-    "the actors' ScaledTanh buffers (loc, scale): the optimiser's 'user'/'adversary' groups "
-    "hold 2 non-trainable tensors per actor (harmless to Adam, which skips grad=None, but "
-    "Parts.groups promises nn.Parameters and they bloat optimiser/checkpoint state). Fix: "
-    "filter `if p.requires_grad` in params_of."))
 @pytest.mark.parametrize("algo", ["mmddpg", "ddpg"])
 def test_optimizer_groups_hold_only_trainable_parameters(algo, reacher_envs):
     parts = _build(algo, reacher_envs[algo])

@@ -1,0 +1,26 @@
+# The paper's whole study: 2 envs × 5 algos × 10 seeds, each trained (100k steps) then
+# evaluated on both protocols. Restartable: finished work in the MLflow store is skipped.
+# Quick look: `python recipes/study.py name=quick seeds=2 total_steps=20000 eval_episodes=50`
+defaults:
+  - study_schema
+  - _self_
+
+name: paper
+envs: [reacher, pusher]
+algos: [ddpg, mmddpg, rarl, pr_ddpg, nr_ddpg]
+seeds: 10
+total_steps: 100000
+eval_episodes: null     # null: the paper's 500 (disturbance) / 100 (mismatch) per config
+jobs: 1                 # parallel runs; 2 on a 2-core machine with torch_threads=1
+torch_threads: 1
+train_overrides: []     # extra recipes/train.py arguments, e.g. ["learning_starts=1000"]
+dry_run: false
+mlflow:
+  tracking_uri: null
+  experiment: mmddpg_rl
+
+hydra:
+  run:
+    dir: outputs/study/${name}/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false

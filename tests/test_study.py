@@ -1,0 +1,67 @@
+"""recipes/study.py on a tiny grid: trains, evaluates, skips finished work, resumes."""
+
+from __future__ import annotations
+
+from conftest import run_recipe
+
+
+def study_args(tmp_path, store, seeds, **extra):
+    train = ["learning_starts=100", "checkpoint_every=100", "log_every=50", "batch_size=32",
+             "buffer_size=1000", f"checkpoint_dir={tmp_path / 'ck'}"]
+    args = ["name=tiny", "envs=[reacher]", "algos=[ddpg,mmddpg]", f"seeds={seeds}",
+            "total_steps=150", "eval_episodes=2", "jobs=2",
+            "train_overrides=[" + ",".join(f"'{a}'" for a in train) + "]",
+            f"mlflow.tracking_uri={store}"]
+    return args + [f"{k}={v}" for k, v in extra.items()]
+
+
+def study_runs(store):
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=store)
+    runs = client.search_runs([e.experiment_id for e in client.search_experiments()],
+                              "tags.study = 'tiny'")
+    return client, [r for r in runs if r.data.tags.get("study_parent") != "true"], \
+        [r for r in runs if r.data.tags.get("study_parent") == "true"]
+
+
+def test_study_trains_evaluates_and_restarts(tmp_path, store):
+    # a first, partial invocation (one seed): stands for a study stopped half way
+    out = run_recipe("study.py", study_args(tmp_path, store, 1), cwd=tmp_path).stdout
+    assert "2 train" in out
+    client, runs, parents = study_runs(store)
+    first = {(r.data.tags["algo"], r.data.tags["seed"]): r.info.run_id for r in runs}
+    assert len(first) == 2 and len(parents) == 1
+
+    # the full grid: only the missing combinations run
+    out = run_recipe("study.py", study_args(tmp_path, store, 2), cwd=tmp_path).stdout
+    assert "2 done" in out and "2 train" in out
+    client, runs, _ = study_runs(store)
+    assert len(runs) == 4
+    for r in runs:
+        assert r.info.status == "FINISHED" and r.data.tags["evaluated"] == "true"
+        assert "eval/disturbance/worst_cost" in r.data.metrics
+        assert r.data.tags["mlflow.parentRunId"] == parents[0].info.run_id
+        key = (r.data.tags["algo"], r.data.tags["seed"])
+        if key in first:
+            assert first[key] == r.info.run_id  # finished work was not redone
+
+    # an interrupted run is resumed from its checkpoint, a not-yet-evaluated one evaluated
+    victim = next(r for r in runs if r.data.tags["algo"] == "mmddpg")
+    client.set_terminated(victim.info.run_id, "KILLED")
+    unevaluated = next(r for r in runs if r.data.tags["algo"] == "ddpg")
+    client.delete_tag(unevaluated.info.run_id, "evaluated")
+    out = run_recipe("study.py", study_args(tmp_path, store, 2), cwd=tmp_path).stdout
+    assert "2 done, 1 evaluate, 1 resume, 0 train" in out
+    client, runs, _ = study_runs(store)
+    assert len(runs) == 4 and all(r.info.status == "FINISHED" for r in runs)
+
+    # nothing left: a further invocation does nothing new
+    out = run_recipe("study.py", study_args(tmp_path, store, 2), cwd=tmp_path).stdout
+    assert "4 done, 0 evaluate, 0 resume, 0 train" in out
+
+
+def test_study_rejects_bad_grid(tmp_path, store):
+    proc = run_recipe("study.py", ["algos=[ddpg,sac]", f"mlflow.tracking_uri={store}"],
+                      cwd=tmp_path, check=False)
+    assert proc.returncode == 2 and "sac" in proc.stderr and "Traceback" not in proc.stderr
