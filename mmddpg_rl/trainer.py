@@ -18,7 +18,6 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.objectives import SoftUpdate
 from torchrl.objectives.utils import ValueEstimators
 
 from .algorithms import Parts, get_algorithm
@@ -26,6 +25,7 @@ from .checkpoint import load_checkpoint, save_checkpoint
 from .config import PROJECT_ROOT, validate
 from .envs import USER_ACTION, make_env
 from .errors import ConfigError
+from .objectives import FusedSoftUpdate
 from .objectives.action_robust import USER_POLICY_ACTION
 from .progress import Progress
 from .tracking import RunTracker
@@ -132,7 +132,7 @@ def train(cfg: DictConfig, explicit: Iterable[str] = ()) -> str:
     loss = parts.loss
     loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.algo.gamma)
     optimizer = make_optimizer(parts)
-    updater = SoftUpdate(loss, tau=cfg.algo.tau)
+    updater = FusedSoftUpdate(loss, tau=cfg.algo.tau)
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size),
                                     batch_size=cfg.batch_size)
     keys = _buffer_keys(env)

@@ -5,6 +5,7 @@ from .common import CostLoss
 from .ddpg import DDPGCostLoss
 from .mmddpg import FractionalMinimaxLoss
 from .rarl import RARLLoss
+from .target_update import FusedSoftUpdate
 
 __all__ = [
     "ActionRobustLoss",
@@ -12,5 +13,6 @@ __all__ = [
     "CostLoss",
     "DDPGCostLoss",
     "FractionalMinimaxLoss",
+    "FusedSoftUpdate",
     "RARLLoss",
 ]

@@ -40,6 +40,7 @@ class CostLoss(LossModule):
         super().__init__()
         self.gamma = gamma
         self.__dict__["_estimators"] = {}
+        self.__dict__["_frozen"] = {}
 
     # ----------------------------------------------------------- networks
     def _add_network(self, module: TensorDictModule, name: str) -> None:
@@ -51,12 +52,21 @@ class CostLoss(LossModule):
         ``frozen`` detaches the parameters: gradients still flow to the *inputs* (an actor's
         output), never into this network.
         """
-        params = getattr(self, f"target_{name}_params" if target else f"{name}_params")
         if frozen:
-            params = params.detach()
+            # detached views share storage with the live parameters, so one per network
+            # stays valid across optimiser steps (TorchRL's own losses cache them the same way)
+            params = self._frozen.get(name)
+            if params is None:
+                params = self._frozen[name] = getattr(self, f"{name}_params").detach()
+        else:
+            params = getattr(self, f"target_{name}_params" if target else f"{name}_params")
         module = getattr(self, name)
         with params.to_module(module):
             return module(td)
+
+    def _apply(self, *args, **kwargs):
+        self._frozen.clear()  # moved/cast parameters invalidate the cached detached views
+        return super()._apply(*args, **kwargs)
 
     # ----------------------------------------------------------- value targets
     def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
