@@ -1,0 +1,303 @@
+"""The study report from the MLflow store: a tiny real study, the recipe, the notebook."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from mlflow.tracking import MlflowClient
+from rliable import metrics as rly
+
+from conftest import ROOT, compose, run_recipe, tiny_overrides
+from mmddpg_rl import report
+from mmddpg_rl.errors import ConfigError
+from mmddpg_rl.trainer import train
+
+REPS = 200
+
+
+@pytest.fixture(scope="module")
+def tiny_study(tmp_path_factory, _template_store):
+    """2 algos x reacher x 2 seeds, trained and evaluated for real, tagged study=tiny.
+
+    Plus two runs that the study must leave out: a finished but unevaluated one in the same
+    study, and an evaluated ddpg seed 0 of another study (newer, so it wins the duplicate
+    (env, algo, seed) when every study is read).
+    """
+    tmp = tmp_path_factory.mktemp("study")
+    shutil.copyfile(_template_store, tmp / "mlflow.db")
+    uri = f"sqlite:///{tmp / 'mlflow.db'}"
+
+    def run(algo, seed, study, evaluate=True):
+        return train(compose([f"algo={algo}", f"seed={seed}", f"+mlflow.tags.study={study}",
+                              f"evaluate_at_end={str(evaluate).lower()}", "eval_episodes=2",
+                              *tiny_overrides(tmp, uri, total_steps=150, learning_starts=100,
+                                              progress="none")]))
+
+    ids = {(algo, seed): run(algo, seed, "tiny") for algo in ("mmddpg", "ddpg")
+           for seed in (0, 1)}
+    unevaluated = run("mmddpg", 2, "tiny", evaluate=False)
+    other = run("ddpg", 0, "other")
+    return tmp, uri, ids, unevaluated, other
+
+
+@pytest.fixture(scope="module")
+def recipe_out(tiny_study):
+    tmp, uri, *_ = tiny_study
+    out = tmp / "report_out"
+    proc = run_recipe("report.py", ["study=tiny", f"mlflow.tracking_uri={uri}",
+                                    f"bootstrap_reps={REPS}", f"output_dir={out}",
+                                    f"cache_dir={tmp / 'cache'}"], cwd=tmp)
+    return out, proc
+
+
+def eval_csv(uri, run_id, name, dst) -> pd.DataFrame:
+    """An artifact read straight from MLflow, independently of mmddpg_rl.report."""
+    local = MlflowClient(tracking_uri=uri).download_artifacts(run_id, f"eval/{name}", str(dst))
+    return pd.read_csv(local)
+
+
+def per_seed(tiny_study, algo, protocol, dst) -> list[pd.DataFrame]:
+    _, uri, ids, *_ = tiny_study
+    return [eval_csv(uri, ids[(algo, s)], f"{protocol}.csv", dst / f"{algo}{s}")
+            for s in (0, 1)]
+
+
+def test_load_study_finds_the_evaluated_runs(tiny_study, tmp_path):
+    _, uri, ids, unevaluated, other = tiny_study
+    study = report.load_study(uri, study="tiny", cache_dir=tmp_path)
+    assert set(study.runs["run_id"]) == set(ids.values())
+    assert unevaluated not in set(study.runs["run_id"]) and not study.notes
+    assert study.envs == ["reacher"] and study.algos("reacher") == ["mmddpg", "ddpg"]
+    assert sorted(study.runs["seed"]) == [0, 0, 1, 1]
+    assert set(study.tables) == {("reacher", "disturbance"), ("reacher", "mismatch")}
+    assert len(study.tables[("reacher", "disturbance")]) == 4 * 20
+    assert len(study.tables[("reacher", "mismatch")]) == 4 * 25
+    for _, r in study.runs.iterrows():  # the artifacts are cached per run
+        assert (tmp_path / r["run_id"] / "eval" / "mismatch.csv").exists()
+    # 150 steps of 50-step episodes: one curve point per episode end, per run
+    steps = study.curves.groupby("run_id")["step"].apply(list)
+    assert steps.to_dict() == {rid: [50, 100, 150] for rid in ids.values()}
+    assert len(study.episodes("reacher", "mismatch")) == 4 * 25 * 2
+
+    every = report.load_study(uri, cache_dir=tmp_path)  # no study filter
+    assert other in set(every.runs["run_id"]) and ids[("ddpg", 0)] not in set(every.runs["run_id"])
+    assert len(every.runs) == 4 and any(ids[("ddpg", 0)] in n for n in every.notes)
+
+
+def test_nonexistent_study_or_experiment_is_a_clear_error(tiny_study, tmp_path):
+    tmp, uri, *_ = tiny_study
+    with pytest.raises(ConfigError, match="study='nope'.*tiny"):
+        report.load_study(uri, study="nope")
+    with pytest.raises(ConfigError, match="experiment='nowhere'"):
+        report.load_study(uri, experiment="nowhere")
+    proc = run_recipe("report.py", ["study=nope", f"mlflow.tracking_uri={uri}",
+                                    f"output_dir={tmp_path}"], cwd=tmp_path, check=False)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.startswith("error: ") and "nope" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_recipe_writes_every_figure_and_both_tables(recipe_out, tiny_study):
+    out, proc = recipe_out
+    _, uri, *_ = tiny_study
+    assert f"report in {out / 'results.md'}" in proc.stdout
+    for stem in ("disturbance_reacher", "mismatch_reacher", "learning_reacher"):
+        png, svg = out / f"{stem}.png", out / f"{stem}.svg"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+        assert "<svg" in svg.read_text()[:2000] and svg.stat().st_size > 20_000
+    md = (out / "results.md").read_text()
+    for needle in ("# Study report: tiny", "lower is better", "IQM [95% CI]",
+                   "P(cost MMDDPG < cost baseline)", "| disturbance | MMDDPG | 2 |",
+                   "![disturbance_reacher.png](disturbance_reacher.png)"):
+        assert needle in md
+    tidy = pd.read_csv(out / "results.csv")
+    assert set(tidy["table"]) == {"across_seeds", "worst_case", "iqm",
+                                  "probability_of_improvement", "learning_curve"}
+    # the report files are also in MLflow, in the run tagged study_report=tiny
+    client = MlflowClient(tracking_uri=uri)
+    exp = client.get_experiment_by_name("mmddpg_rl")
+    (run,) = client.search_runs([exp.experiment_id], "tags.study_report = 'tiny'")
+    arts = {a.path for a in client.list_artifacts(run.info.run_id, "report")}
+    assert {"report/results.md", "report/results.csv", "report/mismatch_reacher.svg"} <= arts
+
+
+def test_numbers_match_a_hand_computation_from_the_artifacts(recipe_out, tiny_study, tmp_path):
+    out, _ = recipe_out
+    tidy = pd.read_csv(out / "results.csv")
+    md = (out / "results.md").read_text()
+
+    # mean ± std across seeds of the per-seed means, one disturbance configuration
+    seeds = per_seed(tiny_study, "mmddpg", "disturbance", tmp_path)
+    pick = [s[(s["mean_magnitude"] == 2) & (s["std"] == 1)]["mean_cost"].item() for s in seeds]
+    rows = tidy[(tidy["table"] == "across_seeds") & (tidy["algo"] == "mmddpg")
+                & (tidy["protocol"] == "disturbance") & (tidy["mean_magnitude"] == 2)
+                & (tidy["std"] == 1)].set_index("statistic")["value"]
+    assert rows["mean_cost"] == pytest.approx(np.mean(pick), rel=1e-9)
+    assert rows["std_cost"] == pytest.approx(np.std(pick, ddof=1), rel=1e-9)
+    assert f"| m=2, σ=1 | {np.mean(pick):.2f} ± {np.std(pick, ddof=1):.2f} |" in md
+
+    # worst case over the mismatch grid, for ddpg
+    seeds = per_seed(tiny_study, "ddpg", "mismatch", tmp_path)
+    m = np.stack([s["mean_cost"].to_numpy() for s in seeds])  # [seeds, configs]
+    worst = tidy[(tidy["table"] == "worst_case") & (tidy["algo"] == "ddpg")
+                 & (tidy["protocol"] == "mismatch")].set_index("statistic")
+    j = m.mean(axis=0).argmax()
+    assert worst.loc["worst_mean_cost", "value"] == pytest.approx(m.mean(axis=0)[j])
+    assert worst.loc["worst_std_cost", "value"] == pytest.approx(m[:, j].std(ddof=1))
+    expected = f"gear={seeds[0]['gear_scale'][j]:g}, damping={seeds[0]['damping_scale'][j]:g}"
+    assert worst.loc["worst_mean_cost", "config_name"] == expected
+    assert worst.loc["seed_worst_mean", "value"] == pytest.approx(m.max(axis=1).mean())
+    assert worst.loc["seed_worst_std", "value"] == pytest.approx(m.max(axis=1).std(ddof=1))
+    assert worst.loc["grid_mean", "value"] == pytest.approx(m.mean())
+
+
+def test_iqm_and_probability_of_improvement(recipe_out, tiny_study, tmp_path):
+    out, _ = recipe_out
+    tidy = pd.read_csv(out / "results.csv")
+    for protocol in ("disturbance", "mismatch"):
+        mats = {a: np.stack([s["mean_cost"].to_numpy()
+                             for s in per_seed(tiny_study, a, protocol, tmp_path / protocol)])
+                for a in ("mmddpg", "ddpg")}
+        for algo, m in mats.items():
+            (row,) = tidy[(tidy["table"] == "iqm") & (tidy["algo"] == algo)
+                          & (tidy["protocol"] == protocol)].itertuples()
+            assert row.value == pytest.approx(rly.aggregate_iqm(m))
+            assert m.min() <= row.ci_low <= row.ci_high <= m.max()
+            assert m.min() <= row.value <= m.max()
+        (row,) = tidy[(tidy["table"] == "probability_of_improvement")
+                      & (tidy["protocol"] == protocol)].itertuples()
+        assert (row.algo, row.baseline) == ("mmddpg", "ddpg")
+        # lower cost is better: rliable on negated costs, = P(cost_mmddpg < cost_ddpg)
+        expected = rly.probability_of_improvement(-mats["mmddpg"], -mats["ddpg"])
+        assert row.value == pytest.approx(expected)
+        assert 0 <= row.ci_low <= row.ci_high <= 1 and 0 <= row.value <= 1
+        pairs = (mats["mmddpg"][:, None, :] < mats["ddpg"][None, :, :]).mean(axis=(0, 1))
+        assert row.value == pytest.approx(pairs.mean())  # costs are continuous: no ties
+
+
+def test_vectorised_bootstrap_statistics_equal_rliable():
+    rng = np.random.default_rng(3)
+    x = rng.integers(0, 4, size=(5, 7)).astype(float)  # many ties
+    y = rng.integers(0, 4, size=(3, 7)).astype(float)
+    y[:, 0] = x[:3, 0]
+    assert report._improvement(x, y) == pytest.approx(rly.probability_of_improvement(x, y))
+    boot = report.stratified_resample(x, 50, rng)
+    assert boot.shape == (50, 5, 7)
+    for t in range(7):  # every column is resampled from its own column only
+        assert np.isin(boot[:, :, t], x[:, t]).all()
+    batch = report._improvement(boot, report.stratified_resample(y, 50, rng))
+    assert batch.shape == (50,) and ((0 <= batch) & (batch <= 1)).all()
+
+
+def test_tables_are_deterministic_and_skip_missing_comparisons(tiny_study, tmp_path):
+    _, uri, *_ = tiny_study
+    study = report.load_study(uri, study="tiny", cache_dir=tmp_path / "c")
+    a = report.compute_tables(study, reps=REPS, seed=7)
+    b = report.compute_tables(study, reps=REPS, seed=7)
+    pd.testing.assert_frame_equal(a.tidy(), b.tidy())
+    with pytest.raises(ConfigError, match="bootstrap_reps"):
+        report.compute_tables(study, reps=0)
+
+    # a study with one algorithm and one seed: no MMDDPG, no std across seeds
+    lone = report.load_study(uri, study="other", cache_dir=tmp_path / "c")
+    files = report.write_report(lone, tmp_path / "lone", reps=REPS)
+    assert {f.name for f in files} >= {"results.md", "results.csv", "mismatch_reacher.png"}
+    md = (tmp_path / "lone" / "results.md").read_text()
+    assert "Skipped: needs MMDDPG" in md
+    t = report.compute_tables(lone, reps=REPS)
+    assert t.improvement.empty and t.worst_case["seed_worst_std"].isna().all()
+
+
+def test_notebook_executes_on_the_tiny_study(tiny_study, tmp_path, monkeypatch):
+    import nbformat
+    from nbclient import NotebookClient
+
+    _, uri, *_ = tiny_study
+    monkeypatch.setenv("MMDDPG_TRACKING_URI", uri)
+    monkeypatch.setenv("MMDDPG_STUDY", "tiny")
+    monkeypatch.setenv("MMDDPG_BOOTSTRAP_REPS", str(REPS))
+    monkeypatch.setenv("MMDDPG_REPORT_DIR", str(tmp_path / "nb"))
+    monkeypatch.setenv("RL_WARNINGS", "0")
+    path = ROOT / "notebooks" / "study_report.ipynb"
+    nb = nbformat.read(path, as_version=4)
+    assert all(not c.get("outputs") and not c.get("execution_count")
+               for c in nb.cells if c.cell_type == "code"), "commit the notebook cleared"
+    NotebookClient(nb, kernel_name="python3", timeout=120,
+                   resources={"metadata": {"path": str(tmp_path)}}).execute()
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs]
+    assert not [o for o in outputs if o.output_type == "error"]
+    assert sum("image/png" in o.get("data", {}) for o in outputs) == 3
+    text = "".join(str(o.get("data", {}).get("text/markdown", "")) for o in outputs)
+    assert "P(cost MMDDPG < cost baseline)" in text
+    assert (tmp_path / "nb" / "results.md").exists()
+
+
+def synthetic_study(seeds=3, algos=report.ALGO_ORDER, envs=("reacher", "pusher")):
+    """A Study built in memory (no store): every env, protocol and algorithm of the paper."""
+    from mmddpg_rl.evaluation import protocol_grid
+
+    rng = np.random.default_rng(0)
+    runs, tables, curves = [], {}, []
+    for env in envs:
+        for a, algo in enumerate(algos):
+            for s in range(seeds):
+                rid = f"{env}-{algo}-{s}"
+                runs.append(dict(env=env, algo=algo, seed=s, run_id=rid, start_time=0,
+                                 study="syn"))
+                for protocol in ("disturbance", "mismatch"):
+                    grid = pd.DataFrame(protocol_grid(env, protocol))
+                    f = grid.assign(mean_cost=10 + a + rng.normal(size=len(grid)),
+                                    std_cost=1.0, episodes=5)
+                    f = report._check_grid(env, protocol, f, rid)
+                    f = pd.concat([pd.DataFrame(dict(env=env, algo=algo, seed=s, run_id=rid),
+                                                index=f.index), f], axis=1)
+                    tables.setdefault((env, protocol), []).append(f)
+                steps = np.arange(50, 5001, 50)
+                curves.append(pd.DataFrame(dict(env=env, algo=algo, seed=s, run_id=rid,
+                                                step=steps, value=rng.normal(size=len(steps)))))
+    return report.Study(name="syn", tracking_uri="memory:", experiment="x",
+                        runs=pd.DataFrame(runs),
+                        tables={k: pd.concat(v, ignore_index=True) for k, v in tables.items()},
+                        curves=pd.concat(curves, ignore_index=True),
+                        metric=report.CURVE_METRIC, cache_dir=Path("."))
+
+
+def test_full_study_layout_every_env_and_algorithm(tmp_path):
+    study = synthetic_study()
+    files = report.write_report(study, tmp_path, reps=REPS, curve_points=20)
+    names = {f.name for f in files}
+    for env in ("reacher", "pusher"):
+        for stem in ("disturbance", "mismatch", "learning"):
+            assert {f"{stem}_{env}.png", f"{stem}_{env}.svg"} <= names
+    t = report.compute_tables(study, reps=REPS, curve_points=20)
+    assert len(t.improvement) == 2 * 2 * 4  # env x protocol x baseline
+    assert set(t.improvement["baseline"]) == {"ddpg", "rarl", "pr_ddpg", "nr_ddpg"}
+    assert len(t.iqm) == 2 * 2 * 5
+    assert (t.curves.groupby(["env", "algo"]).size() == 20).all()
+    # the learning curve on a 20-point grid: each bin averages 5 episodes of every seed
+    c = study.curves
+    c = c[(c["env"] == "pusher") & (c["algo"] == "rarl") & (c["step"] <= 250)]
+    first = t.curves[(t.curves["env"] == "pusher") & (t.curves["algo"] == "rarl")].iloc[0]
+    per_seed = c.groupby("seed")["value"].mean()
+    assert first["step"] == 150 and first["mean"] == pytest.approx(per_seed.mean())
+    assert first["std"] == pytest.approx(per_seed.std(ddof=1))
+    md = (tmp_path / "results.md").read_text()
+    assert md.index("## reacher") < md.index("## pusher")
+    assert "| σ=[2,2,1] |" in md and "NR-DDPG" in md
+    # heatmaps of one env share one colour scale
+    from matplotlib.image import AxesImage
+
+    figs = report.make_figures(study, t)
+    ims = [c for ax in figs["mismatch_pusher"].axes for c in ax.get_children()
+           if isinstance(c, AxesImage)]
+    assert len(ims) == 5 and len({im.get_clim() for im in ims}) == 1
+    sub = t.across_seeds[(t.across_seeds["env"] == "pusher")
+                         & (t.across_seeds["protocol"] == "mismatch")]
+    assert ims[0].get_clim() == pytest.approx((sub["mean_cost"].min(), sub["mean_cost"].max()))
+    import matplotlib.pyplot as plt
+
+    plt.close("all")
