@@ -16,6 +16,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+MAX_BAR_WIDTH = 18.0  # inches; the Reacher grid with five algorithms would be ~35
+
 FORCE_LABELS = {
     "reacher": lambda r: f"m={r['mean_magnitude']:g}\nσ={r['std']:g}",
     "pusher": lambda r: f"σ=[{r['std_x']:g},{r['std_y']:g},{r['std_z']:g}]",
@@ -34,7 +36,8 @@ def disturbance_bars(tables: Mapping[str, pd.DataFrame], env: str, *, title: str
     names = [FORCE_LABELS[env](row) for _, row in first.iterrows()]
     x = np.arange(len(names))
     width = 0.8 / max(len(labels), 1)
-    fig, ax = plt.subplots(figsize=(max(6, 0.7 * len(names) * max(1, len(labels) / 2)), 4.2))
+    wide = min(max(6, 0.7 * len(names) * max(1, len(labels) / 2)), MAX_BAR_WIDTH)
+    fig, ax = plt.subplots(figsize=(wide + 1.2, 4.2))
     for i, label in enumerate(labels):
         t = tables[label].reset_index(drop=True)
         ax.bar(x + (i - (len(labels) - 1) / 2) * width, t["mean_cost"], width,
@@ -42,7 +45,7 @@ def disturbance_bars(tables: Mapping[str, pd.DataFrame], env: str, *, title: str
     ax.set_xticks(x, names, fontsize=7)
     ax.set_ylabel(ylabel)
     ax.set_title(title or f"{env}: constant force per episode")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.005, 1.0))  # beside, not over
     fig.tight_layout()
     return fig
 
@@ -67,7 +70,8 @@ def mismatch_heatmaps(tables: Mapping[str, pd.DataFrame], env: str, *,
         ax.set_xticks(range(grid.shape[1]), [f"{g:g}" for g in grid.columns])
         ax.set_yticks(range(grid.shape[0]), [f"{d:g}" for d in grid.index])
         ax.set_xlabel("gear scale")
-        ax.set_ylabel("damping scale")
+        if ax is axes[0][0]:  # one y label: more would overlap the left neighbour
+            ax.set_ylabel("damping scale")
         ax.set_title(f"{env}: {label}", fontsize=9)
         for (i, j), v in np.ndenumerate(grid.to_numpy()):
             ax.text(j, i, f"{v:.1f}", ha="center", va="center", fontsize=6,

@@ -561,10 +561,6 @@ def compute_tables(study: Study, *, reps: int = 2000, seed: int = 0, confidence:
 
 
 # =========================================================================== figures
-#: Widest disturbance bar chart (inches); plots.disturbance_bars grows with the grid.
-MAX_BAR_WIDTH = 18.0
-
-
 def make_figures(study: Study, tables: Tables) -> dict[str, object]:
     """``{file stem: matplotlib Figure}``: per env the disturbance bars, the mismatch
     heatmaps (one colour scale shared by the env's algorithms) and the learning curves."""
@@ -583,18 +579,11 @@ def make_figures(study: Study, tables: Tables) -> dict[str, object]:
                     per_algo, env, ylabel="discounted cost (lower is better)",
                     title=f"{env}: constant force per episode — mean ± 1 std over "
                           f"{seeds_txt} seeds")
-                w, h = fig.get_size_inches()
-                fig.set_size_inches(min(w, MAX_BAR_WIDTH) + 1.2, h)
-                ax = fig.axes[0]  # the legend beside the bars, never over them
-                ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.005, 1.0))
-                fig.tight_layout()
                 figs[f"disturbance_{env}"] = fig
             else:
                 vmin, vmax = float(sub["mean_cost"].min()), float(sub["mean_cost"].max())
                 fig = plots.mismatch_heatmaps(per_algo, env, vmin=vmin, vmax=vmax)
                 heat_axes = fig.axes[:len(per_algo)]  # the last axes is the colour bar
-                for ax in heat_axes[1:]:  # one y label: it would overlap the left neighbour
-                    ax.set_ylabel("")
                 left = heat_axes[0].get_position().x0
                 right = heat_axes[-1].get_position().x1
                 fig.suptitle(f"{env}: model mismatch, mean over {seeds_txt} seeds "
