@@ -54,6 +54,26 @@ class Algorithm:
     description: str = ""
 
 
+# --------------------------------------------------------------------------- registry
+REGISTRY: dict[str, Algorithm] = {}
+
+
+def register(algo: Algorithm) -> Algorithm:
+    REGISTRY[algo.name] = algo
+    return algo
+
+
+
+
+def get_algorithm(name: str) -> Algorithm:
+    from .errors import bad_value
+
+    try:
+        return REGISTRY[name]
+    except KeyError:
+        raise bad_value("algo", name, f"one of {sorted(REGISTRY)}") from None
+
+
 # --------------------------------------------------------------------------- helpers
 def _spec(env, key) -> Bounded:
     return env.full_action_spec[key]
@@ -92,6 +112,25 @@ def ou(player: str, spec: Bounded, algo_cfg) -> PlayerOUNoise:
     return PlayerOUNoise(player, spec, sigma=ex.sigma, theta=ex.theta, dt=ex.dt)
 
 
+def force_players(env, algo_cfg):
+    """User and force adversary, and the policy that explores with both (one OU each)."""
+    adv_spec = _spec(env, ADVERSARY_ACTION)
+    user = user_actor_for(env, algo_cfg)
+    adversary = adversary_actor_for(env, algo_cfg, adv_spec)
+    policy = TensorDictSequential(user, ou("user", _spec(env, USER_ACTION), algo_cfg),
+                                  adversary, ou("adversary", adv_spec, algo_cfg))
+    return user, adversary, policy, float(adv_spec.space.high.max())
+
+
+def player_groups(loss: CostLoss, algo_cfg, critics: tuple[str, ...], *, adversary: bool = True):
+    """The learning-rate groups: critics, user actor, and the adversary actor if any."""
+    groups = {"critic": (params_of(loss, *critics), algo_cfg.critic_lr),
+              "user": (params_of(loss, "user_actor"), algo_cfg.user_lr)}
+    if adversary:
+        groups["adversary"] = (params_of(loss, "adversary_actor"), algo_cfg.adversary_lr)
+    return groups
+
+
 def params_of(loss: CostLoss, *names: str) -> list[torch.nn.Parameter]:
     # trainable leaves only: the actors' ScaledTanh buffers live in the same tensordict
     return [p for n in names for p in getattr(loss, f"{n}_params").values(True, True)
@@ -108,36 +147,23 @@ def build_ddpg(cfg, env) -> Parts:
         loss=loss,
         policy=TensorDictSequential(actor, ou("user", _spec(env, USER_ACTION), a)),
         user_actor=actor,
-        groups={
-            "critic": (params_of(loss, "critic"), a.critic_lr),
-            "user": (params_of(loss, "user_actor"), a.user_lr),
-        },
+        groups=player_groups(loss, a, ("critic",), adversary=False),
         loss_groups={"loss_critic": "critic", "loss_user": "user"},
     )
 
 
 def build_mmddpg(cfg, env) -> Parts:
     a = cfg.algo
-    adv_spec = _spec(env, ADVERSARY_ACTION)
-    user = user_actor_for(env, a)
-    adversary = adversary_actor_for(env, a, adv_spec)
+    user, adversary, policy, bound = force_players(env, a)
     q1 = critic_for(env, a, [USER_ACTION, ADVERSARY_ACTION], "cost_value")
     q2 = critic_for(env, a, [ADVERSARY_ACTION], "disturbance_value")
-    bound = float(adv_spec.space.high.max())
     loss = FractionalMinimaxLoss(user, adversary, q1, q2, eps=a.eps, gamma=a.gamma,
                                  adversary_bound=bound)
-    policy = TensorDictSequential(
-        user, ou("user", _spec(env, USER_ACTION), a), adversary, ou("adversary", adv_spec, a)
-    )
     return Parts(
         loss=loss,
         policy=policy,
         user_actor=user,
-        groups={
-            "critic": (params_of(loss, "cost_critic", "disturbance_critic"), a.critic_lr),
-            "user": (params_of(loss, "user_actor"), a.user_lr),
-            "adversary": (params_of(loss, "adversary_actor"), a.adversary_lr),
-        },
+        groups=player_groups(loss, a, ("cost_critic", "disturbance_critic")),
         loss_groups={
             "loss_cost_critic": "critic",
             "loss_disturbance_critic": "critic",
@@ -148,29 +174,6 @@ def build_mmddpg(cfg, env) -> Parts:
     )
 
 
-REGISTRY: dict[str, Algorithm] = {}
-
-
-def register(algo: Algorithm) -> Algorithm:
-    REGISTRY[algo.name] = algo
-    return algo
-
-
-register(Algorithm("ddpg", build_ddpg, uses_force=False, description="DDPG on cost, no adversary"))
-register(Algorithm("mmddpg", build_mmddpg, uses_force=True,
-                   description="fractional minimax DDPG with a force adversary"))
-
-
-def get_algorithm(name: str) -> Algorithm:
-    from .errors import bad_value
-
-    try:
-        return REGISTRY[name]
-    except KeyError:
-        raise bad_value("algo", name, f"one of {sorted(REGISTRY)}") from None
-
-
-# --------------------------------------------------------------------------- baselines
 def _alternating(update: int, *, every: int, always: tuple[str, ...], first: tuple[str, ...],
                  second: tuple[str, ...]) -> tuple[str, ...]:
     """``always`` every update; ``first`` for ``every`` updates, then ``second`` for as many."""
@@ -186,16 +189,10 @@ def _every_nth(update: int, *, n: int, always: tuple[str, ...],
 def build_rarl(cfg, env) -> Parts:
     """RARL, DDPG form (SPEC §3): Q1(s,a) for the user, Q2(s,w) for the force adversary."""
     a = cfg.algo
-    adv_spec = _spec(env, ADVERSARY_ACTION)
-    user = user_actor_for(env, a)
-    adversary = adversary_actor_for(env, a, adv_spec)
+    user, adversary, policy, bound = force_players(env, a)
     q1 = critic_for(env, a, [USER_ACTION], "user_value")
     q2 = critic_for(env, a, [ADVERSARY_ACTION], "adversary_value")
-    bound = float(adv_spec.space.high.max())
     loss = RARLLoss(user, adversary, q1, q2, gamma=a.gamma, adversary_bound=bound)
-    policy = TensorDictSequential(
-        user, ou("user", _spec(env, USER_ACTION), a), adversary, ou("adversary", adv_spec, a)
-    )
     schedule = None  # alternate_every = 0: every loss every update (paper Algorithm 2)
     if a.alternate_every:
         schedule = partial(_alternating, every=int(a.alternate_every),
@@ -205,11 +202,7 @@ def build_rarl(cfg, env) -> Parts:
         loss=loss,
         policy=policy,
         user_actor=user,
-        groups={
-            "critic": (params_of(loss, "user_critic", "adversary_critic"), a.critic_lr),
-            "user": (params_of(loss, "user_actor"), a.user_lr),
-            "adversary": (params_of(loss, "adversary_actor"), a.adversary_lr),
-        },
+        groups=player_groups(loss, a, ("user_critic", "adversary_critic")),
         loss_groups={
             "loss_user_critic": "critic",
             "loss_adversary_critic": "critic",
@@ -249,11 +242,7 @@ def _build_action_robust(cfg, env, mode: str) -> Parts:
         loss=loss,
         policy=policy,
         user_actor=user,
-        groups={
-            "critic": (params_of(loss, "critic"), a.critic_lr),
-            "user": (params_of(loss, "user_actor"), a.user_lr),
-            "adversary": (params_of(loss, "adversary_actor"), a.adversary_lr),
-        },
+        groups=player_groups(loss, a, ("critic",)),
         loss_groups={"loss_critic": "critic", "loss_user": "user",
                      "loss_adversary": "adversary"},
         schedule=schedule,
@@ -269,6 +258,10 @@ def build_nr_ddpg(cfg, env) -> Parts:
     return _build_action_robust(cfg, env, "nr")
 
 
+# --------------------------------------------------------------------------- registrations
+register(Algorithm("ddpg", build_ddpg, uses_force=False, description="DDPG on cost, no adversary"))
+register(Algorithm("mmddpg", build_mmddpg, uses_force=True,
+                   description="fractional minimax DDPG with a force adversary"))
 register(Algorithm("rarl", build_rarl, uses_force=True,
                    description="RARL (DDPG form): two critics on the cost, force adversary"))
 register(Algorithm("pr_ddpg", build_pr_ddpg, uses_force=False,

@@ -85,8 +85,7 @@ class ActionRobustLoss(CostLoss):
     def forward(self, batch: TensorDictBase):
         alpha = self.alpha
         with torch.no_grad():
-            nxt = self._run("user_actor", self.next_state(batch), target=True)
-            nxt = self._run("adversary_actor", nxt, target=True)
+            nxt = self.target_actions(batch, "user_actor", "adversary_actor")
             pi_n, mu_n = nxt.get(USER_ACTION), nxt.get(ADVERSARY_ACTION)
             if self.mode == "nr":
                 next_q = self._q(nxt, (1 - alpha) * pi_n + alpha * mu_n, target=True)

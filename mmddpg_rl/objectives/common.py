@@ -100,6 +100,13 @@ class CostLoss(LossModule):
     def next_state(batch: TensorDictBase) -> TensorDictBase:
         return batch.get("next").select("observation").copy()
 
+    def target_actions(self, batch: TensorDictBase, *actors: str) -> TensorDictBase:
+        """s' with the target actors' actions written in (call under ``no_grad``)."""
+        nxt = self.next_state(batch)
+        for name in actors:
+            nxt = self._run(name, nxt, target=True)
+        return nxt
+
     @staticmethod
     def state(batch: TensorDictBase, *keys) -> TensorDictBase:
         return batch.select("observation", *keys).detach().copy()

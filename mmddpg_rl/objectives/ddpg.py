@@ -32,7 +32,7 @@ class DDPGCostLoss(CostLoss):
 
     def forward(self, batch: TensorDictBase):
         with torch.no_grad():
-            nxt = self._run("user_actor", self.next_state(batch), target=True)
+            nxt = self.target_actions(batch, "user_actor")
             next_q = self._run("critic", nxt, target=True).get(self.q_key)
             y = self.td_target(batch, "cost", next_q)
         q = self._run("critic", self.state(batch, *self.critic_in_keys)).get(self.q_key).squeeze(-1)

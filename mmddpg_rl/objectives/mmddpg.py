@@ -59,8 +59,7 @@ class FractionalMinimaxLoss(CostLoss):
 
     def forward(self, batch: TensorDictBase):
         with torch.no_grad():
-            nxt = self._run("user_actor", self.next_state(batch), target=True)
-            nxt = self._run("adversary_actor", nxt, target=True)
+            nxt = self.target_actions(batch, "user_actor", "adversary_actor")
             next_q1 = self._run("cost_critic", nxt, target=True).get(self.q1_key)
             next_q2 = self._run("disturbance_critic", nxt, target=True).get(self.q2_key)
             y1 = self.td_target(batch, "cost", next_q1)
