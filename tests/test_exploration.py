@@ -1,0 +1,68 @@
+"""One OU process per player: own state keys, independent noise, reset at episode start."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict
+from torchrl.data import Bounded
+
+from mmddpg_rl.exploration import PlayerOUNoise
+
+
+def _td(n_user=2, n_adv=2, init=False):
+    return TensorDict({"user": {"action": torch.zeros(n_user)},
+                       "adversary": {"action": torch.zeros(n_adv)},
+                       "is_init": torch.tensor([init])}, [])
+
+
+def test_players_have_their_own_state_and_independent_noise():
+    torch.manual_seed(0)
+    # equal action sizes: the stock module would silently share one process here
+    user = PlayerOUNoise("user", Bounded(-1, 1, (2,)))
+    adv = PlayerOUNoise("adversary", Bounded(-1, 1, (2,)))
+    assert set(user.state_keys).isdisjoint(adv.state_keys)
+    td = _td(init=True)
+    us, ws = [], []
+    for t in range(2000):
+        td = adv(user(td))
+        us.append(td["_ou_noise_user"].clone())
+        ws.append(td["_ou_noise_adversary"].clone())
+        td = td.exclude("is_init").set("is_init", torch.tensor([False]))
+        td["user", "action"] = torch.zeros(2)
+        td["adversary", "action"] = torch.zeros(2)
+    u, w = torch.stack(us), torch.stack(ws)
+    assert not torch.allclose(u, w)
+    # increments of independent processes are uncorrelated
+    du, dw = (u[1:] - u[:-1]).flatten(), (w[1:] - w[:-1]).flatten()
+    corr = torch.corrcoef(torch.stack([du, dw]))[0, 1]
+    assert abs(corr) < 0.1, corr
+
+
+def test_sigma_is_scaled_to_the_bound_and_actions_are_clipped():
+    torch.manual_seed(1)
+    small = PlayerOUNoise("adversary", Bounded(-0.5, 0.5, (3,)), sigma=0.2, theta=0.15, dt=0.01)
+    assert abs(small.ou.sigma - 0.1) < 1e-12  # 0.2 × half-range 0.5
+    big = PlayerOUNoise("user", Bounded(-2, 2, (7,)))
+    assert abs(big.ou.sigma - 0.4) < 1e-12
+    td = TensorDict({"user": {"action": torch.full((7,), 1.99)}, "is_init": torch.tensor([True])}, [])
+    for _ in range(500):
+        td = big(td)
+        assert td["user", "action"].abs().max() <= 2.0
+        td["user", "action"] = torch.full((7,), 1.99)
+        td["is_init"] = torch.tensor([False])
+
+
+def test_noise_resets_at_episode_start():
+    torch.manual_seed(2)
+    ou = PlayerOUNoise("user", Bounded(-1, 1, (2,)))
+    td = _td(init=True)
+    for _ in range(50):
+        td = ou(td)
+        td["is_init"] = torch.tensor([False])
+        td["user", "action"] = torch.zeros(2)
+    assert td["_ou_steps_user"].item() == 50 and td["_ou_noise_user"].abs().sum() > 0
+    td["is_init"] = torch.tensor([True])
+    td = ou(td)
+    # one fresh step from zero: the step counter restarts and the noise is a single increment
+    assert td["_ou_steps_user"].item() == 1
+    assert td["_ou_noise_user"].abs().max() < 0.2 * 0.1 * 5  # sigma·sqrt(dt) scale, 5 sd
