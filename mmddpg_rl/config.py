@@ -214,8 +214,8 @@ def validate(cfg) -> None:
         raise bad_value("torch_threads", cfg.torch_threads, "an integer >= 0 (0 = default)")
     if cfg.progress not in ("auto", "bar", "log", "none"):
         raise bad_value("progress", cfg.progress, "one of auto, bar, log, none")
-    if cfg.device != "cpu" and not cfg.device.startswith("cuda"):
-        raise bad_value("device", cfg.device, "cpu or cuda[:N]")
+    if cfg.device != "cpu":
+        raise bad_value("device", cfg.device, "cpu (the GPU path is not implemented yet)")
     a = cfg.algo
     for key in ("critic_lr", "user_lr", "adversary_lr", "tau", "gamma"):
         _positive(f"algo.{key}", a[key])

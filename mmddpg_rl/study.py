@@ -3,12 +3,13 @@
 The MLflow store is the only state. A run belongs to the study through its tags (``study``,
 ``env``, ``algo``, ``seed``); on every invocation each combination is classified as
 
-- ``done``     — a FINISHED run with ``evaluated=true``: skipped;
-- ``evaluate`` — FINISHED but not evaluated: ``recipes/evaluate.py run_id=...``;
+- ``done``     — a FINISHED run evaluated on both protocols with the study's episode count:
+  skipped;
+- ``evaluate`` — FINISHED but not (fully) evaluated: ``recipes/evaluate.py run_id=...``;
 - ``resume``   — an interrupted run with a local checkpoint: ``recipes/train.py resume=...``;
 - ``train``    — nothing usable: a new ``recipes/train.py`` run with ``evaluate_at_end``.
 
-Each job is its own process (``jobs`` at a time), so stopping the study loses at most the
+Runs trained with another ``total_steps`` are not the study's. Each job is its own process (``jobs`` at a time), so stopping the study loses at most the
 work since each running job's last checkpoint.
 """
 
@@ -86,7 +87,9 @@ def plan(client: MlflowClient, exp_id: str, cfg) -> list[Job]:
         job = Job(env, algo, seed, "train")
         for r in candidates:
             status, tags = r.info.status, r.data.tags
-            if status == "FINISHED" and tags.get("evaluated") == "true":
+            if r.data.params.get("total_steps") != str(cfg.total_steps):
+                continue  # another training budget: not this study's run
+            if status == "FINISHED" and tags.get("evaluated") == "true" and _full_eval(tags, cfg):
                 job = Job(env, algo, seed, "done", r.info.run_id)
                 break
             if status == "FINISHED":
@@ -102,6 +105,13 @@ def plan(client: MlflowClient, exp_id: str, cfg) -> list[Job]:
                 break
         jobs.append(job)
     return jobs
+
+
+def _full_eval(tags: dict, cfg) -> bool:
+    """Both protocols, with the episode count this study asks for."""
+    wanted = str(cfg.eval_episodes or "paper")
+    return (tags.get("eval_protocols") == "disturbance,mismatch"
+            and tags.get("eval_episodes") == wanted)
 
 
 def command(job: Job, cfg, uri: str, parent: str) -> list[str]:

@@ -205,6 +205,31 @@ def train(cfg: DictConfig, explicit: Iterable[str] = ()) -> str:
     return tracker.run_id
 
 
+def _step(optimizer, out: dict, keys) -> None:
+    losses = [out[k] for k in keys if k in out]
+    if not losses:
+        return
+    optimizer.zero_grad(set_to_none=True)
+    sum(losses).backward()
+    optimizer.step()  # groups whose grads stay None (another phase's) are skipped
+
+
+def update(parts: Parts, optimizer, updater, batch, index: int) -> TensorDict:
+    """One gradient step: critics first, then the actors against the updated critics.
+
+    This is the order of the paper's algorithms (and of CleanRL's and SB3's DDPG). Within a
+    phase the active ``loss_*`` entries touch disjoint parameters, so one backward serves
+    them all. Then every target moves by τ.
+    """
+    active = parts.active_losses(index)
+    critic = parts.loss.critic_losses(batch)
+    _step(optimizer, critic, active)
+    actor = parts.loss.actor_losses(batch)
+    _step(optimizer, actor, active)
+    updater.step()
+    return TensorDict({k: v.detach() for k, v in {**critic, **actor}.items()}, batch_size=[])
+
+
 def _evaluate_at_end(cfg, parts, final: Path, tracker) -> None:
     import json
 
@@ -240,15 +265,8 @@ def _loop(cfg, parts, collector, buffer, keys, optimizer, updater, counters, sta
 
         if counters.step > cfg.learning_starts:
             for _ in range(cfg.updates_per_step):
-                out = loss(buffer.sample())
-                active = parts.active_losses(counters.updates)
-                total = sum(out.get(k) for k in active)
-                optimizer.zero_grad(set_to_none=True)
-                total.backward()
-                optimizer.step()
-                updater.step()
+                logs.append(update(parts, optimizer, updater, buffer.sample(), counters.updates))
                 counters.updates += 1
-                logs.append(out.detach())
 
         if done:
             counters.episodes += 1

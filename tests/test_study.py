@@ -5,11 +5,11 @@ from __future__ import annotations
 from conftest import run_recipe
 
 
-def study_args(tmp_path, store, seeds, **extra):
+def study_args(tmp_path, store, seeds, total_steps=150, **extra):
     train = ["learning_starts=100", "checkpoint_every=100", "log_every=50", "batch_size=32",
              "buffer_size=1000", f"checkpoint_dir={tmp_path / 'ck'}"]
     args = ["name=tiny", "envs=[reacher]", "algos=[ddpg,mmddpg]", f"seeds={seeds}",
-            "total_steps=150", "eval_episodes=2", "jobs=2",
+            f"total_steps={total_steps}", "eval_episodes=2", "jobs=2",
             "train_overrides=[" + ",".join(f"'{a}'" for a in train) + "]",
             f"mlflow.tracking_uri={store}"]
     return args + [f"{k}={v}" for k, v in extra.items()]
@@ -50,7 +50,9 @@ def test_study_trains_evaluates_and_restarts(tmp_path, store):
     victim = next(r for r in runs if r.data.tags["algo"] == "mmddpg")
     client.set_terminated(victim.info.run_id, "KILLED")
     unevaluated = next(r for r in runs if r.data.tags["algo"] == "ddpg")
-    client.delete_tag(unevaluated.info.run_id, "evaluated")
+    assert unevaluated.data.tags["eval_protocols"] == "disturbance,mismatch"
+    assert unevaluated.data.tags["eval_episodes"] == "2"
+    client.set_tag(unevaluated.info.run_id, "eval_protocols", "mismatch")  # a partial look
     out = run_recipe("study.py", study_args(tmp_path, store, 2), cwd=tmp_path).stdout
     assert "2 done, 1 evaluate, 1 resume, 0 train" in out
     client, runs, _ = study_runs(store)
@@ -59,6 +61,10 @@ def test_study_trains_evaluates_and_restarts(tmp_path, store):
     # nothing left: a further invocation does nothing new
     out = run_recipe("study.py", study_args(tmp_path, store, 2), cwd=tmp_path).stdout
     assert "4 done, 0 evaluate, 0 resume, 0 train" in out
+    # another training budget is another study's business
+    out = run_recipe("study.py", study_args(tmp_path, store, 1, dry_run="true",
+                                            total_steps=200), cwd=tmp_path).stdout
+    assert "0 done, 0 evaluate, 0 resume, 2 train" in out
 
 
 def test_study_rejects_bad_grid(tmp_path, store):

@@ -118,7 +118,7 @@ def evaluate(
             reset seed and force from ``(seed, e)``; the numbers never depend on
             ``num_envs``, and a rerun gives the same numbers.
         num_envs: most episodes stepped in lockstep in one batched env (default
-            ``DEFAULT_NUM_ENVS`` = 500); the episodes of all configurations are chunked
+            ``DEFAULT_NUM_ENVS`` = 256); the episodes of all configurations are chunked
             through it in plan order.
         progress: show a tqdm bar over configurations.
         gamma: discount of the score ``sum_k gamma^k c_{k+1}`` over the full episode.

@@ -82,7 +82,7 @@ class ActionRobustLoss(CostLoss):
         td = obs.select("observation").set(USER_ACTION, action)
         return self._run("critic", td, **kwargs).get(self.q_key)
 
-    def forward(self, batch: TensorDictBase):
+    def critic_losses(self, batch: TensorDictBase) -> dict:
         alpha = self.alpha
         with torch.no_grad():
             nxt = self.target_actions(batch, "user_actor", "adversary_actor")
@@ -93,10 +93,12 @@ class ActionRobustLoss(CostLoss):
                 next_q = ((1 - alpha) * self._q(nxt, pi_n, target=True)
                           + alpha * self._q(nxt, mu_n, target=True))
             y = self.td_target(batch, "cost", next_q)
-
         # Critic at the stored (executed) action.
         q = self._run("critic", self.state(batch, USER_ACTION)).get(self.q_key).squeeze(-1)
+        return dict(loss_critic=half_mse(q, y), q_value=q.detach().mean(), target_value=y.mean())
 
+    def actor_losses(self, batch: TensorDictBase) -> dict:
+        alpha = self.alpha
         # Both actors at s; each player's term holds the other's action fixed.
         acts = self._run("adversary_actor", self._run("user_actor", self.state(batch)))
         pi, mu = acts.get(USER_ACTION), acts.get(ADVERSARY_ACTION)
@@ -106,20 +108,16 @@ class ActionRobustLoss(CostLoss):
         else:
             user_q = self._q(acts, pi, frozen=True)
             adv_q = self._q(acts, mu, frozen=True)
-
         w = mu.detach()
         out = dict(
-            loss_critic=half_mse(q, y),
             loss_user=user_q.mean(),
             loss_adversary=-adv_q.mean(),
-            q_value=q.detach().mean(),
-            target_value=y.mean(),
             adversary_objective=adv_q.detach().mean(),
             adversary_norm=w.norm(dim=-1).mean(),
         )
         if self.adversary_bound is not None:
             out["adversary_saturation"] = saturation(w, self.adversary_bound)
-        return self._output(**out)
+        return out
 
 
 class ActionRobustMixing(TensorDictModuleBase):

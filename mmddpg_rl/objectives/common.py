@@ -6,9 +6,11 @@ network as functional parameters with a target copy (``convert_to_functional``, 
 estimator (TD0 by default, swappable with ``make_value_estimator``) that masks by
 ``terminated`` only, so time-limit truncation keeps bootstrapping.
 
-Losses return a TensorDict whose ``loss_*`` entries are routed so that each one sends
-gradient only to its own player's or critic's parameters; the trainer can therefore sum them
-and take one backward pass.
+Each loss has two phases, as in the paper's algorithms (and CleanRL's and SB3's DDPG):
+``critic_losses(batch)`` and ``actor_losses(batch)``; the trainer steps the critics first
+and then the actors against the *updated* critics. ``forward`` returns both phases computed
+with the current parameters. Every ``loss_*`` entry sends gradient only to its own player's
+or critic's parameters, so the entries of one phase can be summed for one backward pass.
 """
 
 from __future__ import annotations
@@ -113,6 +115,16 @@ class CostLoss(LossModule):
 
     def _output(self, **entries) -> TensorDict:
         return TensorDict(entries, batch_size=[])
+
+    # ----------------------------------------------------------- the two phases
+    def critic_losses(self, batch: TensorDictBase) -> dict:
+        raise NotImplementedError
+
+    def actor_losses(self, batch: TensorDictBase) -> dict:
+        raise NotImplementedError
+
+    def forward(self, batch: TensorDictBase) -> TensorDict:
+        return self._output(**self.critic_losses(batch), **self.actor_losses(batch))
 
 
 def half_mse(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

@@ -30,17 +30,14 @@ class DDPGCostLoss(CostLoss):
         self.q_key = critic.out_keys[0]
         self.critic_in_keys = list(critic.in_keys)
 
-    def forward(self, batch: TensorDictBase):
+    def critic_losses(self, batch: TensorDictBase) -> dict:
         with torch.no_grad():
             nxt = self.target_actions(batch, "user_actor")
             next_q = self._run("critic", nxt, target=True).get(self.q_key)
             y = self.td_target(batch, "cost", next_q)
         q = self._run("critic", self.state(batch, *self.critic_in_keys)).get(self.q_key).squeeze(-1)
+        return dict(loss_critic=half_mse(q, y), q_value=q.detach().mean(), target_value=y.mean())
+
+    def actor_losses(self, batch: TensorDictBase) -> dict:
         pi = self._run("user_actor", self.state(batch))
-        q_pi = self._run("critic", pi, frozen=True).get(self.q_key)
-        return self._output(
-            loss_critic=half_mse(q, y),
-            loss_user=q_pi.mean(),
-            q_value=q.detach().mean(),
-            target_value=y.mean(),
-        )
+        return dict(loss_user=self._run("critic", pi, frozen=True).get(self.q_key).mean())

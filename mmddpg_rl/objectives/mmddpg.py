@@ -57,19 +57,26 @@ class FractionalMinimaxLoss(CostLoss):
         self.eps = eps
         self.adversary_bound = adversary_bound
 
-    def forward(self, batch: TensorDictBase):
+    def _at_buffer_actions(self, batch: TensorDictBase):
+        stored = self.state(batch, USER_ACTION, ADVERSARY_ACTION)
+        q1 = self._run("cost_critic", stored).get(self.q1_key).squeeze(-1)
+        q2 = self._run("disturbance_critic", stored).get(self.q2_key).squeeze(-1)
+        return q1, q2
+
+    def critic_losses(self, batch: TensorDictBase) -> dict:
         with torch.no_grad():
             nxt = self.target_actions(batch, "user_actor", "adversary_actor")
             next_q1 = self._run("cost_critic", nxt, target=True).get(self.q1_key)
             next_q2 = self._run("disturbance_critic", nxt, target=True).get(self.q2_key)
             y1 = self.td_target(batch, "cost", next_q1)
             y2 = self.td_target(batch, "disturbance_cost", next_q2)
+        q1, q2 = self._at_buffer_actions(batch)  # critics at the buffer actions (a, w)
+        return dict(loss_cost_critic=half_mse(q1, y1), loss_disturbance_critic=half_mse(q2, y2))
 
-        # Critics at the buffer actions (a, w).
-        stored = self.state(batch, USER_ACTION, ADVERSARY_ACTION)
-        q1 = self._run("cost_critic", stored).get(self.q1_key).squeeze(-1)
-        q2 = self._run("disturbance_critic", stored).get(self.q2_key).squeeze(-1)
-        m1, m2 = q1.detach().mean(), q2.detach().mean()
+    def actor_losses(self, batch: TensorDictBase) -> dict:
+        with torch.no_grad():  # normalisers: batch means at the buffer actions, detached
+            q1, q2 = self._at_buffer_actions(batch)
+            m1, m2 = q1.mean(), q2.mean()
         d1 = m1.clamp_min(0) + self.eps
         d2 = m2.clamp_min(0) + self.eps
 
@@ -87,8 +94,6 @@ class FractionalMinimaxLoss(CostLoss):
         objective = q1_adv / d1 - q2_adv / d2
 
         out = dict(
-            loss_cost_critic=half_mse(q1, y1),
-            loss_disturbance_critic=half_mse(q2, y2),
             loss_user=(q1_user / d1).mean(),
             loss_adversary=-objective.mean(),
             M1=m1,
@@ -99,4 +104,4 @@ class FractionalMinimaxLoss(CostLoss):
         )
         if self.adversary_bound is not None:
             out["adversary_saturation"] = saturation(mu.detach(), self.adversary_bound)
-        return self._output(**out)
+        return out

@@ -53,7 +53,7 @@ class RARLLoss(CostLoss):
         self.q2_key = adversary_critic.out_keys[0]
         self.adversary_bound = adversary_bound
 
-    def forward(self, batch: TensorDictBase):
+    def critic_losses(self, batch: TensorDictBase) -> dict:
         with torch.no_grad():
             nxt = self.target_actions(batch, "user_actor", "adversary_actor")
             next_q1 = self._run("user_critic", nxt, target=True).get(self.q1_key)
@@ -66,25 +66,27 @@ class RARLLoss(CostLoss):
         q2 = self._run("adversary_critic", self.state(batch, ADVERSARY_ACTION)).get(
             self.q2_key
         ).squeeze(-1)
+        return dict(
+            loss_user_critic=half_mse(q1, y1),
+            loss_adversary_critic=half_mse(q2, y2),
+            user_q_value=q1.detach().mean(),
+            adversary_q_value=q2.detach().mean(),
+            user_target_value=y1.mean(),
+            adversary_target_value=y2.mean(),
+        )
 
+    def actor_losses(self, batch: TensorDictBase) -> dict:
         # Each player through its own critic, critic parameters frozen.
         pi = self._run("user_actor", self.state(batch))
         q1_pi = self._run("user_critic", pi, frozen=True).get(self.q1_key)
         mu = self._run("adversary_actor", self.state(batch))
         q2_mu = self._run("adversary_critic", mu, frozen=True).get(self.q2_key)
         w = mu.get(ADVERSARY_ACTION).detach()
-
         out = dict(
-            loss_user_critic=half_mse(q1, y1),
-            loss_adversary_critic=half_mse(q2, y2),
             loss_user=q1_pi.mean(),
             loss_adversary=-q2_mu.mean(),
-            user_q_value=q1.detach().mean(),
-            adversary_q_value=q2.detach().mean(),
-            user_target_value=y1.mean(),
-            adversary_target_value=y2.mean(),
             adversary_norm=w.norm(dim=-1).mean(),
         )
         if self.adversary_bound is not None:
             out["adversary_saturation"] = saturation(w, self.adversary_bound)
-        return self._output(**out)
+        return out
