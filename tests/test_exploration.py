@@ -66,3 +66,31 @@ def test_noise_resets_at_episode_start():
     # one fresh step from zero: the step counter restarts and the noise is a single increment
     assert td["_ou_steps_user"].item() == 1
     assert td["_ou_noise_user"].abs().max() < 0.2 * 0.1 * 5  # sigma·sqrt(dt) scale, 5 sd
+
+
+def test_noise_state_persists_across_collector_steps_and_resets_per_episode():
+    """Through TorchRL's Collector, as training runs it: one frame per iteration."""
+    from torchrl.collectors import Collector
+
+    from conftest import compose
+    from mmddpg_rl.algorithms import get_algorithm
+    from mmddpg_rl.envs import make_env
+
+    torch.manual_seed(3)
+    env = make_env("reacher", seed=3, adversary_force=True)
+    parts = get_algorithm("mmddpg").build(compose(["algo=mmddpg"]), env)
+    collector = Collector(env, parts.policy, frames_per_batch=1, total_frames=120)
+    frames = torch.cat([d for d in collector])
+    collector.shutdown()
+    with torch.no_grad():  # the collector drops the "_"-prefixed OU state: recover the noise
+        clean = parts.user_actor(frames.select("observation").clone())["user", "action"]
+    noise = (frames["user", "action"] - clean)[:, 0]
+    assert noise.abs().max() < 0.99  # never clipped here, so this is the OU noise itself
+    # the process carries over from step to step (strongly autocorrelated) ...
+    within = [t for t in range(1, 120) if not frames["is_init"][t].item()]
+    a, b = noise[[t - 1 for t in within]], noise[within]
+    assert torch.corrcoef(torch.stack([a, b]))[0, 1] > 0.8
+    # ... and restarts with each episode (50 steps): back to one increment from zero
+    assert frames["is_init"][[0, 50, 100]].all() and frames["is_init"].sum() == 3
+    assert noise[[0, 50, 100]].abs().max() < 0.2 * 0.1 * 5
+    assert noise[[49, 99]].abs().min() > noise[[0, 50, 100]].abs().max()
