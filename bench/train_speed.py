@@ -1,0 +1,403 @@
+"""Training speed, side by side: our trainer, SB3 DDPG, the eager floor and the FLOP ceiling.
+
+    python bench/train_speed.py                      # 5 algos x 2 envs, ~5-10 min on 2 cores
+    python bench/train_speed.py --quick              # ~2 min: reacher, shorter windows
+    python bench/train_speed.py --envs reacher --algos ddpg mmddpg --window 1000 --repeats 5
+    python bench/train_speed.py --markdown docs/speed_table.md
+    python bench/train_speed.py --profile            # where our step's time goes (ddpg, mmddpg)
+
+All at batch 128, [256, 256] networks, one update per env step, the same torch threads:
+
+- **ours**: ``mmddpg_rl.trainer.train`` on a composed config (a fresh SQLite store in a temp
+  dir, ``learning_starts=L``, ``total_steps`` = L + repeats·window rounded up to a window,
+  ``log_every=window``); the ``train/steps_per_second`` history read back from MLflow, every
+  window that starts before L dropped; min / median / max over the rest. This is end-to-end
+  training throughput: env, collector, policy, replay, loss, backward, Adam, soft update,
+  logging.
+- **SB3 DDPG**: stable-baselines3's DDPG on plain ``gymnasium.make("Reacher-v5" | "Pusher-v5")``
+  at the same settings (buffer 1e6, learning_starts L, train_freq 1, gradient_steps 1, OU
+  σ=0.2 θ=0.15 dt=0.01 in units of the bound, γ=0.99, τ=0.005, critic lr 1e-3 / actor lr
+  1e-4), timed over the same windows after learning_starts with a callback. SB3 has only
+  DDPG; every algorithm's ratio is against it. (SB3 uses one activation for both networks,
+  ReLU, where our actors use tanh; and plain, not fused, Adam: its default.)
+- **floor**: ``bench/_floor.py``, the same update written in plain PyTorch (no TorchRL, no
+  TensorDict) plus one raw Gymnasium env step, one replay sample and one acting forward per
+  update: floor steps/s = 1 / (env + sample + act + update); "update ms" is the update alone.
+- **FLOP ceiling**: the update's FLOPs (``FlopCounterMode``) and the measured time of
+  exactly the update's matmuls (every mm/addmm it runs, replayed with its shapes and strides):
+  updates/s if only the FLOPs cost time. "% of ceiling" = ours steps/s / ceiling.
+
+"overhead over floor" = how much longer our step takes than the floor's (floor/ours − 1).
+Measurements interleave (SB3, then per algorithm ours and floor) so that a change in machine
+load hits all columns alike; the header prints the load average before and after.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _floor  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+ALGOS = _floor.ALGOS
+ENVS = ("reacher", "pusher")
+GYM_IDS = {"reacher": "Reacher-v5", "pusher": "Pusher-v5"}
+
+
+# --------------------------------------------------------------------------- machine
+def machine_info(threads: int) -> dict:
+    model = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
+                                capture_output=True, text=True).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--", "mmddpg_rl/trainer.py",
+             "mmddpg_rl/objectives", "mmddpg_rl/algorithms.py", "mmddpg_rl/models.py",
+             "mmddpg_rl/exploration.py", "mmddpg_rl/envs"],
+            cwd=ROOT, capture_output=True, text=True).stdout.split()
+        dirty = [d for d in dirty if "/" in d or d.endswith(".py")]
+    except OSError:
+        commit, dirty = "?", []
+    import stable_baselines3
+    import torchrl
+
+    return {
+        "date": time.strftime("%Y-%m-%d %H:%M"),
+        "nproc": os.cpu_count(),
+        "cpu": model,
+        "capability": torch.backends.cpu.get_cpu_capability(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "torchrl": torchrl.__version__,
+        "sb3": stable_baselines3.__version__,
+        "threads": threads,
+        "commit": commit + (f" (uncommitted changes in {', '.join(dirty)})" if dirty else ""),
+    }
+
+
+def load() -> str:
+    return "{:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
+
+
+# --------------------------------------------------------------------------- ours
+class Stores:
+    """Fresh SQLite MLflow stores: migrate one template once, copy it per run."""
+
+    def __init__(self, root: Path):
+        from mlflow.tracking import MlflowClient
+
+        self.root = root
+        self.template = root / "template.db"
+        MlflowClient(tracking_uri=f"sqlite:///{self.template}").search_experiments()
+        self.n = 0
+
+    def new(self) -> tuple[str, Path]:
+        self.n += 1
+        d = self.root / f"run{self.n}"
+        d.mkdir()
+        shutil.copyfile(self.template, d / "mlflow.db")
+        return f"sqlite:///{d / 'mlflow.db'}", d
+
+
+def compose(overrides: list[str]):
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    from mmddpg_rl.config import register_configs
+
+    register_configs()
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        return hydra_compose("train", overrides=overrides)
+
+
+def plan(learning_starts: int, window: int, repeats: int) -> int:
+    """total_steps: the first window boundary at or after L, then ``repeats`` windows."""
+    first = -(-learning_starts // window) * window
+    return first + repeats * window
+
+
+def ours_overrides(env, algo, uri, directory, *, learning_starts, window, repeats, threads,
+                   seed=0) -> list[str]:
+    values = dict(total_steps=plan(learning_starts, window, repeats),
+                  learning_starts=learning_starts, log_every=window,
+                  checkpoint_every=10**9, batch_size=128, buffer_size=1_000_000,
+                  updates_per_step=1, torch_threads=threads, progress="none", seed=seed)
+    return [f"env={env}", f"algo={algo}", *(f"{k}={v}" for k, v in values.items()),
+            "algo.actor_hidden=[256,256]", "algo.critic_hidden=[256,256]",
+            f"mlflow.tracking_uri={uri}", f"checkpoint_dir={directory / 'ck'}"]
+
+
+def run_ours(env, algo, stores: Stores, *, learning_starts, window, repeats, threads):
+    """steps/s of every steady-state window (those that start at or after L)."""
+    from mlflow.tracking import MlflowClient
+
+    from mmddpg_rl.trainer import train
+
+    uri, directory = stores.new()
+    cfg = compose(ours_overrides(env, algo, uri, directory, learning_starts=learning_starts,
+                                 window=window, repeats=repeats, threads=threads))
+    run_id = train(cfg)
+    hist = MlflowClient(tracking_uri=uri).get_metric_history(run_id, "train/steps_per_second")
+    rates = [m.value for m in sorted(hist, key=lambda m: m.step) if m.step - window >= learning_starts]
+    shutil.rmtree(directory, ignore_errors=True)
+    if not rates:
+        raise RuntimeError(f"{env}/{algo}: no steady-state window was logged")
+    return rates
+
+
+# --------------------------------------------------------------------------- SB3
+def run_sb3(env, *, learning_starts, window, repeats, threads, seed=0):
+    """SB3 DDPG steps/s over ``repeats`` windows of ``window`` steps after learning_starts."""
+    import gymnasium as gym
+    from stable_baselines3 import DDPG
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.noise import OrnsteinUhlenbeckActionNoise
+    from stable_baselines3.common.utils import update_learning_rate
+
+    torch.set_num_threads(threads)
+
+    class TableIIDDPG(DDPG):
+        """Critic lr 1e-3, actor lr 1e-4 (SB3 otherwise gives both one learning rate)."""
+
+        def _update_learning_rate(self, optimizers):
+            update_learning_rate(self.critic.optimizer, _floor.CRITIC_LR)
+            update_learning_rate(self.actor.optimizer, _floor.ACTOR_LR)
+
+    class Windows(BaseCallback):
+        # on_step runs after env step n; the update of step n follows it. A window from
+        # the callback of step L+1+kW to that of L+1+(k+1)W holds W env steps and W updates.
+        def __init__(self):
+            super().__init__()
+            self.marks = []
+
+        def _on_step(self) -> bool:
+            n = self.num_timesteps - (learning_starts + 1)
+            if n >= 0 and n % window == 0:
+                self.marks.append(time.perf_counter())
+            return True
+
+    genv = gym.make(GYM_IDS[env])
+    dim = genv.action_space.shape[0]
+    # SB3 adds the noise in the [-1, 1]-scaled action space: σ is in units of the bound.
+    noise = OrnsteinUhlenbeckActionNoise(mean=np.zeros(dim), sigma=0.2 * np.ones(dim),
+                                         theta=0.15, dt=0.01)
+    model = TableIIDDPG(
+        "MlpPolicy", genv, learning_rate=_floor.CRITIC_LR, buffer_size=1_000_000,
+        learning_starts=learning_starts, batch_size=128, tau=_floor.TAU, gamma=_floor.GAMMA,
+        train_freq=1, gradient_steps=1, action_noise=noise,
+        policy_kwargs=dict(net_arch=dict(pi=[256, 256], qf=[256, 256])),
+        verbose=0, seed=seed, device="cpu",
+    )
+    cb = Windows()
+    model.learn(total_timesteps=learning_starts + 1 + repeats * window, callback=cb)
+    genv.close()
+    marks = np.asarray(cb.marks)
+    return (window / np.diff(marks)).tolist()
+
+
+# --------------------------------------------------------------------------- table
+def stats(x) -> tuple[float, float, float]:
+    return float(np.min(x)), float(np.median(x)), float(np.max(x))
+
+
+def fmt_range(x) -> str:
+    lo, med, hi = stats(x)
+    return f"{lo:.0f} / **{med:.0f}** / {hi:.0f}"
+
+
+HEADER = ["algo", "ours steps/s (min / med / max)", "SB3 DDPG steps/s (min / med / max)",
+          "ours / SB3 DDPG", "floor steps/s", "overhead over floor", "update ms (floor)",
+          "GFLOP / update", "FLOP ceiling updates/s", "% of FLOP ceiling"]
+
+
+def table_rows(env, results) -> list[list[str]]:
+    rows = []
+    sb3 = results.get((env, "sb3"))
+    for algo in ALGOS:
+        r = results.get((env, algo))
+        if r is None:
+            continue
+        ours = float(np.median(r["ours"]))
+        floor, ceil = r["floor"], r["ceiling"]
+        rows.append([
+            algo,
+            fmt_range(r["ours"]),
+            fmt_range(sb3) if sb3 else "-",
+            f"{ours / np.median(sb3):.2f}x" if sb3 else "-",
+            f"{floor.steps_per_s:.0f}",
+            f"{(floor.steps_per_s / ours - 1) * 100:+.0f}%",
+            f"{floor.update_ms:.2f}",
+            f"{ceil.gflop:.3f}",
+            f"{ceil.updates_per_s:.0f}",
+            f"{100 * ours / ceil.updates_per_s:.0f}%",
+        ])
+    return rows
+
+
+def markdown_table(rows) -> str:
+    out = ["| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
+    out += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def plain_table(rows) -> str:
+    rows = [HEADER] + [[c.replace("**", "") for c in r] for r in rows]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(HEADER))]
+    return "\n".join("  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in
+                               enumerate(zip(r, widths))) for r in rows)
+
+
+def detail_lines(env, results) -> list[str]:
+    lines = []
+    for algo in ALGOS:
+        r = results.get((env, algo))
+        if r is None:
+            continue
+        p, c = r["floor"].phase_us, r["ceiling"]
+        lines.append(
+            f"{algo}: floor µs/step env {p['env']:.0f}, sample {p['sample']:.0f}, act "
+            f"{p['act']:.0f}, loss fwd {p['loss_forward']:.0f}, backward {p['backward']:.0f}, "
+            f"Adam {p['optimizer']:.0f}, lerp {p['lerp']:.0f}; {c.n_matmuls} matmuls at "
+            f"{c.rate:.0f} GFLOP/s = {c.matmul_s * 1e3:.2f} ms")
+    return lines
+
+
+def shape_lines(env, results, algo="ddpg") -> list[str]:
+    """The measured matmul rate on each of one update's matmul shapes."""
+    r = results.get((env, algo)) or next((results[k] for k in results
+                                          if k[0] == env and k[1] != "sb3"), None)
+    if r is None:
+        return []
+    rows = sorted(r["ceiling"].shapes, key=lambda x: -x[2])
+    return [f"{op} {'x'.join(str(list(d)) for d in dims)}: {n}/update, {rate:.0f} GFLOP/s"
+            for op, dims, n, rate in rows]
+
+
+# --------------------------------------------------------------------------- main
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--envs", nargs="+", choices=ENVS, default=list(ENVS))
+    ap.add_argument("--algos", nargs="+", choices=ALGOS, default=list(ALGOS))
+    ap.add_argument("--window", type=int, default=500, help="env steps per timed window")
+    ap.add_argument("--repeats", type=int, default=3, help="timed windows per measurement")
+    ap.add_argument("--learning-starts", type=int, default=500)
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (all columns)")
+    ap.add_argument("--quick", action="store_true",
+                    help="~2 min: reacher only, window 250, 2 repeats, L=250")
+    ap.add_argument("--no-sb3", action="store_true", help="skip the SB3 column")
+    ap.add_argument("--markdown", type=Path, help="also write the tables as markdown here")
+    ap.add_argument("--profile", action="store_true",
+                    help="instead: where our training step's time goes (bench/_profile.py)")
+    ap.add_argument("--profile-steps", type=int, default=400)
+    args = ap.parse_args(argv)
+    os.environ.setdefault("RL_WARNINGS", "0")
+    import logging
+
+    import mlflow  # noqa: F401  (configures its loggers on import; quiet them after)
+    import torchrl  # noqa: F401
+
+    for name in ("torchrl", "mlflow", "alembic"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+    if args.quick:
+        if args.envs == list(ENVS):
+            args.envs = ["reacher"]
+        args.window, args.repeats, args.learning_starts = 250, 2, 250
+    torch.set_num_threads(args.threads)
+
+    if args.profile:
+        import _profile
+
+        algos = args.algos if args.algos != list(ALGOS) else ["ddpg", "mmddpg"]
+        envs = args.envs if args.envs != list(ENVS) else ["reacher"]
+        text = _profile.main(envs, algos, threads=args.threads, steps=args.profile_steps,
+                             learning_starts=args.learning_starts)
+        if args.markdown:
+            args.markdown.write_text(text)
+        return 0
+
+    info = machine_info(args.threads)
+    head = (f"{info['date']}  {info['nproc']} cpus ({info['cpu']}, {info['capability']}), "
+            f"torch {info['torch']}, torchrl {info['torchrl']}, SB3 {info['sb3']}, "
+            f"threads {args.threads}, commit {info['commit']}")
+    print(head)
+    print(f"window {args.window}, repeats {args.repeats}, learning_starts "
+          f"{args.learning_starts}; load average at start {load()}", flush=True)
+
+    # the floor computes our losses: same weights, same batch -> same values
+    diffs = [d for env in args.envs for algo in args.algos
+             for d in _floor.check_against_ours(algo, env, compose)]
+    check = (f"floor check: both phases' losses equal ours on the same weights and batch "
+             f"(largest relative difference {max(diffs):.1e})")
+    print(check, flush=True)
+    if max(diffs) > 1e-5:
+        raise SystemExit("the floor's losses differ from ours: bench/_floor.py is out of date")
+
+    results: dict = {}
+    cache: dict = {}
+    t_start = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="train_speed_") as tmp:
+        stores = Stores(Path(tmp))
+        for env in args.envs:
+            kw = dict(learning_starts=args.learning_starts, window=args.window,
+                      repeats=args.repeats, threads=args.threads)
+            if not args.no_sb3:
+                t = time.perf_counter()
+                results[(env, "sb3")] = run_sb3(env, **kw)
+                print(f"  {env:8} sb3 ddpg  {fmt_range(results[(env, 'sb3')])} steps/s "
+                      f"({time.perf_counter() - t:.0f} s, load {load()})", flush=True)
+            for algo in args.algos:
+                t = time.perf_counter()
+                ours = run_ours(env, algo, stores, **kw)
+                torch.set_num_threads(args.threads)
+                floor = _floor.run_floor(algo, env, window=args.window, repeats=args.repeats)
+                ceiling = _floor.matmul_ceiling(algo, env, cache)
+                results[(env, algo)] = dict(ours=ours, floor=floor, ceiling=ceiling)
+                print(f"  {env:8} {algo:9} ours {fmt_range(ours)}, floor "
+                      f"{floor.steps_per_s:.0f} steps/s ({time.perf_counter() - t:.0f} s, "
+                      f"load {load()})", flush=True)
+    elapsed = time.perf_counter() - t_start
+    tail = f"load average at end {load()}; {elapsed / 60:.1f} min"
+    print(tail)
+
+    md = [f"{head}  ", f"`{' '.join(['python bench/train_speed.py', *(argv or sys.argv[1:])])}`"
+          f" — window {args.window}, repeats {args.repeats}, learning_starts "
+          f"{args.learning_starts}; {tail}  ", check, ""]
+    for env in args.envs:
+        rows = table_rows(env, results)
+        print(f"\n{env} (steps/s: min / median / max over windows)")
+        print(plain_table(rows))
+        for line in detail_lines(env, results):
+            print("  " + line)
+        shapes = shape_lines(env, results)
+        print("  matmul rate by shape (one ddpg update): " + "; ".join(shapes))
+        md += [f"**{env}**", "", markdown_table(rows), "",
+               *[f"- {line}" for line in detail_lines(env, results)],
+               "- matmul rate by shape, one ddpg update: " + "; ".join(shapes), ""]
+    if args.markdown:
+        args.markdown.parent.mkdir(parents=True, exist_ok=True)
+        args.markdown.write_text("\n".join(md))
+        print(f"\nwrote {args.markdown}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
