@@ -1,41 +1,71 @@
-"""Short learning runs on Reacher: every algorithm must clearly beat a random policy.
+"""Short learning runs on Reacher, judged against doing nothing.
 
-Reference numbers (SPEC §6, discounted cost, γ = 0.99, nominal Reacher-v5): random policy
-34.4, zero action 9.8, SB3 DDPG after 10k steps 6.3. The budgets here are far smaller than the
-paper's 100k steps, so the bar is "clearly below random" (half its cost) for every algorithm,
-and "below the zero-action policy" for DDPG with a slightly larger budget.
+SPEC §6: a random policy costs 34.4 and the zero action 9.8 (discounted, nominal Reacher-v5);
+"below random" is a weak bar because an untrained actor (tanh of small outputs) already
+acts almost like the zero action. So these tests compare each trained policy with the zero
+action on the very same 50 evaluation episodes.
+
+Budgets are far below the paper's 100k steps (seed 0, 1k random steps then learning), so the
+bars differ per algorithm; the measured costs at 5k steps on the 2-core machine were
+DDPG 6.5, PR-DDPG 7.7, NR-DDPG 8.4, MMDDPG (eps = 1) 7.5, against 9.1 for the zero action.
+MMDDPG with the default eps = 1e-6 is slower at such budgets (9.6 at 5k): while the cost
+critic is untrained its batch mean M1 can be <= 0, D1 is then eps and the user's first
+gradients are ~1e5 times too large, which holds Adam's step size down for thousands of
+updates (see the MMDDPG diagnostics `M1_nonpositive`). RARL (9.0 at 5k) is only required to
+be clearly below random here.
 """
 
 from __future__ import annotations
 
 import pytest
+import torch
+from tensordict.nn import TensorDictModule
+from torch import nn
 
 from conftest import compose, tiny_overrides
-from mmddpg_rl.algorithms import REGISTRY
 from mmddpg_rl.checkpoint import load_user_policy
+from mmddpg_rl.envs import USER_ACTION
 from mmddpg_rl.run_evaluation import nominal_cost
 from mmddpg_rl.trainer import train
 
 RANDOM_POLICY_COST = 34.4
-ZERO_ACTION_COST = 9.8
+EPISODES, EVAL_SEED = 50, 123
 
 
-def learn(tmp_path, store, algo, steps):
-    run_id = train(compose([f"algo={algo}", "env=reacher", *tiny_overrides(
+class Zero(nn.Module):
+    def forward(self, obs):
+        return torch.zeros(*obs.shape[:-1], 2)
+
+
+@pytest.fixture(scope="module")
+def zero_action_cost() -> float:
+    zero = TensorDictModule(Zero(), in_keys=["observation"], out_keys=[USER_ACTION])
+    return float(nominal_cost(zero, "reacher", episodes=EPISODES, seed=EVAL_SEED).mean())
+
+
+def learn(tmp_path, store, algo, steps, *extra):
+    run_id = train(compose([f"algo={algo}", "env=reacher", *extra, *tiny_overrides(
         tmp_path, store, total_steps=steps, learning_starts=1000, batch_size=128,
         buffer_size=100_000, checkpoint_every=100_000, log_every=1000)]))
     actor, _ = load_user_policy(tmp_path / "ck" / run_id)
-    return float(nominal_cost(actor, "reacher", episodes=50, seed=123).mean())
+    return float(nominal_cost(actor, "reacher", episodes=EPISODES, seed=EVAL_SEED).mean())
 
 
-@pytest.mark.parametrize("algo", sorted(REGISTRY))
-def test_every_algorithm_learns_reacher(tmp_path, store, algo):
-    cost = learn(tmp_path, store, algo, steps=3000)
-    print(f"{algo}: nominal discounted cost after 3000 steps = {cost:.2f}")
+@pytest.mark.parametrize("algo,extra,ratio", [
+    ("ddpg", [], 0.85),
+    ("pr_ddpg", [], 0.9),
+    ("nr_ddpg", [], 0.97),
+    ("mmddpg", ["algo.eps=1.0"], 0.92),
+])
+def test_learns_to_beat_the_zero_action(tmp_path, store, zero_action_cost, algo, extra, ratio):
+    assert 8.5 < zero_action_cost < 10.5  # SPEC §6: 9.8 over its own episodes
+    cost = learn(tmp_path, store, algo, 5000, *extra)
+    print(f"{algo} {extra}: {cost:.2f} after 5000 steps; zero action {zero_action_cost:.2f}")
+    assert cost < ratio * zero_action_cost, (cost, zero_action_cost)
+
+
+@pytest.mark.parametrize("algo", ["rarl", "mmddpg"])
+def test_adversarial_training_stays_far_below_random(tmp_path, store, algo):
+    cost = learn(tmp_path, store, algo, 3000)
+    print(f"{algo}: {cost:.2f} after 3000 steps")
     assert cost < 0.5 * RANDOM_POLICY_COST, cost
-
-
-def test_ddpg_beats_zero_action(tmp_path, store):
-    cost = learn(tmp_path, store, "ddpg", steps=5000)
-    print(f"ddpg: nominal discounted cost after 5000 steps = {cost:.2f}")
-    assert cost < ZERO_ACTION_COST, cost
