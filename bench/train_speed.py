@@ -157,7 +157,8 @@ def run_ours(env, algo, stores: Stores, *, learning_starts, window, repeats, thr
                                  window=window, repeats=repeats, threads=threads))
     run_id = train(cfg)
     hist = MlflowClient(tracking_uri=uri).get_metric_history(run_id, "train/steps_per_second")
-    rates = [m.value for m in sorted(hist, key=lambda m: m.step) if m.step - window >= learning_starts]
+    rates = [m.value for m in sorted(hist, key=lambda m: m.step)
+             if m.step - window >= learning_starts]
     shutil.rmtree(directory, ignore_errors=True)
     if not rates:
         raise RuntimeError(f"{env}/{algo}: no steady-state window was logged")
