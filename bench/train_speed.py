@@ -298,12 +298,12 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--envs", nargs="+", choices=ENVS, default=list(ENVS))
     ap.add_argument("--algos", nargs="+", choices=ALGOS, default=list(ALGOS))
-    ap.add_argument("--window", type=int, default=500, help="env steps per timed window")
-    ap.add_argument("--repeats", type=int, default=3, help="timed windows per measurement")
-    ap.add_argument("--learning-starts", type=int, default=500)
+    ap.add_argument("--window", type=int, help="env steps per timed window (500)")
+    ap.add_argument("--repeats", type=int, help="timed windows per measurement (3)")
+    ap.add_argument("--learning-starts", type=int, help="(500)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads (all columns)")
     ap.add_argument("--quick", action="store_true",
-                    help="~2 min: reacher only, window 250, 2 repeats, L=250")
+                    help="~1-2 min: reacher only; window 250, 2 repeats, L=250 unless given")
     ap.add_argument("--no-sb3", action="store_true", help="skip the SB3 column")
     ap.add_argument("--markdown", type=Path, help="also write the tables as markdown here")
     ap.add_argument("--profile", action="store_true",
@@ -318,10 +318,12 @@ def main(argv=None) -> int:
 
     for name in ("torchrl", "mlflow", "alembic"):
         logging.getLogger(name).setLevel(logging.WARNING)
-    if args.quick:
-        if args.envs == list(ENVS):
-            args.envs = ["reacher"]
-        args.window, args.repeats, args.learning_starts = 250, 2, 250
+    defaults = (250, 2, 250) if args.quick else (500, 3, 500)
+    if args.quick and args.envs == list(ENVS):
+        args.envs = ["reacher"]
+    args.window = args.window or defaults[0]
+    args.repeats = args.repeats or defaults[1]
+    args.learning_starts = args.learning_starts if args.learning_starts is not None else defaults[2]
     torch.set_num_threads(args.threads)
 
     if args.profile:
