@@ -253,6 +253,10 @@ def _loop(cfg, parts, collector, buffer, keys, optimizer, updater, counters, sta
     logs: list[TensorDict] = []
     pending_checkpoint = False
     t_last, step_last = time.perf_counter(), counters.step
+    # plain ints: reading a DictConfig costs ~35 µs, four times per step
+    learning_starts, updates_per_step = int(cfg.learning_starts), int(cfg.updates_per_step)
+    log_every, checkpoint_every = int(cfg.log_every), int(cfg.checkpoint_every)
+    total_steps = int(cfg.total_steps)
     for data in collector:
         buffer.extend(data.select(*keys))
         counters.step += 1
@@ -263,8 +267,8 @@ def _loop(cfg, parts, collector, buffer, keys, optimizer, updater, counters, sta
         stats.add(nxt.get("cost").item(), nxt.get("disturbance_cost").item(), gap)
         done = bool(nxt.get("done").any())
 
-        if counters.step > cfg.learning_starts:
-            for _ in range(cfg.updates_per_step):
+        if counters.step > learning_starts:
+            for _ in range(updates_per_step):
                 logs.append(update(parts, optimizer, updater, buffer.sample(), counters.updates))
                 counters.updates += 1
 
@@ -272,7 +276,7 @@ def _loop(cfg, parts, collector, buffer, keys, optimizer, updater, counters, sta
             counters.episodes += 1
             tracker.log_metrics(stats.finish(), counters.step)
         progress.update()
-        if counters.step % cfg.log_every == 0:
+        if counters.step % log_every == 0:
             now = time.perf_counter()
             metrics = {"train/steps_per_second": (counters.step - step_last) / (now - t_last),
                        "train/episodes": counters.episodes, "train/updates": counters.updates}
@@ -286,9 +290,9 @@ def _loop(cfg, parts, collector, buffer, keys, optimizer, updater, counters, sta
             progress.report(counters.step, {"steps/s": metrics["train/steps_per_second"],
                                             "ep_disc_cost": recent})
             t_last, step_last = now, counters.step
-        if counters.step % cfg.checkpoint_every == 0:
+        if counters.step % checkpoint_every == 0:
             pending_checkpoint = True
         # Checkpoints wait for an episode boundary so that resuming restarts the env exactly.
-        if pending_checkpoint and done and counters.step < cfg.total_steps:
+        if pending_checkpoint and done and counters.step < total_steps:
             checkpoint()
             pending_checkpoint = False
