@@ -26,8 +26,11 @@ train: $(STAMP)
 test: $(STAMP)
 	RL_WARNINGS=0 $(PY) -m pytest -q $(PYTEST_ARGS)
 
+# speed benches (docs/evaluation.md, docs/speed.md); the training bench compares with SB3
 bench: $(STAMP)
 	$(PY) bench/evaluate_speed.py
+	$(PY) -m pip install -q -e ".[bench]"
+	$(PY) bench/train_speed.py
 
 # MLflow UI on the project's store, loopback only.
 ui: $(STAMP)
