@@ -26,7 +26,7 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from tensordict.utils import NestedKey
 
 from ..envs import ADVERSARY_ACTION, USER_ACTION
-from .common import CostLoss, half_mse, saturation
+from .common import TwoPlayerLoss, half_mse
 
 MODES = ("pr", "nr")
 # Where the mixing module keeps the user's own (noisy, pre-mix) action, for diagnostics.
@@ -40,13 +40,7 @@ def _check(mode: str, alpha: float) -> None:
         raise ValueError(f"alpha={alpha!r} is not allowed: it must be in [0, 1]")
 
 
-class ActionRobustLoss(CostLoss):
-    user_actor: TensorDictModule
-    user_actor_params: TensorDictParams
-    target_user_actor_params: TensorDictParams
-    adversary_actor: TensorDictModule
-    adversary_actor_params: TensorDictParams
-    target_adversary_actor_params: TensorDictParams
+class ActionRobustLoss(TwoPlayerLoss):
     critic: TensorDictModule
     critic_params: TensorDictParams
     target_critic_params: TensorDictParams
@@ -62,20 +56,18 @@ class ActionRobustLoss(CostLoss):
         gamma: float = 0.99,
         adversary_bound: float | None = None,
     ):
-        super().__init__(gamma=gamma)
         _check(mode, alpha)
         if sorted(map(str, critic.in_keys)) != sorted(map(str, ["observation", USER_ACTION])):
             raise ValueError(
                 f"the action-robust critic reads ('observation', {USER_ACTION}) (the executed "
                 f"action), not {list(critic.in_keys)}"
             )
-        self._add_network(user_actor, "user_actor")
-        self._add_network(adversary_actor, "adversary_actor")
+        super().__init__(user_actor, adversary_actor, gamma=gamma,
+                         adversary_bound=adversary_bound)
         self._add_network(critic, "critic")
         self.q_key = critic.out_keys[0]
         self.mode = mode
         self.alpha = float(alpha)
-        self.adversary_bound = adversary_bound
 
     def _q(self, obs: TensorDictBase, action: torch.Tensor, **kwargs) -> torch.Tensor:
         """Q(s, action) with s from ``obs`` (``target`` / ``frozen`` as in ``_run``)."""
@@ -108,16 +100,12 @@ class ActionRobustLoss(CostLoss):
         else:
             user_q = self._q(acts, pi, frozen=True)
             adv_q = self._q(acts, mu, frozen=True)
-        w = mu.detach()
-        out = dict(
+        return dict(
             loss_user=user_q.mean(),
             loss_adversary=-adv_q.mean(),
             adversary_objective=adv_q.detach().mean(),
-            adversary_norm=w.norm(dim=-1).mean(),
+            **self.adversary_diagnostics(mu.detach()),
         )
-        if self.adversary_bound is not None:
-            out["adversary_saturation"] = saturation(w, self.adversary_bound)
-        return out
 
 
 class ActionRobustMixing(TensorDictModuleBase):

@@ -16,7 +16,7 @@ or critic's parameters, so the entries of one phase can be summed for one backwa
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule
 from torchrl.objectives import LossModule
 from torchrl.objectives.utils import ValueEstimators
@@ -125,6 +125,31 @@ class CostLoss(LossModule):
 
     def forward(self, batch: TensorDictBase) -> TensorDict:
         return self._output(**self.critic_losses(batch), **self.actor_losses(batch))
+
+
+class TwoPlayerLoss(CostLoss):
+    """A cost loss with a user actor and an adversary actor (both with targets)."""
+
+    user_actor: TensorDictModule
+    user_actor_params: TensorDictParams
+    target_user_actor_params: TensorDictParams
+    adversary_actor: TensorDictModule
+    adversary_actor_params: TensorDictParams
+    target_adversary_actor_params: TensorDictParams
+
+    def __init__(self, user_actor: TensorDictModule, adversary_actor: TensorDictModule, *,
+                 gamma: float = 0.99, adversary_bound: float | None = None):
+        super().__init__(gamma=gamma)
+        self._add_network(user_actor, "user_actor")
+        self._add_network(adversary_actor, "adversary_actor")
+        self.adversary_bound = adversary_bound
+
+    def adversary_diagnostics(self, mu) -> dict:
+        """Mean ‖μ(s)‖ and, with a bound, the fraction of components within 1 % of it."""
+        out = {"adversary_norm": mu.norm(dim=-1).mean()}
+        if self.adversary_bound is not None:
+            out["adversary_saturation"] = saturation(mu, self.adversary_bound)
+        return out
 
 
 def half_mse(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

@@ -16,17 +16,11 @@ from tensordict import TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule
 
 from ..envs import ADVERSARY_ACTION, USER_ACTION
-from .common import CostLoss, half_mse, saturation
+from .common import TwoPlayerLoss, half_mse
 
 
-class FractionalMinimaxLoss(CostLoss):
+class FractionalMinimaxLoss(TwoPlayerLoss):
     cost_streams = ("cost", "disturbance_cost")
-    user_actor: TensorDictModule
-    user_actor_params: TensorDictParams
-    target_user_actor_params: TensorDictParams
-    adversary_actor: TensorDictModule
-    adversary_actor_params: TensorDictParams
-    target_adversary_actor_params: TensorDictParams
     cost_critic: TensorDictModule
     cost_critic_params: TensorDictParams
     target_cost_critic_params: TensorDictParams
@@ -45,17 +39,15 @@ class FractionalMinimaxLoss(CostLoss):
         gamma: float = 0.99,
         adversary_bound: float | None = None,
     ):
-        super().__init__(gamma=gamma)
         if not eps > 0:
             raise ValueError(f"eps={eps!r} is not allowed: it must be > 0")
-        self._add_network(user_actor, "user_actor")
-        self._add_network(adversary_actor, "adversary_actor")
+        super().__init__(user_actor, adversary_actor, gamma=gamma,
+                         adversary_bound=adversary_bound)
         self._add_network(cost_critic, "cost_critic")
         self._add_network(disturbance_critic, "disturbance_critic")
         self.q1_key = cost_critic.out_keys[0]
         self.q2_key = disturbance_critic.out_keys[0]
         self.eps = eps
-        self.adversary_bound = adversary_bound
 
     def _at_buffer_actions(self, batch: TensorDictBase):
         stored = self.state(batch, USER_ACTION, ADVERSARY_ACTION)
@@ -100,8 +92,6 @@ class FractionalMinimaxLoss(CostLoss):
             M2=m2,
             M1_nonpositive=(m1 <= 0).float(),
             objective=objective.detach().mean(),
-            adversary_norm=mu.detach().norm(dim=-1).mean(),
+            **self.adversary_diagnostics(mu.detach()),
         )
-        if self.adversary_bound is not None:
-            out["adversary_saturation"] = saturation(mu.detach(), self.adversary_bound)
         return out

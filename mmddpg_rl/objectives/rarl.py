@@ -17,16 +17,10 @@ from tensordict import TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule
 
 from ..envs import ADVERSARY_ACTION, USER_ACTION
-from .common import CostLoss, half_mse, saturation
+from .common import TwoPlayerLoss, half_mse
 
 
-class RARLLoss(CostLoss):
-    user_actor: TensorDictModule
-    user_actor_params: TensorDictParams
-    target_user_actor_params: TensorDictParams
-    adversary_actor: TensorDictModule
-    adversary_actor_params: TensorDictParams
-    target_adversary_actor_params: TensorDictParams
+class RARLLoss(TwoPlayerLoss):
     user_critic: TensorDictModule
     user_critic_params: TensorDictParams
     target_user_critic_params: TensorDictParams
@@ -44,14 +38,12 @@ class RARLLoss(CostLoss):
         gamma: float = 0.99,
         adversary_bound: float | None = None,
     ):
-        super().__init__(gamma=gamma)
-        self._add_network(user_actor, "user_actor")
-        self._add_network(adversary_actor, "adversary_actor")
+        super().__init__(user_actor, adversary_actor, gamma=gamma,
+                         adversary_bound=adversary_bound)
         self._add_network(user_critic, "user_critic")
         self._add_network(adversary_critic, "adversary_critic")
         self.q1_key = user_critic.out_keys[0]
         self.q2_key = adversary_critic.out_keys[0]
-        self.adversary_bound = adversary_bound
 
     def critic_losses(self, batch: TensorDictBase) -> dict:
         with torch.no_grad():
@@ -82,11 +74,5 @@ class RARLLoss(CostLoss):
         mu = self._run("adversary_actor", self.state(batch))
         q2_mu = self._run("adversary_critic", mu, frozen=True).get(self.q2_key)
         w = mu.get(ADVERSARY_ACTION).detach()
-        out = dict(
-            loss_user=q1_pi.mean(),
-            loss_adversary=-q2_mu.mean(),
-            adversary_norm=w.norm(dim=-1).mean(),
-        )
-        if self.adversary_bound is not None:
-            out["adversary_saturation"] = saturation(w, self.adversary_bound)
-        return out
+        return dict(loss_user=q1_pi.mean(), loss_adversary=-q2_mu.mean(),
+                    **self.adversary_diagnostics(w))
