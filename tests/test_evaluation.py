@@ -1,23 +1,22 @@
 """The robustness evaluation suite (SPEC §4) against real MuJoCo, with tiny episode counts.
 
-Reference numbers come from the plain one-episode-at-a-time Gymnasium loop
-(``run_reference_episode``), so the tests check what the lockstep machinery computes, not
-only its bookkeeping. The applied forces and model parameters are recorded by wrapping
-``ForceDisturbance.step`` (the hook every env instance steps through).
+Reference numbers come from plain Gymnasium envs (``make_gym_env``, and the one-episode-at-a-
+time loop ``run_reference_episode``), so the tests check what the batched engine computes,
+not only its bookkeeping: its observations and costs equal Gymnasium's step by step. The
+applied forces and model parameters are recorded by wrapping ``BatchedMujoco.step``.
 """
 
 from __future__ import annotations
 
 import math
 
-import mujoco
 import numpy as np
 import pandas as pd
 import pytest
 import torch
 from tensordict.nn import InteractionType, TensorDictModule, interaction_type
 
-from mmddpg_rl.envs import USER_ACTION, ForceDisturbance, make_gym_env, task_spec
+from mmddpg_rl.envs import USER_ACTION, make_gym_env, task_spec
 from mmddpg_rl.errors import ConfigError
 from mmddpg_rl.evaluation import (
     PAPER_EPISODES,
@@ -34,6 +33,7 @@ from mmddpg_rl.evaluation import (
     sample_forces,
     worst_case,
 )
+from mmddpg_rl.evaluation.physics import BatchedMujoco
 from mmddpg_rl.evaluation.rollout import policy_mode
 from mmddpg_rl.models import make_actor
 
@@ -124,6 +124,7 @@ class _Recorder(TensorDictModule):
         (dict(env="reacher", protocol="mismatch", num_envs=0), "num_envs=0"),
         (dict(env="reacher", protocol="mismatch", gamma=1.5), "gamma=1.5"),
         (dict(env="reacher", protocol="mismatch", torch_threads=0), "torch_threads=0"),
+        (dict(env="reacher", protocol="mismatch", physics_threads=0), "physics_threads=0"),
     ],
 )
 def test_clear_errors_before_any_work(kwargs, key):
@@ -201,47 +202,99 @@ def test_draws_depend_on_seed_and_episode_only():
     )
 
 
-# ---------------------------------------------------------------------------- the hook
+# ---------------------------------------------------------------------------- the engine
+def _gym_episode(env_, action_seq, reset_seed, force):
+    """Observations ``[T+1, obs]`` and costs ``[T]`` of a plain Gymnasium episode."""
+    obs, _ = env_.reset(seed=int(reset_seed))
+    observations, costs = [obs], []
+    for action in action_seq:
+        obs, reward, terminated, truncated, _ = env_.step(action, force)
+        assert not terminated and not truncated
+        observations.append(obs)
+        costs.append(-reward)
+    return np.stack(observations), np.array(costs)
+
+
+@pytest.mark.parametrize("env", ["reacher", "pusher"])
+def test_batched_physics_equals_gymnasium_step_by_step(env):
+    # Per episode: (gear, damping, force): nominal, a force, mismatch cells, both at once.
+    task = task_spec(env)
+    d = task.force_dim
+    rng = np.random.default_rng(7)
+    cells = [
+        (1.0, 1.0, np.zeros(d)),
+        (1.0, 1.0, rng.normal(0.0, 3.0, d)),
+        (0.5, 5.0, np.zeros(d)),
+        (1.5, 0.2, np.zeros(d)),
+        (1.2, 2.0, rng.normal(0.0, 3.0, d)),
+    ]
+    n, steps = len(cells), 30
+    seeds = rng.integers(0, 2**31, n)
+    gears, damps = np.array([c[0] for c in cells]), np.array([c[1] for c in cells])
+    forces = np.stack([c[2] for c in cells])
+    gym_env = make_gym_env(task)
+    act_dim = gym_env.action_space.shape[0]
+    high = gym_env.action_space.high
+    # float32 as the policy emits them, partly beyond the control range (MuJoCo clamps ctrl;
+    # the control cost uses the unclamped action, as in Gymnasium)
+    actions = (rng.uniform(-1.5, 1.5, (steps, n, act_dim)) * high).astype(np.float32)
+    for threads in (1, 2):
+        physics = BatchedMujoco(task, n + 2, nthread=threads)  # two idle simulations
+        obs = [physics.reset(seeds, forces, gears, damps)]
+        costs = []
+        for t in range(steps):
+            o, c = physics.step(actions[t])
+            obs.append(o)
+            costs.append(c)
+        obs, costs = np.stack(obs, axis=1), np.stack(costs, axis=1)
+        assert obs.dtype == costs.dtype == np.float64
+        for i in range(n):
+            gym_env.set_mismatch(gears[i], damps[i])
+            ref_obs, ref_costs = _gym_episode(gym_env, actions[:, i], seeds[i], forces[i])
+            np.testing.assert_array_equal(obs[i], ref_obs)  # exactly, step by step
+            np.testing.assert_array_equal(costs[i], ref_costs)
+        # and the mismatch really changed the trajectories
+        assert not np.array_equal(obs[0, 1:], obs[2, 1:])
+
+
 @pytest.fixture
 def recorded_steps(monkeypatch):
-    """Every ``ForceDisturbance.step`` call: instance, force given, xfrc, gear, damping."""
-    records = []
-    original = ForceDisturbance.step
+    """After every ``BatchedMujoco.step``, each running simulation's xfrc, gear, damping."""
+    records = []  # one list per reset (chunk) of one list per step of per-simulation dicts
+    original_reset, original_step = BatchedMujoco.reset, BatchedMujoco.step
 
-    def step(self, action, force=None):
-        out = original(self, action, force)
-        model, data = self.env.unwrapped.model, self.env.unwrapped.data
-        records.append(
-            dict(
-                instance=id(self),
-                force=None if force is None else np.array(force, dtype=np.float64),
-                xfrc=data.xfrc_applied[self.body_id].copy(),
-                xfrc_other=np.delete(data.xfrc_applied, self.body_id, axis=0).copy(),
-                gear=model.actuator_gear[:, 0] / self._nominal_gear,
-                damping=model.dof_damping.copy(),
-                nominal_damping=self._nominal_damping.copy(),
-                arm_dofs=self.arm_dofs.copy(),
-            )
+    def reset(self, *args, **kwargs):
+        records.append([])
+        return original_reset(self, *args, **kwargs)
+
+    def step(self, action):
+        out = original_step(self, action)
+        records[-1].append(
+            [
+                dict(
+                    xfrc=self.xfrc_applied[i].copy(),
+                    gear=self.model(i).actuator_gear[:, 0].copy(),
+                    damping=self.model(i).dof_damping.copy(),
+                )
+                for i in range(self.running)
+            ]
         )
         return out
 
-    monkeypatch.setattr(ForceDisturbance, "step", step)
+    monkeypatch.setattr(BatchedMujoco, "reset", reset)
+    monkeypatch.setattr(BatchedMujoco, "step", step)
     return records
 
 
-def _by_episode(records, plan, lockstep, steps):
-    """Group step records per planned episode (chunk c, instance i plays row c*lockstep+i)."""
-    n_chunks = -(-len(plan) // lockstep)
-    assert len(records) == n_chunks * steps * lockstep
-    grouped = {}
-    for k, rec in enumerate(records):
-        chunk, rest = divmod(k, steps * lockstep)
-        i = rest % lockstep
-        row = chunk * lockstep + i
-        if row < len(plan):
-            grouped.setdefault(row, []).append(rec)
+def _by_episode(records, plan, steps):
+    """Group step records per planned episode (chunks play the plan's rows in order)."""
+    grouped, row = {}, 0
+    for chunk in records:
+        assert len(chunk) == steps
+        for i in range(len(chunk[0])):
+            grouped[row] = [chunk[t][i] for t in range(steps)]
+            row += 1
     assert sorted(grouped) == list(range(len(plan)))
-    assert all(len(v) == steps for v in grouped.values())
     return grouped
 
 
@@ -253,19 +306,18 @@ def test_force_is_drawn_once_and_held_for_the_episode(
         policies[env], env, "disturbance", episodes=episodes, num_envs=num_envs, progress=False
     )
     plan = plan_episodes(env, "disturbance", episodes=episodes)
-    lockstep = -(-len(plan) // -(-len(plan) // num_envs))
-    grouped = _by_episode(recorded_steps, plan, lockstep, STEPS[env])
-    d = task_spec(env).force_dim
+    grouped = _by_episode(recorded_steps, plan, STEPS[env])
+    task = task_spec(env)
+    d = task.force_dim
+    body = make_gym_env(task).body_id
     for row, recs in grouped.items():
         expected = plan.loc[row, _force_cols(env)].to_numpy(np.float64)
-        given = np.stack([r["force"] for r in recs])
-        applied = np.stack([r["xfrc"] for r in recs])
-        # the same force on every step of the episode, the planned one (float32 on the way)
-        assert np.all(given == given[0]) and np.all(applied == applied[0])
-        np.testing.assert_allclose(given[0], expected, rtol=1e-6, atol=1e-6)
-        np.testing.assert_allclose(applied[0, :d], expected, rtol=1e-6, atol=1e-6)
-        assert np.all(applied[:, d:] == 0)  # no torque, no other axis
-        assert all(np.all(r["xfrc_other"] == 0) for r in recs)  # no other body
+        applied = np.stack([r["xfrc"] for r in recs])  # [steps, nbody, 6]
+        # the planned force (float64, as planned) on every step of the episode, on the
+        # task's body only, no torque
+        np.testing.assert_array_equal(applied[:, body, :d], np.tile(expected, (len(recs), 1)))
+        assert np.all(applied[:, body, d:] == 0)
+        assert np.all(np.delete(applied, body, axis=1) == 0)
     # different episodes get different forces (except the zero-force config)
     forces = plan[_force_cols(env)].to_numpy()
     nonzero = np.abs(forces).sum(axis=1) > 0
@@ -278,20 +330,22 @@ def test_mismatch_cells_scale_gear_and_arm_damping_only(recorded_steps, policies
     num_envs = 10
     result = evaluate(policies[env], env, "mismatch", episodes=1, num_envs=num_envs, progress=False)
     plan = plan_episodes(env, "mismatch", episodes=1)
-    lockstep = -(-len(plan) // -(-len(plan) // num_envs))
-    grouped = _by_episode(recorded_steps, plan, lockstep, STEPS[env])
+    grouped = _by_episode(recorded_steps, plan, STEPS[env])
+    nominal = make_gym_env(task_spec(env))
+    nominal_gear = nominal.unwrapped.model.actuator_gear[:, 0].copy()
+    nominal_damping = nominal.unwrapped.model.dof_damping.copy()
+    arm = nominal.arm_dofs
+    others = np.setdiff1d(np.arange(len(nominal_damping)), arm)
     for row, recs in grouped.items():
         gear, damping = plan.loc[row, ["gear_scale", "damping_scale"]]
         for r in recs:
-            np.testing.assert_allclose(r["gear"], gear, rtol=1e-12)
-            arm = r["arm_dofs"]
-            others = np.setdiff1d(np.arange(len(r["damping"])), arm)
+            np.testing.assert_allclose(r["gear"] / nominal_gear, gear, rtol=1e-12)
             np.testing.assert_allclose(
-                r["damping"][arm], r["nominal_damping"][arm] * damping, rtol=1e-12
+                r["damping"][arm], nominal_damping[arm] * damping, rtol=1e-12
             )
-            np.testing.assert_array_equal(r["damping"][others], r["nominal_damping"][others])
-            assert r["force"] is None and np.all(r["xfrc"] == 0)
-    assert len(grouped[0][0]["arm_dofs"]) == len(task_spec(env).arm_joints)
+            np.testing.assert_array_equal(r["damping"][others], nominal_damping[others])
+            assert np.all(r["xfrc"] == 0)
+    assert len(arm) == len(task_spec(env).arm_joints)
     # and the cells really change the outcome
     assert result["mean_cost"].nunique() == len(result)
 
@@ -316,7 +370,8 @@ def test_matches_plain_gymnasium_loop(policies):
 @pytest.mark.parametrize("protocol", ["disturbance", "mismatch"])
 def test_pusher_matches_gymnasium_loop_with_the_same_forward(policies, protocol):
     # Pusher's contacts amplify last-bit action differences (batch-1 vs batched GEMMs), so
-    # the reference computes the action inside the same block-sized forward.
+    # the reference computes the action inside the same block-sized forward; then the
+    # numbers are the same to the last bit.
     env = "pusher"
     task = task_spec(env)
     result = evaluate(policies[env], env, protocol, episodes=2, num_envs=20, progress=False)
@@ -328,7 +383,7 @@ def test_pusher_matches_gymnasium_loop_with_the_same_forward(policies, protocol)
             policies[env], task, row.reset_seed, force, row.gear_scale, row.damping_scale,
             env=gym_env, block_forward=True,
         )
-        assert row.discounted_cost == pytest.approx(discounted_cost(costs), rel=1e-6)
+        assert row.discounted_cost == discounted_cost(costs)
 
 
 def test_independent_of_lockstep_chunks(policies):
@@ -348,6 +403,14 @@ def test_independent_of_lockstep_chunks(policies):
     np.testing.assert_array_equal(
         np.asarray(r1.attrs["episode_costs"]), np.asarray(r40.attrs["episode_costs"])
     )
+    # nor on the physics threads
+    for threads in (1, 2):
+        other = evaluate(
+            policies[env], env, "mismatch", episodes=2, num_envs=50, progress=False,
+            physics_threads=threads,
+        )
+        pd.testing.assert_frame_equal(other, runs[0])
+        assert other.attrs == runs[0].attrs
 
 
 def test_same_seed_same_numbers_other_seed_other_numbers(policies):
@@ -387,7 +450,7 @@ def test_one_real_episode_recomputed_by_hand(policies):
         policies[env], task, int(row["reset_seed"]), row[_force_cols(env)].to_numpy(np.float64),
         block_forward=True,
     )
-    np.testing.assert_allclose(steps, reference, rtol=1e-6)
+    np.testing.assert_array_equal(steps, reference)
     assert steps.shape == (50,) and np.all(steps > 0)
     # ... and the score is their discounted sum over the full episode
     by_hand = 0.0

@@ -14,9 +14,8 @@ from .grids import GAMMA, PAPER_EPISODES, check_protocol, config_columns, protoc
 from .rollout import LockstepRunner, discounted_cost, policy_mode
 from .sampling import check_seed, episode_draws, forces_from_draws
 
-#: Default most episodes stepped in lockstep (one batched env of this many instances).
-#: Measured on Reacher: ~56 us per env step for any width from 100 to 1000, while building
-#: the env costs ~2 ms per instance, so a few hundred is enough.
+#: Default most episodes stepped in lockstep (one ``BatchedMujoco`` of this many
+#: simulations). WIDTH_NOTE
 DEFAULT_NUM_ENVS = 256
 
 FORCE_COLUMNS = ("force_x", "force_y", "force_z")
@@ -102,6 +101,7 @@ def evaluate(
     progress: bool = True,
     gamma: float = GAMMA,
     torch_threads: int | None = 1,
+    physics_threads: int | None = None,
 ) -> pd.DataFrame:
     """Score a deterministic user ``policy`` on every configuration of ``protocol``.
 
@@ -125,6 +125,10 @@ def evaluate(
         torch_threads: torch intra-op threads during the evaluation, restored after
             (``None`` keeps the current setting). One thread is the default because the
             forwards are small and multi-threaded ones stall badly on a busy machine.
+        physics_threads: threads of MuJoCo's batch stepping the simulations (the calling
+            thread included); ``None`` is the CPUs this process may use. The numbers do
+            not depend on it. Pass 1 when evaluating several policies in parallel
+            processes.
 
     Returns:
         One row per configuration (``protocol_grid`` order): the configuration's columns
@@ -143,6 +147,7 @@ def evaluate(
     seed = check_seed(seed)
     num_envs = _check_count("num_envs", num_envs, allow_none=True) or DEFAULT_NUM_ENVS
     torch_threads = _check_count("torch_threads", torch_threads, allow_none=True)
+    physics_threads = _check_count("physics_threads", physics_threads, allow_none=True)
     gamma = _check_gamma(gamma)
     if not isinstance(progress, bool):
         raise bad_value("progress", progress, "True or False")
@@ -162,7 +167,9 @@ def evaluate(
 
     scores = np.empty(total, np.float64)
     bar = tqdm(total=len(grid), desc=f"{env}/{protocol}", unit="config", disable=not progress)
-    runner = LockstepRunner(task, lockstep, adversary_force=disturbed)
+    runner = LockstepRunner(
+        task, lockstep, adversary_force=disturbed, physics_threads=physics_threads
+    )
     try:
         with policy_mode(policy, torch_threads):
             for start in range(0, total, lockstep):

@@ -1,10 +1,9 @@
 """Running many fixed-length evaluation episodes in lockstep, and the plain reference loop.
 
-``LockstepRunner`` owns one batched ``DisturbedMujocoEnv`` and plays a chunk of episodes at
-once: every instance is reset with its own episode's seed, model mismatch and force, then all
-of them step ``max_episode_steps`` times with one batched policy forward per step. The
-per-step costs come from the env's ``("next", "cost")`` key (the env layer is the one place
-where reward becomes cost).
+``LockstepRunner`` plays a chunk of episodes at once on ``physics.BatchedMujoco``: every
+episode is reset with its own seed, model mismatch and force, then all of them step
+``max_episode_steps`` times with one batched policy forward per step. Observations and
+costs (−reward, the env layer's sign) are Gymnasium's, computed for the whole batch at once.
 
 ``run_reference_episode`` is the naive one-episode-at-a-time Gymnasium loop that the tests
 and the speed bench compare against.
@@ -17,13 +16,13 @@ from contextlib import contextmanager
 
 import numpy as np
 import torch
-from gymnasium.utils import seeding
 from tensordict import TensorDict
 from tensordict.nn import InteractionType, set_interaction_type
 
-from ..envs import ADVERSARY_ACTION, USER_ACTION, DisturbedMujocoEnv, TaskSpec, make_gym_env
+from ..envs import USER_ACTION, TaskSpec, make_gym_env
 from ..errors import ConfigError
 from .grids import GAMMA
+from .physics import BatchedMujoco
 
 
 def discounted_cost(costs, gamma: float = GAMMA) -> np.ndarray:
@@ -98,23 +97,31 @@ def _act(policy, obs: torch.Tensor, device: torch.device) -> np.ndarray:
 
 
 class LockstepRunner:
-    """``num_envs`` instances of ``task`` in one batched ``DisturbedMujocoEnv``, in lockstep.
+    """``num_envs`` episodes of ``task`` stepped in lockstep on ``BatchedMujoco``.
 
-    No threads: MuJoCo's bindings release the GIL only inside ``mj_step``, about half of a
-    Gymnasium step here (the rest is Python), and on the shared 2-core test machine two
-    stepping threads were no faster than one. To use more cores, evaluate several policies
-    in separate processes.
+    Per env step: one batched policy forward (``POLICY_BLOCK``-row blocks), then every
+    simulation's physics in one call of MuJoCo's native batch (a C thread pool of
+    ``physics_threads`` threads, default: the CPUs this process may use; the results do
+    not depend on it), then the observations and costs of all episodes in a few numpy
+    operations, equal to Gymnasium's (see ``physics``).
     """
 
-    def __init__(self, task: TaskSpec, num_envs: int, *, adversary_force: bool):
+    def __init__(
+        self,
+        task: TaskSpec,
+        num_envs: int,
+        *,
+        adversary_force: bool,
+        physics_threads: int | None = None,
+    ):
         self.task = task
         self.num_envs = num_envs
         self.adversary_force = adversary_force
-        self.env = DisturbedMujocoEnv(task, num_envs=num_envs, adversary_force=adversary_force)
-        self.obs_dim = self.env.observation_spec["observation"].shape[-1]
+        self.physics = BatchedMujoco(task, num_envs, nthread=physics_threads)
+        self.obs_dim = self.physics.obs_dim
 
     def close(self) -> None:
-        self.env.close(raise_if_closed=False)
+        self.physics = None
 
     def __enter__(self):
         return self
@@ -132,49 +139,31 @@ class LockstepRunner:
     ) -> np.ndarray:
         """Per-step costs ``[n, max_episode_steps]`` of ``n <= num_envs`` episodes.
 
-        Instance ``i`` plays an episode reset with Gymnasium seed ``reset_seeds[i]`` under
-        mismatch ``(gear_scales[i], damping_scales[i])`` with the force ``forces[i]`` applied
-        on every step. Instances beyond ``n`` replay the chunk's first episodes as padding and
-        are discarded. The caller holds the policy in ``policy_mode``.
+        Episode ``i`` is reset with Gymnasium seed ``reset_seeds[i]`` under mismatch
+        ``(gear_scales[i], damping_scales[i])`` with the force ``forces[i]`` (newtons,
+        float64, as planned) applied on every step. The caller holds the policy in
+        ``policy_mode``.
         """
         n = len(reset_seeds)
         if not 1 <= n <= self.num_envs:
             raise ValueError(f"{n} episodes do not fit {self.num_envs} lockstep envs")
-        env, bs = self.env, self.env.batch_size
-        pad = np.arange(self.num_envs) % n
-        seeds = np.asarray(reset_seeds, dtype=np.int64)[pad]
-        gears = np.broadcast_to(np.asarray(gear_scales, np.float64), (n,))[pad]
-        damps = np.broadcast_to(np.asarray(damping_scales, np.float64), (n,))[pad]
+        gears = np.broadcast_to(np.asarray(gear_scales, np.float64), (n,))
+        damps = np.broadcast_to(np.asarray(damping_scales, np.float64), (n,))
         force = None
         if self.adversary_force:
-            f = np.zeros((n, self.task.force_dim)) if forces is None else np.asarray(forces)
-            force = torch.as_tensor(f[pad], dtype=torch.float32).reshape(bs + (-1,))
+            force = np.zeros((n, self.task.force_dim)) if forces is None else forces
+            force = np.asarray(force, np.float64).reshape(n, self.task.force_dim)
         elif forces is not None and np.any(np.asarray(forces) != 0):
             raise ValueError("this runner has no adversary channel: forces must be None")
         device = _policy_device(policy)
         steps = self.task.max_episode_steps
-        costs = np.empty((self.num_envs, steps), np.float64)
-
-        env.set_mismatch(gears, damps)  # per instance, before the reset of this chunk
-        for g, s in zip(env.gym_envs, seeds):
-            # Same generator state as ``g.reset(seed=s)``; the TorchRL reset below then draws
-            # the initial state from it and keeps the env's own buffers and counters right.
-            g.unwrapped.np_random = seeding.np_random(int(s))[0]
-        obs = env.reset().get("observation").reshape(self.num_envs, self.obs_dim)
+        costs = np.empty((n, steps), np.float64)
+        physics = self.physics
+        obs = physics.reset(np.asarray(reset_seeds, np.int64), force, gears, damps)
         for t in range(steps):
-            action = torch.from_numpy(_act(policy, obs, device)).reshape(bs + (-1,))
-            td = TensorDict({USER_ACTION: action}, bs)
-            if force is not None:
-                td.set(ADVERSARY_ACTION, force)
-            nxt = env.step(td).get("next")
-            obs = nxt.get("observation").reshape(self.num_envs, self.obs_dim)
-            costs[:, t] = nxt.get("cost").reshape(-1).numpy()
-            if nxt.get("terminated").any():
-                raise RuntimeError(
-                    f"{self.task.gym_id} terminated an episode early; the evaluation scores "
-                    "full fixed-length episodes only"
-                )
-        return costs[:n]
+            action = _act(policy, torch.from_numpy(obs.astype(np.float32)), device)
+            obs, costs[:, t] = physics.step(action)
+        return costs
 
 
 def run_reference_episode(
