@@ -1,6 +1,6 @@
 """Speed of the robustness evaluation suite against a naive Gymnasium loop (SPEC §4).
 
-    python bench/evaluate_speed.py                 # both tasks, about a minute on 2 cores
+    python bench/evaluate_speed.py                 # both tasks, about 30 s on 2 cores
     python bench/evaluate_speed.py --env reacher --repeats 5 --processes 2
 
 For each task, with the same randomly initialised user actor and the same torch threads:
@@ -8,11 +8,10 @@ For each task, with the same randomly initialised user actor and the same torch 
 - naive: one ``make_gym_env`` instance, one episode at a time, the policy called on a single
   observation every step (``run_reference_episode``);
 - suite: ``evaluate`` on a subset of each protocol's episodes, end to end; its steps/s
-  exclude the one-off env setup, measured separately (``LockstepRunner`` of the same width);
+  exclude the one-off setup, measured separately (``LockstepRunner`` of the same width);
+  its physics runs on ``--physics-threads`` threads of MuJoCo's batch (default: all CPUs);
 - suite xP (``--processes P``): P such evaluations at once in P processes (P policies
-  evaluated side by side, the way to use more than one core: MuJoCo's bindings release the
-  GIL only inside ``mj_step``, so threads inside one evaluation do not scale), aggregate
-  env steps/s.
+  evaluated side by side), aggregate env steps/s.
 
 Each measurement is repeated and the fastest kept (the machine may be shared). The full
 protocol time per policy is extrapolated from the measured setup time and steps/s.
@@ -39,6 +38,7 @@ from mmddpg_rl.evaluation import (
     protocol_grid,
     run_reference_episode,
 )
+from mmddpg_rl.evaluation.physics import default_physics_threads
 from mmddpg_rl.models import make_actor
 
 #: Default subset: episodes per configuration (the full lockstep width, a few chunks).
@@ -76,40 +76,44 @@ def time_naive(env: str, episodes: int, threads: int) -> tuple[int, float]:
     return episodes * task.max_episode_steps, time.perf_counter() - start
 
 
-def time_suite(env: str, protocol: str, episodes: int, num_envs: int, threads: int):
+def time_suite(env: str, protocol: str, episodes: int, num_envs: int, threads: int,
+               physics_threads: int | None = None):
     """``(env steps, seconds end to end)`` of ``evaluate`` on ``episodes`` per configuration."""
     torch.set_num_threads(threads)
     policy = make_policy(env)
     steps = len(protocol_grid(env, protocol)) * episodes * task_spec(env).max_episode_steps
     start = time.perf_counter()
     evaluate(policy, env, protocol, episodes=episodes, num_envs=num_envs, progress=False,
-             torch_threads=threads)
+             torch_threads=threads, physics_threads=physics_threads)
     return steps, time.perf_counter() - start
 
 
-def time_setup(env: str, protocol: str, num_envs: int) -> float:
+def time_setup(env: str, protocol: str, num_envs: int,
+               physics_threads: int | None = None) -> float:
     start = time.perf_counter()
-    LockstepRunner(task_spec(env), num_envs, adversary_force=protocol == "disturbance").close()
+    LockstepRunner(task_spec(env), num_envs, adversary_force=protocol == "disturbance",
+                   physics_threads=physics_threads).close()
     return time.perf_counter() - start
 
 
 def _worker(args, barrier, queue):
-    env, protocol, episodes, num_envs, threads = args
+    env, protocol, episodes, num_envs, threads, physics_threads = args
     torch.set_num_threads(threads)
     make_policy(env)  # imports and first-call costs before the barrier
     barrier.wait()
-    steps, seconds = time_suite(env, protocol, episodes, num_envs, threads)
+    steps, seconds = time_suite(env, protocol, episodes, num_envs, threads, physics_threads)
     queue.put((steps, time.perf_counter() - seconds, time.perf_counter()))
 
 
-def time_parallel(env, protocol, episodes, num_envs, threads, processes):
+def time_parallel(env, protocol, episodes, num_envs, threads, processes, physics_threads=None):
     """Aggregate ``(env steps, seconds)`` of ``processes`` evaluations run side by side."""
     ctx = mp.get_context("spawn")
     barrier, queue = ctx.Barrier(processes), ctx.Queue()
     procs = [
         ctx.Process(
             target=_worker,
-            args=((env, protocol, episodes, num_envs, threads), barrier, queue),
+            args=((env, protocol, episodes, num_envs, threads, physics_threads), barrier,
+                  queue),
         )
         for _ in range(processes)
     ]
@@ -140,6 +144,8 @@ def main(argv=None) -> int:
     parser.add_argument("--naive-episodes", type=int, default=20)
     parser.add_argument("--num-envs", type=int, default=DEFAULT_NUM_ENVS)
     parser.add_argument("--torch-threads", type=int, default=1)
+    parser.add_argument("--physics-threads", type=int, default=None,
+                        help="threads of MuJoCo's batch in the suite (default: all CPUs)")
     parser.add_argument("--processes", type=int, default=1,
                         help="P > 1 adds a 'suite xP' row: P evaluations side by side in P "
                         "processes (about 10 s more per task)")
@@ -148,8 +154,9 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     envs = ["reacher", "pusher"] if args.env == "both" else [args.env]
     torch.set_num_threads(args.torch_threads)
-    print(f"torch {torch.__version__}, torch threads {args.torch_threads}, "
-          f"{os.cpu_count()} cpus, load average {os.getloadavg()[0]:.2f} at start")
+    physics = args.physics_threads or default_physics_threads()
+    print(f"torch {torch.__version__}, torch threads {args.torch_threads}, physics threads "
+          f"{physics}, {os.cpu_count()} cpus, load average {os.getloadavg()[0]:.2f} at start")
 
     rows, extrapolated = [], []
     for env in envs:
@@ -164,17 +171,20 @@ def main(argv=None) -> int:
             n_episodes = len(protocol_grid(env, protocol)) * episodes
             lockstep = _lockstep(n_episodes, args.num_envs)
             steps, seconds = best(
-                lambda: time_suite(env, protocol, episodes, args.num_envs, args.torch_threads),
+                lambda: time_suite(env, protocol, episodes, args.num_envs, args.torch_threads,
+                                   args.physics_threads),
                 args.repeats,
             )
-            setup = min(time_setup(env, protocol, lockstep) for _ in range(args.repeats))
+            setup = min(time_setup(env, protocol, lockstep, args.physics_threads)
+                        for _ in range(args.repeats))
             rate = steps / max(seconds - setup, 0.5 * seconds)
             rows.append((env, f"suite ({lockstep} envs)", protocol, steps, seconds, setup, rate,
                          rate / naive_rate))
             if args.processes > 1 and protocol == "disturbance":
                 p_steps, p_s = best(
                     lambda: time_parallel(env, protocol, episodes, args.num_envs,
-                                          args.torch_threads, args.processes),
+                                          args.torch_threads, args.processes,
+                                          args.physics_threads),
                     args.repeats,
                 )
                 p_rate = p_steps / max(p_s - setup, 0.5 * p_s)
@@ -184,7 +194,8 @@ def main(argv=None) -> int:
             full_steps = full_episodes * task.max_episode_steps
             full_lockstep = _lockstep(full_episodes, args.num_envs)
             full_setup = setup if full_lockstep == lockstep else min(
-                time_setup(env, protocol, full_lockstep) for _ in range(args.repeats)
+                time_setup(env, protocol, full_lockstep, args.physics_threads)
+                for _ in range(args.repeats)
             )
             extrapolated.append(
                 (env, protocol, full_episodes, full_steps, full_setup + full_steps / rate,

@@ -1,8 +1,9 @@
 """Robustness evaluation of a trained user policy (SPEC §4).
 
 ``evaluate(policy, env, protocol)`` plays the paper's grids with the policy alone and
-deterministic, many episodes in lockstep in one batched env, and returns one row per
-configuration; ``episode_frame`` gives the per-episode discounted costs in long format.
+deterministic, many episodes in lockstep on one batched MuJoCo engine (``physics``), and
+returns one row per configuration; ``episode_frame`` gives the per-episode discounted costs
+in long format.
 See ``docs/evaluation.md`` for the seeding scheme and the measured speed.
 """
 

@@ -15,7 +15,9 @@ from .rollout import LockstepRunner, discounted_cost, policy_mode
 from .sampling import check_seed, episode_draws, forces_from_draws
 
 #: Default most episodes stepped in lockstep (one ``BatchedMujoco`` of this many
-#: simulations). WIDTH_NOTE
+#: simulations). Measured on the 2-core machine: env steps/s rise with the width up to about
+#: 256 (the per-step Python and forward overheads are shared by more episodes) and are flat,
+#: within the noise, from 256 to 1024; building the engine costs ~5 ms at any width.
 DEFAULT_NUM_ENVS = 256
 
 FORCE_COLUMNS = ("force_x", "force_y", "force_z")
@@ -116,8 +118,8 @@ def evaluate(
             500 per disturbance configuration, 100 per mismatch cell).
         seed: evaluation seed (integer >= 0). Episode ``e`` of every configuration draws its
             reset seed and force from ``(seed, e)``; the numbers never depend on
-            ``num_envs``, and a rerun gives the same numbers.
-        num_envs: most episodes stepped in lockstep in one batched env (default
+            ``num_envs`` or ``physics_threads``, and a rerun gives the same numbers.
+        num_envs: most episodes stepped in lockstep in one batched engine (default
             ``DEFAULT_NUM_ENVS`` = 256); the episodes of all configurations are chunked
             through it in plan order.
         progress: show a tqdm bar over configurations.
