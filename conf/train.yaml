@@ -7,6 +7,7 @@ defaults:
   - _self_
 
 seed: 0
+seeds: null              # e.g. seeds='[0,1,2,3,4,5,6,7,8,9]': train them together, one MLflow run each
 total_steps: 100000       # paper: 100k env steps
 learning_starts: 5000     # uniform random actions for the first steps (SPEC §3)
 batch_size: 128           # paper Table II

@@ -110,6 +110,8 @@ class TrainConfig:
     env: EnvConfig = MISSING
     algo: AlgoConfig = MISSING
     seed: int = 0
+    # train these seeds together in one process (one MLflow run each); replaces `seed`
+    seeds: Optional[list[int]] = None
     total_steps: int = 100_000
     learning_starts: int = 5_000
     batch_size: int = 128
@@ -210,6 +212,13 @@ def validate(cfg) -> None:
         raise bad_value("batch_size", cfg.batch_size, f"at most buffer_size={cfg.buffer_size}")
     if not isinstance(cfg.seed, int) or cfg.seed < 0:
         raise bad_value("seed", cfg.seed, "an integer >= 0")
+    if cfg.get("seeds") is not None:
+        seeds = list(cfg.seeds)
+        if not seeds or any(not isinstance(s, int) or s < 0 for s in seeds) or (
+                len(set(seeds)) != len(seeds)):
+            raise bad_value("seeds", seeds, "a non-empty list of distinct integers >= 0")
+        if cfg.resume is not None:
+            raise bad_value("seeds", seeds, "null with resume= (a checkpoint resumes one seed)")
     if not isinstance(cfg.torch_threads, int) or cfg.torch_threads < 0:
         raise bad_value("torch_threads", cfg.torch_threads, "an integer >= 0 (0 = default)")
     if cfg.progress not in ("auto", "bar", "log", "none"):

@@ -7,15 +7,16 @@ algorithms lives in their loss and in :mod:`mmddpg_rl.algorithms`, never here.
 
 from __future__ import annotations
 
+import copy
 import time
 from collections import deque
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import torch
-from omegaconf import DictConfig, OmegaConf
-from tensordict import TensorDict
+from omegaconf import DictConfig, OmegaConf, open_dict
+from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives.utils import ValueEstimators
@@ -28,6 +29,7 @@ from .errors import ConfigError
 from .objectives import FusedSoftUpdate
 from .objectives.action_robust import USER_POLICY_ACTION
 from .progress import Progress
+from .seed_batch import SeedBatchLoss, make_buffer, sample, seed_buffer, seed_slice, stack_parts
 from .tracking import RunTracker
 
 # Settings a resumed run may change; everything else comes from the checkpoint's config.
@@ -108,13 +110,64 @@ def make_optimizer(parts: Parts) -> torch.optim.Optimizer:
     return torch.optim.Adam(groups, fused=True)
 
 
+@dataclass
+class Member:
+    """One seed's run: its config, MLflow run, episode statistics and checkpoint root."""
+
+    cfg: DictConfig
+    tracker: RunTracker
+    stats: EpisodeStats
+    ckpt_root: Path
+
+
+def _open_run(cfg: DictConfig, resume_meta: dict | None = None, tags: dict | None = None
+              ) -> Member:
+    tracker = RunTracker(
+        cfg.mlflow.tracking_uri, cfg.mlflow.experiment,
+        run_id=resume_meta["run_id"] if resume_meta else None,
+        run_name=cfg.mlflow.run_name or f"{cfg.env.name}-{cfg.algo.name}-s{cfg.seed}",
+        tags={"env": cfg.env.name, "algo": cfg.algo.name, "seed": str(cfg.seed),
+              **dict(cfg.mlflow.tags), **(tags or {}),
+              **({"mlflow.parentRunId": cfg.mlflow.parent_run_id}
+                 if cfg.mlflow.get("parent_run_id") else {})},
+    )
+    ckpt_root = Path(cfg.checkpoint_dir or PROJECT_ROOT / "checkpoints") / tracker.run_id
+    if not tracker.resumed:
+        tracker.log_params(OmegaConf.to_container(cfg, resolve=True))
+        tracker.client.log_text(tracker.run_id, OmegaConf.to_yaml(cfg), "config.yaml")
+    tracker.set_tags({"checkpoint_dir": str(ckpt_root)})
+    return Member(cfg, tracker, EpisodeStats(cfg.algo.gamma), ckpt_root)
+
+
+def _write_checkpoint(member: Member, step: int, state: dict, meta: dict, buffer,
+                      final: bool) -> Path:
+    member.tracker.flush()
+    meta = {"run_id": member.tracker.run_id, **meta,
+            "config": OmegaConf.to_container(member.cfg, resolve=True), "final": final}
+    path = save_checkpoint(member.ckpt_root, step, state, meta, buffer,
+                           member.cfg.keep_checkpoints)
+    name = "final" if final else path.name
+    for f in ("state.pt", "meta.json"):
+        member.tracker.log_artifact(path / f, f"checkpoints/{name}")
+    return path
+
+
+def _finish(members: list[Member], status: str) -> None:
+    for m in members:
+        m.tracker.finish(status)
+
+
 def train(cfg: DictConfig, explicit: Iterable[str] = ()) -> str:
     """Train one (env, algo, seed) run; returns its MLflow run id.
 
     With ``cfg.resume`` the run continues from that checkpoint with the checkpoint's own
     config; ``explicit`` names the keys the user set for this attempt (the recipe passes
     Hydra's command-line overrides), of which only ``RESUME_OVERRIDABLE`` may differ.
+    With ``cfg.seeds`` the listed seeds are trained together (:func:`train_seeds`).
     """
+    if cfg.get("seeds"):
+        validate(cfg)
+        return ",".join(train_seeds(cfg))
     resume_state = resume_meta = None
     if cfg.get("resume"):
         resume_state, resume_meta, ckpt_path = load_checkpoint(cfg.resume)
@@ -135,7 +188,6 @@ def train(cfg: DictConfig, explicit: Iterable[str] = ()) -> str:
     updater = FusedSoftUpdate(loss, tau=cfg.algo.tau)
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size),
                                     batch_size=cfg.batch_size)
-    keys = _buffer_keys(env)
     counters = Counters()
 
     if resume_state is not None:
@@ -145,64 +197,151 @@ def train(cfg: DictConfig, explicit: Iterable[str] = ()) -> str:
         counters = Counters(**resume_meta["counters"])
         env.base_env.set_reset_rng_state(resume_meta["env_reset_rng"])
 
-    tracker = RunTracker(
-        cfg.mlflow.tracking_uri, cfg.mlflow.experiment,
-        run_id=resume_meta["run_id"] if resume_meta else None,
-        run_name=cfg.mlflow.run_name or f"{cfg.env.name}-{cfg.algo.name}-s{cfg.seed}",
-        tags={"env": cfg.env.name, "algo": cfg.algo.name, "seed": str(cfg.seed),
-              **dict(cfg.mlflow.tags),
-              **({"mlflow.parentRunId": cfg.mlflow.parent_run_id}
-                 if cfg.mlflow.get("parent_run_id") else {})},
-    )
-    ckpt_root = Path(cfg.checkpoint_dir or PROJECT_ROOT / "checkpoints") / tracker.run_id
-    if not tracker.resumed:
-        tracker.log_params(OmegaConf.to_container(cfg, resolve=True))
-        tracker.client.log_text(tracker.run_id, OmegaConf.to_yaml(cfg), "config.yaml")
-    tracker.set_tags({"checkpoint_dir": str(ckpt_root)})
+    member = _open_run(cfg, resume_meta)
 
-    remaining = cfg.total_steps - counters.step
-    progress = Progress(cfg.total_steps, counters.step, cfg.progress,
-                        desc=f"{cfg.env.name}/{cfg.algo.name}/s{cfg.seed}")
-    stats = EpisodeStats(cfg.algo.gamma)
-
-    def checkpoint(final: bool = False) -> Path:
-        tracker.flush()
+    def checkpoint(final: bool = False) -> list[Path]:
         state = {"loss": loss.state_dict(), "optimizer": optimizer.state_dict(),
                  "torch_rng": torch.get_rng_state()}
-        meta = {"run_id": tracker.run_id, "counters": vars(counters),
-                "env_reset_rng": env.base_env.reset_rng_state(),
-                "config": OmegaConf.to_container(cfg, resolve=True), "final": final}
-        path = save_checkpoint(ckpt_root, counters.step, state, meta, buffer, cfg.keep_checkpoints)
-        name = "final" if final else path.name
-        for f in ("state.pt", "meta.json"):
-            tracker.log_artifact(path / f, f"checkpoints/{name}")
-        return path
+        meta = {"counters": vars(counters), "env_reset_rng": env.base_env.reset_rng_state()}
+        return [_write_checkpoint(member, counters.step, state, meta, buffer, final)]
 
+    learner = Learner(parts, optimizer, updater, buffer, _buffer_keys(env), seeds=1)
+    _run(cfg, env, learner, [member], counters, checkpoint, resume_state)
+    return member.tracker.run_id
+
+
+def train_seeds(cfg: DictConfig) -> list[str]:
+    """Train the seeds ``cfg.seeds`` of one (env, algo) together; one MLflow run per seed.
+
+    Every seed starts from the networks and env stream it would have alone, is logged to its
+    own run with the config of a lone run (``seed`` = that seed, ``seeds`` = null), and
+    writes its own checkpoints in the single-run format, so any seed can be resumed alone
+    with ``resume=<its checkpoint>``. The collection noise, the random warm-up actions and
+    the minibatch indices come from one torch stream seeded from all the seeds: each seed
+    gets its own draws from it (rows, not shared values).
+    """
+    validate(cfg)
+    seeds = [int(s) for s in cfg.seeds]
+    if cfg.torch_threads:
+        torch.set_num_threads(cfg.torch_threads)
+    algo = get_algorithm(cfg.algo.name)
+    k = len(seeds)
+    cfgs = []
+    for seed in seeds:
+        one = copy.deepcopy(cfg)
+        with open_dict(one):
+            one.seed, one.seeds = seed, None
+        cfgs.append(one)
+
+    env = make_env(cfg.env.name, seed=seeds, num_envs=k, gear_scale=cfg.env.gear_scale,
+                   damping_scale=cfg.env.damping_scale, adversary_force=algo.uses_force,
+                   body=cfg.env.body, arm_joints=cfg.env.arm_joints)
+    spec_env = make_env(cfg.env.name, adversary_force=algo.uses_force, init_tracker=False,
+                        body=cfg.env.body, arm_joints=cfg.env.arm_joints)
+    members_parts = []
+    for one in cfgs:  # each seed's networks exactly as its lone run initialises them
+        torch.manual_seed(one.seed)
+        members_parts.append(algo.build(one, spec_env))
+    parts = stack_parts(algo.build(cfg, spec_env), members_parts)
+    spec_env.close()
+    loss = parts.loss
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.algo.gamma)
+    optimizer = make_optimizer(parts)
+    updater = FusedSoftUpdate(loss, tau=cfg.algo.tau)
+    buffer = make_buffer(cfg.buffer_size, cfg.batch_size, k)
+    counters = Counters()
+    torch.manual_seed(batch_seed(seeds))
+
+    group = ",".join(map(str, seeds))
+    members = [_open_run(one, tags={"seeds_trained_together": group}) for one in cfgs]
+
+    def checkpoint(final: bool = False) -> list[Path]:
+        stacked = {"loss": loss.state_dict(), "optimizer": optimizer.state_dict()}
+        rng, env_rng = torch.get_rng_state(), env.base_env.reset_rng_state()
+        paths = []
+        for i, m in enumerate(members):
+            state = {**seed_slice(stacked, i), "torch_rng": rng}
+            meta = {"counters": vars(counters), "env_reset_rng": [env_rng[i]]}
+            alone = seed_buffer(buffer, i, cfg.buffer_size, cfg.batch_size)
+            paths.append(_write_checkpoint(m, counters.step, state, meta, alone, final))
+        return paths
+
+    learner = Learner(replace(parts, loss=SeedBatchLoss(loss)), optimizer, updater, buffer,
+                      _buffer_keys(env), seeds=k)
+    _run(cfg, env, learner, members, counters, checkpoint, None,
+         evaluate=lambda i, policy_state: _member_actor(algo, cfgs[i], policy_state))
+    return [m.tracker.run_id for m in members]
+
+
+def batch_seed(seeds: list[int]) -> int:
+    """The torch seed of a batch's shared stream: a function of all its seeds."""
+    import numpy as np
+
+    return int(np.random.SeedSequence(seeds).generate_state(1)[0])
+
+
+def _member_actor(algo, cfg, loss_state):
+    """A lone-run user actor holding one seed's trained parameters (for evaluation)."""
+    env = make_env(cfg.env.name, adversary_force=algo.uses_force, init_tracker=False,
+                   body=cfg.env.body, arm_joints=cfg.env.arm_joints)
+    parts = algo.build(cfg, env)
+    env.close()
+    parts.loss.load_state_dict(loss_state)
+    return parts.user_actor
+
+
+class Learner:
+    """The replay buffer and the update of one run, or of K seeds stacked (``seeds=K``)."""
+
+    def __init__(self, parts: Parts, optimizer, updater, buffer, keys, *, seeds: int):
+        self.parts, self.optimizer, self.updater, self.buffer = parts, optimizer, updater, buffer
+        self.keys, self.seeds = keys, seeds
+
+    def store(self, step: TensorDictBase) -> None:
+        """``step``: one env step of every seed, batch ``[K]``."""
+        data = step.select(*self.keys)
+        self.buffer.extend(data if self.seeds == 1 else data.unsqueeze(0))
+
+    def update(self, index: int) -> TensorDict:
+        batch = self.buffer.sample() if self.seeds == 1 else sample(self.buffer, self.seeds)
+        return update(self.parts, self.optimizer, self.updater, batch, index)
+
+
+def _run(cfg, env, learner: Learner, members: list[Member], counters: Counters, checkpoint,
+         resume_state, evaluate=None) -> None:
+    remaining = cfg.total_steps - counters.step
+    seeds = ",".join(str(m.cfg.seed) for m in members)
+    progress = Progress(cfg.total_steps, counters.step, cfg.progress,
+                        desc=f"{cfg.env.name}/{cfg.algo.name}/s{seeds}")
+    k = len(members)
     try:
         if remaining > 0:
             collector = Collector(
-                env, parts.policy, frames_per_batch=1, total_frames=remaining,
-                init_random_frames=max(0, cfg.learning_starts - counters.step),
+                env, learner.parts.policy, frames_per_batch=k, total_frames=remaining * k,
+                init_random_frames=max(0, cfg.learning_starts - counters.step) * k,
             )
             if resume_state is not None:
                 torch.set_rng_state(resume_state["torch_rng"])
-            _loop(cfg, parts, collector, buffer, keys, optimizer, updater, counters, stats,
-                  tracker, progress, checkpoint)
+            _loop(cfg, learner, collector, members, counters, progress, checkpoint)
             collector.shutdown()
-        final = checkpoint(final=True)
+        finals = checkpoint(final=True)
         if cfg.evaluate_at_end:
-            _evaluate_at_end(cfg, parts, final, tracker)
-        tracker.finish("FINISHED")
+            for i, (m, final) in enumerate(zip(members, finals)):
+                actor = learner.parts.user_actor
+                if evaluate is not None:
+                    state = torch.load(final / "state.pt", weights_only=True)["loss"]
+                    actor = evaluate(i, state)
+                _evaluate_at_end(m.cfg, actor, final, m.tracker)
+        _finish(members, "FINISHED")
     except KeyboardInterrupt:
-        tracker.finish("KILLED")
+        _finish(members, "KILLED")
         raise
     except Exception:
-        tracker.finish("FAILED")
+        _finish(members, "FAILED")
         raise
     finally:
         progress.close()
         env.close(raise_if_closed=False)
-    return tracker.run_id
 
 
 def _step(optimizer, out: dict, keys) -> None:
@@ -210,7 +349,8 @@ def _step(optimizer, out: dict, keys) -> None:
     if not losses:
         return
     optimizer.zero_grad(set_to_none=True)
-    sum(losses).backward()
+    # seeds trained together: entries are [K]; their sum sends each seed its own gradient
+    sum(losses).sum().backward()
     optimizer.step()  # groups whose grads stay None (another phase's) are skipped
 
 
@@ -230,14 +370,14 @@ def update(parts: Parts, optimizer, updater, batch, index: int) -> TensorDict:
     return TensorDict({k: v.detach() for k, v in {**critic, **actor}.items()}, batch_size=[])
 
 
-def _evaluate_at_end(cfg, parts, final: Path, tracker) -> None:
+def _evaluate_at_end(cfg, user_actor, final: Path, tracker) -> None:
     import json
 
     from .run_evaluation import evaluate_tracked_run
 
     tracker.flush()
     meta = json.loads((final / "meta.json").read_text())
-    evaluate_tracked_run(parts.user_actor, meta, uri=tracker.uri, out_dir=final / "eval",
+    evaluate_tracked_run(user_actor, meta, uri=tracker.uri, out_dir=final / "eval",
                          episodes=cfg.eval_episodes, seed=0, progress=progress_bar(cfg))
 
 
@@ -247,9 +387,9 @@ def progress_bar(cfg) -> bool:
     return cfg.progress == "bar" or (cfg.progress == "auto" and sys.stderr.isatty())
 
 
-def _loop(cfg, parts, collector, buffer, keys, optimizer, updater, counters, stats, tracker,
+def _loop(cfg, learner: Learner, collector, members: list[Member], counters: Counters,
           progress, checkpoint) -> None:
-    loss = parts.loss
+    k = len(members)
     logs: list[TensorDict] = []
     pending_checkpoint = False
     t_last, step_last = time.perf_counter(), counters.step
@@ -258,37 +398,51 @@ def _loop(cfg, parts, collector, buffer, keys, optimizer, updater, counters, sta
     log_every, checkpoint_every = int(cfg.log_every), int(cfg.checkpoint_every)
     total_steps = int(cfg.total_steps)
     for data in collector:
-        buffer.extend(data.select(*keys))
+        step = data.reshape(k)  # one env step of each seed: [1] alone, [K, 1] together
+        learner.store(step)
         counters.step += 1
-        nxt = data.get("next")
-        gap = 0.0
-        if USER_POLICY_ACTION in data.keys(True):
-            gap = (data.get(USER_ACTION) - data.get(USER_POLICY_ACTION)).norm(dim=-1).mean().item()
-        stats.add(nxt.get("cost").item(), nxt.get("disturbance_cost").item(), gap)
-        done = bool(nxt.get("done").any())
+        nxt = step.get("next")
+        costs = nxt.get("cost").reshape(k).tolist()
+        forces = nxt.get("disturbance_cost").reshape(k).tolist()
+        dones = nxt.get("done").reshape(k).tolist()
+        gaps = [0.0] * k
+        if USER_POLICY_ACTION in step.keys(True):
+            gap = (step.get(USER_ACTION) - step.get(USER_POLICY_ACTION)).norm(dim=-1)
+            gaps = gap.reshape(k, -1).mean(-1).tolist()
+        for m, cost, force, gap in zip(members, costs, forces, gaps):
+            m.stats.add(cost, force, gap)
 
         if counters.step > learning_starts:
             for _ in range(updates_per_step):
-                logs.append(update(parts, optimizer, updater, buffer.sample(), counters.updates))
+                logs.append(learner.update(counters.updates))
                 counters.updates += 1
 
+        for m, done in zip(members, dones):
+            if done:
+                m.tracker.log_metrics(m.stats.finish(), counters.step)
+        done = all(dones)  # lockstep: fixed-length episodes end together
         if done:
             counters.episodes += 1
-            tracker.log_metrics(stats.finish(), counters.step)
         progress.update()
         if counters.step % log_every == 0:
             now = time.perf_counter()
-            metrics = {"train/steps_per_second": (counters.step - step_last) / (now - t_last),
-                       "train/episodes": counters.episodes, "train/updates": counters.updates}
+            rate = (counters.step - step_last) / (now - t_last)
+            means = {}
             if logs:
                 mean = torch.stack(logs).float().mean(dim=0)
-                metrics.update({f"train/{k}": v.item() for k, v in mean.items()})
+                means = {key: v.reshape(-1).expand(k).tolist() for key, v in mean.items()}
                 logs = []
-            tracker.log_metrics(metrics, counters.step)
-            tracker.flush()
-            recent = sum(stats.recent) / max(len(stats.recent), 1)
-            progress.report(counters.step, {"steps/s": metrics["train/steps_per_second"],
-                                            "ep_disc_cost": recent})
+            for i, m in enumerate(members):
+                metrics = {"train/steps_per_second": rate, "train/episodes": counters.episodes,
+                           "train/updates": counters.updates,
+                           **{f"train/{key}": v[i] for key, v in means.items()}}
+                m.tracker.log_metrics(metrics, counters.step)
+                m.tracker.flush()
+            recent = [sum(m.stats.recent) / max(len(m.stats.recent), 1) for m in members]
+            info = {"steps/s": rate, "ep_disc_cost": sum(recent) / k}
+            if k > 1:
+                info["seed_steps/s"] = rate * k
+            progress.report(counters.step, info)
             t_last, step_last = now, counters.step
         if counters.step % checkpoint_every == 0:
             pending_checkpoint = True

@@ -28,7 +28,7 @@ __all__ = [
 def make_env(
     name: str,
     *,
-    seed: int | None = None,
+    seed: int | Sequence[int] | None = None,
     gear_scale: float = 1.0,
     damping_scale: float = 1.0,
     num_envs: int = 1,
@@ -45,7 +45,9 @@ def make_env(
     ``init_tracker`` adds TorchRL's ``InitTracker`` (``is_init``), which the OU noise
     modules need to reset at episode start. ``body`` / ``arm_joints`` replace the task's
     disturbed body and the joints whose damping the mismatch scales (names are checked
-    against the MuJoCo model).
+    against the MuJoCo model). ``seed``: an int seeds instance i with ``seed + i``; a
+    sequence gives each instance its own seed (seeds trained together: instance i is then
+    seeded exactly as a lone run with seed ``seed[i]``).
     """
     task = task_spec(name)
     if body is not None:
@@ -63,6 +65,9 @@ def make_env(
     )
     if init_tracker:
         env = TransformedEnv(env, InitTracker())
-    if seed is not None:
+    if isinstance(seed, Sequence):
+        base = env.base_env if isinstance(env, TransformedEnv) else env
+        base.set_instance_seeds(seed)
+    elif seed is not None:
         env.set_seed(seed)
     return env

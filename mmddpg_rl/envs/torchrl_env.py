@@ -179,6 +179,17 @@ class DisturbedMujocoEnv(EnvBase):
             env.reset(seed=None if seed is None else int(seed) + i)
             self._elapsed[i] = 0
 
+    def set_instance_seeds(self, seeds: Sequence[int]) -> None:
+        """Instance i draws its resets from ``seeds[i]``, as a lone env seeded so would."""
+        seeds = list(seeds)
+        if len(seeds) != self.num_envs or any(
+            not isinstance(s, (int, np.integer)) or isinstance(s, bool) or s < 0 for s in seeds
+        ):
+            raise bad_value("seed", seeds, f"{self.num_envs} integers >= 0, one per instance")
+        for i, (env, seed) in enumerate(zip(self.gym_envs, seeds)):
+            env.reset(seed=int(seed))
+            self._elapsed[i] = 0
+
     # ------------------------------------------------------------------ resume
     def reset_rng_state(self) -> list[dict]:
         """Each instance's RNG state as it was just before its most recent reset.

@@ -15,6 +15,8 @@ or critic's parameters, so the entries of one phase can be summed for one backwa
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule
@@ -54,7 +56,12 @@ class CostLoss(LossModule):
         ``frozen`` detaches the parameters: gradients still flow to the *inputs* (an actor's
         output), never into this network.
         """
-        if frozen:
+        given = self.__dict__.get("_given_params")
+        if given is not None:  # one seed's slice of stacked parameters (see seed_batch.py)
+            params = given.get(f"target_{name}_params" if target else f"{name}_params")
+            if frozen:
+                params = params.detach()
+        elif frozen:
             # detached views share storage with the live parameters, so one per network
             # stays valid across optimiser steps (TorchRL's own losses cache them the same way)
             params = self._frozen.get(name)
@@ -65,6 +72,17 @@ class CostLoss(LossModule):
         module = getattr(self, name)
         with params.to_module(module):
             return module(td)
+
+    @contextmanager
+    def given_params(self, params: TensorDictBase):
+        """Run the losses with ``params`` (keys ``<name>_params``, ``target_<name>_params``)
+        instead of the module's own: the seed batch calls the phases under ``torch.vmap``
+        with one seed's slice of its stacked parameters."""
+        self.__dict__["_given_params"] = params
+        try:
+            yield self
+        finally:
+            self.__dict__["_given_params"] = None
 
     def _apply(self, *args, **kwargs):
         self._frozen.clear()  # moved/cast parameters invalidate the cached detached views

@@ -1,0 +1,189 @@
+"""K seeds of one (env, algo) trained together in one process.
+
+Each seed's networks are built exactly as a lone run builds them (``torch.manual_seed(seed)``
+then the algorithm's ``build``), so every seed starts from the parameters it would have had
+alone. Their parameters are then stacked along a leading seed dimension into one *template*
+loss that keeps its attribute names, so the single-run machinery applies unchanged:
+``params_of`` and the optimiser (Adam is elementwise, so one fused Adam over stacked leaves
+is K independent Adams with the same hyperparameters), ``FusedSoftUpdate`` (one lerp per
+leaf), ``state_dict``.
+
+The loss phases run under ``torch.vmap`` over (seed parameters, seed minibatch): the very same
+loss code computes seed k's losses from seed k's parameters and seed k's data only. The
+per-seed losses are summed for one backward pass; no parameter is shared between seeds, so
+the gradient reaching seed k's parameters is exactly the gradient of seed k's own loss, and
+every reduction (batch means, MMDDPG's normalisers M1/M2, diagnostics) stays per seed.
+
+Collection runs the same stacked parameters: each actor of the exploration policy is wrapped
+in :class:`SeedStacked`, which vmaps it over the seed dimension of a ``[K]`` batch of envs;
+the exploration noise modules act row-wise on that batch, one independent process per seed.
+Replay is one TensorDict buffer whose items hold one transition per seed; its sampler
+(:class:`PerSeedSampler`) draws each seed's minibatch from that seed's own column.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import replace
+
+import torch
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict.nn import TensorDictModuleBase, TensorDictSequential
+from torch import nn
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers.samplers import RandomSampler
+
+from .algorithms import Parts
+
+
+def _functional_names(loss) -> list[str]:
+    """``<net>_params`` and ``target_<net>_params``: the loss's functional parameter sets."""
+    return [n for n, m in loss._modules.items() if isinstance(m, TensorDictParams)]
+
+
+def stack_parts(template: Parts, members: list[Parts]) -> Parts:
+    """``template`` with every functional parameter set replaced by the members' stacked.
+
+    The template's loss is modified in place (its own initial parameters are discarded);
+    its learning-rate groups are remapped to the stacked leaves.
+    """
+    loss, k = template.loss, len(members)
+    replaced: dict[int, torch.Tensor] = {}
+    for name in _functional_names(loss):
+        own = loss._modules[name]
+        sets = [m.loss._modules[name] for m in members]
+
+        def stack(first, *rest):
+            data = torch.stack([first.data, *(r.data for r in rest)])
+            if isinstance(first, nn.Parameter):
+                return nn.Parameter(data, requires_grad=first.requires_grad)
+            return data
+
+        stacked = sets[0].apply(stack, *sets[1:], batch_size=[k], filter_empty=False)
+        for key, leaf in own.items(True, True):
+            replaced[id(leaf)] = stacked.get(key)
+        setattr(loss, name, TensorDictParams(stacked, no_convert=True))
+    loss.__dict__["_frozen"] = {}
+    groups = {g: ([replaced[id(p)] for p in params], lr)
+              for g, (params, lr) in template.groups.items()}
+    return replace(template, groups=groups, policy=_stacked_policy(template))
+
+
+def num_seeds(loss) -> int:
+    return loss._modules[_functional_names(loss)[0]].batch_size[0]
+
+
+class SeedBatchLoss(nn.Module):
+    """The template loss's two phases, vmapped over the seed dimension.
+
+    Every entry of the result has shape ``[K]``: entry k is exactly what the single-run loss
+    returns for seed k's parameters and minibatch ``batch[k]``.
+    """
+
+    def __init__(self, loss):
+        super().__init__()
+        self.loss = loss
+        params = TensorDict(batch_size=[num_seeds(loss)])
+        for name in _functional_names(loss):
+            for key, leaf in loss._modules[name].items(True, True):
+                params.set((name, *(key if isinstance(key, tuple) else (key,))), leaf)
+        self.__dict__["params"] = params  # the stacked leaves themselves (gradients flow)
+        self._phases = {which: torch.vmap(self._phase(which), in_dims=(0, 0))
+                        for which in ("critic_losses", "actor_losses")}
+
+    def _phase(self, which: str):
+        def one_seed(params: TensorDictBase, batch: TensorDictBase) -> dict:
+            with self.loss.given_params(params):
+                return getattr(self.loss, which)(batch)
+
+        return one_seed
+
+    def critic_losses(self, batch: TensorDictBase) -> dict:
+        return self._phases["critic_losses"](self.params, batch)
+
+    def actor_losses(self, batch: TensorDictBase) -> dict:
+        return self._phases["actor_losses"](self.params, batch)
+
+
+class SeedStacked(TensorDictModuleBase):
+    """One TensorDict module, run with seed k's parameters on row k of a ``[K]`` batch."""
+
+    def __init__(self, module: TensorDictModuleBase, params: TensorDictParams):
+        super().__init__()
+        self.in_keys, self.out_keys = list(module.in_keys), list(module.out_keys)
+        self.__dict__["module"] = module  # not a submodule: its own parameters are unused
+        self.__dict__["params"] = params.data  # shares storage: follows optimiser steps
+
+        def one_seed(p, td):
+            with p.to_module(module):
+                return module(td)
+
+        self._vmapped = torch.vmap(one_seed, in_dims=(0, 0))
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        out = self._vmapped(self.params, tensordict.select(*self.in_keys))
+        return tensordict.update(out.select(*self.out_keys))
+
+
+def _stacked_policy(template: Parts) -> TensorDictSequential:
+    """The exploration policy with each of the loss's networks run per seed."""
+    loss = template.loss
+    networks = {id(loss.__dict__[n[:-len("_params")]]): n for n in _functional_names(loss)
+                if not n.startswith("target_")}
+    modules = []
+    for module in template.policy.module:
+        name = networks.get(id(module))
+        modules.append(module if name is None else SeedStacked(module, loss._modules[name]))
+    return TensorDictSequential(*modules)
+
+
+class PerSeedSampler(RandomSampler):
+    """Uniform minibatch indices drawn independently for each seed, within its own column.
+
+    The storage holds items of batch ``[K]`` (one transition per seed); the sample is seed
+    major, ``[K * batch_size]``, and reshaped to ``[K, batch_size]`` by :func:`sample`.
+    """
+
+    def __init__(self, num_seeds: int):
+        super().__init__()
+        self.num_seeds = num_seeds
+
+    def sample(self, storage, batch_size: int):
+        if len(storage) == 0:
+            raise RuntimeError("Cannot sample from an empty storage.")
+        k = self.num_seeds
+        rows = torch.randint(len(storage), (k, batch_size))
+        cols = torch.arange(k).unsqueeze(-1).expand(k, batch_size)
+        return (rows.reshape(-1), cols.reshape(-1)), {}
+
+
+def make_buffer(capacity: int, batch_size: int, seeds: int) -> TensorDictReplayBuffer:
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(capacity),
+                                  sampler=PerSeedSampler(seeds), batch_size=batch_size)
+
+
+def sample(buffer: TensorDictReplayBuffer, seeds: int) -> TensorDictBase:
+    return buffer.sample().exclude("index").reshape(seeds, -1)
+
+
+# --------------------------------------------------------------------------- one seed's state
+def seed_slice(value, k: int):
+    """Seed k's part of a stacked state (nested dicts/lists of tensors; 0-d tensors shared)."""
+    if isinstance(value, torch.Tensor):
+        return value[k].clone() if value.ndim else value.clone()
+    if isinstance(value, dict):
+        return {key: seed_slice(v, k) for key, v in value.items()}
+    if isinstance(value, list):
+        return [seed_slice(v, k) for v in value]
+    return copy.deepcopy(value)
+
+
+def seed_buffer(buffer: TensorDictReplayBuffer, k: int, capacity: int,
+                batch_size: int) -> TensorDictReplayBuffer:
+    """Seed k's transitions as the single-run buffer a lone run would hold."""
+    alone = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity), batch_size=batch_size)
+    n = len(buffer)
+    if n:
+        alone.extend(buffer.storage[:n][:, k])
+        alone._writer.load_state_dict(buffer._writer.state_dict())
+    return alone
