@@ -36,9 +36,16 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
-from mujoco.batch import Batch
 
 from ..envs import TaskSpec, make_gym_env
+
+try:
+    from mujoco.batch import Batch
+except ImportError as err:  # pragma: no cover - depends on the installed MuJoCo
+    raise ImportError(
+        "the evaluation engine needs MuJoCo's native batch, mujoco.batch (MuJoCo >= 3.17; "
+        f"tested with 4.0.1); installed: mujoco {mujoco.__version__}"
+    ) from err
 
 _INTEGRATION = mujoco.mjtState.mjSTATE_INTEGRATION
 
@@ -211,7 +218,11 @@ class BatchedMujoco:
         return obs
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """One env step of the ``n`` running episodes: ``(obs [n, obs], cost [n])``."""
+        """One env step of the ``n`` running episodes: ``(obs [n, obs], cost [n])``.
+
+        ``action`` ``[n, act_dim]`` as the policy emits it (float32): Gymnasium computes the
+        control cost in the action's own dtype, and so does this.
+        """
         n = self._n
         self._ctrl[:n] = action
         self.batch.step(self._ids, nstep=self.frame_skip)
