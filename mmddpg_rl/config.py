@@ -153,6 +153,7 @@ class StudyConfig:
     algos: list[str] = field(default_factory=lambda: ["ddpg", "mmddpg", "rarl", "pr_ddpg",
                                                       "nr_ddpg"])
     seeds: int = 10  # seeds 0 .. seeds-1
+    seeds_together: bool = True  # train an (env, algo)'s new seeds in one process
     total_steps: int = 100_000
     eval_episodes: Optional[int] = None  # null: the paper's 500 / 100 per configuration
     jobs: int = 1  # runs in parallel (processes)

@@ -9,8 +9,14 @@ The MLflow store is the only state. A run belongs to the study through its tags 
 - ``resume``   — an interrupted run with a local checkpoint: ``recipes/train.py resume=...``;
 - ``train``    — nothing usable: a new ``recipes/train.py`` run with ``evaluate_at_end``.
 
-Runs trained with another ``total_steps`` are not the study's. Each job is its own process (``jobs`` at a time), so stopping the study loses at most the
-work since each running job's last checkpoint.
+Runs trained with another ``total_steps`` are not the study's. Each job is its own process
+(``jobs`` at a time), so stopping the study loses at most the work since each running job's
+last checkpoint.
+
+With ``seeds_together`` (the default) the seeds of one (env, algo) that are to be trained
+anew go to one job, ``recipes/train.py seeds=[...]``: they train together in one process
+(stacked networks, one batched update; see :mod:`mmddpg_rl.seed_batch`), each still its own
+MLflow run with its own checkpoints. A seed interrupted mid-way resumes alone.
 """
 
 from __future__ import annotations
@@ -41,10 +47,29 @@ class Job:
     action: str  # done | evaluate | resume | train
     run_id: str | None = None
     checkpoint: str | None = None
+    seeds: tuple[int, ...] = ()  # a train job of several seeds trained together
 
     @property
     def name(self) -> str:
+        if len(self.seeds) > 1:
+            return f"{self.env}/{self.algo}/seeds{','.join(map(str, self.seeds))}"
         return f"{self.env}/{self.algo}/seed{self.seed}"
+
+
+def together(jobs: list[Job]) -> list[Job]:
+    """The ``train`` jobs of each (env, algo) merged into one job of all their seeds."""
+    out, merged = [], {}
+    for job in jobs:
+        if job.action != "train":
+            out.append(job)
+            continue
+        key = (job.env, job.algo)
+        if key in merged:
+            merged[key].seeds += (job.seed,)
+        else:
+            merged[key] = Job(job.env, job.algo, job.seed, "train", seeds=(job.seed,))
+            out.append(merged[key])
+    return out
 
 
 def validate_study(cfg) -> None:
@@ -124,7 +149,9 @@ def command(job: Job, cfg, uri: str, parent: str) -> list[str]:
     if job.action == "resume":
         return [sys.executable, str(RECIPES / "train.py"), f"resume={job.checkpoint}",
                 "progress=log", f"torch_threads={cfg.torch_threads}"]
-    args = [f"env={job.env}", f"algo={job.algo}", f"seed={job.seed}",
+    seed = (f"seeds=[{','.join(map(str, job.seeds))}]" if len(job.seeds) > 1
+            else f"seed={job.seed}")
+    args = [f"env={job.env}", f"algo={job.algo}", seed,
             f"total_steps={cfg.total_steps}", "evaluate_at_end=true", "progress=log",
             f"torch_threads={cfg.torch_threads}", f"+mlflow.tags.study={cfg.name}",
             f"mlflow.parent_run_id={parent}", *common]
@@ -142,6 +169,8 @@ def run_study(cfg, log_dir: Path) -> list[Job]:
     parent = study_parent(client, exp_id, cfg.name)
     jobs = plan(client, exp_id, cfg)
     todo = [j for j in jobs if j.action != "done"]
+    if cfg.get("seeds_together", True):
+        todo = together(todo)
     counts = {a: sum(j.action == a for j in jobs) for a in ("done", "evaluate", "resume", "train")}
     print(f"study {cfg.name!r}: {len(jobs)} runs — " +
           ", ".join(f"{n} {a}" for a, n in counts.items()), flush=True)
@@ -154,7 +183,7 @@ def run_study(cfg, log_dir: Path) -> list[Job]:
 
     def execute(item):
         i, job = item
-        log = log_dir / f"{job.env}-{job.algo}-seed{job.seed}.log"
+        log = log_dir / (job.name.replace("/", "-") + ".log")
         start = time.time()
         print(f"[{i + 1}/{len(todo)}] {job.action} {job.name} (log: {log})", flush=True)
         with open(log, "a") as out:

@@ -167,7 +167,9 @@ def train(cfg: DictConfig, explicit: Iterable[str] = ()) -> str:
     """
     if cfg.get("seeds"):
         validate(cfg)
-        return ",".join(train_seeds(cfg))
+        if len(cfg.seeds) > 1:
+            return ",".join(train_seeds(cfg))
+        cfg = _one_seed(cfg, cfg.seeds[0])  # one seed "together" is a plain run
     resume_state = resume_meta = None
     if cfg.get("resume"):
         resume_state, resume_meta, ckpt_path = load_checkpoint(cfg.resume)
@@ -226,12 +228,7 @@ def train_seeds(cfg: DictConfig) -> list[str]:
         torch.set_num_threads(cfg.torch_threads)
     algo = get_algorithm(cfg.algo.name)
     k = len(seeds)
-    cfgs = []
-    for seed in seeds:
-        one = copy.deepcopy(cfg)
-        with open_dict(one):
-            one.seed, one.seeds = seed, None
-        cfgs.append(one)
+    cfgs = [_one_seed(cfg, seed) for seed in seeds]
 
     env = make_env(cfg.env.name, seed=seeds, num_envs=k, gear_scale=cfg.env.gear_scale,
                    damping_scale=cfg.env.damping_scale, adversary_force=algo.uses_force,
@@ -271,6 +268,14 @@ def train_seeds(cfg: DictConfig) -> list[str]:
     _run(cfg, env, learner, members, counters, checkpoint, None,
          evaluate=lambda i, policy_state: _member_actor(algo, cfgs[i], policy_state))
     return [m.tracker.run_id for m in members]
+
+
+def _one_seed(cfg: DictConfig, seed: int) -> DictConfig:
+    """The config of the lone run with ``seed`` (``seeds`` = null)."""
+    one = copy.deepcopy(cfg)
+    with open_dict(one):
+        one.seed, one.seeds = int(seed), None
+    return one
 
 
 def batch_seed(seeds: list[int]) -> int:

@@ -5,11 +5,11 @@ from __future__ import annotations
 from conftest import run_recipe
 
 
-def study_args(tmp_path, store, seeds, total_steps=150, **extra):
+def study_args(tmp_path, store, seeds, total_steps=150, algos="[ddpg,mmddpg]", jobs=2, **extra):
     train = ["learning_starts=100", "checkpoint_every=100", "log_every=50", "batch_size=32",
              "buffer_size=1000", f"checkpoint_dir={tmp_path / 'ck'}"]
-    args = ["name=tiny", "envs=[reacher]", "algos=[ddpg,mmddpg]", f"seeds={seeds}",
-            f"total_steps={total_steps}", "eval_episodes=2", "jobs=2",
+    args = ["name=tiny", "envs=[reacher]", f"algos={algos}", f"seeds={seeds}",
+            f"total_steps={total_steps}", "eval_episodes=2", f"jobs={jobs}",
             "train_overrides=[" + ",".join(f"'{a}'" for a in train) + "]",
             f"mlflow.tracking_uri={store}"]
     return args + [f"{k}={v}" for k, v in extra.items()]
@@ -71,3 +71,19 @@ def test_study_rejects_bad_grid(tmp_path, store):
     proc = run_recipe("study.py", ["algos=[ddpg,sac]", f"mlflow.tracking_uri={store}"],
                       cwd=tmp_path, check=False)
     assert proc.returncode == 2 and "sac" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_study_trains_an_algos_seeds_together(tmp_path, store):
+    args = study_args(tmp_path, store, 2, algos="[rarl]", jobs=1)
+    out = run_recipe("study.py", args + ["dry_run=true"], cwd=tmp_path).stdout
+    assert "would train: reacher/rarl/seeds0,1" in out
+    out = run_recipe("study.py", args, cwd=tmp_path).stdout
+    assert "train reacher/rarl/seeds0,1" in out
+    _, runs, _ = study_runs(store)
+    assert sorted(r.data.tags["seed"] for r in runs) == ["0", "1"]
+    for r in runs:
+        assert r.info.status == "FINISHED" and r.data.tags["evaluated"] == "true"
+        assert r.data.tags["seeds_trained_together"] == "0,1"
+        assert "eval/mismatch/worst_cost" in r.data.metrics
+    out = run_recipe("study.py", args, cwd=tmp_path).stdout
+    assert "2 done, 0 evaluate, 0 resume, 0 train" in out
