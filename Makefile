@@ -31,6 +31,7 @@ bench: $(STAMP)
 	$(PY) bench/evaluate_speed.py
 	$(PY) -m pip install -q -e ".[bench]"
 	$(PY) bench/train_speed.py
+	$(PY) bench/seeds_speed.py
 
 # MLflow UI on the project's store, loopback only.
 ui: $(STAMP)
