@@ -10,6 +10,8 @@ env step, after ``learning_starts`` (timed windows, median):
 - **one run**: ``recipes/train.py``'s ``train`` for one seed, 1 torch thread (steps/s);
 - **K together, T threads**: ``train`` with ``seeds=[0..K-1]``: env steps/s of the batch
   times K = aggregate seed-steps/s;
+- **2 batches**: two such batches at once in two processes, one thread each (what the
+  study does with ``jobs=2``: two (env, algo) batches side by side): summed seed-steps/s;
 - **SB3 ×2**: two SB3 DDPG processes at once, one thread each (the best a user can do with
   a peer library on 2 cores when running ten seeds two at a time): the sum of their
   steps/s. Ten such runs take 5 rounds of this rate.
@@ -52,6 +54,21 @@ def run_batch(env, algo, stores, *, seeds, threads, learning_starts, window, rep
             if m.step - window >= learning_starts]
 
 
+def _batch_worker(args):
+    env, algo, seeds, kw = args
+    import tempfile as _tf
+
+    with _tf.TemporaryDirectory(prefix="seeds_pair_") as tmp:
+        return run_batch(env, algo, ts.Stores(Path(tmp)), seeds=seeds, threads=1, **kw)
+
+
+def run_batch_pair(env, algo, seeds, **kw):
+    """Two batches of K seeds at once, one process and one thread each: summed medians."""
+    with mp.get_context("spawn").Pool(2) as pool:
+        rates = pool.map(_batch_worker, [(env, algo, seeds, kw)] * 2)
+    return float(sum(np.median(r) for r in rates))
+
+
 def _sb3_worker(args):
     env, kw = args
     return ts.run_sb3(env, **kw)
@@ -79,6 +96,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--learning-starts", type=int, default=300)
     ap.add_argument("--no-sb3", action="store_true")
+    ap.add_argument("--no-pair", action="store_true", help="skip the two-batches column")
     ap.add_argument("--markdown", type=Path)
     args = ap.parse_args(argv)
     os.environ.setdefault("RL_WARNINGS", "0")
@@ -114,22 +132,27 @@ def main(argv=None) -> int:
                     batch[threads] = float(np.median(run_batch(
                         env, algo, stores, seeds=args.seeds, threads=threads, **kw)))
                     torch.set_num_threads(1)
+                pair = None if args.no_pair else run_batch_pair(env, algo, args.seeds, **kw)
+                if pair is not None:
+                    batch["2 batches"] = pair
                 best_t = max(batch, key=batch.get)
                 rows.append((env, algo, one, batch, best_t, sb3))
                 print(f"  {env} {algo}: one run {one:.0f} steps/s; together " +
-                      ", ".join(f"{t} thr {r:.0f}" for t, r in batch.items()) +
+                      ", ".join(f"{t}: {r:.0f}" for t, r in batch.items()) +
                       f" seed-steps/s ({time.perf_counter() - t:.0f} s, load {ts.load()})",
                       flush=True)
     total = 10 * 100_000
+    columns = [*args.threads, *([] if args.no_pair else ["2 batches"])]
     header = ["env", "algo", "one run (1 thr) steps/s",
-              *(f"{args.seeds} together, {t} thr" for t in args.threads),
-              "together / one run", "SB3 DDPG x2 procs", "together / SB3 x2",
+              *(f"{args.seeds} together, {t} thr" if t != "2 batches"
+                else f"2 x {args.seeds} together, 1 thr each" for t in columns),
+              "best together / one run", "SB3 DDPG x2 procs", "best together / SB3 x2",
               "10 x 100k: one at a time", "10 x 100k: together", "10 x 100k: SB3 x2"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for env, algo, one, batch, best_t, sb3 in rows:
         best = batch[best_t]
         lines.append("| " + " | ".join([
-            env, algo, f"{one:.0f}", *(f"{batch[t]:.0f}" for t in args.threads),
+            env, algo, f"{one:.0f}", *(f"{batch[t]:.0f}" for t in columns),
             f"{best / one:.2f}x", f"{sb3:.0f}" if sb3 else "-",
             f"{best / sb3:.2f}x" if sb3 else "-",
             f"{hours(total, one):.1f} h", f"{hours(total, best):.1f} h",
