@@ -4,7 +4,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from collections.abc import Callable
+
 import torch
+import torch.nn.functional as F
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.modules import MLP
@@ -87,3 +90,67 @@ def make_critic(
     """Q-network ``in_keys -> out_key`` (shape [..., 1])."""
     net = ConcatMLP(in_features, hidden, activation(hidden_activation))
     return TensorDictModule(net, in_keys=list(in_keys), out_keys=[out_key])
+
+
+Forward = Callable[..., torch.Tensor]
+
+
+def functional_forward(module: nn.Module) -> Forward | None:
+    """``f(params, *inputs)``: ``module(*inputs)`` computed with ``params`` in place of its own.
+
+    For the networks built here (``nn.Sequential`` / TorchRL ``MLP`` of ``nn.Linear`` and
+    activations, ``ScaledTanh``, ``ConcatMLP``) it runs the very operations of their own
+    ``forward`` (``F.linear``, the activation modules, the affine tanh) on the tensors of
+    ``params`` (a TensorDict laid out like ``TensorDict.from_module(module)``), so the result
+    is bitwise that of ``params.to_module(module)`` + ``module(*inputs)``, without swapping
+    parameters in and out (~150 µs a call, most of a small network's forward). ``None`` for
+    a module it does not know: callers then fall back to ``to_module``.
+    """
+    if isinstance(module, ConcatMLP):
+        inner = functional_forward(module.mlp)
+        if inner is None:
+            return None
+        return lambda p, *xs: inner(p.get("mlp"), torch.cat(xs, dim=-1))
+    if isinstance(module, MLP) and not isinstance(module.out_features, int):
+        return None  # MLP reshapes a tuple out_features; not built here
+    if isinstance(module, nn.Sequential):
+        steps = []
+        for name, child in module.named_children():
+            f = functional_forward(child)
+            if f is None:
+                return None
+            stateful = any(True for _ in child.parameters()) or any(True for _ in child.buffers())
+            steps.append((name, f, stateful))
+
+        def sequential(p, x):
+            for name, f, stateful in steps:
+                x = f(p.get(name) if stateful else None, x)
+            return x
+
+        return sequential
+    if isinstance(module, nn.Linear):
+        if module.bias is None:
+            return lambda p, x: F.linear(x, p.get("weight"))
+        return lambda p, x: F.linear(x, p.get("weight"), p.get("bias"))
+    if isinstance(module, ScaledTanh):
+        return lambda p, x: p.get("loc") + p.get("scale") * torch.tanh(x)
+    if isinstance(module, tuple(_ACTIVATIONS.values())):
+        return lambda p, x: module(x)
+    return None
+
+
+def run_with(module: TensorDictModule, forward: Forward | None, params, td):
+    """``module(td)`` with ``params``: through ``forward`` when there is one, else swapped in."""
+    if forward is None:
+        with params.to_module(module):
+            return module(td)
+    out = forward(params.get("module"), *(td.get(k) for k in module.in_keys))
+    td.set(module.out_keys[0], out)
+    return td
+
+
+def fast_forward(module) -> Forward | None:
+    """:func:`functional_forward` of a single-output ``TensorDictModule``'s network."""
+    if type(module) is TensorDictModule and len(module.out_keys) == 1:
+        return functional_forward(module.module)
+    return None

@@ -34,6 +34,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import RandomSampler
 
 from .algorithms import Parts
+from .models import fast_forward, run_with
 
 
 def _functional_names(loss) -> list[str]:
@@ -114,9 +115,10 @@ class SeedStacked(TensorDictModuleBase):
         self.__dict__["module"] = module  # not a submodule: its own parameters are unused
         self.__dict__["params"] = params.data  # shares storage: follows optimiser steps
 
+        forward = fast_forward(module)
+
         def one_seed(p, td):
-            with p.to_module(module):
-                return module(td)
+            return run_with(module, forward, p, td)
 
         self._vmapped = torch.vmap(one_seed, in_dims=(0, 0))
 

@@ -24,6 +24,8 @@ from torchrl.objectives import LossModule
 from torchrl.objectives.utils import ValueEstimators
 from torchrl.objectives.value import TD0Estimator, TD1Estimator, TDLambdaEstimator
 
+from ..models import fast_forward, run_with
+
 _ESTIMATORS = {
     ValueEstimators.TD0: TD0Estimator,
     ValueEstimators.TD1: TD1Estimator,
@@ -70,8 +72,10 @@ class CostLoss(LossModule):
         else:
             params = getattr(self, f"target_{name}_params" if target else f"{name}_params")
         module = getattr(self, name)
-        with params.to_module(module):
-            return module(td)
+        forwards = self.__dict__.setdefault("_forwards", {})
+        if name not in forwards:
+            forwards[name] = fast_forward(module)
+        return run_with(module, forwards[name], params, td)
 
     @contextmanager
     def given_params(self, params: TensorDictBase):
