@@ -25,7 +25,7 @@ from .algorithms import Parts, get_algorithm
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import PROJECT_ROOT, validate
 from .envs import USER_ACTION, make_env
-from .errors import ConfigError
+from .errors import ConfigError, bad_value
 from .objectives import FusedSoftUpdate
 from .objectives.action_robust import USER_POLICY_ACTION
 from .progress import Progress
@@ -167,6 +167,9 @@ def train(cfg: DictConfig, explicit: Iterable[str] = ()) -> str:
     """
     if cfg.get("seeds"):
         validate(cfg)
+        if "seed" in (k.lstrip("+~") for k in explicit):
+            raise bad_value("seed", cfg.seed, f"not given together with seeds={list(cfg.seeds)} "
+                            "(seeds lists every seed to train)")
         if len(cfg.seeds) > 1:
             return ",".join(train_seeds(cfg))
         cfg = _one_seed(cfg, cfg.seeds[0])  # one seed "together" is a plain run

@@ -207,3 +207,9 @@ def test_seeds_bad_input_is_a_clear_error(tmp_path, store, value, needle):
 
     client = MlflowClient(tracking_uri=store)
     assert not client.search_runs([e.experiment_id for e in client.search_experiments()])
+
+
+def test_seed_and_seeds_together_is_a_clear_error(tmp_path, store):
+    cfg = compose(["seed=3", "seeds=[0,1]", *tiny_overrides(tmp_path, store)])
+    with pytest.raises(ConfigError, match=r"seed=3 .*seeds=\[0, 1\]"):
+        train(cfg, explicit=["seed", "seeds"])
