@@ -5,8 +5,11 @@ A checkpoint is a directory:
 - ``state.pt`` — tensors only (every network and target, optimiser state, torch RNG), read
   back with ``torch.load(..., weights_only=True)``;
 - ``meta.json`` — counters, the MLflow run id, the env's reset RNG state, the resolved config;
-- ``buffer/`` — the replay buffer in TensorDict's memmap format (omitted from the copies
-  logged to MLflow, which are for evaluation and inspection).
+- ``buffer/`` — the replay buffer: its filled rows in TensorDict's memmap format
+  (``rows/``) and its writer position (``writer.json``) — not its whole preallocated
+  capacity, which TorchRL's own ``dumps`` would write (1e6 rows, ~230 MB for Pusher from
+  the first checkpoint on). Omitted from the copies logged to MLflow, which are for
+  evaluation and inspection.
 
 Directories are written under a temporary name and renamed, so a crash mid-write leaves the
 previous checkpoint intact.
@@ -16,10 +19,12 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
+from tensordict import TensorDict, TensorDictBase
 
 from .errors import ConfigError
 
@@ -38,12 +43,47 @@ def save_checkpoint(root: Path, step: int, state: dict[str, Any], meta: dict[str
     torch.save(state, tmp / STATE)
     (tmp / META).write_text(json.dumps(meta, indent=1, sort_keys=True))
     if buffer is not None:
-        buffer.dumps(tmp / BUFFER)
+        buffer.dump(tmp / BUFFER)
     shutil.rmtree(final, ignore_errors=True)
     tmp.rename(final)
     for old in sorted(root.glob("step_*"))[:-keep]:
         shutil.rmtree(old, ignore_errors=True)
     return final
+
+
+@dataclass
+class BufferSnapshot:
+    """What a checkpoint keeps of a replay buffer: the filled rows in storage order, and
+    the writer's position (cursor, write count), so a ring buffer resumes exactly."""
+
+    rows: TensorDictBase | None
+    writer: dict[str, int]
+
+    @classmethod
+    def of(cls, buffer, column: int | None = None) -> "BufferSnapshot":
+        """Of ``buffer``; with ``column``, of one seed's column of a seed-batch buffer."""
+        n = len(buffer)
+        rows = buffer.storage[:n] if n else None
+        if rows is not None and column is not None:
+            rows = rows[:, column]
+        return cls(rows, {k: int(v) for k, v in buffer._writer.state_dict().items()})
+
+    def dump(self, path: Path) -> None:
+        path.mkdir(parents=True)
+        if self.rows is not None:
+            self.rows.memmap(path / "rows")
+        (path / "writer.json").write_text(json.dumps(self.writer))
+
+
+def load_buffer(buffer, path: Path) -> None:
+    """Refill an empty ``buffer`` from a checkpoint's ``buffer/`` (memmap: no code runs)."""
+    path = Path(path)
+    if not (path / "writer.json").exists():  # a checkpoint from before BufferSnapshot
+        buffer.loads(path)
+        return
+    if (path / "rows").exists():
+        buffer.extend(TensorDict.load_memmap(path / "rows"))
+    buffer._writer.load_state_dict(json.loads((path / "writer.json").read_text()))
 
 
 def resolve_checkpoint(path: str | Path) -> Path:

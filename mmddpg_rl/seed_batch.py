@@ -178,14 +178,3 @@ def seed_slice(value, k: int):
     if isinstance(value, list):
         return [seed_slice(v, k) for v in value]
     return copy.deepcopy(value)
-
-
-def seed_buffer(buffer: TensorDictReplayBuffer, k: int, capacity: int,
-                batch_size: int) -> TensorDictReplayBuffer:
-    """Seed k's transitions as the single-run buffer a lone run would hold."""
-    alone = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity), batch_size=batch_size)
-    n = len(buffer)
-    if n:
-        alone.extend(buffer.storage[:n][:, k])
-        alone._writer.load_state_dict(buffer._writer.state_dict())
-    return alone

@@ -22,14 +22,14 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives.utils import ValueEstimators
 
 from .algorithms import Parts, get_algorithm
-from .checkpoint import load_checkpoint, save_checkpoint
+from .checkpoint import BufferSnapshot, load_buffer, load_checkpoint, save_checkpoint
 from .config import PROJECT_ROOT, validate
 from .envs import USER_ACTION, make_env
 from .errors import ConfigError, bad_value
 from .objectives import FusedSoftUpdate
 from .objectives.action_robust import USER_POLICY_ACTION
 from .progress import Progress
-from .seed_batch import SeedBatchLoss, make_buffer, sample, seed_buffer, seed_slice, stack_parts
+from .seed_batch import SeedBatchLoss, make_buffer, sample, seed_slice, stack_parts
 from .tracking import RunTracker
 
 # Settings a resumed run may change; everything else comes from the checkpoint's config.
@@ -198,7 +198,7 @@ def train(cfg: DictConfig, explicit: Iterable[str] = ()) -> str:
     if resume_state is not None:
         loss.load_state_dict(resume_state["loss"])
         optimizer.load_state_dict(resume_state["optimizer"])
-        buffer.loads(ckpt_path / "buffer")
+        load_buffer(buffer, ckpt_path / "buffer")
         counters = Counters(**resume_meta["counters"])
         env.base_env.set_reset_rng_state(resume_meta["env_reset_rng"])
 
@@ -208,7 +208,8 @@ def train(cfg: DictConfig, explicit: Iterable[str] = ()) -> str:
         state = {"loss": loss.state_dict(), "optimizer": optimizer.state_dict(),
                  "torch_rng": torch.get_rng_state()}
         meta = {"counters": vars(counters), "env_reset_rng": env.base_env.reset_rng_state()}
-        return [_write_checkpoint(member, counters.step, state, meta, buffer, final)]
+        return [_write_checkpoint(member, counters.step, state, meta, BufferSnapshot.of(buffer),
+                                  final)]
 
     learner = Learner(parts, optimizer, updater, buffer, _buffer_keys(env), seeds=1)
     _run(cfg, env, learner, [member], counters, checkpoint, resume_state)
@@ -262,8 +263,8 @@ def train_seeds(cfg: DictConfig) -> list[str]:
         for i, m in enumerate(members):
             state = {**seed_slice(stacked, i), "torch_rng": rng}
             meta = {"counters": vars(counters), "env_reset_rng": [env_rng[i]]}
-            alone = seed_buffer(buffer, i, cfg.buffer_size, cfg.batch_size)
-            paths.append(_write_checkpoint(m, counters.step, state, meta, alone, final))
+            rows = BufferSnapshot.of(buffer, column=i)  # what a lone run's buffer holds
+            paths.append(_write_checkpoint(m, counters.step, state, meta, rows, final))
         return paths
 
     learner = Learner(replace(parts, loss=SeedBatchLoss(loss)), optimizer, updater, buffer,

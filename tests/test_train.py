@@ -196,3 +196,31 @@ def test_bad_input_from_the_command_line(tmp_path, store, args, needle):
     assert proc.returncode != 0
     assert needle in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_buffer_checkpoint_keeps_the_rows_not_the_capacity(tmp_path):
+    import torch
+    from tensordict import TensorDict
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+    from mmddpg_rl.checkpoint import BufferSnapshot, load_buffer
+
+    def new(capacity):
+        return TensorDictReplayBuffer(storage=LazyTensorStorage(capacity), batch_size=2)
+
+    ring = new(8)
+    ring.extend(TensorDict({"x": torch.arange(11.0)}, [11]))  # wrapped: cursor at 3
+    BufferSnapshot.of(ring).dump(tmp_path / "ring")
+    again = new(8)
+    load_buffer(again, tmp_path / "ring")
+    assert len(again) == 8 and again._writer.state_dict() == ring._writer.state_dict()
+    assert torch.equal(again.storage[:8]["x"], ring.storage[:8]["x"])
+    for b in (ring, again):  # the next write lands in the same slot
+        b.extend(TensorDict({"x": torch.tensor([99.0])}, [1]))
+    assert torch.equal(again.storage[:8]["x"], ring.storage[:8]["x"])
+
+    big = new(1_000_000)
+    big.extend(TensorDict({"x": torch.zeros(10, 50)}, [10]))
+    BufferSnapshot.of(big).dump(tmp_path / "big")
+    size = sum(f.stat().st_size for f in (tmp_path / "big").rglob("*") if f.is_file())
+    assert size < 100_000, size  # 10 rows, not 1e6 preallocated ones (200 MB)
