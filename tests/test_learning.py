@@ -69,3 +69,24 @@ def test_adversarial_training_stays_far_below_random(tmp_path, store, algo):
     cost = learn(tmp_path, store, algo, 3000)
     print(f"{algo}: {cost:.2f} after 3000 steps")
     assert cost < 0.5 * RANDOM_POLICY_COST, cost
+
+
+def test_seeds_trained_together_learn_like_lone_runs(tmp_path, store, zero_action_cost):
+    """A batch of two DDPG seeds learns as lone runs do at the same budget.
+
+    Seeds differ a lot at 5k steps: lone DDPG runs measured 6.5 / 9.5 / 7.5 (seeds 0 / 1 / 2)
+    and the two seeds of this batch 7.85 / 6.87, against 9.1 for the zero action. So the bar is
+    on the batch's mean (lone seeds 0-2: 7.85), with each seed far below random.
+    """
+    from mmddpg_rl.trainer import train_seeds
+
+    run_ids = train_seeds(compose(["algo=ddpg", "env=reacher", "seeds=[0,1]", *tiny_overrides(
+        tmp_path, store, total_steps=5000, learning_starts=1000, batch_size=128,
+        buffer_size=100_000, checkpoint_every=100_000, log_every=1000)]))
+    costs = []
+    for run_id in run_ids:
+        actor, _ = load_user_policy(tmp_path / "ck" / run_id)
+        costs.append(float(nominal_cost(actor, "reacher", episodes=EPISODES, seed=EVAL_SEED).mean()))
+    print(f"ddpg seeds 0, 1 of a batch: {costs} after 5000 steps; zero {zero_action_cost:.2f}")
+    assert sum(costs) / len(costs) < 0.9 * zero_action_cost, (costs, zero_action_cost)
+    assert max(costs) < 0.5 * RANDOM_POLICY_COST, costs
