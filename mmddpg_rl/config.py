@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING
+from omegaconf import ListConfig, MISSING
 
 from .errors import ConfigError, bad_value
 
@@ -119,7 +119,8 @@ class TrainConfig:
     updates_per_step: int = 1
     checkpoint_every: int = 5_000
     # checkpoint directory, or the run's checkpoint root; null starts a new run
-    resume: Optional[str] = None
+    # a checkpoint directory (or run root); a list of them resumes seeds trained together
+    resume: Any = None
     checkpoint_dir: Optional[str] = None  # null: <project>/checkpoints
     keep_checkpoints: int = 2
     log_every: int = 1_000
@@ -218,7 +219,7 @@ def validate(cfg) -> None:
         if not seeds or any(not isinstance(s, int) or s < 0 for s in seeds) or (
                 len(set(seeds)) != len(seeds)):
             raise bad_value("seeds", seeds, "a non-empty list of distinct integers >= 0")
-        if cfg.resume is not None:
+        if cfg.resume is not None and not isinstance(cfg.resume, ListConfig | list):
             raise bad_value("seeds", seeds, "null with resume= (a checkpoint resumes one seed)")
     if not isinstance(cfg.torch_threads, int) or cfg.torch_threads < 0:
         raise bad_value("torch_threads", cfg.torch_threads, "an integer >= 0 (0 = default)")
@@ -256,8 +257,13 @@ def validate(cfg) -> None:
         _positive(f"env.{key}", cfg.env[key])
     if cfg.eval_episodes is not None:
         _positive("eval_episodes", cfg.eval_episodes, integer=True)
-    if cfg.resume is not None and not Path(cfg.resume).exists():
-        raise bad_value("resume", cfg.resume, "an existing checkpoint directory")
+    resume = cfg.resume
+    paths = list(resume) if isinstance(resume, ListConfig | list) else [resume]
+    if resume is not None and (not paths or any(
+            not isinstance(p, str) or not Path(p).exists() for p in paths)):
+        raise bad_value("resume", resume if isinstance(resume, str) else list(resume),
+                        "an existing checkpoint directory, or a list of them (seeds trained "
+                        "together)")
 
 
 def tracking_uri(cfg_uri: str | None) -> str:

@@ -16,7 +16,8 @@ last checkpoint.
 With ``seeds_together`` (the default) the seeds of one (env, algo) that are to be trained
 anew go to one job, ``recipes/train.py seeds=[...]``: they train together in one process
 (stacked networks, one batched update; see :mod:`mmddpg_rl.seed_batch`), each still its own
-MLflow run with its own checkpoints. A seed interrupted mid-way resumes alone.
+MLflow run with its own checkpoints; seeds of one batch stopped at one checkpoint step resume
+together (``resume=[...]``), any other interrupted seed alone.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from mlflow.tracking import MlflowClient
@@ -47,7 +48,10 @@ class Job:
     action: str  # done | evaluate | resume | train
     run_id: str | None = None
     checkpoint: str | None = None
-    seeds: tuple[int, ...] = ()  # a train job of several seeds trained together
+    seeds: tuple[int, ...] = ()  # a job of several seeds trained together
+    batch: str | None = None  # resume: the seeds its run was trained together with
+    step: str | None = None  # resume: its latest checkpoint
+    checkpoints: tuple[str, ...] = ()  # a batch resume: every seed's checkpoint root
 
     @property
     def name(self) -> str:
@@ -57,17 +61,22 @@ class Job:
 
 
 def together(jobs: list[Job]) -> list[Job]:
-    """The ``train`` jobs of each (env, algo) merged into one job of all their seeds."""
+    """The ``train`` jobs of each (env, algo) merged into one job of all their seeds, and
+    the ``resume`` jobs of seeds stopped together (one batch, one step) into one resume."""
     out, merged = [], {}
     for job in jobs:
-        if job.action != "train":
+        if job.action == "train":
+            key = (job.env, job.algo, "train")
+        elif job.action == "resume" and job.batch:
+            key = (job.env, job.algo, "resume", job.batch, job.step)
+        else:
             out.append(job)
             continue
-        key = (job.env, job.algo)
         if key in merged:
             merged[key].seeds += (job.seed,)
+            merged[key].checkpoints += (job.checkpoint,)
         else:
-            merged[key] = Job(job.env, job.algo, job.seed, "train", seeds=(job.seed,))
+            merged[key] = replace(job, seeds=(job.seed,), checkpoints=(job.checkpoint,))
             out.append(merged[key])
     return out
 
@@ -126,7 +135,8 @@ def plan(client: MlflowClient, exp_id: str, cfg) -> list[Job]:
                     ckpt = resolve_checkpoint(ckpt_dir)
                 except ConfigError:
                     continue
-                job = Job(env, algo, seed, "resume", r.info.run_id, str(ckpt.parent))
+                job = Job(env, algo, seed, "resume", r.info.run_id, str(ckpt.parent),
+                          batch=tags.get("seeds_trained_together"), step=ckpt.name)
                 break
         jobs.append(job)
     return jobs
@@ -147,7 +157,9 @@ def command(job: Job, cfg, uri: str, parent: str) -> list[str]:
             args.append(f"episodes={cfg.eval_episodes}")
         return [sys.executable, str(RECIPES / "evaluate.py"), *args]
     if job.action == "resume":
-        return [sys.executable, str(RECIPES / "train.py"), f"resume={job.checkpoint}",
+        resume = (f"resume=[{','.join(job.checkpoints)}]" if len(job.checkpoints) > 1
+                  else f"resume={job.checkpoint}")
+        return [sys.executable, str(RECIPES / "train.py"), resume,
                 "progress=log", f"torch_threads={cfg.torch_threads}"]
     seed = (f"seeds=[{','.join(map(str, job.seeds))}]" if len(job.seeds) > 1
             else f"seed={job.seed}")

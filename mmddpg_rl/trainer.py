@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import torch
-from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
@@ -174,6 +174,8 @@ def train(cfg: DictConfig, explicit: Iterable[str] = ()) -> str:
             return ",".join(train_seeds(cfg))
         cfg = _one_seed(cfg, cfg.seeds[0])  # one seed "together" is a plain run
     resume_state = resume_meta = None
+    if isinstance(cfg.get("resume"), ListConfig | list):  # several seeds' checkpoints
+        return ",".join(train_seeds(cfg, explicit))
     if cfg.get("resume"):
         resume_state, resume_meta, ckpt_path = load_checkpoint(cfg.resume)
         cfg = _merge_resume_config(cfg, resume_meta["config"], explicit)
@@ -216,7 +218,7 @@ def train(cfg: DictConfig, explicit: Iterable[str] = ()) -> str:
     return member.tracker.run_id
 
 
-def train_seeds(cfg: DictConfig) -> list[str]:
+def train_seeds(cfg: DictConfig, explicit: Iterable[str] = ()) -> list[str]:
     """Train the seeds ``cfg.seeds`` of one (env, algo) together; one MLflow run per seed.
 
     Every seed starts from the networks and env stream it would have alone, is logged to its
@@ -225,7 +227,14 @@ def train_seeds(cfg: DictConfig) -> list[str]:
     with ``resume=<its checkpoint>``. The collection noise, the random warm-up actions and
     the minibatch indices come from one torch stream seeded from all the seeds: each seed
     gets its own draws from it (rows, not shared values).
+
+    With ``cfg.resume`` a list of the seeds' checkpoints (all of one batch, at one step), the
+    batch continues together, exactly as if never stopped.
     """
+    resumed = None
+    if cfg.get("resume"):
+        resumed = [load_checkpoint(path) for path in cfg.resume]
+        cfg = _merge_batch_resume(cfg, [meta for _, meta, _ in resumed], explicit)
     validate(cfg)
     seeds = [int(s) for s in cfg.seeds]
     if cfg.torch_threads:
@@ -252,9 +261,19 @@ def train_seeds(cfg: DictConfig) -> list[str]:
     buffer = make_buffer(cfg.buffer_size, cfg.batch_size, k)
     counters = Counters()
     torch.manual_seed(batch_seed(seeds))
+    first = None
+    if resumed is not None:
+        states = [state for state, _, _ in resumed]
+        loss.load_state_dict(_stack_states([st["loss"] for st in states]))
+        optimizer.load_state_dict(_stack_states([st["optimizer"] for st in states]))
+        _load_batch_buffer(buffer, [path / "buffer" for _, _, path in resumed])
+        counters = Counters(**resumed[0][1]["counters"])
+        env.base_env.set_reset_rng_state([meta["env_reset_rng"][0] for _, meta, _ in resumed])
+        first = states[0]
 
     group = ",".join(map(str, seeds))
-    members = [_open_run(one, tags={"seeds_trained_together": group}) for one in cfgs]
+    members = [_open_run(one, resumed[i][1] if resumed else None,
+                         tags={"seeds_trained_together": group}) for i, one in enumerate(cfgs)]
 
     def checkpoint(final: bool = False) -> list[Path]:
         stacked = {"loss": loss.state_dict(), "optimizer": optimizer.state_dict()}
@@ -269,9 +288,59 @@ def train_seeds(cfg: DictConfig) -> list[str]:
 
     learner = Learner(replace(parts, loss=SeedBatchLoss(loss)), optimizer, updater, buffer,
                       _buffer_keys(env), seeds=k)
-    _run(cfg, env, learner, members, counters, checkpoint, None,
+    _run(cfg, env, learner, members, counters, checkpoint, first,
          evaluate=lambda i, policy_state: _member_actor(algo, cfgs[i], policy_state))
     return [m.tracker.run_id for m in members]
+
+
+def _merge_batch_resume(cfg: DictConfig, metas: list[dict], explicit) -> DictConfig:
+    """The batch's config from its seeds' checkpoints (which must be one batch at one step)."""
+    stored = [OmegaConf.create(m["config"]) for m in metas]
+    seeds = [int(c.seed) for c in stored]
+
+    def rest(c):
+        c = OmegaConf.to_container(c)
+        for key in ("seed", "seeds", "resume"):
+            c.pop(key, None)
+        return c
+
+    if any(rest(c) != rest(stored[0]) for c in stored) or len(set(seeds)) != len(seeds):
+        raise bad_value("resume", list(cfg.resume),
+                        "checkpoints of distinct seeds of one (env, algo) with one config")
+    steps = {m["counters"]["step"] for m in metas}
+    if len(steps) != 1:
+        raise bad_value("resume", list(cfg.resume),
+                        f"checkpoints at one step (these are at {sorted(steps)})")
+    merged = _merge_resume_config(cfg, metas[0]["config"], [k for k in explicit
+                                                            if k.lstrip("+~") != "seed"])
+    with open_dict(merged):
+        merged.seed, merged.seeds = seeds[0], seeds
+    return merged
+
+
+def _stack_states(states: list):
+    """Per-seed state dicts (nested) → one stacked state; 0-d tensors are shared."""
+    first = states[0]
+    if isinstance(first, torch.Tensor):
+        return torch.stack(states) if first.ndim else first
+    if isinstance(first, dict):
+        return {key: _stack_states([s[key] for s in states]) for key in first}
+    if isinstance(first, list):
+        return [_stack_states([s[i] for s in states]) for i in range(len(first))]
+    return first
+
+
+def _load_batch_buffer(buffer, paths: list[Path]) -> None:
+    """The seeds' single-run buffers, side by side in the batch buffer's columns."""
+    lone = []
+    for path in paths:
+        one = TensorDictReplayBuffer(storage=LazyTensorStorage(buffer.storage.max_size))
+        load_buffer(one, path)
+        lone.append(one)
+    n = len(lone[0])
+    if n:
+        buffer.extend(torch.stack([b.storage[:n] for b in lone], dim=1))
+    buffer._writer.load_state_dict(lone[0]._writer.state_dict())
 
 
 def _one_seed(cfg: DictConfig, seed: int) -> DictConfig:

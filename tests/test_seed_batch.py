@@ -213,3 +213,39 @@ def test_seed_and_seeds_together_is_a_clear_error(tmp_path, store):
     cfg = compose(["seed=3", "seeds=[0,1]", *tiny_overrides(tmp_path, store)])
     with pytest.raises(ConfigError, match=r"seed=3 .*seeds=\[0, 1\]"):
         train(cfg, explicit=["seed", "seeds"])
+
+
+def test_batch_resumes_as_a_batch_exactly(tmp_path, store, new_store):
+    """Stop a batch half way, resume its seeds' checkpoints together: an unbroken batch's
+    parameters, bit for bit, and each run's metrics continue without gaps."""
+    common = ["algo=mmddpg", "seeds=[0,2]"]
+    ref_uri = new_store(tmp_path / "ref")
+    ref = train_seeds(compose([*common, *tiny_overrides(tmp_path / "ref", ref_uri,
+                                                          total_steps=400)]))
+    first = train_seeds(compose([*common, *tiny_overrides(tmp_path, store, total_steps=200)]))
+    ckpts = [str(tmp_path / "ck" / run_id) for run_id in first]
+    cfg = compose(["algo=mmddpg", f"resume=[{','.join(ckpts)}]", "total_steps=400",
+                   *tiny_overrides(tmp_path, store, total_steps=400)])
+    assert train(cfg, explicit=["resume", "total_steps"]) == ",".join(first)
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=store)
+    for ref_id, run_id in zip(ref, first):
+        want, _, _ = load_checkpoint(tmp_path / "ref" / "ck" / ref_id)
+        got, meta, _ = load_checkpoint(tmp_path / "ck" / run_id)
+        assert meta["counters"]["step"] == 400
+        for key, value in want["loss"].items():
+            assert torch.equal(value, got["loss"][key]), key
+        hist = client.get_metric_history(run_id, "train/episode_cost")
+        assert [m.step for m in hist] == list(range(50, 401, 50))
+        assert client.get_run(run_id).info.status == "FINISHED"
+
+
+def test_batch_resume_needs_one_batch_at_one_step(tmp_path, store):
+    ids = train_seeds(compose(["algo=ddpg", "seeds=[0,1]", *tiny_overrides(
+        tmp_path, store, total_steps=200, checkpoint_every=100)]))
+    a = tmp_path / "ck" / ids[0] / "step_000000100"
+    b = tmp_path / "ck" / ids[1]  # its latest: step 200
+    with pytest.raises(ConfigError, match="at one step"):
+        train(compose(["algo=ddpg", f"resume=[{a},{b}]", *tiny_overrides(tmp_path, store)]),
+              explicit=["resume"])

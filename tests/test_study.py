@@ -87,3 +87,11 @@ def test_study_trains_an_algos_seeds_together(tmp_path, store):
         assert "eval/mismatch/worst_cost" in r.data.metrics
     out = run_recipe("study.py", args, cwd=tmp_path).stdout
     assert "2 done, 0 evaluate, 0 resume, 0 train" in out
+    # the batch was stopped (both runs KILLED): its seeds resume together, as one job
+    client, _, _ = study_runs(store)
+    for r in runs:
+        client.set_terminated(r.info.run_id, "KILLED")
+    out = run_recipe("study.py", args, cwd=tmp_path).stdout
+    assert "2 resume" in out and "resume reacher/rarl/seeds0,1" in out, out
+    _, runs, _ = study_runs(store)
+    assert len(runs) == 2 and all(r.info.status == "FINISHED" for r in runs)
