@@ -250,26 +250,21 @@ def update(s: Setup, b: dict, phases: list | None = None) -> None:
     """One gradient step as the trainer takes it (``mmddpg_rl.trainer.update``): the critics'
     losses, backward, Adam; then the players' losses against the updated critics, backward,
     Adam (groups without gradients are skipped); then a lerp of every target."""
-    t0 = time.perf_counter_ns()
-    loss = critic_loss(s, b)
-    t1 = time.perf_counter_ns()
-    s.optimizer.zero_grad(set_to_none=True)
-    loss.backward()
-    t2 = time.perf_counter_ns()
-    s.optimizer.step()
-    t3 = time.perf_counter_ns()
-    loss = actor_loss(s, b)
-    t4 = time.perf_counter_ns()
-    s.optimizer.zero_grad(set_to_none=True)
-    loss.backward()
-    t5 = time.perf_counter_ns()
-    s.optimizer.step()
-    t6 = time.perf_counter_ns()
+    forward = backward = adam = 0
+    for phase_loss in (critic_loss, actor_loss):
+        t0 = time.perf_counter_ns()
+        loss = phase_loss(s, b)
+        t1 = time.perf_counter_ns()
+        s.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        t2 = time.perf_counter_ns()
+        s.optimizer.step()
+        t3 = time.perf_counter_ns()
+        forward, backward, adam = forward + t1 - t0, backward + t2 - t1, adam + t3 - t2
     with torch.no_grad():
         torch._foreach_lerp_(s.targets, s.live, TAU)
-    t7 = time.perf_counter_ns()
     if phases is not None:
-        phases.append((t1 - t0 + t4 - t3, t2 - t1 + t5 - t4, t3 - t2 + t6 - t5, t7 - t6))
+        phases.append((forward, backward, adam, time.perf_counter_ns() - t3))
 
 
 # --------------------------------------------------------------------------- acting + env

@@ -122,6 +122,21 @@ def force_players(env, algo_cfg):
     return user, adversary, policy, float(adv_spec.space.high.max())
 
 
+def force_game_parts(loss, algo_cfg, policy, user, bound: float, critics: tuple[str, ...],
+                     schedule=None) -> Parts:
+    """Parts of a two-critic game against the force adversary (MMDDPG, RARL)."""
+    return Parts(
+        loss=loss,
+        policy=policy,
+        user_actor=user,
+        groups=player_groups(loss, algo_cfg, critics),
+        loss_groups={**{f"loss_{c}": "critic" for c in critics},
+                     "loss_user": "user", "loss_adversary": "adversary"},
+        schedule=schedule,
+        adversary_bound=bound,
+    )
+
+
 def player_groups(loss: CostLoss, algo_cfg, critics: tuple[str, ...], *, adversary: bool = True):
     """The learning-rate groups: critics, user actor, and the adversary actor if any."""
     groups = {"critic": (params_of(loss, *critics), algo_cfg.critic_lr),
@@ -159,19 +174,7 @@ def build_mmddpg(cfg, env) -> Parts:
     q2 = critic_for(env, a, [ADVERSARY_ACTION], "disturbance_value")
     loss = FractionalMinimaxLoss(user, adversary, q1, q2, eps=a.eps, gamma=a.gamma,
                                  adversary_bound=bound)
-    return Parts(
-        loss=loss,
-        policy=policy,
-        user_actor=user,
-        groups=player_groups(loss, a, ("cost_critic", "disturbance_critic")),
-        loss_groups={
-            "loss_cost_critic": "critic",
-            "loss_disturbance_critic": "critic",
-            "loss_user": "user",
-            "loss_adversary": "adversary",
-        },
-        adversary_bound=bound,
-    )
+    return force_game_parts(loss, a, policy, user, bound, ("cost_critic", "disturbance_critic"))
 
 
 def _alternating(update: int, *, every: int, always: tuple[str, ...], first: tuple[str, ...],
@@ -198,20 +201,8 @@ def build_rarl(cfg, env) -> Parts:
         schedule = partial(_alternating, every=int(a.alternate_every),
                            always=("loss_user_critic", "loss_adversary_critic"),
                            first=("loss_user",), second=("loss_adversary",))
-    return Parts(
-        loss=loss,
-        policy=policy,
-        user_actor=user,
-        groups=player_groups(loss, a, ("user_critic", "adversary_critic")),
-        loss_groups={
-            "loss_user_critic": "critic",
-            "loss_adversary_critic": "critic",
-            "loss_user": "user",
-            "loss_adversary": "adversary",
-        },
-        schedule=schedule,
-        adversary_bound=bound,
-    )
+    return force_game_parts(loss, a, policy, user, bound, ("user_critic", "adversary_critic"),
+                            schedule)
 
 
 def _build_action_robust(cfg, env, mode: str) -> Parts:

@@ -166,6 +166,14 @@ class TwoPlayerLoss(CostLoss):
         self._add_network(adversary_actor, "adversary_actor")
         self.adversary_bound = adversary_bound
 
+    def critic_targets(self, batch: TensorDictBase, *critics: tuple[str, str, str]):
+        """TD targets of critics ``(name, out_key, stream)`` at s' with both target actors."""
+        with torch.no_grad():
+            nxt = self.target_actions(batch, "user_actor", "adversary_actor")
+            return [self.td_target(batch, stream,
+                                   self._run(name, nxt, target=True).get(key))
+                    for name, key, stream in critics]
+
     def adversary_diagnostics(self, mu) -> dict:
         """Mean ‖μ(s)‖ and, with a bound, the fraction of components within 1 % of it."""
         out = {"adversary_norm": mu.norm(dim=-1).mean()}

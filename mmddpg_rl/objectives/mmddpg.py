@@ -56,12 +56,8 @@ class FractionalMinimaxLoss(TwoPlayerLoss):
         return q1, q2
 
     def critic_losses(self, batch: TensorDictBase) -> dict:
-        with torch.no_grad():
-            nxt = self.target_actions(batch, "user_actor", "adversary_actor")
-            next_q1 = self._run("cost_critic", nxt, target=True).get(self.q1_key)
-            next_q2 = self._run("disturbance_critic", nxt, target=True).get(self.q2_key)
-            y1 = self.td_target(batch, "cost", next_q1)
-            y2 = self.td_target(batch, "disturbance_cost", next_q2)
+        y1, y2 = self.critic_targets(batch, ("cost_critic", self.q1_key, "cost"),
+                                     ("disturbance_critic", self.q2_key, "disturbance_cost"))
         q1, q2 = self._at_buffer_actions(batch)  # critics at the buffer actions (a, w)
         return dict(loss_cost_critic=half_mse(q1, y1), loss_disturbance_critic=half_mse(q2, y2))
 

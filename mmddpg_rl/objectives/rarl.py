@@ -12,7 +12,6 @@ players' losses share no network at all.
 
 from __future__ import annotations
 
-import torch
 from tensordict import TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule
 
@@ -46,12 +45,8 @@ class RARLLoss(TwoPlayerLoss):
         self.q2_key = adversary_critic.out_keys[0]
 
     def critic_losses(self, batch: TensorDictBase) -> dict:
-        with torch.no_grad():
-            nxt = self.target_actions(batch, "user_actor", "adversary_actor")
-            next_q1 = self._run("user_critic", nxt, target=True).get(self.q1_key)
-            next_q2 = self._run("adversary_critic", nxt, target=True).get(self.q2_key)
-            y1 = self.td_target(batch, "cost", next_q1)
-            y2 = self.td_target(batch, "cost", next_q2)
+        y1, y2 = self.critic_targets(batch, ("user_critic", self.q1_key, "cost"),
+                                     ("adversary_critic", self.q2_key, "cost"))
 
         # Critics at the buffer actions: Q1(s, a), Q2(s, w).
         q1 = self._run("user_critic", self.state(batch, USER_ACTION)).get(self.q1_key).squeeze(-1)
