@@ -74,16 +74,27 @@ class BufferSnapshot:
             self.rows.memmap(path / "rows")
         (path / "writer.json").write_text(json.dumps(self.writer))
 
+    @classmethod
+    def load(cls, path: Path) -> "BufferSnapshot":
+        """Read back what :meth:`dump` wrote (memmap and JSON: no code runs)."""
+        path = Path(path)
+        rows = TensorDict.load_memmap(path / "rows") if (path / "rows").exists() else None
+        return cls(rows, json.loads((path / "writer.json").read_text()))
+
+    def restore(self, buffer) -> None:
+        """Refill an empty ``buffer``: the same rows in the same slots, the same cursor."""
+        if self.rows is not None:
+            buffer.extend(self.rows)
+        buffer._writer.load_state_dict(self.writer)
+
 
 def load_buffer(buffer, path: Path) -> None:
-    """Refill an empty ``buffer`` from a checkpoint's ``buffer/`` (memmap: no code runs)."""
+    """Refill an empty ``buffer`` from a checkpoint's ``buffer/``."""
     path = Path(path)
     if not (path / "writer.json").exists():  # a checkpoint from before BufferSnapshot
         buffer.loads(path)
         return
-    if (path / "rows").exists():
-        buffer.extend(TensorDict.load_memmap(path / "rows"))
-    buffer._writer.load_state_dict(json.loads((path / "writer.json").read_text()))
+    BufferSnapshot.load(path).restore(buffer)
 
 
 def resolve_checkpoint(path: str | Path) -> Path:

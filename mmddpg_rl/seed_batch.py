@@ -169,6 +169,18 @@ def sample(buffer: TensorDictReplayBuffer, seeds: int) -> TensorDictBase:
 
 
 # --------------------------------------------------------------------------- one seed's state
+def stack_seed_states(states: list):
+    """The inverse of :func:`seed_slice`: K seeds' states stacked (0-d tensors shared)."""
+    first = states[0]
+    if isinstance(first, torch.Tensor):
+        return torch.stack(states) if first.ndim else first
+    if isinstance(first, dict):
+        return {key: stack_seed_states([s[key] for s in states]) for key in first}
+    if isinstance(first, list):
+        return [stack_seed_states([s[i] for s in states]) for i in range(len(first))]
+    return first
+
+
 def seed_slice(value, k: int):
     """Seed k's part of a stacked state (nested dicts/lists of tensors; 0-d tensors shared)."""
     if isinstance(value, torch.Tensor):

@@ -29,7 +29,8 @@ from .errors import ConfigError, bad_value
 from .objectives import FusedSoftUpdate
 from .objectives.action_robust import USER_POLICY_ACTION
 from .progress import Progress
-from .seed_batch import SeedBatchLoss, make_buffer, sample, seed_slice, stack_parts
+from .seed_batch import (SeedBatchLoss, make_buffer, sample, seed_slice, stack_parts,
+                         stack_seed_states)
 from .tracking import RunTracker
 
 # Settings a resumed run may change; everything else comes from the checkpoint's config.
@@ -264,9 +265,13 @@ def train_seeds(cfg: DictConfig, explicit: Iterable[str] = ()) -> list[str]:
     first = None
     if resumed is not None:
         states = [state for state, _, _ in resumed]
-        loss.load_state_dict(_stack_states([st["loss"] for st in states]))
-        optimizer.load_state_dict(_stack_states([st["optimizer"] for st in states]))
-        _load_batch_buffer(buffer, [path / "buffer" for _, _, path in resumed])
+        loss.load_state_dict(stack_seed_states([st["loss"] for st in states]))
+        optimizer.load_state_dict(stack_seed_states([st["optimizer"] for st in states]))
+        # the seeds' single-run buffers side by side, in the batch buffer's columns
+        snapshots = [BufferSnapshot.load(path / "buffer") for _, _, path in resumed]
+        if snapshots[0].rows is not None:
+            buffer.extend(torch.stack([snap.rows for snap in snapshots], dim=1))
+        buffer._writer.load_state_dict(snapshots[0].writer)
         counters = Counters(**resumed[0][1]["counters"])
         env.base_env.set_reset_rng_state([meta["env_reset_rng"][0] for _, meta, _ in resumed])
         first = states[0]
@@ -289,7 +294,7 @@ def train_seeds(cfg: DictConfig, explicit: Iterable[str] = ()) -> list[str]:
     learner = Learner(replace(parts, loss=SeedBatchLoss(loss)), optimizer, updater, buffer,
                       _buffer_keys(env), seeds=k)
     _run(cfg, env, learner, members, counters, checkpoint, first,
-         evaluate=lambda i, policy_state: _member_actor(algo, cfgs[i], policy_state))
+         member_actor=lambda i: _member_actor(algo, cfgs[i], seed_slice(loss.state_dict(), i)))
     return [m.tracker.run_id for m in members]
 
 
@@ -316,31 +321,6 @@ def _merge_batch_resume(cfg: DictConfig, metas: list[dict], explicit) -> DictCon
     with open_dict(merged):
         merged.seed, merged.seeds = seeds[0], seeds
     return merged
-
-
-def _stack_states(states: list):
-    """Per-seed state dicts (nested) → one stacked state; 0-d tensors are shared."""
-    first = states[0]
-    if isinstance(first, torch.Tensor):
-        return torch.stack(states) if first.ndim else first
-    if isinstance(first, dict):
-        return {key: _stack_states([s[key] for s in states]) for key in first}
-    if isinstance(first, list):
-        return [_stack_states([s[i] for s in states]) for i in range(len(first))]
-    return first
-
-
-def _load_batch_buffer(buffer, paths: list[Path]) -> None:
-    """The seeds' single-run buffers, side by side in the batch buffer's columns."""
-    lone = []
-    for path in paths:
-        one = TensorDictReplayBuffer(storage=LazyTensorStorage(buffer.storage.max_size))
-        load_buffer(one, path)
-        lone.append(one)
-    n = len(lone[0])
-    if n:
-        buffer.extend(torch.stack([b.storage[:n] for b in lone], dim=1))
-    buffer._writer.load_state_dict(lone[0]._writer.state_dict())
 
 
 def _one_seed(cfg: DictConfig, seed: int) -> DictConfig:
@@ -386,7 +366,7 @@ class Learner:
 
 
 def _run(cfg, env, learner: Learner, members: list[Member], counters: Counters, checkpoint,
-         resume_state, evaluate=None) -> None:
+         resume_state, member_actor=None) -> None:
     remaining = cfg.total_steps - counters.step
     seeds = ",".join(str(m.cfg.seed) for m in members)
     progress = Progress(cfg.total_steps, counters.step, cfg.progress,
@@ -405,10 +385,7 @@ def _run(cfg, env, learner: Learner, members: list[Member], counters: Counters, 
         finals = checkpoint(final=True)
         if cfg.evaluate_at_end:
             for i, (m, final) in enumerate(zip(members, finals)):
-                actor = learner.parts.user_actor
-                if evaluate is not None:
-                    state = torch.load(final / "state.pt", weights_only=True)["loss"]
-                    actor = evaluate(i, state)
+                actor = learner.parts.user_actor if member_actor is None else member_actor(i)
                 _evaluate_at_end(m.cfg, actor, final, m.tracker)
         _finish(members, "FINISHED")
     except KeyboardInterrupt:
@@ -475,6 +452,7 @@ def _loop(cfg, learner: Learner, collector, members: list[Member], counters: Cou
     learning_starts, updates_per_step = int(cfg.learning_starts), int(cfg.updates_per_step)
     log_every, checkpoint_every = int(cfg.log_every), int(cfg.checkpoint_every)
     total_steps = int(cfg.total_steps)
+    mixed = None
     for data in collector:
         step = data.reshape(k)  # one env step of each seed: [1] alone, [K, 1] together
         learner.store(step)
@@ -484,7 +462,9 @@ def _loop(cfg, learner: Learner, collector, members: list[Member], counters: Cou
         forces = nxt.get("disturbance_cost").reshape(k).tolist()
         dones = nxt.get("done").reshape(k).tolist()
         gaps = [0.0] * k
-        if USER_POLICY_ACTION in step.keys(True):
+        if mixed is None:  # the action-robust policies keep the user's own action too
+            mixed = USER_POLICY_ACTION in step.keys(True)
+        if mixed:
             gap = (step.get(USER_ACTION) - step.get(USER_POLICY_ACTION)).norm(dim=-1)
             gaps = gap.reshape(k, -1).mean(-1).tolist()
         for m, cost, force, gap in zip(members, costs, forces, gaps):
