@@ -635,3 +635,24 @@ def test_soft_update_moves_every_target_by_tau(algo, reacher_envs):
                 assert not torch.equal(after.get(key), old), f"{n}:{key} did not move"
         # online parameters are untouched
         assert (getattr(loss, f"{n}_params").detach() == online[n]).all(), n
+
+
+def test_functional_forward_is_the_modules_own_forward_bitwise():
+    """The losses run our networks from their parameters (no to_module swap): same bits."""
+    from tensordict import TensorDict
+
+    from mmddpg_rl.models import fast_forward, make_actor, make_critic, run_with
+
+    torch.manual_seed(0)
+    actor = make_actor(10, -torch.ones(2), 2 * torch.ones(2), out_key=("user", "action"))
+    critic = make_critic(["observation", ("user", "action")], 12, out_key="q")
+    td = TensorDict({"observation": torch.randn(64, 10), ("user", "action"): torch.randn(64, 2)},
+                    batch_size=[64])
+    for module, key in ((actor, ("user", "action")), (critic, "q")):
+        forward = fast_forward(module)
+        assert forward is not None
+        params = TensorDict.from_module(module).apply(lambda p: p.detach() * 1.5)
+        with params.to_module(module):
+            want = module(td.clone()).get(key)
+        got = run_with(module, forward, params, td.clone()).get(key)
+        assert torch.equal(got, want)
