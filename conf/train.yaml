@@ -19,7 +19,8 @@ checkpoint_dir: null      # null: <project>/checkpoints/<mlflow run id>
 keep_checkpoints: 2
 log_every: 1000
 torch_threads: 1          # small matmuls: 1 thread is as fast and never stalls; 0 = torch's default
-device: cpu
+device: cpu               # or cuda / cuda:N: networks, noise, replay and updates on the GPU; MuJoCo stays on the CPU
+matmul_precision: highest # medium: bfloat16 matmuls where the CPU/GPU has them (faster, different numbers)
 progress: auto            # auto: a bar on a terminal, log lines otherwise
 evaluate_at_end: false    # run the robustness suite (SPEC §4) when training ends
 eval_episodes: null       # episodes per configuration then; null: the paper's 500 / 100

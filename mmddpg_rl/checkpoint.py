@@ -71,7 +71,7 @@ class BufferSnapshot:
     def dump(self, path: Path) -> None:
         path.mkdir(parents=True)
         if self.rows is not None:
-            self.rows.memmap(path / "rows")
+            self.rows.cpu().memmap(path / "rows")  # a GPU run's rows are written from host memory
         (path / "writer.json").write_text(json.dumps(self.writer))
 
     @classmethod

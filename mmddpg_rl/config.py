@@ -125,7 +125,8 @@ class TrainConfig:
     keep_checkpoints: int = 2
     log_every: int = 1_000
     torch_threads: int = 1  # 0: leave torch's default
-    device: str = "cpu"
+    device: str = "cpu"  # cpu | cuda | cuda:N (MuJoCo steps on the CPU either way)
+    matmul_precision: str = "highest"  # highest | high | medium (see mmddpg_rl/runtime.py)
     progress: str = "auto"  # auto | bar | log | none
     evaluate_at_end: bool = False
     eval_episodes: Optional[int] = None  # per configuration at the end; null: the paper's
@@ -197,6 +198,7 @@ def validate(cfg) -> None:
     """Raise ``ConfigError`` for any value that cannot work, before anything is built."""
     from .envs import TASKS
     from .models import _ACTIVATIONS
+    from .runtime import check_matmul_precision, resolve_device
 
     if cfg.env.name not in TASKS:
         raise bad_value("env", cfg.env.name, f"one of {sorted(TASKS)}")
@@ -225,8 +227,8 @@ def validate(cfg) -> None:
         raise bad_value("torch_threads", cfg.torch_threads, "an integer >= 0 (0 = default)")
     if cfg.progress not in ("auto", "bar", "log", "none"):
         raise bad_value("progress", cfg.progress, "one of auto, bar, log, none")
-    if cfg.device != "cpu":
-        raise bad_value("device", cfg.device, "cpu (the GPU path is not implemented yet)")
+    resolve_device(cfg.device)
+    check_matmul_precision(cfg.matmul_precision)
     a = cfg.algo
     for key in ("critic_lr", "user_lr", "adversary_lr", "tau", "gamma"):
         _positive(f"algo.{key}", a[key])

@@ -159,8 +159,9 @@ class PerSeedSampler(RandomSampler):
         return (rows.reshape(-1), cols.reshape(-1)), {}
 
 
-def make_buffer(capacity: int, batch_size: int, seeds: int) -> TensorDictReplayBuffer:
-    return TensorDictReplayBuffer(storage=LazyTensorStorage(capacity),
+def make_buffer(capacity: int, batch_size: int, seeds: int, device="cpu"
+                ) -> TensorDictReplayBuffer:
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(capacity, device=device),
                                   sampler=PerSeedSampler(seeds), batch_size=batch_size)
 
 

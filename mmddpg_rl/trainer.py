@@ -29,6 +29,7 @@ from .errors import ConfigError, bad_value
 from .objectives import FusedSoftUpdate
 from .objectives.action_robust import USER_POLICY_ACTION
 from .progress import Progress
+from .runtime import matmul_precision, resolve_device, rng_state, set_rng_state
 from .seed_batch import (SeedBatchLoss, make_buffer, sample, seed_slice, stack_parts,
                          stack_seed_states)
 from .tracking import RunTracker
@@ -36,6 +37,8 @@ from .tracking import RunTracker
 # Settings a resumed run may change; everything else comes from the checkpoint's config.
 RESUME_OVERRIDABLE = ("total_steps", "progress", "torch_threads", "log_every",
                       "checkpoint_every", "keep_checkpoints", "evaluate_at_end", "eval_episodes")
+# Keys added after checkpoints were first written, with what runs without them did.
+ADDED_KEYS = {"seeds": None, "matmul_precision": "highest"}
 
 
 @dataclass
@@ -82,7 +85,7 @@ class EpisodeStats:
 
 def _merge_resume_config(cfg: DictConfig, stored: dict, explicit: Iterable[str]) -> DictConfig:
     """The checkpoint's config, with the settings the user set explicitly for this attempt."""
-    merged = OmegaConf.create(stored)
+    merged = OmegaConf.create({**ADDED_KEYS, **stored})
     merged.resume = cfg.resume
     for key in explicit:
         key = key.lstrip("+~")
@@ -184,17 +187,19 @@ def train(cfg: DictConfig, explicit: Iterable[str] = ()) -> str:
     if cfg.torch_threads:
         torch.set_num_threads(cfg.torch_threads)
     algo = get_algorithm(cfg.algo.name)
+    device = resolve_device(cfg.device)
 
     torch.manual_seed(cfg.seed)
     env = make_env(cfg.env.name, seed=cfg.seed, gear_scale=cfg.env.gear_scale,
                    damping_scale=cfg.env.damping_scale, adversary_force=algo.uses_force,
-                   body=cfg.env.body, arm_joints=cfg.env.arm_joints)
-    parts = algo.build(cfg, env)
+                   body=cfg.env.body, arm_joints=cfg.env.arm_joints, device=str(device))
+    with torch.device(device):  # networks, noise state and targets born on the run's device
+        parts = algo.build(cfg, env)
     loss = parts.loss
     loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.algo.gamma)
     optimizer = make_optimizer(parts)
     updater = FusedSoftUpdate(loss, tau=cfg.algo.tau)
-    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size),
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size, device=device),
                                     batch_size=cfg.batch_size)
     counters = Counters()
 
@@ -209,7 +214,7 @@ def train(cfg: DictConfig, explicit: Iterable[str] = ()) -> str:
 
     def checkpoint(final: bool = False) -> list[Path]:
         state = {"loss": loss.state_dict(), "optimizer": optimizer.state_dict(),
-                 "torch_rng": torch.get_rng_state()}
+                 **rng_state(device)}
         meta = {"counters": vars(counters), "env_reset_rng": env.base_env.reset_rng_state()}
         return [_write_checkpoint(member, counters.step, state, meta, BufferSnapshot.of(buffer),
                                   final)]
@@ -241,25 +246,27 @@ def train_seeds(cfg: DictConfig, explicit: Iterable[str] = ()) -> list[str]:
     if cfg.torch_threads:
         torch.set_num_threads(cfg.torch_threads)
     algo = get_algorithm(cfg.algo.name)
+    device = resolve_device(cfg.device)
     k = len(seeds)
     cfgs = [_one_seed(cfg, seed) for seed in seeds]
 
     env = make_env(cfg.env.name, seed=seeds, num_envs=k, gear_scale=cfg.env.gear_scale,
                    damping_scale=cfg.env.damping_scale, adversary_force=algo.uses_force,
-                   body=cfg.env.body, arm_joints=cfg.env.arm_joints)
+                   body=cfg.env.body, arm_joints=cfg.env.arm_joints, device=str(device))
     spec_env = make_env(cfg.env.name, adversary_force=algo.uses_force, init_tracker=False,
-                        body=cfg.env.body, arm_joints=cfg.env.arm_joints)
+                        body=cfg.env.body, arm_joints=cfg.env.arm_joints, device=str(device))
     members_parts = []
-    for one in cfgs:  # each seed's networks exactly as its lone run initialises them
-        torch.manual_seed(one.seed)
-        members_parts.append(algo.build(one, spec_env))
-    parts = stack_parts(algo.build(cfg, spec_env), members_parts)
+    with torch.device(device):
+        for one in cfgs:  # each seed's networks exactly as its lone run initialises them
+            torch.manual_seed(one.seed)
+            members_parts.append(algo.build(one, spec_env))
+        parts = stack_parts(algo.build(cfg, spec_env), members_parts)
     spec_env.close()
     loss = parts.loss
     loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.algo.gamma)
     optimizer = make_optimizer(parts)
     updater = FusedSoftUpdate(loss, tau=cfg.algo.tau)
-    buffer = make_buffer(cfg.buffer_size, cfg.batch_size, k)
+    buffer = make_buffer(cfg.buffer_size, cfg.batch_size, k, device=device)
     counters = Counters()
     torch.manual_seed(batch_seed(seeds))
     first = None
@@ -282,10 +289,10 @@ def train_seeds(cfg: DictConfig, explicit: Iterable[str] = ()) -> list[str]:
 
     def checkpoint(final: bool = False) -> list[Path]:
         stacked = {"loss": loss.state_dict(), "optimizer": optimizer.state_dict()}
-        rng, env_rng = torch.get_rng_state(), env.base_env.reset_rng_state()
+        rngs, env_rng = rng_state(device), env.base_env.reset_rng_state()
         paths = []
         for i, m in enumerate(members):
-            state = {**seed_slice(stacked, i), "torch_rng": rng}
+            state = {**seed_slice(stacked, i), **rngs}
             meta = {"counters": vars(counters), "env_reset_rng": [env_rng[i]]}
             rows = BufferSnapshot.of(buffer, column=i)  # what a lone run's buffer holds
             paths.append(_write_checkpoint(m, counters.step, state, meta, rows, final))
@@ -372,15 +379,20 @@ def _run(cfg, env, learner: Learner, members: list[Member], counters: Counters, 
     progress = Progress(cfg.total_steps, counters.step, cfg.progress,
                         desc=f"{cfg.env.name}/{cfg.algo.name}/s{seeds}")
     k = len(members)
+    device = resolve_device(cfg.device)
+    # a GPU run: policy and replay on the GPU, the env's TensorDicts moved there by the env
+    placement = {} if device.type == "cpu" else dict(device=device, storing_device=device)
     try:
         if remaining > 0:
             collector = Collector(
                 env, learner.parts.policy, frames_per_batch=k, total_frames=remaining * k,
                 init_random_frames=max(0, cfg.learning_starts - counters.step) * k,
+                **placement,
             )
             if resume_state is not None:
-                torch.set_rng_state(resume_state["torch_rng"])
-            _loop(cfg, learner, collector, members, counters, progress, checkpoint)
+                set_rng_state(resume_state, device)
+            with matmul_precision(cfg.matmul_precision):
+                _loop(cfg, learner, collector, members, counters, progress, checkpoint)
             collector.shutdown()
         finals = checkpoint(final=True)
         if cfg.evaluate_at_end:

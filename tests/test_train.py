@@ -168,6 +168,10 @@ BAD = [
     (["env.arm_joints=[joint0,elbow]"], "joint='elbow'"),
     (["algo.tau=2"], "algo.tau=2"),
     (["env.gear_scale=0"], "env.gear_scale=0"),
+    (["device=tpu"], "device='tpu'"),
+    (["device=cpu:1"], "device='cpu:1'"),
+    (["matmul_precision=fast"], "matmul_precision='fast'"),
+    *([] if torch.cuda.is_available() else [(["device=cuda"], "no CUDA GPU")]),
 ]
 
 

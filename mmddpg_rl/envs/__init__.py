@@ -36,6 +36,7 @@ def make_env(
     init_tracker: bool = True,
     body: str | None = None,
     arm_joints: Sequence[str] | None = None,
+    device: str = "cpu",
 ) -> EnvBase:
     """The TorchRL env of task ``name`` ("reacher" or "pusher").
 
@@ -47,7 +48,8 @@ def make_env(
     disturbed body and the joints whose damping the mismatch scales (names are checked
     against the MuJoCo model). ``seed``: an int seeds instance i with ``seed + i``; a
     sequence gives each instance its own seed (seeds trained together: instance i is then
-    seeded exactly as a lone run with seed ``seed[i]``).
+    seeded exactly as a lone run with seed ``seed[i]``). ``device``: where the env's specs
+    and TensorDicts live (MuJoCo itself always runs on the CPU).
     """
     task = task_spec(name)
     if body is not None:
@@ -62,6 +64,7 @@ def make_env(
         gear_scale=gear_scale,
         damping_scale=damping_scale,
         adversary_force=adversary_force,
+        device=device,
     )
     if init_tracker:
         env = TransformedEnv(env, InitTracker())

@@ -129,14 +129,13 @@ class DisturbedMujocoEnv(EnvBase):
                 self._obs[i] = env.reset()[0]
                 self._elapsed[i] = 0
         false = torch.zeros(self.batch_size + (1,), dtype=torch.bool)
-        return TensorDict(
+        return self._on_device(
             {
                 "observation": self._shaped(self._obs.copy(), (self._obs.shape[1],)),
                 "done": false,
                 "terminated": false.clone(),
                 "truncated": false.clone(),
-            },
-            batch_size=self.batch_size,
+            }
         )
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -159,7 +158,7 @@ class DisturbedMujocoEnv(EnvBase):
         r = self._shaped(reward, (1,))
         terminated = self._shaped(term, (1,))
         truncated = self._shaped(trunc, (1,))
-        return TensorDict(
+        return self._on_device(
             {
                 "observation": self._shaped(self._obs.copy(), (self._obs.shape[1],)),
                 "reward": r,
@@ -169,9 +168,13 @@ class DisturbedMujocoEnv(EnvBase):
                 "done": terminated | truncated,
                 "terminated": terminated,
                 "truncated": truncated,
-            },
-            batch_size=self.batch_size,
+            }
         )
+
+    def _on_device(self, entries: dict) -> TensorDictBase:
+        # MuJoCo's numbers are born on the CPU; a GPU env hands them over in one move
+        td = TensorDict(entries, batch_size=self.batch_size)
+        return td if self.device.type == "cpu" else td.to(self.device)
 
     def _set_seed(self, seed: int | None) -> None:
         # Each instance gets its own stream; a later plain reset() continues it.
