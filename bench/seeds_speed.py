@@ -37,7 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import train_speed as ts  # noqa: E402
 
 
-def run_batch(env, algo, stores, *, seeds, threads, learning_starts, window, repeats):
+def run_batch(env, algo, stores, *, seeds, threads, learning_starts, window, repeats, extra=()):
     """Aggregate seed-steps/s per steady-state window of K seeds trained together."""
     from mlflow.tracking import MlflowClient
 
@@ -45,7 +45,7 @@ def run_batch(env, algo, stores, *, seeds, threads, learning_starts, window, rep
 
     uri, directory = stores.new()
     overrides = ts.ours_overrides(env, algo, uri, directory, learning_starts=learning_starts,
-                                  window=window, repeats=repeats, threads=threads)
+                                  window=window, repeats=repeats, threads=threads, extra=extra)
     overrides.append("seeds=[" + ",".join(map(str, range(seeds))) + "]")
     run_ids = train_seeds(ts.compose(overrides))
     hist = MlflowClient(tracking_uri=uri).get_metric_history(run_ids[0],
@@ -98,6 +98,9 @@ def main(argv=None) -> int:
     ap.add_argument("--no-sb3", action="store_true")
     ap.add_argument("--no-pair", action="store_true", help="skip the two-batches column")
     ap.add_argument("--markdown", type=Path)
+    ap.add_argument("--matmul-precision", choices=["highest", "medium"], default="highest",
+                    help="our runs' matmul_precision (medium: bfloat16 matmuls where the CPU "
+                         "has them; SB3 stays float32)")
     args = ap.parse_args(argv)
     os.environ.setdefault("RL_WARNINGS", "0")
     import logging
@@ -110,9 +113,11 @@ def main(argv=None) -> int:
     info = ts.machine_info(1)
     head = (f"{info['date']}  {info['nproc']} cpus ({info['cpu']}, {info['capability']}), "
             f"torch {info['torch']}, torchrl {info['torchrl']}, SB3 {info['sb3']}, "
-            f"commit {info['commit']}; K = {args.seeds}")
+            f"commit {info['commit']}; K = {args.seeds}; ours at matmul_precision="
+            f"{args.matmul_precision}")
     print(head, flush=True)
     kw = dict(learning_starts=args.learning_starts, window=args.window, repeats=args.repeats)
+    ours = dict(kw, extra=[f"matmul_precision={args.matmul_precision}"])
     rows = []
     with tempfile.TemporaryDirectory(prefix="seeds_speed_") as tmp:
         stores = ts.Stores(Path(tmp))
@@ -125,14 +130,14 @@ def main(argv=None) -> int:
                       f"({time.perf_counter() - t:.0f} s, load {ts.load()})", flush=True)
             for algo in args.algos:
                 t = time.perf_counter()
-                one = float(np.median(ts.run_ours(env, algo, stores, threads=1, **kw)))
+                one = float(np.median(ts.run_ours(env, algo, stores, threads=1, **ours)))
                 torch.set_num_threads(1)
                 batch = {}
                 for threads in args.threads:
                     batch[threads] = float(np.median(run_batch(
-                        env, algo, stores, seeds=args.seeds, threads=threads, **kw)))
+                        env, algo, stores, seeds=args.seeds, threads=threads, **ours)))
                     torch.set_num_threads(1)
-                pair = None if args.no_pair else run_batch_pair(env, algo, args.seeds, **kw)
+                pair = None if args.no_pair else run_batch_pair(env, algo, args.seeds, **ours)
                 if pair is not None:
                     batch["2 batches"] = pair
                 best_t = max(batch, key=batch.get)

@@ -136,17 +136,18 @@ def plan(learning_starts: int, window: int, repeats: int) -> int:
 
 
 def ours_overrides(env, algo, uri, directory, *, learning_starts, window, repeats, threads,
-                   seed=0) -> list[str]:
+                   seed=0, extra=()) -> list[str]:
     values = dict(total_steps=plan(learning_starts, window, repeats),
                   learning_starts=learning_starts, log_every=window,
                   checkpoint_every=10**9, batch_size=128, buffer_size=1_000_000,
                   updates_per_step=1, torch_threads=threads, progress="none", seed=seed)
     return [f"env={env}", f"algo={algo}", *(f"{k}={v}" for k, v in values.items()),
             "algo.actor_hidden=[256,256]", "algo.critic_hidden=[256,256]",
-            f"mlflow.tracking_uri={uri}", f"checkpoint_dir={directory / 'ck'}"]
+            f"mlflow.tracking_uri={uri}", f"checkpoint_dir={directory / 'ck'}", *extra]
 
 
-def run_ours(env, algo, stores: Stores, *, learning_starts, window, repeats, threads):
+def run_ours(env, algo, stores: Stores, *, learning_starts, window, repeats, threads,
+             extra=()):
     """steps/s of every steady-state window (those that start at or after L)."""
     from mlflow.tracking import MlflowClient
 
@@ -154,7 +155,7 @@ def run_ours(env, algo, stores: Stores, *, learning_starts, window, repeats, thr
 
     uri, directory = stores.new()
     cfg = compose(ours_overrides(env, algo, uri, directory, learning_starts=learning_starts,
-                                 window=window, repeats=repeats, threads=threads))
+                                 window=window, repeats=repeats, threads=threads, extra=extra))
     run_id = train(cfg)
     hist = MlflowClient(tracking_uri=uri).get_metric_history(run_id, "train/steps_per_second")
     rates = [m.value for m in sorted(hist, key=lambda m: m.step)

@@ -3,10 +3,11 @@
 ``device``: the networks, the exploration noise, the replay buffer and every update live on
 it; MuJoCo always steps on the CPU, and the TorchRL env (whose device this is) moves each
 step's TensorDict across. ``matmul_precision`` is PyTorch's
-``torch.set_float32_matmul_precision``: ``highest`` (the default) keeps float32 matmuls;
-``medium`` lets them run in bfloat16 with float32 accumulation where the hardware has it
-(on CPUs with AMX or AVX512-BF16, about a quarter off a batch of seeds' update here), and
-``high`` allows TF32 on CUDA GPUs. Anything but ``highest`` changes the numbers a run
+``torch.set_float32_matmul_precision``, held for each update (not for acting, whose one-row
+matmuls only lose by it): ``highest`` (the default) keeps float32 matmuls; ``medium`` lets
+them run in bfloat16 with float32 accumulation where the hardware has it (on CPUs with AMX
+or AVX512-BF16, about a quarter off a batch of seeds' update here), and ``high`` allows TF32
+on CUDA GPUs. Anything but ``highest`` changes the numbers a run
 produces, so it is a setting of the run, logged with it, never changed on resume.
 """
 

@@ -219,7 +219,8 @@ def train(cfg: DictConfig, explicit: Iterable[str] = ()) -> str:
         return [_write_checkpoint(member, counters.step, state, meta, BufferSnapshot.of(buffer),
                                   final)]
 
-    learner = Learner(parts, optimizer, updater, buffer, _buffer_keys(env), seeds=1)
+    learner = Learner(parts, optimizer, updater, buffer, _buffer_keys(env), seeds=1,
+                      precision=cfg.matmul_precision)
     _run(cfg, env, learner, [member], counters, checkpoint, resume_state)
     return member.tracker.run_id
 
@@ -299,7 +300,7 @@ def train_seeds(cfg: DictConfig, explicit: Iterable[str] = ()) -> list[str]:
         return paths
 
     learner = Learner(replace(parts, loss=SeedBatchLoss(loss)), optimizer, updater, buffer,
-                      _buffer_keys(env), seeds=k)
+                      _buffer_keys(env), seeds=k, precision=cfg.matmul_precision)
     _run(cfg, env, learner, members, counters, checkpoint, first,
          member_actor=lambda i: _member_actor(algo, cfgs[i], seed_slice(loss.state_dict(), i)))
     return [m.tracker.run_id for m in members]
@@ -358,9 +359,10 @@ def _member_actor(algo, cfg, loss_state):
 class Learner:
     """The replay buffer and the update of one run, or of K seeds stacked (``seeds=K``)."""
 
-    def __init__(self, parts: Parts, optimizer, updater, buffer, keys, *, seeds: int):
+    def __init__(self, parts: Parts, optimizer, updater, buffer, keys, *, seeds: int,
+                 precision: str = "highest"):
         self.parts, self.optimizer, self.updater, self.buffer = parts, optimizer, updater, buffer
-        self.keys, self.seeds = keys, seeds
+        self.keys, self.seeds, self.precision = keys, seeds, precision
 
     def store(self, step: TensorDictBase) -> None:
         """``step``: one env step of every seed, batch ``[K]``."""
@@ -369,7 +371,9 @@ class Learner:
 
     def update(self, index: int) -> TensorDict:
         batch = self.buffer.sample() if self.seeds == 1 else sample(self.buffer, self.seeds)
-        return update(self.parts, self.optimizer, self.updater, batch, index)
+        # the update's matmuls only: acting is one row per seed, which bfloat16 slows down
+        with matmul_precision(self.precision):
+            return update(self.parts, self.optimizer, self.updater, batch, index)
 
 
 def _run(cfg, env, learner: Learner, members: list[Member], counters: Counters, checkpoint,
@@ -391,8 +395,7 @@ def _run(cfg, env, learner: Learner, members: list[Member], counters: Counters, 
             )
             if resume_state is not None:
                 set_rng_state(resume_state, device)
-            with matmul_precision(cfg.matmul_precision):
-                _loop(cfg, learner, collector, members, counters, progress, checkpoint)
+            _loop(cfg, learner, collector, members, counters, progress, checkpoint)
             collector.shutdown()
         finals = checkpoint(final=True)
         if cfg.evaluate_at_end:
