@@ -391,6 +391,9 @@ def _run(cfg, env, learner: Learner, members: list[Member], counters: Counters, 
             collector = Collector(
                 env, learner.parts.policy, frames_per_batch=k, total_frames=remaining * k,
                 init_random_frames=max(0, cfg.learning_starts - counters.step) * k,
+                # each step is read and copied into the replay buffer before the next one:
+                # no trajectory ids, no fresh output TensorDict per step (~15 % of collection)
+                track_traj_ids=False, return_same_td=True,
                 **placement,
             )
             if resume_state is not None:
