@@ -251,7 +251,9 @@ GROUPS = [  # (group, predicate on the call path)
     ("replay: sample", lambda p: p[0] == "replay sample"),
     ("loss: network compute (MLP + ScaledTanh)",
      lambda p: _in_loss(p) and p[-1] in ("MLP", "ScaledTanh")),
-    ("loss: functional call overhead (params.to_module, TensorDictModule)",
+    # since functional_forward the network call *is* the compute (F.linear on the parameter
+    # tensors); with modules that it does not know it is still to_module + TensorDictModule
+    ("loss: network calls (layers' compute, or to_module + TensorDictModule)",
      lambda p: _in_loss(p) and p[-1] in ("network call", "TensorDictModule")),
     ("loss: TD target (value estimator)", lambda p: _in_loss(p) and "td_target" in p),
     ("loss: body (TensorDict select/copy/set, losses, diagnostics)", _in_loss),
