@@ -71,7 +71,8 @@ class BufferSnapshot:
     def dump(self, path: Path) -> None:
         path.mkdir(parents=True)
         if self.rows is not None:
-            self.rows.cpu().memmap(path / "rows")  # a GPU run's rows are written from host memory
+            # a GPU run's rows, copied to host memory and waited for, then written
+            self.rows.to("cpu", non_blocking=False).memmap(path / "rows")
         (path / "writer.json").write_text(json.dumps(self.writer))
 
     @classmethod

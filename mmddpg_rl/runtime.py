@@ -43,6 +43,17 @@ def resolve_device(name: str) -> torch.device:
     return device
 
 
+def use_device(device: torch.device) -> torch.device:
+    """Make a CUDA ``device`` the process's current one (a no-op on the CPU).
+
+    Host copies (``.cpu()`` of the replay rows at a checkpoint) wait on the *current*
+    device's stream; with ``cuda:N`` not current they would not wait for the copies.
+    """
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+    return device
+
+
 def check_matmul_precision(value: str) -> None:
     if value not in MATMUL_PRECISIONS:
         raise bad_value("matmul_precision", value, f"one of {', '.join(MATMUL_PRECISIONS)}")

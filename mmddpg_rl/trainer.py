@@ -29,7 +29,7 @@ from .errors import ConfigError, bad_value
 from .objectives import FusedSoftUpdate
 from .objectives.action_robust import USER_POLICY_ACTION
 from .progress import Progress
-from .runtime import matmul_precision, resolve_device, rng_state, set_rng_state
+from .runtime import matmul_precision, resolve_device, rng_state, set_rng_state, use_device
 from .seed_batch import (SeedBatchLoss, make_buffer, sample, seed_slice, stack_parts,
                          stack_seed_states)
 from .tracking import RunTracker
@@ -187,7 +187,7 @@ def train(cfg: DictConfig, explicit: Iterable[str] = ()) -> str:
     if cfg.torch_threads:
         torch.set_num_threads(cfg.torch_threads)
     algo = get_algorithm(cfg.algo.name)
-    device = resolve_device(cfg.device)
+    device = use_device(resolve_device(cfg.device))
 
     torch.manual_seed(cfg.seed)
     env = make_env(cfg.env.name, seed=cfg.seed, gear_scale=cfg.env.gear_scale,
@@ -247,7 +247,7 @@ def train_seeds(cfg: DictConfig, explicit: Iterable[str] = ()) -> list[str]:
     if cfg.torch_threads:
         torch.set_num_threads(cfg.torch_threads)
     algo = get_algorithm(cfg.algo.name)
-    device = resolve_device(cfg.device)
+    device = use_device(resolve_device(cfg.device))
     k = len(seeds)
     cfgs = [_one_seed(cfg, seed) for seed in seeds]
 
@@ -400,10 +400,16 @@ def _run(cfg, env, learner: Learner, members: list[Member], counters: Counters, 
                 set_rng_state(resume_state, device)
             _loop(cfg, learner, collector, members, counters, progress, checkpoint)
             collector.shutdown()
+        if device.type == "cuda":
+            # the collector runs the loop on a side stream: the last update's kernels must
+            # be done before the final checkpoint reads the parameters
+            torch.cuda.synchronize(device)
         finals = checkpoint(final=True)
         if cfg.evaluate_at_end:
             for i, (m, final) in enumerate(zip(members, finals)):
                 actor = learner.parts.user_actor if member_actor is None else member_actor(i)
+                if device.type != "cpu":  # evaluate on the CPU, as a re-evaluation from the
+                    actor = copy.deepcopy(actor).to("cpu")  # checkpoint does: same numbers
                 _evaluate_at_end(m.cfg, actor, final, m.tracker)
         _finish(members, "FINISHED")
     except KeyboardInterrupt:
