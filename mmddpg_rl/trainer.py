@@ -476,7 +476,8 @@ def _loop(cfg, learner: Learner, collector, members: list[Member], counters: Cou
     learning_starts, updates_per_step = int(cfg.learning_starts), int(cfg.updates_per_step)
     log_every, checkpoint_every = int(cfg.log_every), int(cfg.checkpoint_every)
     total_steps = int(cfg.total_steps)
-    mixed = None
+    # the action-robust policies keep the user's own action beside the executed one
+    mixed = USER_POLICY_ACTION in learner.parts.policy.out_keys
     for data in collector:
         step = data.reshape(k)  # one env step of each seed: [1] alone, [K, 1] together
         learner.store(step)
@@ -486,9 +487,9 @@ def _loop(cfg, learner: Learner, collector, members: list[Member], counters: Cou
         forces = nxt.get("disturbance_cost").reshape(k).tolist()
         dones = nxt.get("done").reshape(k).tolist()
         gaps = [0.0] * k
-        if mixed is None:  # the action-robust policies keep the user's own action too
-            mixed = USER_POLICY_ACTION in step.keys(True)
-        if mixed:
+        # warm-up steps execute a random action, and the collector's reused output still
+        # holds a stale policy action then: no perturbation to measure before the policy acts
+        if mixed and counters.step > learning_starts:
             gap = (step.get(USER_ACTION) - step.get(USER_POLICY_ACTION)).norm(dim=-1)
             gaps = gap.reshape(k, -1).mean(-1).tolist()
         for m, cost, force, gap in zip(members, costs, forces, gaps):

@@ -75,6 +75,18 @@ def test_mmddpg_diagnostics_logged(tmp_path, store):
     assert run_id == run.info.run_id
 
 
+@pytest.mark.parametrize("algo", ["pr_ddpg", "nr_ddpg"])
+def test_action_robust_perturbation_logged_once_the_policy_acts(tmp_path, store, algo):
+    """Random warm-up steps execute the drawn action itself (no perturbation); once the
+    policy acts, the adversary's mixing moves the executed action away from the user's."""
+    run_id = train(compose([f"algo={algo}", *tiny_overrides(tmp_path, store)]))
+    client, _ = only_run(store)
+    gaps = dict(history(client, run_id, "train/episode_action_perturbation"))
+    assert sorted(gaps) == [50, 100, 150, 200, 250, 300]
+    assert gaps[50] == gaps[100] == 0.0  # learning_starts=100: random actions
+    assert all(gaps[s] > 0 for s in (150, 200, 250, 300)), gaps
+
+
 def test_same_seed_same_metrics(tmp_path, new_store):
     runs = []
     for name in ("a", "b"):
