@@ -68,6 +68,14 @@ class BufferSnapshot:
             rows = rows[:, column]
         return cls(rows, {k: int(v) for k, v in buffer._writer.state_dict().items()})
 
+    @classmethod
+    def side_by_side(cls, snapshots: list["BufferSnapshot"]) -> "BufferSnapshot":
+        """Seeds' single-run snapshots as one seed-batch snapshot (the inverse of
+        ``of(buffer, column=k)``); seeds of one batch share the writer position."""
+        first = snapshots[0]
+        rows = None if first.rows is None else torch.stack([s.rows for s in snapshots], dim=1)
+        return cls(rows, first.writer)
+
     def dump(self, path: Path) -> None:
         path.mkdir(parents=True)
         if self.rows is not None:

@@ -184,21 +184,14 @@ def train(cfg: DictConfig, explicit: Iterable[str] = ()) -> str:
         resume_state, resume_meta, ckpt_path = load_checkpoint(cfg.resume)
         cfg = _merge_resume_config(cfg, resume_meta["config"], explicit)
     validate(cfg)
-    if cfg.torch_threads:
-        torch.set_num_threads(cfg.torch_threads)
+    device = _runtime(cfg)
     algo = get_algorithm(cfg.algo.name)
-    device = use_device(resolve_device(cfg.device))
 
     torch.manual_seed(cfg.seed)
-    env = make_env(cfg.env.name, seed=cfg.seed, gear_scale=cfg.env.gear_scale,
-                   damping_scale=cfg.env.damping_scale, adversary_force=algo.uses_force,
-                   body=cfg.env.body, arm_joints=cfg.env.arm_joints, device=str(device))
+    env = _train_env(cfg, algo, device, seed=cfg.seed)
     with torch.device(device):  # networks, noise state and targets born on the run's device
         parts = algo.build(cfg, env)
-    loss = parts.loss
-    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.algo.gamma)
-    optimizer = make_optimizer(parts)
-    updater = FusedSoftUpdate(loss, tau=cfg.algo.tau)
+    loss, optimizer, updater = _learning(parts, cfg)
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size, device=device),
                                     batch_size=cfg.batch_size)
     counters = Counters()
@@ -220,7 +213,7 @@ def train(cfg: DictConfig, explicit: Iterable[str] = ()) -> str:
                                   final)]
 
     learner = Learner(parts, optimizer, updater, buffer, _buffer_keys(env), seeds=1,
-                      precision=cfg.matmul_precision)
+                      device=device, precision=cfg.matmul_precision)
     _run(cfg, env, learner, [member], counters, checkpoint, resume_state)
     return member.tracker.run_id
 
@@ -244,18 +237,13 @@ def train_seeds(cfg: DictConfig, explicit: Iterable[str] = ()) -> list[str]:
         cfg = _merge_batch_resume(cfg, [meta for _, meta, _ in resumed], explicit)
     validate(cfg)
     seeds = [int(s) for s in cfg.seeds]
-    if cfg.torch_threads:
-        torch.set_num_threads(cfg.torch_threads)
+    device = _runtime(cfg)
     algo = get_algorithm(cfg.algo.name)
-    device = use_device(resolve_device(cfg.device))
     k = len(seeds)
     cfgs = [_one_seed(cfg, seed) for seed in seeds]
 
-    env = make_env(cfg.env.name, seed=seeds, num_envs=k, gear_scale=cfg.env.gear_scale,
-                   damping_scale=cfg.env.damping_scale, adversary_force=algo.uses_force,
-                   body=cfg.env.body, arm_joints=cfg.env.arm_joints, device=str(device))
-    spec_env = make_env(cfg.env.name, adversary_force=algo.uses_force, init_tracker=False,
-                        body=cfg.env.body, arm_joints=cfg.env.arm_joints, device=str(device))
+    env = _train_env(cfg, algo, device, seed=seeds, num_envs=k)
+    spec_env = _spec_env(cfg, algo, device)
     members_parts = []
     with torch.device(device):
         for one in cfgs:  # each seed's networks exactly as its lone run initialises them
@@ -263,10 +251,7 @@ def train_seeds(cfg: DictConfig, explicit: Iterable[str] = ()) -> list[str]:
             members_parts.append(algo.build(one, spec_env))
         parts = stack_parts(algo.build(cfg, spec_env), members_parts)
     spec_env.close()
-    loss = parts.loss
-    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.algo.gamma)
-    optimizer = make_optimizer(parts)
-    updater = FusedSoftUpdate(loss, tau=cfg.algo.tau)
+    loss, optimizer, updater = _learning(parts, cfg)
     buffer = make_buffer(cfg.buffer_size, cfg.batch_size, k, device=device)
     counters = Counters()
     torch.manual_seed(batch_seed(seeds))
@@ -276,10 +261,8 @@ def train_seeds(cfg: DictConfig, explicit: Iterable[str] = ()) -> list[str]:
         loss.load_state_dict(stack_seed_states([st["loss"] for st in states]))
         optimizer.load_state_dict(stack_seed_states([st["optimizer"] for st in states]))
         # the seeds' single-run buffers side by side, in the batch buffer's columns
-        snapshots = [BufferSnapshot.load(path / "buffer") for _, _, path in resumed]
-        if snapshots[0].rows is not None:
-            buffer.extend(torch.stack([snap.rows for snap in snapshots], dim=1))
-        buffer._writer.load_state_dict(snapshots[0].writer)
+        BufferSnapshot.side_by_side([BufferSnapshot.load(path / "buffer")
+                                     for _, _, path in resumed]).restore(buffer)
         counters = Counters(**resumed[0][1]["counters"])
         env.base_env.set_reset_rng_state([meta["env_reset_rng"][0] for _, meta, _ in resumed])
         first = states[0]
@@ -300,10 +283,39 @@ def train_seeds(cfg: DictConfig, explicit: Iterable[str] = ()) -> list[str]:
         return paths
 
     learner = Learner(replace(parts, loss=SeedBatchLoss(loss)), optimizer, updater, buffer,
-                      _buffer_keys(env), seeds=k, precision=cfg.matmul_precision)
+                      _buffer_keys(env), seeds=k, device=device,
+                      precision=cfg.matmul_precision)
     _run(cfg, env, learner, members, counters, checkpoint, first,
          member_actor=lambda i: _member_actor(algo, cfgs[i], seed_slice(loss.state_dict(), i)))
     return [m.tracker.run_id for m in members]
+
+
+def _runtime(cfg) -> torch.device:
+    """Apply the run's torch threads and device (made current); return the device."""
+    if cfg.torch_threads:
+        torch.set_num_threads(cfg.torch_threads)
+    return use_device(resolve_device(cfg.device))
+
+
+def _spec_env(cfg, algo, device="cpu"):
+    """An env of the run's task that only lends its specs (to build networks from)."""
+    return make_env(cfg.env.name, adversary_force=algo.uses_force, init_tracker=False,
+                    body=cfg.env.body, arm_joints=cfg.env.arm_joints, device=str(device))
+
+
+def _train_env(cfg, algo, device, **instances):
+    """The env the run trains in (``instances``: ``seed`` and, for a batch, ``num_envs``)."""
+    return make_env(cfg.env.name, gear_scale=cfg.env.gear_scale,
+                    damping_scale=cfg.env.damping_scale, adversary_force=algo.uses_force,
+                    body=cfg.env.body, arm_joints=cfg.env.arm_joints, device=str(device),
+                    **instances)
+
+
+def _learning(parts: Parts, cfg):
+    """The loss with its TD estimator, the optimiser and the target updater."""
+    loss = parts.loss
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.algo.gamma)
+    return loss, make_optimizer(parts), FusedSoftUpdate(loss, tau=cfg.algo.tau)
 
 
 def _merge_batch_resume(cfg: DictConfig, metas: list[dict], explicit) -> DictConfig:
@@ -348,8 +360,7 @@ def batch_seed(seeds: list[int]) -> int:
 
 def _member_actor(algo, cfg, loss_state):
     """A lone-run user actor holding one seed's trained parameters (for evaluation)."""
-    env = make_env(cfg.env.name, adversary_force=algo.uses_force, init_tracker=False,
-                   body=cfg.env.body, arm_joints=cfg.env.arm_joints)
+    env = _spec_env(cfg, algo)
     parts = algo.build(cfg, env)
     env.close()
     parts.loss.load_state_dict(loss_state)
@@ -360,9 +371,9 @@ class Learner:
     """The replay buffer and the update of one run, or of K seeds stacked (``seeds=K``)."""
 
     def __init__(self, parts: Parts, optimizer, updater, buffer, keys, *, seeds: int,
-                 precision: str = "highest"):
+                 device: torch.device, precision: str = "highest"):
         self.parts, self.optimizer, self.updater, self.buffer = parts, optimizer, updater, buffer
-        self.keys, self.seeds, self.precision = keys, seeds, precision
+        self.keys, self.seeds, self.device, self.precision = keys, seeds, device, precision
 
     def store(self, step: TensorDictBase) -> None:
         """``step``: one env step of every seed, batch ``[K]``."""
@@ -383,7 +394,7 @@ def _run(cfg, env, learner: Learner, members: list[Member], counters: Counters, 
     progress = Progress(cfg.total_steps, counters.step, cfg.progress,
                         desc=f"{cfg.env.name}/{cfg.algo.name}/s{seeds}")
     k = len(members)
-    device = resolve_device(cfg.device)
+    device = learner.device
     # a GPU run: policy and replay on the GPU, the env's TensorDicts moved there by the env
     placement = {} if device.type == "cpu" else dict(device=device, storing_device=device)
     try:
