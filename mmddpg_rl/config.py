@@ -118,8 +118,8 @@ class TrainConfig:
     buffer_size: int = 1_000_000
     updates_per_step: int = 1
     checkpoint_every: int = 5_000
-    # checkpoint directory, or the run's checkpoint root; null starts a new run
-    # a checkpoint directory (or run root); a list of them resumes seeds trained together
+    # a checkpoint directory (or a run's checkpoint root); a list of them resumes seeds
+    # trained together; null starts a new run
     resume: Any = None
     checkpoint_dir: Optional[str] = None  # null: <project>/checkpoints
     keep_checkpoints: int = 2

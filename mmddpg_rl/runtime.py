@@ -7,8 +7,8 @@ step's TensorDict across. ``matmul_precision`` is PyTorch's
 matmuls only lose by it): ``highest`` (the default) keeps float32 matmuls; ``medium`` lets
 them run in bfloat16 with float32 accumulation where the hardware has it (on CPUs with AMX
 or AVX512-BF16, about a quarter off a batch of seeds' update here), and ``high`` allows TF32
-on CUDA GPUs. Anything but ``highest`` changes the numbers a run
-produces, so it is a setting of the run, logged with it, never changed on resume.
+on CUDA GPUs. Anything but ``highest`` changes the numbers a run produces, so it is a
+setting of the run, logged with it, never changed on resume.
 """
 
 from __future__ import annotations

@@ -47,10 +47,12 @@ class CostLoss(LossModule):
         self.gamma = gamma
         self.__dict__["_estimators"] = {}
         self.__dict__["_frozen"] = {}
+        self.__dict__["_forwards"] = {}  # name -> the network's functional forward (or None)
 
     # ----------------------------------------------------------- networks
     def _add_network(self, module: TensorDictModule, name: str) -> None:
         self.convert_to_functional(module, name, create_target_params=True)
+        self._forwards[name] = fast_forward(module)
 
     def _run(self, name: str, td: TensorDictBase, *, target: bool = False, frozen: bool = False):
         """Run network ``name`` on ``td`` with its live, target or gradient-free parameters.
@@ -71,11 +73,7 @@ class CostLoss(LossModule):
                 params = self._frozen[name] = getattr(self, f"{name}_params").detach()
         else:
             params = getattr(self, f"target_{name}_params" if target else f"{name}_params")
-        module = getattr(self, name)
-        forwards = self.__dict__.setdefault("_forwards", {})
-        if name not in forwards:
-            forwards[name] = fast_forward(module)
-        return run_with(module, forwards[name], params, td)
+        return run_with(getattr(self, name), self._forwards[name], params, td)
 
     @contextmanager
     def given_params(self, params: TensorDictBase):
