@@ -19,6 +19,15 @@ in :class:`SeedStacked`, which vmaps it over the seed dimension of a ``[K]`` bat
 the exploration noise modules act row-wise on that batch, one independent process per seed.
 Replay is one TensorDict buffer whose items hold one transition per seed; its sampler
 (:class:`PerSeedSampler`) draws each seed's minibatch from that seed's own column.
+
+Layout: the batch stores every per-seed matrix *transposed* (a weight ``W`` of shape
+``[out, in]`` as the contiguous ``[K, in, out]`` stack of ``W^T``), and the networks get
+``W`` back as a view (:func:`network_view`). Under ``vmap`` a linear layer multiplies by
+``W^T`` in one ``bmm``, so this layout feeds it contiguous memory, and ``bmm``'s backward
+produces the weight gradient already in the stored layout (autograd keeps it rather than
+copying it into a row-major tensor), while fused Adam, which copies any non-contiguous
+tensor, still sees contiguous leaves. :func:`seed_stack` and :func:`seed_slice` convert
+between this layout and a lone run's row-major tensors (checkpoints are always row-major).
 """
 
 from __future__ import annotations
@@ -55,7 +64,7 @@ def stack_parts(template: Parts, members: list[Parts]) -> Parts:
         sets = [m.loss._modules[name] for m in members]
 
         def stack(first, *rest):
-            data = torch.stack([first.data, *(r.data for r in rest)])
+            data = seed_stack([first.data, *(r.data for r in rest)])
             if isinstance(first, nn.Parameter):
                 return nn.Parameter(data, requires_grad=first.requires_grad)
             return data
@@ -68,6 +77,18 @@ def stack_parts(template: Parts, members: list[Parts]) -> Parts:
     groups = {g: ([replaced[id(p)] for p in params], lr)
               for g, (params, lr) in template.groups.items()}
     return replace(template, groups=groups, policy=_stacked_policy(template))
+
+
+def seed_stack(tensors: list[torch.Tensor]) -> torch.Tensor:
+    """K seeds' row-major tensors in the batch layout: stacked, matrices transposed."""
+    if tensors[0].ndim == 2:
+        return torch.stack([t.mT for t in tensors])
+    return torch.stack(tensors)
+
+
+def network_view(stacked: TensorDictBase) -> TensorDictBase:
+    """The batch's stacked leaves as the networks take them: each matrix as ``W`` (a view)."""
+    return stacked.apply(lambda t: t.mT if t.ndim == 3 else t)
 
 
 def num_seeds(loss) -> int:
@@ -100,10 +121,10 @@ class SeedBatchLoss(nn.Module):
         return one_seed
 
     def critic_losses(self, batch: TensorDictBase) -> dict:
-        return self._phases["critic_losses"](self.params, batch)
+        return self._phases["critic_losses"](network_view(self.params), batch)
 
     def actor_losses(self, batch: TensorDictBase) -> dict:
-        return self._phases["actor_losses"](self.params, batch)
+        return self._phases["actor_losses"](network_view(self.params), batch)
 
 
 class SeedStacked(TensorDictModuleBase):
@@ -123,7 +144,7 @@ class SeedStacked(TensorDictModuleBase):
         self._vmapped = torch.vmap(one_seed, in_dims=(0, 0))
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        out = self._vmapped(self.params, tensordict.select(*self.in_keys))
+        out = self._vmapped(network_view(self.params), tensordict.select(*self.in_keys))
         return tensordict.update(out.select(*self.out_keys))
 
 
@@ -171,10 +192,11 @@ def sample(buffer: TensorDictReplayBuffer, seeds: int) -> TensorDictBase:
 
 # --------------------------------------------------------------------------- one seed's state
 def stack_seed_states(states: list):
-    """The inverse of :func:`seed_slice`: K seeds' states stacked (0-d tensors shared)."""
+    """The inverse of :func:`seed_slice`: K seeds' states stacked in the batch layout (0-d
+    tensors shared)."""
     first = states[0]
     if isinstance(first, torch.Tensor):
-        return torch.stack(states) if first.ndim else first
+        return seed_stack(states) if first.ndim else first
     if isinstance(first, dict):
         return {key: stack_seed_states([s[key] for s in states]) for key in first}
     if isinstance(first, list):
@@ -183,8 +205,11 @@ def stack_seed_states(states: list):
 
 
 def seed_slice(value, k: int):
-    """Seed k's part of a stacked state (nested dicts/lists of tensors; 0-d tensors shared)."""
+    """Seed k's part of a stacked state (nested dicts/lists of tensors; 0-d tensors shared),
+    row-major, as the seed's lone run holds it."""
     if isinstance(value, torch.Tensor):
+        if value.ndim == 3:  # a matrix, stored transposed in the batch
+            return value[k].mT.clone(memory_format=torch.contiguous_format)
         return value[k].clone() if value.ndim else value.clone()
     if isinstance(value, dict):
         return {key: seed_slice(v, k) for key, v in value.items()}
