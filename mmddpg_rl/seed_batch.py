@@ -79,16 +79,23 @@ def stack_parts(template: Parts, members: list[Parts]) -> Parts:
     return replace(template, groups=groups, policy=_stacked_policy(template))
 
 
+def _swap_matrices(stacked: torch.Tensor) -> torch.Tensor:
+    """A stack of K matrices with each one transposed (a view); any other stack as it is.
+
+    The one place that says which stacked tensors the batch layout transposes: both ways
+    between the stored ``W^T`` and the networks' (and a lone run's) ``W``.
+    """
+    return stacked.mT if stacked.ndim == 3 else stacked
+
+
 def seed_stack(tensors: list[torch.Tensor]) -> torch.Tensor:
     """K seeds' row-major tensors in the batch layout: stacked, matrices transposed."""
-    if tensors[0].ndim == 2:
-        return torch.stack([t.mT for t in tensors])
-    return torch.stack(tensors)
+    return _swap_matrices(torch.stack(tensors)).contiguous()
 
 
 def network_view(stacked: TensorDictBase) -> TensorDictBase:
     """The batch's stacked leaves as the networks take them: each matrix as ``W`` (a view)."""
-    return stacked.apply(lambda t: t.mT if t.ndim == 3 else t)
+    return stacked.apply(_swap_matrices)
 
 
 def num_seeds(loss) -> int:
@@ -134,7 +141,8 @@ class SeedStacked(TensorDictModuleBase):
         super().__init__()
         self.in_keys, self.out_keys = list(module.in_keys), list(module.out_keys)
         self.__dict__["module"] = module  # not a submodule: its own parameters are unused
-        self.__dict__["params"] = params.data  # shares storage: follows optimiser steps
+        # views of the stored leaves, made once: they follow every optimiser step and load
+        self.__dict__["params"] = network_view(params.data)
 
         forward = fast_forward(module)
 
@@ -144,7 +152,7 @@ class SeedStacked(TensorDictModuleBase):
         self._vmapped = torch.vmap(one_seed, in_dims=(0, 0))
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        out = self._vmapped(network_view(self.params), tensordict.select(*self.in_keys))
+        out = self._vmapped(self.params, tensordict.select(*self.in_keys))
         return tensordict.update(out.select(*self.out_keys))
 
 
@@ -208,9 +216,9 @@ def seed_slice(value, k: int):
     """Seed k's part of a stacked state (nested dicts/lists of tensors; 0-d tensors shared),
     row-major, as the seed's lone run holds it."""
     if isinstance(value, torch.Tensor):
-        if value.ndim == 3:  # a matrix, stored transposed in the batch
-            return value[k].mT.clone(memory_format=torch.contiguous_format)
-        return value[k].clone() if value.ndim else value.clone()
+        if not value.ndim:
+            return value.clone()
+        return _swap_matrices(value)[k].clone(memory_format=torch.contiguous_format)
     if isinstance(value, dict):
         return {key: seed_slice(v, k) for key, v in value.items()}
     if isinstance(value, list):
