@@ -172,7 +172,8 @@ def build_mmddpg(cfg, env) -> Parts:
     user, adversary, policy, bound = force_players(env, a)
     q1 = critic_for(env, a, [USER_ACTION, ADVERSARY_ACTION], "cost_value")
     q2 = critic_for(env, a, [ADVERSARY_ACTION], "disturbance_value")
-    loss = FractionalMinimaxLoss(user, adversary, q1, q2, eps=a.eps, gamma=a.gamma,
+    loss = FractionalMinimaxLoss(user, adversary, q1, q2, eps=a.eps, floor=a.floor,
+                                 gamma=a.gamma,
                                  adversary_bound=bound)
     return force_game_parts(loss, a, policy, user, bound, ("cost_critic", "disturbance_critic"))
 

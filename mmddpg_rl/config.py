@@ -66,6 +66,7 @@ class DDPGConfig(AlgoConfig):
 class MMDDPGConfig(AlgoConfig):
     name: str = "mmddpg"
     eps: float = 1e-6
+    floor: float = 0.0  # normaliser floor ρ: D = max(M, ρ·mean(stage)/(1−γ)) + ε; 0 = off
 
 
 @dataclass
@@ -165,6 +166,26 @@ class StudyConfig:
     mlflow: MlflowConfig = field(default_factory=MlflowConfig)
 
 
+@dataclass
+class AblationConfig:
+    """Variants of one algorithm, each a study of its own (:mod:`mmddpg_rl.ablation`)."""
+
+    name: str = MISSING
+    algo: str = MISSING
+    envs: list[str] = field(default_factory=lambda: ["reacher", "pusher"])
+    seeds: int = 5
+    total_steps: int = 30_000
+    learning_starts: int = 5_000
+    eval_episodes: Optional[int] = 100
+    jobs: int = 2
+    torch_threads: int = 1
+    variants: dict[str, list[str]] = field(default_factory=dict)
+    export: bool = True
+    output_dir: Optional[str] = None
+    dry_run: bool = False
+    mlflow: MlflowConfig = field(default_factory=MlflowConfig)
+
+
 ALGO_SCHEMAS: dict[str, type[AlgoConfig]] = {
     "ddpg": DDPGConfig,
     "mmddpg": MMDDPGConfig,
@@ -179,6 +200,7 @@ def register_configs() -> None:
     cs.store(name="train_schema", node=TrainConfig)
     cs.store(name="evaluate_schema", node=EvaluateConfig)
     cs.store(name="study_schema", node=StudyConfig)
+    cs.store(name="ablation_schema", node=AblationConfig)
     cs.store(group="env", name="env_schema", node=EnvConfig)
     for name, schema in ALGO_SCHEMAS.items():
         cs.store(group="algo", name=f"{name}_schema", node=schema)
@@ -248,6 +270,9 @@ def validate(cfg) -> None:
         raise bad_value("algo.exploration.sigma", ex.sigma, "a number >= 0")
     if "eps" in a:
         _positive("algo.eps", a.eps)
+    if "floor" in a and (isinstance(a.floor, bool) or not isinstance(a.floor, (int, float))
+                         or not a.floor >= 0):
+        raise bad_value("algo.floor", a.floor, "a number >= 0 (0 = no floor)")
     if "alpha" in a and not (0 <= a.alpha <= 1):
         raise bad_value("algo.alpha", a.alpha, "a number in [0, 1]")
     if "user_steps_per_adversary_step" in a:

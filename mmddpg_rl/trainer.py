@@ -384,7 +384,8 @@ class Learner:
         batch = self.buffer.sample() if self.seeds == 1 else sample(self.buffer, self.seeds)
         # the update's matmuls only: acting is one row per seed, which bfloat16 slows down
         with matmul_precision(self.precision):
-            return update(self.parts, self.optimizer, self.updater, batch, index)
+            return update(self.parts, self.optimizer, self.updater, batch, index,
+                          seeds=self.seeds)
 
 
 def _run(cfg, env, learner: Learner, members: list[Member], counters: Counters, checkpoint,
@@ -444,20 +445,57 @@ def _step(optimizer, out: dict, keys) -> None:
     optimizer.step()  # groups whose grads stay None (another phase's) are skipped
 
 
-def update(parts: Parts, optimizer, updater, batch, index: int) -> TensorDict:
+def update(parts: Parts, optimizer, updater, batch, index: int, *, seeds: int = 1
+           ) -> TensorDict:
     """One gradient step: critics first, then the actors against the updated critics.
 
     This is the order of the paper's algorithms (and of CleanRL's and SB3's DDPG). Within a
     phase the active ``loss_*`` entries touch disjoint parameters, so one backward serves
-    them all. Then every target moves by τ.
+    them all. Then every target moves by τ. ``user_grad_norm`` is the norm of the user's
+    gradient as the optimiser received it (per seed when ``seeds`` > 1; NaN on an update
+    without a user step): a normaliser that divides by nearly nothing shows up there first.
     """
     active = parts.active_losses(index)
     critic = parts.loss.critic_losses(batch)
     _step(optimizer, critic, active)
     actor = parts.loss.actor_losses(batch)
     _step(optimizer, actor, active)
+    grad_norm = user_grad_norm(parts.groups["user"][0], seeds)
     updater.step()
-    return TensorDict({k: v.detach() for k, v in {**critic, **actor}.items()}, batch_size=[])
+    out = {k: v.detach() for k, v in {**critic, **actor}.items()}
+    return TensorDict({**out, "user_grad_norm": grad_norm}, batch_size=[])
+
+
+def user_grad_norm(params: list[torch.Tensor], seeds: int = 1) -> torch.Tensor:
+    """The gradient's 2-norm over ``params``: a scalar, or ``[seeds]`` for stacked seeds."""
+    grads = [p.grad for p in params if p.grad is not None]
+    if not grads:
+        return torch.full((seeds,) if seeds > 1 else (), float("nan"))
+    if seeds == 1:
+        return torch.linalg.vector_norm(torch.stack([g.norm() for g in grads]))
+    return torch.stack([g.reshape(seeds, -1).pow(2).sum(-1) for g in grads]).sum(0).sqrt()
+
+
+#: Update entries logged per interval as max and median besides the mean: a rare spike is
+#: what matters in them, and a mean hides it.
+SPIKE_KEYS = ("user_grad_norm",)
+
+
+def interval_means(logs: list[TensorDict]) -> dict[str, torch.Tensor]:
+    """Per logging interval: every update entry's mean, and max / median of the spiky ones
+    (NaN entries, updates without that step, ignored)."""
+    stacked = torch.stack(logs).float()
+    out = dict(stacked.mean(dim=0).items())
+    for key in SPIKE_KEYS:
+        if key not in stacked.keys():
+            continue
+        v = stacked.get(key)
+        seen = ~v.isnan()
+        out[key] = v.nanmean(dim=0)
+        out[f"{key}_median"] = v.nanmedian(dim=0).values
+        out[f"{key}_max"] = torch.where(seen.any(0), v.nan_to_num(nan=-torch.inf).amax(0),
+                                        torch.nan)
+    return out
 
 
 def _evaluate_at_end(cfg, user_actor, final: Path, tracker) -> None:
@@ -523,8 +561,8 @@ def _loop(cfg, learner: Learner, collector, members: list[Member], counters: Cou
             rate = (counters.step - step_last) / (now - t_last)
             means = {}
             if logs:
-                mean = torch.stack(logs).float().mean(dim=0)
-                means = {key: v.reshape(-1).expand(k).tolist() for key, v in mean.items()}
+                means = {key: v.reshape(-1).expand(k).tolist()
+                         for key, v in interval_means(logs).items()}
                 logs = []
             for i, m in enumerate(members):
                 metrics = {"train/steps_per_second": rate, "train/episodes": counters.episodes,

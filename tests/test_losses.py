@@ -206,6 +206,7 @@ def mm_hand(loss, batch, *, gamma=GAMMA, eps=1e-6):
         loss_adversary=-objective,
         objective=objective,
         M1_nonpositive=(m1 <= 0).float(),
+        M2_nonpositive=(m2 <= 0).float(),
         adversary_norm=torch.linalg.vector_norm(mu, dim=-1).mean(),
         adversary_saturation=(mu.abs() >= 0.99 * W_BOUND).float().mean(),
     )
@@ -225,7 +226,7 @@ def ddpg_hand(loss, batch, *, gamma=GAMMA):
 
 # =========================================================================== MMDDPG values
 MM_KEYS = ("loss_cost_critic", "loss_disturbance_critic", "loss_user", "loss_adversary", "M1",
-           "M2", "M1_nonpositive", "objective", "adversary_norm", "adversary_saturation")
+           "M2", "M1_nonpositive", "M2_nonpositive", "objective", "adversary_norm", "adversary_saturation")
 
 
 def test_hand_networks_match_the_modules():

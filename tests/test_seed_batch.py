@@ -60,7 +60,8 @@ def _train_both(algo_name: str, updates: int = 3, perturb=None, *extra, alone: b
         plain.append([update(parts, opt, upd, batches[u, i], u) for u in range(updates)])
     batched_parts = replace(stacked, loss=SeedBatchLoss(stacked.loss))
     opt, upd = make_optimizer(stacked), FusedSoftUpdate(stacked.loss, tau=cfg.algo.tau)
-    together = [update(batched_parts, opt, upd, batches[u], u) for u in range(updates)]
+    together = [update(batched_parts, opt, upd, batches[u], u, seeds=K)
+                for u in range(updates)]
     return members, stacked, plain, together
 
 
@@ -71,7 +72,7 @@ def test_batched_update_is_each_seeds_own_update(algo):
     for u, out in enumerate(together):
         for i in range(K):
             for key, value in plain[i][u].items():
-                torch.testing.assert_close(out[key][i], value, rtol=1e-5, atol=1e-6,
+                torch.testing.assert_close(out[key][i], value, rtol=1e-5, atol=1e-6, equal_nan=True,
                                            msg=f"{key} seed {i} update {u}")
     state = stacked.loss.state_dict()
     for i, parts in enumerate(members):

@@ -5,7 +5,8 @@ defaults:
   - _self_
 
 name: mmddpg
-eps: 1.0e-6            # [S] D = max(M, 0) + eps
+eps: 1.0e-6            # [S] D = max(M, delta) + eps
+floor: 0.0             # [ours] delta = floor * mean_B(stage value) / (1 - gamma); 0 = max(M, 0)
 gamma: 0.99            # [T2]
 tau: 0.005             # [T2] all four targets, every gradient step
 critic_lr: 1.0e-3      # [T2] both critics

@@ -2,11 +2,17 @@
 
 Critics: Q1(s,a,w) on cost, Q2(s,w) on squared disturbance. The players share one objective
 
-    L(θ, φ) = mean_B [ Q1(s, π(s), μ(s)) / D1 − Q2(s, μ(s)) / D2 ],   D = max(M, 0) + ε,
+    L(θ, φ) = mean_B [ Q1(s, π(s), μ(s)) / D1 − Q2(s, μ(s)) / D2 ],   D = max(M, δ) + ε,
 
 with M1, M2 the detached batch means of Q1, Q2 at the *buffer* actions. The user descends it
 in θ, the adversary ascends it in φ. Each player's term holds the other's action fixed and no
 actor loss reaches a critic's parameters.
+
+δ is the normaliser's floor: 0 by default (``D = max(M, 0) + ε``, SPEC §3), or, with
+``floor = ρ > 0``, ``δ = ρ · mean_B(stage value) / (1 − γ)``, the batch's own return scale
+(``c`` for D1, ``‖w‖²`` for D2). A young critic whose batch mean is near zero or negative
+then cannot divide the players' gradients by ε: a critic value below ρ times what the
+batch's stage values say it should be is not trusted as a scale (docs/design.md).
 """
 
 from __future__ import annotations
@@ -36,11 +42,14 @@ class FractionalMinimaxLoss(TwoPlayerLoss):
         disturbance_critic: TensorDictModule,
         *,
         eps: float = 1e-6,
+        floor: float = 0.0,
         gamma: float = 0.99,
         adversary_bound: float | None = None,
     ):
         if not eps > 0:
             raise ValueError(f"eps={eps!r} is not allowed: it must be > 0")
+        if not floor >= 0:
+            raise ValueError(f"floor={floor!r} is not allowed: it must be >= 0 (0 = off)")
         super().__init__(user_actor, adversary_actor, gamma=gamma,
                          adversary_bound=adversary_bound)
         self._add_network(cost_critic, "cost_critic")
@@ -48,6 +57,7 @@ class FractionalMinimaxLoss(TwoPlayerLoss):
         self.q1_key = cost_critic.out_keys[0]
         self.q2_key = disturbance_critic.out_keys[0]
         self.eps = eps
+        self.floor = floor
 
     def _at_buffer_actions(self, batch: TensorDictBase):
         stored = self.state(batch, USER_ACTION, ADVERSARY_ACTION)
@@ -65,8 +75,18 @@ class FractionalMinimaxLoss(TwoPlayerLoss):
         with torch.no_grad():  # normalisers: batch means at the buffer actions, detached
             q1, q2 = self._at_buffer_actions(batch)
             m1, m2 = q1.mean(), q2.mean()
-        d1 = m1.clamp_min(0) + self.eps
-        d2 = m2.clamp_min(0) + self.eps
+            if self.floor:
+                scale = self.floor / (1 - self.gamma)
+                nxt = batch.get("next")
+                delta1 = scale * nxt.get("cost").mean()
+                delta2 = scale * nxt.get("disturbance_cost").mean()
+                d1 = torch.maximum(m1, delta1) + self.eps
+                d2 = torch.maximum(m2, delta2) + self.eps
+                floored = dict(M1_floored=(m1 < delta1).float(), M2_floored=(m2 < delta2).float())
+            else:
+                d1 = m1.clamp_min(0) + self.eps
+                d2 = m2.clamp_min(0) + self.eps
+                floored = {}
 
         # Fresh actions of both players at s.
         acts = self._run("adversary_actor", self._run("user_actor", self.state(batch)))
@@ -87,6 +107,8 @@ class FractionalMinimaxLoss(TwoPlayerLoss):
             M1=m1,
             M2=m2,
             M1_nonpositive=(m1 <= 0).float(),
+            M2_nonpositive=(m2 <= 0).float(),
+            **floored,
             objective=objective.detach().mean(),
             **self.adversary_diagnostics(mu.detach()),
         )

@@ -1,0 +1,34 @@
+"""Run an ablation's variants as studies and export each finished piece.
+
+`python recipes/ablation.py` (MMDDPG's normaliser ablation, conf/ablation.yaml); rerun to
+continue; `export_only=true` rewrites results/ablations/<name>/ from the store.
+"""
+
+import sys
+from pathlib import Path
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig
+
+from mmddpg_rl.ablation import run_ablation
+from mmddpg_rl.config import register_configs
+from mmddpg_rl.errors import ConfigError
+
+register_configs()
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="ablation")
+def main(cfg: DictConfig) -> None:
+    try:
+        failed = run_ablation(cfg, Path(HydraConfig.get().runtime.output_dir) / "logs")
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    if failed:
+        print(f"error: {len(failed)} pieces failed: {failed}", file=sys.stderr)
+        sys.exit(1)
+
+
+if __name__ == "__main__":
+    main()
