@@ -5,7 +5,7 @@ reads back what training and evaluation stored: the per-configuration tables
 ``eval/<protocol>.csv`` and the learning curve ``train/episode_discounted_cost``.
 ``compute_tables`` turns them into the paper's numbers (mean ± std across seeds per
 configuration, worst case over each grid) and robust aggregates in the style of ``rliable``
-(IQM with stratified-bootstrap CIs, probability that MMDDPG improves on each baseline);
+(IQM with seed-bootstrap CIs, probability that MMDDPG improves on each baseline);
 ``write_report`` writes ``results.md``, ``results.csv`` and the figures.
 
 Every number is a discounted cost: **lower is better**. ``rliable`` assumes higher is better,
@@ -309,22 +309,25 @@ def _percentile_ci(samples: np.ndarray, confidence: float) -> tuple[float, float
     return float(lo), float(hi)
 
 
-def stratified_resample(scores: np.ndarray, reps: int, rng: np.random.Generator) -> np.ndarray:
-    """``reps`` stratified bootstrap copies ``[reps, runs, tasks]`` of ``scores [runs, tasks]``.
+def resample_seeds(scores: np.ndarray, reps: int, rng: np.random.Generator) -> np.ndarray:
+    """``reps`` bootstrap copies ``[reps, seeds, configs]`` of ``scores [seeds, configs]``.
 
-    Each task's column is resampled over runs with replacement, independently per task: the
-    scheme of ``rliable.library.StratifiedBootstrap`` (``task_bootstrap=False``).
+    Training seeds are drawn with replacement **jointly across configurations**: one draw of
+    seed indices per replicate, applied to every column. One seed's policy is evaluated on
+    every configuration, so a grid's columns are not independent replicates; resampling them
+    separately (rliable's ``StratifiedBootstrap``, made for tasks from separate training runs)
+    would treat a 20-configuration grid as 20 independent replicates and shrink every CI.
     """
-    n, t = scores.shape
-    idx = rng.integers(0, n, size=(reps, n, t))
-    return scores[idx, np.arange(t)]
+    n = scores.shape[0]
+    idx = rng.integers(0, n, size=(reps, n))
+    return scores[idx]
 
 
 def iqm_interval(costs: np.ndarray, *, reps: int, rng: np.random.Generator,
                  confidence: float = 0.95) -> tuple[float, float, float]:
     """IQM of ``costs [seeds, configs]`` (``rliable.metrics.aggregate_iqm``) and its CI."""
     point = float(rly.aggregate_iqm(costs))
-    boot = stratified_resample(costs, reps, rng).reshape(reps, -1)
+    boot = resample_seeds(costs, reps, rng).reshape(reps, -1)
     # the same 25 % trimmed mean as aggregate_iqm, over every replicate at once
     samples = scipy.stats.trim_mean(boot, proportiontocut=0.25, axis=1)
     return (point, *_percentile_ci(samples, confidence))
@@ -347,13 +350,13 @@ def improvement_interval(costs_x: np.ndarray, costs_y: np.ndarray, *, reps: int,
 
     ``rliable`` scores are higher-is-better, so it is given the negated costs:
     ``probability_of_improvement(-costs_x, -costs_y) = P(cost_X < cost_Y)``. The bootstrap
-    resamples both algorithms' seeds independently, stratified by configuration (as
-    ``rliable.library.StratifiedIndependentBootstrap``).
+    resamples each algorithm's training seeds independently of the other's (separate
+    training runs), each jointly across configurations (``resample_seeds``).
     """
     sx, sy = -np.asarray(costs_x, np.float64), -np.asarray(costs_y, np.float64)
     point = float(rly.probability_of_improvement(sx, sy))
-    bx = stratified_resample(sx, reps, rng)
-    by = stratified_resample(sy, reps, rng)
+    bx = resample_seeds(sx, reps, rng)
+    by = resample_seeds(sy, reps, rng)
     samples = np.concatenate([_improvement(bx[i:i + 250], by[i:i + 250])
                               for i in range(0, reps, 250)])
     return (point, *_percentile_ci(samples, confidence))
@@ -630,12 +633,13 @@ def markdown(study: Study, tables: Tables, figures: Sequence[str] = ()) -> str:
              "± is one standard deviation (ddof = 1) across training seeds of the per-seed "
              "mean over evaluation episodes (the paper's error bars). "
              f"IQM: interquartile mean over the seeds × configurations matrix of per-seed mean "
-             f"costs, with a {conf} stratified-bootstrap percentile CI "
-             f"({tables.reps} replicates, seed {tables.seed}; seeds resampled within each "
+             f"costs, with a {conf} bootstrap percentile CI "
+             f"({tables.reps} replicates, seed {tables.seed}; training seeds resampled "
+             "jointly across configurations, since one seed's policy plays every "
              "configuration). P(MMDDPG better) = P(cost of MMDDPG < cost of the baseline) on "
              "one configuration, averaged over the grid (rliable's probability of "
              "improvement on negated costs, ties ½; > 0.5 favours MMDDPG), with the same "
-             "bootstrap resampling each algorithm's seeds independently.", ""]
+             "bootstrap, each algorithm's seeds resampled independently of the other's.", ""]
     runs = study.runs
     lines += ["## Runs", ""]
     lines += _md_table(["env", "algorithm", "seeds"], [
@@ -782,6 +786,7 @@ __all__ = [
     "compute_tables",
     "improvement_interval",
     "iqm_interval",
+    "resample_seeds",
     "learning_curve",
     "load_study",
     "log_report",

@@ -185,12 +185,29 @@ def test_vectorised_bootstrap_statistics_equal_rliable():
     y = rng.integers(0, 4, size=(3, 7)).astype(float)
     y[:, 0] = x[:3, 0]
     assert report._improvement(x, y) == pytest.approx(rly.probability_of_improvement(x, y))
-    boot = report.stratified_resample(x, 50, rng)
+    boot = report.resample_seeds(x, 50, rng)
     assert boot.shape == (50, 5, 7)
-    for t in range(7):  # every column is resampled from its own column only
-        assert np.isin(boot[:, :, t], x[:, t]).all()
-    batch = report._improvement(boot, report.stratified_resample(y, 50, rng))
+    for b in boot:  # every replicate is whole seeds (rows) of x: one draw for all columns
+        assert all((x == row).all(axis=1).any() for row in b)
+    batch = report._improvement(boot, report.resample_seeds(y, 50, rng))
     assert batch.shape == (50,) and ((0 <= batch) & (batch <= 1)).all()
+
+
+def test_identical_configurations_give_the_interval_of_one():
+    """Seeds are resampled jointly across configurations: a grid of k identical copies of
+    one configuration is one configuration, not k independent replicates."""
+    rng = np.random.default_rng(5)
+    x = rng.normal(10, 2, size=(8, 1))  # 8 seeds: the 25 % trim cuts whole seeds at any k
+    y = rng.normal(11, 2, size=(6, 1))
+    one = report.iqm_interval(x, reps=REPS, rng=np.random.default_rng(1))
+    grid = report.iqm_interval(np.repeat(x, 20, axis=1), reps=REPS,
+                               rng=np.random.default_rng(1))
+    assert grid == pytest.approx(one, rel=1e-12)
+    one = report.improvement_interval(x, y, reps=REPS, rng=np.random.default_rng(2))
+    grid = report.improvement_interval(np.repeat(x, 20, axis=1), np.repeat(y, 20, axis=1),
+                                       reps=REPS, rng=np.random.default_rng(2))
+    assert grid == pytest.approx(one, rel=1e-12)
+    assert grid[2] - grid[1] > 0.3  # 8 vs 6 noisy seeds: a wide interval, as for one config
 
 
 def test_tables_are_deterministic_and_skip_missing_comparisons(tiny_study, tmp_path):
