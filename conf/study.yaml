@@ -1,8 +1,9 @@
 # The paper's whole study: 2 envs × 5 algos × 10 seeds, each trained (100k steps) then
-# evaluated on both protocols. Restartable: finished work in the MLflow store is skipped.
+# evaluated on both protocols. Restartable: finished work in the MLflow store, or in the
+# results bundle (bundle=results/<name>), is skipped; each finished batch is exported to it.
 # Quick look: `python recipes/study.py name=quick seeds=2 total_steps=20000 eval_episodes=50`
 defaults:
-  - study_schema
+  - study_run_schema
   - _self_
 
 name: paper
@@ -16,6 +17,7 @@ jobs: 1                 # parallel runs; 2 on a 2-core machine with torch_thread
 torch_threads: 1
 train_overrides: []     # extra recipes/train.py arguments, e.g. ["learning_starts=1000"]
 dry_run: false
+bundle: auto            # results bundle: a path; auto: results/<name> if it exists; null: none
 mlflow:
   tracking_uri: null
   experiment: mmddpg_rl

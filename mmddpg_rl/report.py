@@ -16,6 +16,7 @@ so the probability of improvement is computed on negated costs, i.e.
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import tempfile
 import zlib
@@ -86,6 +87,9 @@ class Study:
         metric: the learning-curve metric.
         cache_dir: where the artifacts were downloaded (``<cache_dir>/<run_id>/eval/...``).
         notes: runs that were left out and why (duplicates, missing tags or artifacts).
+        episode_files: ``(run_id, protocol) ->`` the per-episode table (CSV or parquet);
+            runs not in it are looked up under ``cache_dir``.
+        source: where the runs were read, for ``results.md`` (empty: the store).
     """
 
     name: Optional[str]
@@ -97,6 +101,8 @@ class Study:
     metric: str
     cache_dir: Path
     notes: list[str] = field(default_factory=list)
+    episode_files: dict[tuple[str, str], Path] = field(default_factory=dict)
+    source: str = ""
 
     @property
     def label(self) -> str:
@@ -130,9 +136,11 @@ class Study:
         """Every cached ``eval/<protocol>_episodes.csv`` of ``env``'s runs, with run columns."""
         frames = []
         for _, r in self.runs[self.runs["env"] == env].iterrows():
-            path = self.cache_dir / r["run_id"] / "eval" / f"{protocol}_episodes.csv"
+            path = self.episode_files.get(
+                (r["run_id"], protocol),
+                self.cache_dir / r["run_id"] / "eval" / f"{protocol}_episodes.csv")
             if path.exists():
-                f = pd.read_csv(path)
+                f = read_table(path)
                 f.insert(0, "run_id", r["run_id"])
                 f.insert(0, "seed", r["seed"])
                 f.insert(0, "algo", r["algo"])
@@ -142,16 +150,58 @@ class Study:
         return pd.concat(frames, ignore_index=True)
 
 
+def read_table(path: str | Path) -> pd.DataFrame:
+    """An evaluation table, CSV (as MLflow holds it) or parquet (as a bundle holds it).
+
+    CSV floats are parsed exactly (``round_trip``): pandas' default fast parser can be one
+    ulp off, and a bundle must hold the very numbers the training run wrote."""
+    path = Path(path)
+    if path.suffix == ".parquet":
+        return pd.read_parquet(path)
+    return pd.read_csv(path, float_precision="round_trip")
+
+
+def user_cache_root() -> Path:
+    """This user's cache folder (``platformdirs`` when installed, else ``~/.cache``): never
+    a shared temp dir, where another user could plant files the report would read."""
+    try:
+        import platformdirs
+
+        return Path(platformdirs.user_cache_dir("mmddpg_rl"))
+    except ImportError:
+        return Path.home() / ".cache" / "mmddpg_rl"
+
+
 def _default_cache_dir(uri: str) -> Path:
     key = hashlib.sha1(uri.encode()).hexdigest()[:12]
-    return Path(tempfile.gettempdir()) / "mmddpg_rl_report_cache" / key
+    return user_cache_root() / "report" / key
 
 
-def _fetch(client: MlflowClient, run_id: str, artifact, cache_dir: Path) -> Path:
-    """The cached copy of one artifact file, downloaded unless a same-size copy exists."""
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _fetch(client: MlflowClient, run_id: str, artifact, cache_dir: Path, stamp=None) -> Path:
+    """The cached copy of one artifact file, downloaded again unless the cached copy is
+    what the store holds now.
+
+    The store tells only a file's size, so each download leaves a sidecar
+    ``<file>.json`` with the size, the SHA-256 and ``stamp`` (the run's evaluation summary,
+    which changes when the run is re-evaluated). A copy is used only if its size equals the
+    store's, its bytes still hash to the sidecar's and the stamp is unchanged.
+    """
     dst = cache_dir / run_id / artifact.path
-    if dst.exists() and (artifact.file_size is None or dst.stat().st_size == artifact.file_size):
-        return dst
+    side = dst.with_name(dst.name + ".json")
+    if dst.exists() and side.exists():
+        try:
+            meta = json.loads(side.read_text())
+        except ValueError:
+            meta = {}
+        size = dst.stat().st_size
+        if (meta.get("stamp") == stamp and meta.get("size") == size
+                and (artifact.file_size is None or artifact.file_size == size)
+                and meta.get("sha256") == _sha256(dst)):
+            return dst
     dst.parent.mkdir(parents=True, exist_ok=True)
     # no tqdm bar per file (MLflow reads this variable at each download); a user's own
     # setting wins
@@ -161,15 +211,20 @@ def _fetch(client: MlflowClient, run_id: str, artifact, cache_dir: Path) -> Path
         os.environ[var] = "false"
     try:
         with tempfile.TemporaryDirectory(dir=dst.parent) as tmp:
-            local = client.download_artifacts(run_id, artifact.path, tmp)
+            local = Path(client.download_artifacts(run_id, artifact.path, tmp))
+            info = {"size": local.stat().st_size, "sha256": _sha256(local), "stamp": stamp}
             os.replace(local, dst)  # atomic: concurrent readers never see half a file
+            tmp_side = Path(tmp) / "side.json"
+            tmp_side.write_text(json.dumps(info))
+            os.replace(tmp_side, side)
     finally:
         if ours:
             os.environ.pop(var, None)
     return dst
 
 
-def _search(client: MlflowClient, exp_id: str, filter_string: str) -> list:
+def search_runs(client: MlflowClient, exp_id: str, filter_string: str) -> list:
+    """Every run matching ``filter_string``, newest first (all pages)."""
     runs, token = [], None
     while True:
         page = client.search_runs([exp_id], filter_string, max_results=1000, page_token=token,
@@ -198,6 +253,37 @@ def _check_grid(env: str, protocol: str, frame: pd.DataFrame, run_id: str) -> pd
     return merged
 
 
+def run_table(env: str, protocol: str, raw: pd.DataFrame, run_id: str, algo: str,
+              seed: int) -> pd.DataFrame:
+    """One run's ``eval/<protocol>.csv`` as a row block of ``Study.tables``."""
+    frame = _check_grid(env, protocol, raw, run_id)
+    for col, value in (("run_id", run_id), ("seed", seed), ("algo", algo), ("env", env)):
+        frame.insert(0, col, value)
+    return frame
+
+
+def curve_frame(env: str, algo: str, seed: int, run_id: str, steps, values) -> pd.DataFrame:
+    return pd.DataFrame({"env": env, "algo": algo, "seed": seed, "run_id": run_id,
+                         "step": steps, "value": values})
+
+
+CURVE_COLUMNS = ["env", "algo", "seed", "run_id", "step", "value"]
+
+
+def assemble_study(*, name, tracking_uri, experiment, rows, tables, curves, metric, cache_dir,
+                   notes=(), episode_files=None, source="") -> Study:
+    """A ``Study`` from per-run pieces (shared by the store and the bundle readers)."""
+    curves = [c for c in curves if len(c)]
+    return Study(
+        name=name, tracking_uri=tracking_uri, experiment=experiment,
+        runs=pd.DataFrame(rows),
+        tables={k: pd.concat(v, ignore_index=True) for k, v in tables.items()},
+        curves=(pd.concat(curves, ignore_index=True) if curves
+                else pd.DataFrame(columns=CURVE_COLUMNS)),
+        metric=metric, cache_dir=Path(cache_dir), notes=list(notes),
+        episode_files=dict(episode_files or {}), source=source)
+
+
 def load_study(tracking_uri: str | None = None, *, experiment: str = DEFAULT_EXPERIMENT,
                study: str | None = None, cache_dir: str | Path | None = None,
                metric: str = CURVE_METRIC) -> Study:
@@ -207,7 +293,8 @@ def load_study(tracking_uri: str | None = None, *, experiment: str = DEFAULT_EXP
     ``env``, ``algo`` and ``seed`` (plus ``study=<study>`` when given). When several runs
     share an (env, algo, seed), the most recent one is kept and the others are named in
     ``Study.notes``. The ``eval/*.csv`` artifacts are cached under ``cache_dir`` (default: a
-    per-store folder in the system temp dir; a same-size cached file is not downloaded again).
+    per-store folder in this user's cache dir, ``user_cache_root()/report``; a cached file
+    is used only while it is what the store holds, see ``_fetch``).
 
     Raises:
         ConfigError: the experiment does not exist, or no run matches (the message names the
@@ -228,9 +315,9 @@ def load_study(tracking_uri: str | None = None, *, experiment: str = DEFAULT_EXP
                           f"(it has {names})")
     base = "attributes.status = 'FINISHED' and tags.evaluated = 'true'"
     filt = base + (f" and tags.study = '{study}'" if study is not None else "")
-    found = _search(client, exp.experiment_id, filt)
+    found = search_runs(client, exp.experiment_id, filt)
     if not found:
-        studies = sorted({r.data.tags["study"] for r in _search(client, exp.experiment_id, base)
+        studies = sorted({r.data.tags["study"] for r in search_runs(client, exp.experiment_id, base)
                           if "study" in r.data.tags})
         what = f"study={study!r}" if study is not None else "any study"
         raise ConfigError(
@@ -254,7 +341,7 @@ def load_study(tracking_uri: str | None = None, *, experiment: str = DEFAULT_EXP
             continue
         kept[key] = r
 
-    rows, tables, curves = [], {}, []
+    rows, tables, curves, episode_files = [], {}, [], {}
     for (env, algo, seed), r in sorted(kept.items()):
         run_id = r.info.run_id
         arts = {a.path: a for a in client.list_artifacts(run_id, "eval")}
@@ -263,38 +350,30 @@ def load_study(tracking_uri: str | None = None, *, experiment: str = DEFAULT_EXP
             art = arts.get(f"eval/{protocol}.csv")
             if art is None:
                 continue
-            frame = _check_grid(env, protocol, pd.read_csv(_fetch(client, run_id, art, cache)),
-                                run_id)
-            frame.insert(0, "run_id", run_id)
-            frame.insert(0, "seed", seed)
-            frame.insert(0, "algo", algo)
-            frame.insert(0, "env", env)
-            tables.setdefault((env, protocol), []).append(frame)
+            stamp = r.data.metrics.get(f"eval/{protocol}/mean_cost")
+            raw = read_table(_fetch(client, run_id, art, cache, stamp))
+            tables.setdefault((env, protocol), []).append(
+                run_table(env, protocol, raw, run_id, algo, seed))
             have.append(protocol)
             ep = arts.get(f"eval/{protocol}_episodes.csv")
             if ep is not None:
-                _fetch(client, run_id, ep, cache)
+                episode_files[(run_id, protocol)] = _fetch(client, run_id, ep, cache, stamp)
         if not have:
             notes.append(f"run {run_id}: tagged evaluated but has no eval/<protocol>.csv, left out")
             continue
+        # an imported run keeps the id it had where it was trained (mmddpg_rl.bundle)
         rows.append({"env": env, "algo": algo, "seed": seed, "run_id": run_id,
-                     "start_time": r.info.start_time, "study": r.data.tags.get("study")})
+                     "start_time": r.info.start_time, "study": r.data.tags.get("study"),
+                     "source_run_id": r.data.tags.get("source_run_id", run_id)})
         hist = client.get_metric_history(run_id, metric)
-        curves.append(pd.DataFrame({"env": env, "algo": algo, "seed": seed, "run_id": run_id,
-                                    "step": [m.step for m in hist],
-                                    "value": [m.value for m in hist]}))
+        curves.append(curve_frame(env, algo, seed, run_id, [m.step for m in hist],
+                                  [m.value for m in hist]))
     if not rows:
         raise ConfigError(f"the {len(found)} evaluated runs matching {filt!r} in {uri} have no "
                           "eval/<protocol>.csv artifacts")
-    curve_cols = ["env", "algo", "seed", "run_id", "step", "value"]
-    curves = [c for c in curves if len(c)]
-    return Study(
-        name=study, tracking_uri=uri, experiment=experiment,
-        runs=pd.DataFrame(rows),
-        tables={k: pd.concat(v, ignore_index=True) for k, v in tables.items()},
-        curves=(pd.concat(curves, ignore_index=True) if curves
-                else pd.DataFrame(columns=curve_cols)),
-        metric=metric, cache_dir=cache, notes=notes)
+    return assemble_study(name=study, tracking_uri=uri, experiment=experiment, rows=rows,
+                          tables=tables, curves=curves, metric=metric, cache_dir=cache,
+                          notes=notes, episode_files=episode_files)
 
 
 # =========================================================================== statistics
@@ -626,9 +705,10 @@ def _md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]
 def markdown(study: Study, tables: Tables, figures: Sequence[str] = ()) -> str:
     """``results.md``: summary, P(MMDDPG better), per-configuration tables, figures, runs."""
     conf = f"{100 * tables.confidence:g}%"
+    where = study.source or f"Store `{study.tracking_uri}`, experiment `{study.experiment}`"
     lines = [f"# Study report: {study.label}", "",
-             f"Store `{study.tracking_uri}`, experiment `{study.experiment}`, "
-             f"study tag `{study.label}`: {len(study.runs)} finished, evaluated runs.", "",
+             f"{where}, study tag `{study.label}`: {len(study.runs)} finished, evaluated "
+             "runs.", "",
              "All numbers are **discounted costs** (Σ γ^k c, γ = 0.99): **lower is better**. "
              "± is one standard deviation (ddof = 1) across training seeds of the per-seed "
              "mean over evaluation episodes (the paper's error bars). "
@@ -694,7 +774,8 @@ def markdown(study: Study, tables: Tables, figures: Sequence[str] = ()) -> str:
         lines += ["## Runs left out", ""] + [f"- {n}" for n in study.notes] + [""]
     lines += ["## Run ids", ""]
     lines += _md_table(["env", "algorithm", "seed", "run id"],
-                       [[r["env"], algo_label(r["algo"]), r["seed"], f"`{r['run_id']}`"]
+                       [[r["env"], algo_label(r["algo"]), r["seed"],
+                         f"`{r.get('source_run_id', r['run_id'])}`"]
                         for env in study.envs for algo in study.algos(env)
                         for _, r in runs[(runs["env"] == env) & (runs["algo"] == algo)]
                         .sort_values("seed").iterrows()])
@@ -762,7 +843,10 @@ class ReportConfig:
     bootstrap_seed: int = 0
     confidence: float = 0.95
     curve_points: int = 100  # bins of the learning curves' step grid
-    cache_dir: Optional[str] = None  # None: a per-store folder in the system temp dir
+    cache_dir: Optional[str] = None  # None: a per-store folder in this user's cache dir
+    # a results bundle (mmddpg_rl.bundle) to read instead of the store; the report then goes
+    # into the bundle directory unless output_dir says otherwise, and is not logged
+    bundle: Optional[str] = None
     log_to_mlflow: bool = True  # log the files under report/ of a run tagged study_report=<name>
     mlflow: ReportMlflowConfig = field(default_factory=ReportMlflowConfig)
 

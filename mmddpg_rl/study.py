@@ -9,7 +9,14 @@ The MLflow store is the only state. A run belongs to the study through its tags 
 - ``resume``   — an interrupted run with a local checkpoint: ``recipes/train.py resume=...``;
 - ``train``    — nothing usable: a new ``recipes/train.py`` run with ``evaluate_at_end``.
 
-Runs trained with another ``total_steps`` are not the study's. Each job is its own process
+Runs trained with another ``total_steps`` are not the study's.
+
+With a results bundle (``bundle=``, :mod:`mmddpg_rl.bundle`) the bundle is state too: a
+combination bundled with the study's ``total_steps`` and episode count is ``done`` without
+looking at the store (so a study continues on another machine from a committed bundle), and
+each (env, algo) batch is exported to the bundle as soon as its job finishes (runs already
+done in the store but missing from the bundle are exported before anything trains).
+``bundle=auto`` (the default) is ``results/<name>`` when that directory exists, else none. Each job is its own process
 (``jobs`` at a time), so stopping the study loses at most the work since each running job's
 last checkpoint.
 
@@ -25,15 +32,17 @@ from __future__ import annotations
 import itertools
 import subprocess
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Optional
 
 from mlflow.tracking import MlflowClient
 
 from .checkpoint import resolve_checkpoint
-from .config import PROJECT_ROOT, tracking_uri
+from .config import PROJECT_ROOT, StudyConfig, tracking_uri
 from .errors import ConfigError, bad_value
 from .tracking import _retry, ensure_experiment
 
@@ -52,6 +61,7 @@ class Job:
     batch: str | None = None  # resume: the seeds its run was trained together with
     step: str | None = None  # resume: its latest checkpoint
     checkpoints: tuple[str, ...] = ()  # a batch resume: every seed's checkpoint root
+    in_bundle: bool = False  # done: found in the results bundle (not looked up in the store)
 
     @property
     def name(self) -> str:
@@ -106,7 +116,50 @@ def study_parent(client: MlflowClient, exp_id: str, name: str) -> str:
                   tags={"study": name, "study_parent": "true"}).info.run_id
 
 
-def plan(client: MlflowClient, exp_id: str, cfg) -> list[Job]:
+@dataclass
+class StudyRunConfig(StudyConfig):
+    """``conf/study.yaml``: the study, plus where its results bundle is."""
+
+    # a results bundle: path; "auto": results/<name> if it exists; None: no bundle
+    bundle: Optional[str] = "auto"
+
+
+def register_study_config() -> None:
+    from hydra.core.config_store import ConfigStore
+
+    ConfigStore.instance().store(name="study_run_schema", node=StudyRunConfig)
+
+
+def resolve_bundle(cfg) -> Path | None:
+    value = cfg.get("bundle")
+    if value is None:
+        return None
+    if value == "auto":
+        from .bundle import default_bundle_dir
+
+        auto = default_bundle_dir(cfg.name)
+        return auto if auto.is_dir() else None
+    return Path(value)
+
+
+def bundled(bundle: Path | None, cfg) -> dict[tuple[str, str, str], dict]:
+    """The bundle's runs that count as this study's finished work, by (env, algo, seed)."""
+    if bundle is None or not (bundle / "manifest.json").exists():
+        return {}
+    from .bundle import read_manifest, read_runs
+
+    have = read_manifest(bundle)["study"]
+    if have != cfg.name:
+        raise bad_value("bundle", str(bundle), f"a bundle of study {cfg.name!r} (it holds "
+                        f"study {have!r})")
+    return {(r["env"], r["algo"], str(r["seed"])): r for r in read_runs(bundle)
+            if r["params"].get("total_steps") == str(cfg.total_steps)
+            and _full_eval(r["tags"], cfg)}
+
+
+def plan(client: MlflowClient, exp_id: str, cfg, in_bundle: dict | None = None) -> list[Job]:
+    """Every (env, algo, seed)'s next action; ``in_bundle`` (from ``bundled``) are done."""
+    in_bundle = in_bundle or {}
     runs = client.search_runs([exp_id], f"tags.study = '{cfg.name}'", max_results=50000)
     by_key: dict[tuple, list] = {}
     for r in runs:
@@ -119,6 +172,10 @@ def plan(client: MlflowClient, exp_id: str, cfg) -> list[Job]:
         candidates = sorted(by_key.get((env, algo, str(seed)), []),
                             key=lambda r: r.info.start_time, reverse=True)
         job = Job(env, algo, seed, "train")
+        if (env, algo, str(seed)) in in_bundle:
+            jobs.append(Job(env, algo, seed, "done", in_bundle[(env, algo, str(seed))]["run_id"],
+                            in_bundle=True))
+            continue
         for r in candidates:
             status, tags = r.info.status, r.data.tags
             if r.data.params.get("total_steps") != str(cfg.total_steps):
@@ -179,16 +236,25 @@ def run_study(cfg, log_dir: Path) -> list[Job]:
     exp_id = ensure_experiment(uri, cfg.mlflow.experiment)
     client = MlflowClient(tracking_uri=uri)
     parent = study_parent(client, exp_id, cfg.name)
-    jobs = plan(client, exp_id, cfg)
+    bundle = resolve_bundle(cfg)
+    jobs = plan(client, exp_id, cfg, bundled(bundle, cfg))
     todo = [j for j in jobs if j.action != "done"]
     if cfg.get("seeds_together", True):
         todo = together(todo)
     counts = {a: sum(j.action == a for j in jobs) for a in ("done", "evaluate", "resume", "train")}
+    from_bundle = sum(j.in_bundle for j in jobs)
     print(f"study {cfg.name!r}: {len(jobs)} runs — " +
-          ", ".join(f"{n} {a}" for a, n in counts.items()), flush=True)
-    if cfg.dry_run or not todo:
+          ", ".join(f"{n} {a}" for a, n in counts.items()) +
+          (f" ({from_bundle} of the done in bundle {bundle})" if bundle else ""), flush=True)
+    if cfg.dry_run:
         for j in todo:
             print(f"  would {j.action}: {j.name}")
+        return jobs
+    export = _exporter(bundle, cfg, uri, client, exp_id)
+    for env, algo in sorted({(j.env, j.algo) for j in jobs
+                             if j.action == "done" and not j.in_bundle}):
+        export(env, algo)  # finished before this bundle existed (or before bundles)
+    if not todo:
         return jobs
     log_dir.mkdir(parents=True, exist_ok=True)
     failures = []
@@ -206,6 +272,13 @@ def run_study(cfg, log_dir: Path) -> list[Job]:
               flush=True)
         if rc != 0:
             failures.append(job)
+            return
+        try:
+            export(job.env, job.algo)
+        except Exception as exc:  # the runs are safe in the store; rerun to export them
+            print(f"[{i + 1}/{len(todo)}] {job.name}: export to {bundle} FAILED: {exc}",
+                  flush=True)
+            failures.append(job)
 
     with ThreadPoolExecutor(max_workers=cfg.jobs) as pool:
         list(pool.map(execute, enumerate(todo)))
@@ -214,3 +287,29 @@ def run_study(cfg, log_dir: Path) -> list[Job]:
                            + ", ".join(j.name for j in failures) + f"; logs in {log_dir}")
     _retry(client.set_terminated, parent, "FINISHED")
     return jobs
+
+
+def _exporter(bundle: Path | None, cfg, uri: str, client: MlflowClient, exp_id: str):
+    """``export(env, algo)``: that batch's done runs into the bundle (one export at a time:
+    two jobs may finish together and the manifest is rebuilt by each export)."""
+    lock = threading.Lock()
+
+    def export(env: str, algo: str) -> None:
+        if bundle is None:
+            return
+        from omegaconf import OmegaConf
+
+        from .bundle import export_study
+
+        piece = OmegaConf.merge(cfg, {"envs": [env], "algos": [algo]})
+        with lock:
+            done = [j.run_id for j in plan(client, exp_id, piece) if j.action == "done"]
+            if not done:
+                return
+            res = export_study(bundle, study=cfg.name, tracking_uri=uri,
+                               experiment=cfg.mlflow.experiment, envs=[env], algos=[algo],
+                               run_ids=done)
+            print(f"exported {env}/{algo} to {bundle}: {len(res.exported)} new, "
+                  f"{len(res.unchanged)} unchanged", flush=True)
+
+    return export

@@ -13,9 +13,10 @@ from omegaconf import DictConfig
 
 from mmddpg_rl.config import register_configs
 from mmddpg_rl.errors import ConfigError
-from mmddpg_rl.study import run_study
+from mmddpg_rl.study import register_study_config, run_study
 
 register_configs()
+register_study_config()
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="study")

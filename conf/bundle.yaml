@@ -1,0 +1,23 @@
+# A study's results bundle (docs/bundle.md).
+# `python recipes/bundle.py export study=<name> [envs=[..]] [algos=[..]]`: store -> results/<name>/
+# `python recipes/bundle.py import bundle=results/<name>`: bundle -> the MLflow store (`make ui`)
+defaults:
+  - bundle_schema
+  - _self_
+
+action: export         # export | import (also given as the first argument)
+study: null            # export: the runs' `study` tag (required); import: names results/<study>
+bundle: null           # null: results/<study> under the project root
+envs: null             # export only these envs; null: every env of the study
+algos: null            # export only these algorithms; null: all
+cache_dir: null        # downloaded eval/*.csv; null: the report's per-user cache
+mlflow:
+  tracking_uri: null   # null: $MLFLOW_TRACKING_URI, else the project's SQLite store
+  experiment: mmddpg_rl
+
+hydra:
+  output_subdir: null
+  run:
+    dir: .
+  job:
+    chdir: false

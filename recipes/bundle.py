@@ -1,0 +1,31 @@
+"""Results bundles: `python recipes/bundle.py export study=<name> [envs=[..] algos=[..]]`
+writes the study's finished, evaluated runs from the MLflow store into results/<name>/;
+`python recipes/bundle.py import bundle=results/<name>` creates them in a store (`make ui`).
+See docs/bundle.md.
+"""
+
+import sys
+
+import hydra
+from omegaconf import DictConfig
+
+from mmddpg_rl.bundle import register_bundle_config, run_bundle_command
+from mmddpg_rl.errors import ConfigError
+
+register_bundle_config()
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="bundle")
+def main(cfg: DictConfig) -> None:
+    try:
+        print(run_bundle_command(cfg))
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    # `bundle.py export ...` reads as `bundle.py action=export ...`
+    if len(sys.argv) > 1 and "=" not in sys.argv[1] and not sys.argv[1].startswith("-"):
+        sys.argv[1] = f"action={sys.argv[1]}"
+    main()

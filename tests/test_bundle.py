@@ -1,0 +1,170 @@
+"""Results bundles on a tiny real study: the study's export hook, export → import → report
+round trip, a published policy evaluated again, a study resumed from a bundle."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from mlflow.tracking import MlflowClient
+
+from conftest import run_recipe
+from mmddpg_rl import bundle as bd
+from mmddpg_rl import report
+from mmddpg_rl.errors import ConfigError
+from test_study import study_args
+
+REPS = 100
+RUNS = {f"reacher/{a}/seed{s}" for a in ("ddpg", "mmddpg") for s in (0, 1)}
+
+
+@pytest.fixture(scope="module")
+def published(tmp_path_factory, _template_store):
+    """reacher × {ddpg, mmddpg} × 2 seeds, trained by the study recipe with a bundle."""
+    tmp = tmp_path_factory.mktemp("bundle")
+    shutil.copyfile(_template_store, tmp / "mlflow.db")
+    uri = f"sqlite:///{tmp / 'mlflow.db'}"
+    out = run_recipe("study.py", study_args(tmp, uri, 2, bundle=str(tmp / "bundle")),
+                     cwd=tmp).stdout
+    return tmp, uri, tmp / "bundle", out
+
+
+def names(runs) -> set[str]:
+    return {f"{r['env']}/{r['algo']}/seed{r['seed']}" for r in runs}
+
+
+def test_study_exports_each_finished_batch(published):
+    tmp, uri, root, out = published
+    assert "exported reacher/ddpg to" in out and "exported reacher/mmddpg to" in out
+    manifest = bd.read_manifest(root)
+    assert manifest["format"] == bd.FORMAT and manifest["study"] == "tiny"
+    assert names(manifest["runs"]) == RUNS
+    for r in bd.read_runs(root):
+        d = bd.run_dir(root, r["env"], r["algo"], r["seed"])
+        assert {p.name for p in d.iterdir()} == {
+            "run.json", "metrics.parquet", "user_actor.pt", "disturbance.parquet",
+            "disturbance_episodes.parquet", "mismatch.parquet", "mismatch_episodes.parquet"}
+        assert len(r["commit"]) == 40 and "exporting checkout" in r["commit_source"]
+        assert r["tags"]["evaluated"] == "true" and r["params"]["total_steps"] == "150"
+        m = pd.read_parquet(d / "metrics.parquet")
+        assert m.loc[m["key"] == report.CURVE_METRIC, "step"].tolist() == [50, 100, 150]
+        if r["algo"] == "mmddpg":  # the adversary's diagnostics travel with the run
+            assert {"train/adversary_norm", "train/adversary_saturation", "train/M1",
+                    "train/M2"} <= set(m["key"])
+        state = torch.load(d / "user_actor.pt", weights_only=True)
+        assert all(isinstance(v, torch.Tensor) for v in state.values())
+        assert len(pd.read_parquet(d / "mismatch_episodes.parquet")) == 25 * 2
+
+
+def test_export_is_idempotent_and_additive(published, tmp_path):
+    _, uri, root, _ = published
+    args = ["export", "study=tiny", f"bundle={tmp_path / 'b'}", f"mlflow.tracking_uri={uri}",
+            f"cache_dir={tmp_path / 'cache'}"]
+    out = run_recipe("bundle.py", args + ["algos=[ddpg]"], cwd=tmp_path).stdout
+    assert "2 runs exported, 0 unchanged, 2 in all" in out
+    res = bd.export_study(tmp_path / "b", study="tiny", tracking_uri=uri, algos=["mmddpg"],
+                          cache_dir=tmp_path / "cache")
+    assert len(res.exported) == 2 and names(bd.read_runs(tmp_path / "b")) == RUNS
+    before = {p: p.read_bytes() for p in (tmp_path / "b").rglob("*") if p.is_file()}
+    res = bd.export_study(tmp_path / "b", study="tiny", tracking_uri=uri,
+                          cache_dir=tmp_path / "cache")
+    assert res.exported == [] and len(res.unchanged) == 4
+    assert before == {p: p.read_bytes() for p in (tmp_path / "b").rglob("*") if p.is_file()}
+    # pieces exported separately hold what the study's own hook exported
+    assert (tmp_path / "b" / "manifest.json").read_text() == (root / "manifest.json").read_text()
+    for r in bd.read_runs(root):
+        for f in ("mismatch.parquet", "disturbance_episodes.parquet", "metrics.parquet"):
+            a = pd.read_parquet(bd.run_dir(root, r["env"], r["algo"], r["seed"]) / f)
+            b = pd.read_parquet(bd.run_dir(tmp_path / "b", r["env"], r["algo"], r["seed"]) / f)
+            pd.testing.assert_frame_equal(a, b)
+    proc = run_recipe("bundle.py", ["export", "study=other", f"bundle={tmp_path / 'b'}",
+                                    f"mlflow.tracking_uri={uri}"], cwd=tmp_path, check=False)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert "study='other'" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_report_from_bundle_and_imported_store_equals_store(published, tmp_path, new_store):
+    tmp, uri, root, _ = published
+    from_store = report.write_report(report.load_study(uri, study="tiny",
+                                                       cache_dir=tmp_path / "c"),
+                                     tmp_path / "store", reps=REPS)
+    run_recipe("report.py", [f"bundle={root}", f"bootstrap_reps={REPS}",
+                             f"output_dir={tmp_path / 'bundle'}"], cwd=tmp_path)
+    fresh = new_store(tmp_path / "fresh")
+    out = run_recipe("bundle.py", ["import", f"bundle={root}", f"mlflow.tracking_uri={fresh}"],
+                     cwd=tmp_path).stdout
+    assert "4 runs imported" in out
+    assert bd.import_bundle(root, tracking_uri=fresh) == {"imported": [],
+                                                          "skipped": sorted(RUNS)}
+    imported = report.load_study(fresh, study="tiny", cache_dir=tmp_path / "c2")
+    report.write_report(imported, tmp_path / "imported", reps=REPS)
+
+    def read(d, name):
+        return (d / name).read_text()
+
+    def body(md):  # all but the line that says where the runs were read
+        return [ln for ln in md.splitlines() if "study tag `tiny`" not in ln]
+
+    files = {f.name for f in from_store}
+    for d in ("bundle", "imported"):
+        assert {p.name for p in (tmp_path / d).iterdir()} == files
+        assert read(tmp_path / d, "results.csv") == read(tmp_path / "store", "results.csv")
+        assert body(read(tmp_path / d, "results.md")) == body(read(tmp_path / "store",
+                                                                   "results.md"))
+    assert "bundle `" in read(tmp_path / "bundle", "results.md")
+
+    # the imported runs: nested under the study's parent, every metric history, artifacts
+    client = MlflowClient(tracking_uri=fresh)
+    exp = client.get_experiment_by_name("mmddpg_rl")
+    (parent,) = client.search_runs([exp.experiment_id], "tags.study_parent = 'true'")
+    src = MlflowClient(tracking_uri=uri)
+    for r in client.search_runs([exp.experiment_id], "tags.source_run_id != ''"):
+        assert r.data.tags["mlflow.parentRunId"] == parent.info.run_id
+        orig = src.get_run(r.data.tags["source_run_id"])
+        assert r.data.params == orig.data.params and r.info.status == "FINISHED"
+        assert r.info.start_time == orig.info.start_time
+        for key in ("train/episode_discounted_cost", "train/loss_user"):
+            assert ([(m.step, m.value) for m in client.get_metric_history(r.info.run_id, key)]
+                    == [(m.step, m.value) for m in src.get_metric_history(orig.info.run_id,
+                                                                          key)])
+        arts = {a.path for a in client.list_artifacts(r.info.run_id, "eval")}
+        assert {"eval/disturbance.csv", "eval/mismatch_episodes.csv"} <= arts
+
+
+def test_published_actor_reproduces_its_evaluation(published):
+    from mmddpg_rl.evaluation import evaluate
+
+    _, _, root, _ = published
+    actor, info = bd.load_user_actor(root, "reacher", "mmddpg", 1)
+    assert info["seed"] == 1 and info["config"]["algo"]["name"] == "mmddpg"
+    again = evaluate(actor, "reacher", "mismatch", episodes=2, progress=False)
+    stored = pd.read_parquet(bd.run_dir(root, "reacher", "mmddpg", 1) / "mismatch.parquet")
+    np.testing.assert_array_equal(again["mean_cost"].to_numpy(), stored["mean_cost"].to_numpy())
+    with pytest.raises(ConfigError,
+                       match="reacher/rarl/seed0"):
+        bd.load_user_actor(root, "reacher", "rarl", 0)
+
+
+def test_study_resumed_from_a_bundle_skips_exactly_the_bundled_runs(published, tmp_path,
+                                                                    new_store):
+    _, _, root, _ = published
+    fresh = new_store(tmp_path / "fresh")  # another machine: an empty store, the bundle
+    args = study_args(tmp_path, fresh, 3, bundle=str(root), dry_run="true")
+    out = run_recipe("study.py", args, cwd=tmp_path).stdout
+    assert "6 runs — 4 done, 0 evaluate, 0 resume, 2 train (4 of the done in bundle" in out
+    would = sorted(ln.strip() for ln in out.splitlines() if "would" in ln)
+    assert would == ["would train: reacher/ddpg/seed2", "would train: reacher/mmddpg/seed2"]
+    # the bundle's runs were trained with 150 steps: not a 200-step study's
+    out = run_recipe("study.py", study_args(tmp_path, fresh, 2, bundle=str(root),
+                                            dry_run="true", total_steps=200), cwd=tmp_path).stdout
+    assert "0 done" in out and "4 train" in out
+    proc = run_recipe("study.py", study_args(tmp_path, fresh, 2, bundle=str(root),
+                                             dry_run="true", name="else"), cwd=tmp_path,
+                      check=False)
+    assert proc.returncode == 2 and "study 'tiny'" in proc.stderr
+    manifest = json.loads((root / "manifest.json").read_text())
+    assert len(manifest["runs"]) == 4  # a dry run exports nothing
