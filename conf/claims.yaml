@@ -1,0 +1,18 @@
+# The paper's claims checked against a results bundle: `python recipes/claims.py bundle=results/<name>`
+# writes <bundle>/CLAIMS.md (verdict rule: mmddpg_rl/claims.py, repeated in the file).
+defaults:
+  - claims_schema
+  - _self_
+
+bundle: null           # the results bundle directory (required)
+output: null           # null: <bundle>/CLAIMS.md
+bootstrap_reps: 2000   # seed-bootstrap replicates of every CI
+bootstrap_seed: 0      # same seed, same CIs
+confidence: 0.95
+
+hydra:
+  output_subdir: null
+  run:
+    dir: .
+  job:
+    chdir: false

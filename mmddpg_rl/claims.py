@@ -1,0 +1,571 @@
+"""The paper's result claims, checked one by one against a results bundle (``CLAIMS.md``).
+
+Every claim is split into *statements* that a statistic can decide ("MMDDPG's mean cost is
+lower than DDPG's on the Pusher force grid"). Each statistic is computed over training
+seeds and carries a bootstrap CI that resamples seeds **jointly across configurations**
+(``report.resample_seeds``), each algorithm's seeds independently of another's. The verdict
+rule is fixed here, before any full-study number was seen:
+
+- a comparison "A has a lower cost than B" **holds** when the CI of the difference of means
+  (A − B) lies below 0 *and* the CI of P(cost_A < cost_B) lies above ½; it is
+  **contradicted** when both lie on the other side; otherwise it is **not resolved** at
+  this many seeds;
+- a variance comparison "A varies less than B" holds when the CI of the ratio of
+  across-seed standard deviations (A / B) lies below 1, is contradicted when it lies above
+  1, else is not resolved; other "lower than" statistics (worst cell, spread, sensitivity)
+  use the CI of their difference the same way;
+- a claim holds when all its statements hold, is contradicted when any is contradicted, and
+  is otherwise not resolved;
+- a protocol whose every algorithm's across-seed mean cost moves less than ``FLAT_TOL``
+  over the whole grid cannot separate robustness at all: its claim gets no verdict, and
+  CLAIMS.md says so with the number.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import pandas as pd
+
+from . import report
+from .bundle import load_bundle, read_runs, run_dir
+from .errors import bad_value
+from .evaluation import protocol_grid
+
+HOLDS, CONTRADICTED, UNRESOLVED, NO_VERDICT = ("holds", "contradicted", "not resolved",
+                                                "no verdict")
+#: a grid whose across-seed mean costs move less than this (discounted cost) for every
+#: algorithm does not separate anything: "identical to the third decimal"
+FLAT_TOL = 1e-3
+#: training phase read for the adversary's end state: the last fifth of logged steps
+FINAL_PHASE = 0.2
+#: saturation (fraction of outputs within 1 % of the bound) above which it ran away
+RUNAWAY_SATURATION = 0.5
+#: mean force norm, as a fraction of its largest possible value, below which it collapsed
+COLLAPSE_NORM = 0.01
+#: SPEC §6: SB3 DDPG at the paper's settings after 50k steps, nominal env, 5 seeds
+SB3_DDPG_50K = {"reacher": (5.12, 0.48, 5), "pusher": (28.8, 4.3, 5)}
+BASELINES = ("ddpg", "rarl", "pr_ddpg", "nr_ddpg")
+
+QUOTES = {
+    "C1": "In the Reacher environment, both MMDDPG and RARL exhibit competitive performance by "
+          "achieving low average costs with minimal variance. [...] However, DDPG and "
+          "action-robust variants (PR-DDPG and NR-DDPG) show higher sensitivity to "
+          "disturbances, as evidenced by their larger error bars.",
+    "C2": "As task complexity and the temporal horizon increase, RARL suffers from higher "
+          "average costs and significantly larger variances. [...] In contrast, MMDDPG "
+          "consistently achieves the lowest average cost and variance in Pusher. [...] "
+          "Action-robust methods, such as PR-DDPG and NR-DDPG, perform notably worse, "
+          "particularly in the Pusher task.",
+    "C3": "Across all parameter configurations, MMDDPG exhibits consistently low costs with a "
+          "remarkably smooth performance profile. [...] In contrast, other algorithms—"
+          "particularly in the Pusher environment—show pronounced performance fluctuations "
+          "as the gear and damping scales vary",
+    "C4": "Since the adversary seeks to maximize the cumulative cost, it can increase the "
+          "objective arbitrarily by enlarging the disturbance magnitude in the absence of "
+          "explicit regularization. [...] By penalizing the disturbance magnitude through "
+          "$J_2$, the adversary is discouraged from generating extreme perturbations. As a "
+          "result, the training process becomes more stable.",
+    "nominal": "(SPEC §6, not the paper) Our DDPG should land within seed noise of "
+               "Stable-Baselines3 DDPG at the paper's settings.",
+}
+
+
+# =========================================================================== statistics
+def grid_mean(m):  # [..., seeds, configs] -> [...]
+    return m.mean(axis=(-2, -1))
+
+
+def error_bar(m):
+    """Mean over configurations of the across-seed std (ddof=1): the paper's error bars."""
+    return m.std(axis=-2, ddof=1).mean(axis=-1)
+
+
+def worst_cell(m):
+    """Mean over seeds of each seed's worst configuration."""
+    return m.max(axis=-1).mean(axis=-1)
+
+
+def cell_spread(m):
+    """Mean over seeds of each seed's std across configurations (how uneven the grid is)."""
+    return m.std(axis=-1).mean(axis=-1)
+
+
+def sensitivity(m):
+    """Mean over seeds of (grid mean − nominal cost); the nominal cost is the last column
+    (``augmented``)."""
+    return (m[..., :-1].mean(axis=-1) - m[..., -1]).mean(axis=-1)
+
+
+def worst_shift(m):
+    """Mean over seeds of (worst configuration − nominal cost)."""
+    return (m[..., :-1].max(axis=-1) - m[..., -1]).mean(axis=-1)
+
+
+@dataclass
+class Stat:
+    value: float
+    low: float
+    high: float
+
+    def text(self, digits: int = 3) -> str:
+        f = report._num
+        return f"{f(self.value, digits)} [{f(self.low, digits)}, {f(self.high, digits)}]"
+
+
+def _ci(samples: np.ndarray, confidence: float) -> tuple[float, float]:
+    # picks replicate values (no interpolation), so an infinite ratio replicate stays one
+    samples = samples[~np.isnan(samples)]
+    if not len(samples):
+        return np.nan, np.nan
+    q = np.quantile(samples, [(1 - confidence) / 2, (1 + confidence) / 2],
+                    method="inverted_cdf")
+    return float(q[0]), float(q[1])
+
+
+class Bootstrap:
+    """Seed bootstrap with one generator per named statistic (``report._rng``)."""
+
+    def __init__(self, reps: int, seed: int, confidence: float):
+        self.reps, self.seed, self.confidence = reps, seed, confidence
+
+    def _draw(self, m: np.ndarray, *names: str) -> np.ndarray:
+        return report.resample_seeds(m, self.reps, report._rng(self.seed, *names))
+
+    def one(self, fn: Callable, m: np.ndarray, *names: str) -> Stat:
+        return Stat(float(fn(m)), *_ci(fn(self._draw(m, *names)), self.confidence))
+
+    def diff(self, fn, a, b, *names) -> Stat:
+        boot = fn(self._draw(a, "a", *names)) - fn(self._draw(b, "b", *names))
+        return Stat(float(fn(a) - fn(b)), *_ci(boot, self.confidence))
+
+    def ratio(self, fn, a, b, *names) -> Stat:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            boot = fn(self._draw(a, "a", *names)) / fn(self._draw(b, "b", *names))
+            point = float(fn(a) / fn(b)) if fn(b) != 0 else (np.nan if fn(a) == 0 else np.inf)
+        return Stat(point, *_ci(boot, self.confidence))
+
+    def improvement(self, a, b, *names) -> Stat:
+        point, lo, hi = report.improvement_interval(
+            a, b, reps=self.reps, rng=report._rng(self.seed, "poi", *names),
+            confidence=self.confidence)
+        return Stat(point, lo, hi)
+
+
+# =========================================================================== verdicts
+def below(stat: Stat, threshold: float) -> str:
+    """``holds`` if the CI lies below ``threshold``, ``contradicted`` if above."""
+    if stat.high < threshold:
+        return HOLDS
+    if stat.low > threshold:
+        return CONTRADICTED
+    return UNRESOLVED
+
+
+def combine(verdicts: Sequence[str]) -> str:
+    if not verdicts:
+        return UNRESOLVED
+    if CONTRADICTED in verdicts:
+        return CONTRADICTED
+    return HOLDS if all(v == HOLDS for v in verdicts) else UNRESOLVED
+
+
+@dataclass
+class Statement:
+    text: str
+    statistic: str
+    stats: list[tuple[str, Stat]]  # (name, value with CI)
+    verdict: str
+
+
+@dataclass
+class Claim:
+    key: str
+    title: str
+    quote: str
+    statements: list[Statement] = field(default_factory=list)
+    flat: Optional[str] = None  # why the protocol cannot separate (then no verdict)
+    notes: list[str] = field(default_factory=list)
+    seeds: int = 0
+
+    @property
+    def verdict(self) -> str:
+        if self.flat:
+            return NO_VERDICT
+        v = combine([s.verdict for s in self.statements])
+        return f"not resolved at {self.seeds} seeds" if v == UNRESOLVED else v
+
+
+# =========================================================================== the data
+class Evidence:
+    """Score matrices of a study: per-seed mean costs ``[seeds, configurations]``."""
+
+    def __init__(self, study: report.Study, boot: Bootstrap):
+        self.study, self.boot = study, boot
+
+    def has(self, env: str, protocol: str, algo: str) -> bool:
+        t = self.study.tables.get((env, protocol))
+        return t is not None and (t["algo"] == algo).any()
+
+    def matrix(self, env: str, protocol: str, algo: str) -> np.ndarray:
+        return report.score_matrix(self.study, env, protocol, algo)
+
+    def nominal(self, env: str, algo: str) -> np.ndarray:
+        """Per-seed nominal cost: the mismatch grid's gear = damping = 1 cell."""
+        grid = pd.DataFrame(protocol_grid(env, "mismatch"))
+        cell = int(np.flatnonzero((grid["gear_scale"] == 1) & (grid["damping_scale"] == 1))[0])
+        return self.matrix(env, "mismatch", algo)[:, cell]
+
+    def augmented(self, env: str, protocol: str, algo: str) -> np.ndarray:
+        """The matrix with the nominal cost appended as a last column (resampled with it)."""
+        return np.column_stack([self.matrix(env, protocol, algo), self.nominal(env, algo)])
+
+    def flatness(self, env: str, protocol: str) -> tuple[float, str | None]:
+        """Largest move of any algorithm's across-seed mean cost over the grid, and the
+        sentence saying the protocol separates nothing (``None`` when it does)."""
+        algos = self.study.algos(env)
+        ranges = {a: float(np.ptp(self.matrix(env, protocol, a).mean(axis=0)))
+                  for a in algos if self.has(env, protocol, a)}
+        if not ranges:
+            return np.nan, None
+        top = max(ranges.values())
+        if top >= FLAT_TOL:
+            return top, None
+        n = self.matrix(env, protocol, algos[0]).shape[1]
+        return top, (f"{env} {protocol}: across all {n} configurations no algorithm's mean "
+                     f"cost moves by more than {top:.2g} (< {FLAT_TOL:g}; "
+                     + ", ".join(f"{report.algo_label(a)} {r:.2g}" for a, r in ranges.items())
+                     + "): this protocol cannot separate robustness, so no verdict is read "
+                     "into it")
+
+
+def lower_cost(ev: Evidence, env, protocol, a, b) -> Statement:
+    """A's mean cost over the grid is lower than B's (difference of means and P(better))."""
+    ma, mb = ev.matrix(env, protocol, a), ev.matrix(env, protocol, b)
+    d = ev.boot.diff(grid_mean, ma, mb, "mean", env, protocol, a, b)
+    p = ev.boot.improvement(ma, mb, env, protocol, a, b)
+    va, vp = below(d, 0.0), below(Stat(-p.value, -p.high, -p.low), -0.5)  # P above ½
+    verdict = va if va == vp else UNRESOLVED  # both must agree
+    la, lb = report.algo_label(a), report.algo_label(b)
+    return Statement(f"{la} has a lower mean cost than {lb} ({env}, {protocol})",
+                     "difference of grid means; P(cost lower)",
+                     [(f"mean {la} − mean {lb}", d), (f"P({la} < {lb})", p)], verdict)
+
+
+def smaller(ev: Evidence, fn, what: str, env, protocol, a, b, *, ratio=False,
+            augmented=False) -> Statement:
+    """A's ``fn`` statistic is smaller than B's (CI of the ratio vs 1, or difference vs 0)."""
+    get = ev.augmented if augmented else ev.matrix
+    ma, mb = get(env, protocol, a), get(env, protocol, b)
+    la, lb = report.algo_label(a), report.algo_label(b)
+    if ratio:
+        s = ev.boot.ratio(fn, ma, mb, what, env, protocol, a, b)
+        name, verdict = f"{what} {la} / {lb}", below(s, 1.0)
+    else:
+        s = ev.boot.diff(fn, ma, mb, what, env, protocol, a, b)
+        name, verdict = f"{what} {la} − {lb}", below(s, 0.0)
+    return Statement(f"{la} has a smaller {what} than {lb} ({env}, {protocol})",
+                     ("ratio" if ratio else "difference") + f" of {what}", [(name, s)], verdict)
+
+
+# =========================================================================== the claims
+def _ordered_union(pairs) -> list[str]:
+    return list(dict.fromkeys(x for p in pairs for x in p))
+
+
+def _seeds(ev: Evidence, env: str, protocol: str, algos) -> int:
+    return min((ev.matrix(env, protocol, a).shape[0] for a in algos), default=0)
+
+
+def _claim(ev: Evidence, key: str, title: str, pairs, env: str, protocol: str,
+           statements: Callable) -> Claim:
+    """A claim made of ``statements(a, b)`` for each pair whose algorithms are bundled."""
+    claim = Claim(key, title, QUOTES[key.split()[0]])
+    _, claim.flat = ev.flatness(env, protocol)
+    wanted = _ordered_union(pairs)
+    missing = [x for x in wanted if not ev.has(env, protocol, x)]
+    if missing:
+        claim.notes.append(f"not in the bundle for {env} {protocol}: "
+                           + ", ".join(map(report.algo_label, missing)))
+    for a, b in pairs:
+        if a not in missing and b not in missing:
+            claim.statements += statements(a, b)
+    claim.seeds = _seeds(ev, env, protocol, [x for x in wanted if x not in missing])
+    if not claim.statements:
+        claim.notes.append("nothing to compare")
+    return claim
+
+
+def claim_c1(ev: Evidence) -> Claim:
+    env, protocol = "reacher", "disturbance"
+    pairs = [(a, b) for a in ("mmddpg", "rarl") for b in ("ddpg", "pr_ddpg", "nr_ddpg")]
+    return _claim(ev, "C1", "Reacher, force grid: MMDDPG and RARL low cost and small variance; "
+                  "DDPG, PR-DDPG, NR-DDPG more sensitive", pairs, env, protocol,
+                  lambda a, b: [lower_cost(ev, env, protocol, a, b),
+                                smaller(ev, error_bar, "error bar", env, protocol, a, b,
+                                        ratio=True),
+                                smaller(ev, sensitivity, "sensitivity", env, protocol, a, b,
+                                        augmented=True)])
+
+
+def claim_c2(ev: Evidence) -> Claim:
+    env, protocol = "pusher", "disturbance"
+    pairs = [("mmddpg", b) for b in BASELINES]
+
+    def statements(a, b):
+        out = [lower_cost(ev, env, protocol, a, b),
+               smaller(ev, error_bar, "error bar", env, protocol, a, b, ratio=True)]
+        return out
+
+    return _claim(ev, "C2", "Pusher, force grid: MMDDPG lowest cost and variance; RARL higher "
+                  "cost, much larger variance; PR-DDPG, NR-DDPG notably worse", pairs, env,
+                  protocol, statements)
+
+
+def claim_c3(ev: Evidence) -> list[Claim]:
+    out = []
+    for env in ("reacher", "pusher"):
+        protocol = "mismatch"
+        if not ev.has(env, protocol, "mmddpg"):
+            continue
+        pairs = [("mmddpg", b) for b in BASELINES]
+        c = _claim(ev, f"C3 {env}", f"{env}, gear × damping grid: MMDDPG lowest mean, lowest worst "
+                   "cell, smallest spread across cells", pairs, env, protocol,
+                   lambda a, b, env=env: [
+                       lower_cost(ev, env, "mismatch", a, b),
+                       smaller(ev, worst_cell, "worst cell", env, "mismatch", a, b),
+                       smaller(ev, cell_spread, "spread across cells", env, "mismatch", a, b)])
+        out.append(c)
+    return out
+
+
+def adversary_end_state(bundle: Path, env: str, algo: str) -> pd.DataFrame | None:
+    """Per seed, the adversary's mean saturation and mean force norm (as a fraction of the
+    largest possible norm) over the last ``FINAL_PHASE`` of its logged training steps."""
+    from .envs import task_spec
+
+    spec = task_spec(env)
+    largest = spec.force_bound * np.sqrt(spec.force_dim)
+    rows = []
+    for r in read_runs(bundle):
+        if (r["env"], r["algo"]) != (env, algo):
+            continue
+        m = pd.read_parquet(run_dir(bundle, env, algo, r["seed"]) / "metrics.parquet")
+        row = {"seed": r["seed"]}
+        for key, col, scale in (("train/adversary_saturation", "saturation", 1.0),
+                                ("train/adversary_norm", "norm", largest)):
+            h = m[m["key"] == key]
+            if h.empty:
+                return None
+            last = h["step"].max()
+            h = h[h["step"] >= (1 - FINAL_PHASE) * last]
+            row[col] = float(h["value"].mean()) / scale
+        rows.append(row)
+    return pd.DataFrame(rows) if rows else None
+
+
+def claim_c4(ev: Evidence, bundle: Path) -> Claim:
+    claim = Claim("C4", "the fractional objective keeps the adversary from running away or "
+                  "collapsing (MMDDPG vs RARL, adversary force and saturation in training)",
+                  QUOTES["C4"])
+    ends = {}
+    for env in ev.study.envs:
+        for algo in ("mmddpg", "rarl"):
+            end = adversary_end_state(bundle, env, algo)
+            if end is None:
+                claim.notes.append(f"{env} {report.algo_label(algo)}: no adversary "
+                                   "diagnostics in the bundle")
+                continue
+            ends[(env, algo)] = end
+            sat = end[["saturation"]].to_numpy()
+            norm = end[["norm"]].to_numpy()
+            s = ev.boot.one(grid_mean, sat, "sat", env, algo)
+            n = ev.boot.one(grid_mean, norm, "norm", env, algo)
+            label = report.algo_label(algo)
+            stats = [(f"{label} final saturation", s), (f"{label} final norm / largest", n)]
+            if algo != "mmddpg":  # RARL: shown side by side, judged by nothing
+                claim.notes.append(f"{env} {label}: final saturation {s.text()}, final force "
+                                   f"norm / largest {n.text()}")
+                continue
+            claim.statements.append(Statement(
+                f"{label}'s adversary does not run away ({env}): final saturation below "
+                f"{RUNAWAY_SATURATION:g}", "mean over seeds, last "
+                f"{FINAL_PHASE:.0%} of training", stats[:1], below(s, RUNAWAY_SATURATION)))
+            collapsed = below(n, COLLAPSE_NORM)
+            claim.statements.append(Statement(
+                f"{label}'s adversary does not collapse ({env}): final force norm above "
+                f"{COLLAPSE_NORM:g} of its largest value", "mean over seeds, last "
+                f"{FINAL_PHASE:.0%} of training", stats[1:],
+                {HOLDS: CONTRADICTED, CONTRADICTED: HOLDS}.get(collapsed, UNRESOLVED)))
+            claim.seeds = len(end) if not claim.seeds else min(claim.seeds, len(end))
+        if (env, "mmddpg") in ends and (env, "rarl") in ends:
+            d = ev.boot.diff(grid_mean, ends[(env, "mmddpg")][["saturation"]].to_numpy(),
+                             ends[(env, "rarl")][["saturation"]].to_numpy(), "satdiff", env)
+            claim.notes.append(f"{env}: final saturation MMDDPG − RARL {d.text()}")
+    return claim
+
+
+def nominal_rows(ev: Evidence) -> list[dict]:
+    """Every algorithm's nominal cost (no force, nominal parameters) with its CI, and for
+    DDPG whether it is within seed noise of SB3 DDPG (SPEC §6)."""
+    rows = []
+    for env in ev.study.envs:
+        for algo in ev.study.algos(env):
+            if not ev.has(env, "mismatch", algo):
+                continue
+            nom = ev.nominal(env, algo)[:, None]
+            s = ev.boot.one(grid_mean, nom, "nominal", env, algo)
+            row = {"env": env, "algo": algo, "seeds": len(nom), "stat": s,
+                   "std": float(nom.std(ddof=1)) if len(nom) > 1 else np.nan}
+            if algo == "ddpg" and env in SB3_DDPG_50K:
+                mean, std, n = SB3_DDPG_50K[env]
+                half = 1.96 * std / np.sqrt(n)  # the reference's own 95 % interval
+                d = Stat(s.value - mean, s.low - mean - half, s.high - mean + half)
+                row["reference"] = (mean, std, n, d,
+                                    HOLDS if d.low <= 0 <= d.high else CONTRADICTED)
+            rows.append(row)
+    return rows
+
+
+def sensitivity_rows(ev: Evidence) -> list[dict]:
+    rows = []
+    for env in ev.study.envs:
+        for protocol in ev.study.protocols(env):
+            top, flat = ev.flatness(env, protocol)
+            for algo in ev.study.algos(env):
+                if not (ev.has(env, protocol, algo) and ev.has(env, "mismatch", algo)):
+                    continue
+                m = ev.augmented(env, protocol, algo)
+                rows.append({"env": env, "protocol": protocol, "algo": algo,
+                             "nominal": float(m[:, -1].mean()),
+                             "sensitivity": ev.boot.one(sensitivity, m, "sens", env, protocol,
+                                                        algo),
+                             "worst": ev.boot.one(worst_shift, m, "worst", env, protocol,
+                                                  algo),
+                             "range": float(np.ptp(m[:, :-1].mean(axis=0))),
+                             "flat": flat is not None})
+    return rows
+
+
+@dataclass
+class ClaimsResult:
+    bundle: Path
+    study: str
+    claims: list[Claim]
+    sensitivity: list[dict]
+    nominal: list[dict]
+    boot: Bootstrap
+
+
+def check_claims(bundle: str | Path, *, reps: int = 2000, seed: int = 0,
+                 confidence: float = 0.95) -> ClaimsResult:
+    """Every claim's statements, statistics and verdicts, from ``bundle``."""
+    if isinstance(reps, bool) or not isinstance(reps, int) or reps < 1:
+        raise bad_value("bootstrap_reps", reps, "an integer >= 1")
+    if not 0 < confidence < 1:
+        raise bad_value("confidence", confidence, "a number in (0, 1)")
+    root = Path(bundle)
+    study = load_bundle(root)
+    ev = Evidence(study, Bootstrap(reps, seed, confidence))
+    claims = []
+    if ev.has("reacher", "disturbance", "mmddpg"):
+        claims.append(claim_c1(ev))
+    if ev.has("pusher", "disturbance", "mmddpg"):
+        claims.append(claim_c2(ev))
+    claims += claim_c3(ev)
+    claims.append(claim_c4(ev, root))
+    return ClaimsResult(root, study.label, claims, sensitivity_rows(ev), nominal_rows(ev),
+                        ev.boot)
+
+
+# =========================================================================== CLAIMS.md
+RULE = ("Fixed in `mmddpg_rl/claims.py` before the full study's numbers were seen:\n\n"
+        + __doc__[__doc__.index("- a comparison"):].strip().replace("``FLAT_TOL``",
+                                                                   f"{FLAT_TOL:g}"))
+
+
+def markdown(res: ClaimsResult) -> str:
+    conf = f"{100 * res.boot.confidence:g}%"
+    md = report._md_table
+    lines = [f"# The paper's claims, checked: study `{res.study}`", "",
+             f"From the results bundle `{res.bundle}` by `python recipes/claims.py "
+             f"bundle={res.bundle}` (mmddpg_rl/claims.py). Costs are discounted costs: lower "
+             f"is better. Every value has a {conf} bootstrap CI over training seeds "
+             f"({res.boot.reps} replicates, seed {res.boot.seed}; seeds resampled jointly "
+             "across configurations, each algorithm's independently). Error bar: mean over "
+             "configurations of the across-seed std of per-seed mean costs (the paper's "
+             "error bars). Sensitivity: grid mean minus the nominal cost (no force, nominal "
+             "gear and damping), per seed.", "", "## Verdict rule", "", RULE, "",
+             "## Summary", ""]
+    lines += md(["claim", "what", "verdict"],
+                [[c.key, c.title, f"**{c.verdict}**"] for c in res.claims]
+                + [[f"nominal {r['env']}", "our DDPG's nominal cost within seed noise of "
+                    "SB3 DDPG (SPEC §6)", f"**{r['reference'][4]}**"]
+                   for r in res.nominal if r.get("reference")])
+    for c in res.claims:
+        lines += [f"## {c.key}: {c.title}", "", f"> {c.quote}", "",
+                  f"Verdict: **{c.verdict}**", ""]
+        if c.flat:
+            lines += [f"**No verdict:** {c.flat}. The statements below compare costs that "
+                      "the grid does not move; they measure nominal performance, not "
+                      "robustness.", ""]
+        lines += [f"- {n}" for n in c.notes] + ([""] if c.notes else [])
+        if c.statements:
+            lines += md(["statement", "statistic", f"value [{conf} CI]", "verdict"],
+                        [[s.text, s.statistic, "; ".join(f"{n} = {v.text()}" for n, v in s.stats),
+                          s.verdict] for s in c.statements])
+    lines += ["## Sensitivity per protocol", "",
+              "How far each protocol moves each algorithm's cost from its nominal cost "
+              "(mean over seeds of grid mean − nominal, and of worst configuration − nominal); "
+              "range: max − min over configurations of the across-seed mean cost.", ""]
+    lines += md(["env", "protocol", "algorithm", "nominal", f"grid mean − nominal [{conf} CI]",
+                 f"worst − nominal [{conf} CI]", "range over grid", "separates?"],
+                [[r["env"], r["protocol"], report.algo_label(r["algo"]), report._num(r["nominal"], 3),
+                  r["sensitivity"].text(), r["worst"].text(), f"{r['range']:.3g}",
+                  f"no (range < {FLAT_TOL:g})" if r["flat"] else "yes"]
+                 for r in res.sensitivity])
+    lines += ["## Nominal performance vs SB3 DDPG (SPEC §6)", "", f"> {QUOTES['nominal']}",
+              "", "Nominal cost: the mismatch grid's gear = damping = 1 cell (no force). SB3 "
+              "DDPG reference: 50k steps, 5 seeds, 50 episodes (SPEC §6); ours: the study's "
+              "budget. DDPG is *within seed noise* (holds) when the CI of our mean minus the "
+              "reference, widened by the reference's own 95 % half-width, contains 0.", ""]
+    rows = []
+    for r in res.nominal:
+        ref = r.get("reference")
+        rows.append([r["env"], report.algo_label(r["algo"]), r["seeds"], r["stat"].text(),
+                     report._num(r["std"], 3),
+                     f"{ref[0]} ± {ref[1]} (n={ref[2]}); diff {ref[3].text()}" if ref else "",
+                     ref[4] if ref else ""])
+    lines += md(["env", "algorithm", "seeds", f"nominal cost [{conf} CI]", "std over seeds",
+                 "SB3 DDPG 50k", "within seed noise"], rows)
+    return "\n".join(lines)
+
+
+def write_claims(bundle: str | Path, out: str | Path | None = None, **kwargs) -> Path:
+    res = check_claims(bundle, **kwargs)
+    path = Path(out) if out is not None else Path(bundle) / "CLAIMS.md"
+    path.write_text(markdown(res) + "\n")
+    return path
+
+
+@dataclass
+class ClaimsConfig:
+    bundle: Optional[str] = None  # the results bundle (required)
+    output: Optional[str] = None  # None: <bundle>/CLAIMS.md
+    bootstrap_reps: int = 2000
+    bootstrap_seed: int = 0
+    confidence: float = 0.95
+
+
+def register_claims_config() -> None:
+    from hydra.core.config_store import ConfigStore
+
+    ConfigStore.instance().store(name="claims_schema", node=ClaimsConfig)
+
+
+__all__ = ["CONTRADICTED", "HOLDS", "ClaimsConfig", "check_claims", "markdown",
+           "register_claims_config", "write_claims"]

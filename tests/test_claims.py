@@ -1,0 +1,120 @@
+"""The claims check on small synthetic bundles whose verdicts are known by construction."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from conftest import run_recipe
+from mmddpg_rl import bundle as bd
+from mmddpg_rl import claims
+from mmddpg_rl.errors import ConfigError
+from mmddpg_rl.evaluation import protocol_grid
+
+ALGOS = ("mmddpg", "ddpg", "rarl", "pr_ddpg", "nr_ddpg")
+SEEDS = 8
+REPS = 200
+
+
+def write_bundle(root, cost, adversary=(0.1, 0.3), seeds=SEEDS):
+    """A bundle in the real layout. ``cost(env, algo, seed, load, rng) -> mean cost`` where
+    ``load`` in [0, 1] is how hard the configuration is; ``adversary`` is MMDDPG's final
+    (saturation, force norm as a fraction of its largest)."""
+    rng = np.random.default_rng(0)
+    for env in ("reacher", "pusher"):
+        for algo in ALGOS:
+            for seed in range(seeds):
+                d = bd.run_dir(root, env, algo, seed)
+                d.mkdir(parents=True)
+                for protocol in ("disturbance", "mismatch"):
+                    grid = pd.DataFrame(protocol_grid(env, protocol))
+                    load = np.linspace(0, 1, len(grid))
+                    if protocol == "mismatch":  # the nominal cell is the easiest
+                        nominal = (grid["gear_scale"] == 1) & (grid["damping_scale"] == 1)
+                        load = np.where(nominal, 0.0, np.maximum(load, 0.05))
+                    grid["mean_cost"] = [cost(env, algo, seed, x, rng) for x in load]
+                    grid["std_cost"], grid["episodes"] = 1.0, 2
+                    grid.to_parquet(d / f"{protocol}.parquet", index=False)
+                steps = np.arange(1, 101) * 1000
+                sat, norm = adversary if algo == "mmddpg" else (0.9, 0.8)
+                largest = {"reacher": np.sqrt(2), "pusher": 0.5 * np.sqrt(3)}[env]
+                m = pd.concat([pd.DataFrame({"key": k, "step": steps, "timestamp": steps,
+                                             "value": np.full(100, v)})
+                               for k, v in (("train/adversary_saturation", sat),
+                                            ("train/adversary_norm", norm * largest),
+                                            ("train/episode_discounted_cost", 1.0))])
+                m.to_parquet(d / "metrics.parquet", index=False)
+                info = {"env": env, "algo": algo, "seed": seed, "run_id": f"{env}{algo}{seed}",
+                        "experiment": "x", "start_time": 0, "commit": "0" * 40,
+                        "tags": {"study": "syn", "eval_episodes": "2"},
+                        "params": {"total_steps": "1000"}}
+                (d / "run.json").write_text(json.dumps(info))
+    bd.write_manifest(root, "syn")
+    return root
+
+
+def verdicts(root):
+    res = claims.check_claims(root, reps=REPS)
+    return {c.key: c.verdict for c in res.claims}, res
+
+
+def test_clearly_better_holds(tmp_path):
+    def cost(env, algo, seed, load, rng):
+        if algo == "mmddpg":
+            return 10 + 0.5 * load + rng.normal(0, 0.05)
+        if (env, algo) == ("reacher", "rarl"):  # C1: RARL is good on Reacher too
+            return 12 + 1.0 * load + rng.normal(0, 0.05)
+        return 20 + 8 * load + rng.normal(0, 2.0)
+
+    got, res = verdicts(write_bundle(tmp_path / "b", cost))
+    assert got == {"C1": "holds", "C2": "holds", "C3 reacher": "holds", "C3 pusher": "holds",
+                   "C4": "holds"}, got
+    md = claims.markdown(res)
+    assert claims.QUOTES["C2"] in md and "## Verdict rule" in md
+    sens = {(r["env"], r["protocol"], r["algo"]): r for r in res.sensitivity}
+    r = sens[("reacher", "disturbance", "ddpg")]
+    assert r["sensitivity"].low > 1 and not r["flat"]  # 8 × mean load ≈ 4 above nominal
+
+
+def test_clearly_worse_is_contradicted(tmp_path):
+    def cost(env, algo, seed, load, rng):
+        if algo in ("mmddpg", "rarl"):
+            return 30 + 8 * load + rng.normal(0, 2.0)
+        return 10 + 0.5 * load + rng.normal(0, 0.05)
+
+    got, _ = verdicts(write_bundle(tmp_path / "b", cost, adversary=(0.97, 0.9)))
+    assert set(got.values()) == {"contradicted"}, got
+
+
+def test_identical_algorithms_are_not_resolved(tmp_path):
+    def cost(env, algo, seed, load, rng):  # every algorithm: the same numbers
+        return 10 + 3 * load + np.random.default_rng(seed).normal(0, 1.0)
+
+    got, _ = verdicts(write_bundle(tmp_path / "b", cost))
+    for key in ("C1", "C2", "C3 reacher", "C3 pusher"):
+        assert got[key] == f"not resolved at {SEEDS} seeds", got
+
+
+def test_a_flat_grid_gets_no_verdict_but_its_number(tmp_path):
+    def cost(env, algo, seed, load, rng):  # the force moves no cost beyond the 4th decimal
+        return (10 if algo == "mmddpg" else 20) + 1e-5 * load + seed
+
+    root = write_bundle(tmp_path / "b", cost)
+    out = run_recipe("claims.py", [f"bundle={root}", f"bootstrap_reps={REPS}"],
+                     cwd=tmp_path).stdout
+    assert f"claims in {root / 'CLAIMS.md'}" in out
+    md = (root / "CLAIMS.md").read_text()
+    assert md.count("Verdict: **no verdict**") == 2  # C1 and C2; the mismatch grid moves
+    assert "reacher disturbance: across all 20 configurations no algorithm's mean cost " \
+           "moves by more than 1e-05" in md
+    assert "| reacher | disturbance | MMDDPG |" in md and "no (range < 0.001)" in md
+
+
+def test_bad_input_is_a_clear_error(tmp_path):
+    with pytest.raises(ConfigError, match="bundle="):
+        claims.check_claims(tmp_path)
+    with pytest.raises(ConfigError, match="bootstrap_reps=0"):
+        claims.check_claims(tmp_path, reps=0)
