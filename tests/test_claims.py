@@ -107,7 +107,7 @@ def test_a_flat_grid_gets_no_verdict_but_its_number(tmp_path):
                      cwd=tmp_path).stdout
     assert f"claims in {root / 'CLAIMS.md'}" in out
     md = (root / "CLAIMS.md").read_text()
-    assert md.count("Verdict: **no verdict**") == 2  # C1 and C2; the mismatch grid moves
+    assert md.count("Verdict: **no verdict**") == 4  # C1, C2 and both C3: every grid is flat
     assert "reacher disturbance: across all 20 configurations no algorithm's mean cost " \
            "moves by more than 1e-05" in md
     assert "| reacher | disturbance | MMDDPG |" in md and "no (range < 0.001)" in md

@@ -318,3 +318,27 @@ def test_full_study_layout_every_env_and_algorithm(tmp_path):
     import matplotlib.pyplot as plt
 
     plt.close("all")
+
+
+def test_report_cache_is_per_user_and_checked_against_the_store(tiny_study, tmp_path,
+                                                                monkeypatch):
+    import json
+
+    _, uri, ids, *_ = tiny_study
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))  # this user's cache dir
+    study = report.load_study(uri, study="tiny")
+    assert study.cache_dir.is_relative_to(tmp_path / "xdg" / "mmddpg_rl")
+    f = study.cache_dir / ids[("ddpg", 1)] / "eval" / "mismatch.csv"
+    good = f.read_bytes()
+    bad = good.replace(b"1", b"2", 1)  # same size, other numbers
+    f.write_bytes(bad)
+    t = report.load_study(uri, study="tiny").tables[("reacher", "mismatch")]
+    assert f.read_bytes() == good  # its hash no longer matched: downloaded again
+    # a copy that matches its sidecar but not the run's evaluation now (re-evaluated) too
+    side = f.with_name(f.name + ".json")
+    meta = json.loads(side.read_text())
+    f.write_bytes(bad)
+    side.write_text(json.dumps({**meta, "sha256": report._sha256(f), "stamp": 1.5}))
+    again = report.load_study(uri, study="tiny").tables[("reacher", "mismatch")]
+    assert f.read_bytes() == good
+    pd.testing.assert_frame_equal(t, again)
