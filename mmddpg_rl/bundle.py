@@ -43,6 +43,10 @@ METRICS = "metrics.parquet"
 ACTOR = "user_actor.pt"
 #: parquet, zstd: float64 kept exactly, about half the size of gzipped CSV
 PARQUET = {"compression": "zstd", "index": False}
+#: metric histories: steps and timestamps delta-encoded (a third smaller than plain)
+METRIC_PARQUET = {**PARQUET, "use_dictionary": ["key"],
+                  "column_encoding": {"step": "DELTA_BINARY_PACKED",
+                                      "timestamp": "DELTA_BINARY_PACKED"}}
 
 LAYOUT = {
     MANIFEST: "format, version, study, this layout, one entry per run",
@@ -244,7 +248,7 @@ def _export_run(client: MlflowClient, run, found: report.Study, row, dst: Path) 
             src = found.cache_dir / run.info.run_id / "eval" / f"{protocol}{suffix}.csv"
             if src.exists():
                 report.read_table(src).to_parquet(tmp / f"{protocol}{suffix}.parquet", **PARQUET)
-    _metric_history(client, run).to_parquet(tmp / METRICS, **PARQUET)
+    _metric_history(client, run).to_parquet(tmp / METRICS, **METRIC_PARQUET)
     info = {
         "env": row["env"], "algo": row["algo"], "seed": int(row["seed"]),
         "run_id": run.info.run_id, "experiment": found.experiment,
