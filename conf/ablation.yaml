@@ -7,7 +7,7 @@ defaults:
   - _self_
 
 name: mmddpg_eps
-algo: mmddpg
+algorithm: mmddpg       # the algorithm whose variants these are
 envs: [reacher, pusher]
 seeds: 5                 # seeds 0..4, trained together
 total_steps: 30000
@@ -21,7 +21,9 @@ variants:                # name -> recipes/train.py overrides
   eps1e-3: [algo.eps=1e-3, algo.floor=0.0]
   eps1e-1: [algo.eps=0.1, algo.floor=0.0]
   floor0.1: [algo.eps=1e-6, algo.floor=0.1]  # eps kept small, D >= 0.1 x the batch's return scale
-export: true
+export: true             # rewrite results/ablations/<name>/ after each finished piece
+export_only: false       # true: only that, from the store
+trained_commit: null     # the commit that trained the runs (null: this checkout's HEAD)
 output_dir: null         # null: results/ablations/<name>
 dry_run: false
 mlflow:

@@ -26,7 +26,7 @@ def study_name(cfg, variant: str) -> str:
 def piece_config(cfg, variant: str, env: str):
     """The study config of one (variant, env) piece."""
     return OmegaConf.create({
-        "name": study_name(cfg, variant), "envs": [env], "algos": [cfg.algo],
+        "name": study_name(cfg, variant), "envs": [env], "algos": [cfg.algorithm],
         "seeds": cfg.seeds, "seeds_together": True, "total_steps": cfg.total_steps,
         "eval_episodes": cfg.eval_episodes, "jobs": 1, "torch_threads": cfg.torch_threads,
         "train_overrides": [f"learning_starts={cfg.learning_starts}",
@@ -39,8 +39,8 @@ def validate_ablation(cfg) -> None:
     from .algorithms import REGISTRY
     from .envs import TASKS
 
-    if cfg.algo not in REGISTRY:
-        raise bad_value("algo", cfg.algo, f"one of {sorted(REGISTRY)}")
+    if cfg.algorithm not in REGISTRY:
+        raise bad_value("algorithm", cfg.algorithm, f"one of {sorted(REGISTRY)}")
     for env in cfg.envs:
         if env not in TASKS:
             raise bad_value("envs", list(cfg.envs), f"names from {sorted(TASKS)}")

@@ -171,7 +171,7 @@ class AblationConfig:
     """Variants of one algorithm, each a study of its own (:mod:`mmddpg_rl.ablation`)."""
 
     name: str = MISSING
-    algo: str = MISSING
+    algorithm: str = MISSING
     envs: list[str] = field(default_factory=lambda: ["reacher", "pusher"])
     seeds: int = 5
     total_steps: int = 30_000
@@ -180,7 +180,9 @@ class AblationConfig:
     jobs: int = 2
     torch_threads: int = 1
     variants: dict[str, list[str]] = field(default_factory=dict)
-    export: bool = True
+    export: bool = True  # write results/ablations/<name>/ after each finished piece
+    export_only: bool = False  # write it from the store, train nothing
+    trained_commit: Optional[str] = None  # the code that trained (null: this checkout's HEAD)
     output_dir: Optional[str] = None
     dry_run: bool = False
     mlflow: MlflowConfig = field(default_factory=MlflowConfig)

@@ -12,6 +12,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
 from mmddpg_rl.ablation import run_ablation
+from mmddpg_rl.ablation_results import export, provenance
 from mmddpg_rl.config import register_configs
 from mmddpg_rl.errors import ConfigError
 
@@ -20,8 +21,14 @@ register_configs()
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="ablation")
 def main(cfg: DictConfig) -> None:
+    failed = []
     try:
-        failed = run_ablation(cfg, Path(HydraConfig.get().runtime.output_dir) / "logs")
+        if not cfg.export_only:
+            failed = run_ablation(cfg, Path(HydraConfig.get().runtime.output_dir) / "logs",
+                                  export=(lambda *_: export(cfg, provenance=provenance(cfg)))
+                                  if cfg.export else None)
+        elif not cfg.dry_run:
+            print(f"results in {export(cfg, provenance=provenance(cfg))}")
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
