@@ -16,8 +16,7 @@ mlflow:
   experiment: mmddpg_rl
 
 hydra:
-  output_subdir: null
   run:
-    dir: .
+    dir: outputs/bundle/${now:%Y-%m-%d_%H-%M-%S}
   job:
     chdir: false

@@ -11,8 +11,7 @@ bootstrap_seed: 0      # same seed, same CIs
 confidence: 0.95
 
 hydra:
-  output_subdir: null
   run:
-    dir: .
+    dir: outputs/claims/${now:%Y-%m-%d_%H-%M-%S}
   job:
     chdir: false

@@ -96,7 +96,20 @@ def read_manifest(bundle: str | Path) -> dict:
 
 def write_manifest(bundle: Path, study: str) -> dict:
     """Rebuild ``manifest.json`` from the run directories (no timestamps: a re-export that
-    changes nothing leaves it byte-identical)."""
+    changes nothing leaves it byte-identical). Under a lock on the bundle directory (no
+    lock file to commit): two study processes exporting their batches at once must not
+    write back a stale list."""
+    import fcntl
+
+    fd = os.open(bundle, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        return _write_manifest(Path(bundle), study)
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def _write_manifest(bundle: Path, study: str) -> dict:
     runs = read_runs(bundle)
     manifest = {
         "format": FORMAT, "version": VERSION, "study": study, "layout": LAYOUT,
