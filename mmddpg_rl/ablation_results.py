@@ -236,7 +236,7 @@ def markdown(cfg, tab: pd.DataFrame, per_seed: pd.DataFrame, zero: pd.DataFrame,
               "unless its normalised disturbance-grid mean is worse than another variant's "
               "beyond seed noise (95 % bootstrap interval of the difference of means, seeds "
               "resampled independently per variant, entirely above 0).", "", *reasons, "",
-              f"Chosen: `{choice}`", "",
+              f"Chosen: `{choice}`" if choice else "Chosen: none yet", "",
               "`worst user-grad norm` is the largest per-interval maximum of the norm of the "
               "user's gradient as the optimiser received it; `worst spike` the largest "
               "ratio of an interval's maximum to its median (1000 updates per interval).", ""]
@@ -285,7 +285,14 @@ def export(cfg, uri: str | None = None, *, provenance: dict | None = None) -> Pa
     runs = run_summaries(runs, curves)
     zero = zero_action_costs(cfg.envs, cfg.eval_episodes)
     per_seed = scores(runs, zero)
-    choice, reasons = decide(per_seed)
+    counts = runs.groupby(["variant", "env"]).size()
+    missing = [f"{v}/{e}" for v in cfg.variants for e in cfg.envs
+               if counts.get((v, e), 0) < cfg.seeds]
+    if missing:  # a partial export: the numbers so far, no decision yet
+        choice, reasons = None, [f"Pending: {len(missing)} pieces not finished yet "
+                                 f"({', '.join(missing)}); no variant is chosen from a part."]
+    else:
+        choice, reasons = decide(per_seed)
     tab = table(runs, zero)
     out = results_dir(cfg)
     out.mkdir(parents=True, exist_ok=True)
@@ -295,8 +302,9 @@ def export(cfg, uri: str | None = None, *, provenance: dict | None = None) -> Pa
     tab.to_csv(out / "summary.csv", index=False)
     (out / "summary.md").write_text(markdown(cfg, tab, per_seed, zero, choice, reasons,
                                              provenance or {}))
-    (out / "decision.json").write_text(json.dumps({"chosen": choice, "overrides": list(
-        cfg.variants[choice])}, indent=1) + "\n")
+    (out / "decision.json").write_text(json.dumps(
+        {"chosen": choice, "overrides": list(cfg.variants[choice]) if choice else None,
+         "missing": missing}, indent=1) + "\n")
     figure(curves, out / "curves")
     return out
 

@@ -68,6 +68,7 @@ def test_checkpoint_from_before_the_runtime_keys_resumes(tmp_path, store):
     meta = json.loads((ckpt / "meta.json").read_text())
     del meta["config"]["matmul_precision"]
     (ckpt / "meta.json").write_text(json.dumps(meta))
+    (ckpt / "manifest.json").unlink()  # such checkpoints also predate the manifest
     cfg = compose(["algo=ddpg", f"resume={ckpt}", *tiny_overrides(tmp_path, store,
                                                                     total_steps=300)])
     assert train(cfg, explicit=["resume", "total_steps"]) == first
