@@ -17,6 +17,7 @@ checkpoint_every: 5000    # env steps; taken at the next episode boundary
 resume: null              # a checkpoint directory (or a run's checkpoint root)
 checkpoint_dir: null      # null: <project>/checkpoints/<mlflow run id>
 keep_checkpoints: 2
+keep_artifact_checkpoints: null  # periodic copies kept in MLflow besides final; null: keep_checkpoints, 0: final only
 log_every: 1000
 torch_threads: 1          # small matmuls: 1 thread is as fast and never stalls; 0 = torch's default
 device: cpu               # or cuda / cuda:N: networks, noise, replay and updates on the GPU; MuJoCo stays on the CPU

@@ -124,6 +124,8 @@ class TrainConfig:
     resume: Any = None
     checkpoint_dir: Optional[str] = None  # null: <project>/checkpoints
     keep_checkpoints: int = 2
+    # periodic checkpoint copies kept in MLflow besides `final` (null: keep_checkpoints)
+    keep_artifact_checkpoints: Optional[int] = None
     log_every: int = 1_000
     torch_threads: int = 1  # 0: leave torch's default
     device: str = "cpu"  # cpu | cuda | cuda:N (MuJoCo steps on the CPU either way)
@@ -203,9 +205,12 @@ def register_configs() -> None:
     cs.store(name="evaluate_schema", node=EvaluateConfig)
     cs.store(name="study_schema", node=StudyConfig)
     cs.store(name="ablation_schema", node=AblationConfig)
-    cs.store(group="env", name="env_schema", node=EnvConfig)
+    # The group schemas live outside the groups (the group YAMLs extend them through
+    # `/env_schema@_here_`, `/<algo>_schema@_here_`), so `env=` and `algo=` offer only the
+    # YAML configs, never a schema.
+    cs.store(name="env_schema", node=EnvConfig)
     for name, schema in ALGO_SCHEMAS.items():
-        cs.store(group="algo", name=f"{name}_schema", node=schema)
+        cs.store(name=f"{name}_schema", node=schema)
 
 
 # --------------------------------------------------------------------------- validation
@@ -247,12 +252,17 @@ def validate(cfg) -> None:
             raise bad_value("seeds", seeds, "a non-empty list of distinct integers >= 0")
         if cfg.resume is not None and not isinstance(cfg.resume, ListConfig | list):
             raise bad_value("seeds", seeds, "null with resume= (a checkpoint resumes one seed)")
+    keep = cfg.get("keep_artifact_checkpoints")
+    if keep is not None and (isinstance(keep, bool) or not isinstance(keep, int) or keep < 0):
+        raise bad_value("keep_artifact_checkpoints", keep,
+                        "an integer >= 0 (0: only final), or null (= keep_checkpoints)")
     if not isinstance(cfg.torch_threads, int) or cfg.torch_threads < 0:
         raise bad_value("torch_threads", cfg.torch_threads, "an integer >= 0 (0 = default)")
     if cfg.progress not in ("auto", "bar", "log", "none"):
         raise bad_value("progress", cfg.progress, "one of auto, bar, log, none")
     resolve_device(cfg.device)
     check_matmul_precision(cfg.matmul_precision)
+    check_tracking_uri(tracking_uri(cfg.mlflow.tracking_uri))
     a = cfg.algo
     for key in ("critic_lr", "user_lr", "adversary_lr", "tau", "gamma"):
         _positive(f"algo.{key}", a[key])
@@ -293,6 +303,51 @@ def validate(cfg) -> None:
         raise bad_value("resume", resume if isinstance(resume, str) else list(resume),
                         "an existing checkpoint directory, or a list of them (seeds trained "
                         "together)")
+
+
+#: URI schemes MLflow can track into (``file:`` stores are refused by MLflow 3.13+)
+TRACKING_SCHEMES = ("sqlite", "http", "https", "postgresql", "mysql", "mssql", "databricks")
+
+
+def _uri_key(uri: str) -> str:
+    env = os.environ.get("MLFLOW_TRACKING_URI")
+    return "MLFLOW_TRACKING_URI" if env and uri == env else "mlflow.tracking_uri"
+
+
+def check_tracking_uri(uri: str, key: str | None = None, *, timeout: float = 10.0) -> None:
+    """Refuse, in one line, a tracking URI MLflow cannot use: an unknown scheme, a SQLite
+    path whose directory does not exist (never created for it), a server that does not
+    answer within ``timeout`` seconds."""
+    import socket
+    from urllib.parse import urlparse
+
+    key = key or _uri_key(uri)
+    allowed = ("sqlite:////absolute/path/mlflow.db, http(s)://host:port of an MLflow server, "
+               "or a database URL (postgresql://, mysql://, mssql://)")
+    scheme = uri.split("://", 1)[0].lower() if "://" in uri else ""
+    base = scheme.split("+", 1)[0]
+    if base not in TRACKING_SCHEMES:
+        raise bad_value(key, uri, allowed)
+    if base == "sqlite":
+        path = uri[len("sqlite:///"):] if uri.startswith("sqlite:///") else ""
+        if not path:
+            raise bad_value(key, uri, allowed)
+        if path != ":memory:" and not Path(path).parent.is_dir():
+            raise bad_value(key, uri, f"a database in an existing directory "
+                            f"({Path(path).parent} does not exist; create it first)")
+    elif base in ("http", "https"):
+        parsed = urlparse(uri)
+        try:
+            port = parsed.port or (443 if base == "https" else 80)
+        except ValueError:
+            port = None
+        if not parsed.hostname or port is None:
+            raise bad_value(key, uri, allowed)
+        try:
+            socket.create_connection((parsed.hostname, port), timeout=timeout).close()
+        except OSError as exc:
+            raise bad_value(key, uri, f"a reachable MLflow server (none answers at "
+                            f"{parsed.hostname}:{port}: {exc.strerror or exc})") from None
 
 
 def tracking_uri(cfg_uri: str | None) -> str:

@@ -18,10 +18,11 @@ from mlflow.entities import Metric
 from mlflow.tracking import MlflowClient
 
 from . import plots
-from .checkpoint import load_user_policy
-from .config import tracking_uri
+from .checkpoint import META, STATE, load_user_policy
+from .config import check_tracking_uri, tracking_uri
 from .errors import ConfigError, bad_value
 from .evaluation import PROTOCOLS, episode_frame, evaluate, worst_case
+from .tracking import open_store
 
 NOMINAL = {
     ("reacher", "disturbance"): {"mean_magnitude": 0.0, "std": 0.0},
@@ -31,18 +32,28 @@ NOMINAL = {
 
 
 def checkpoint_artifact(client: MlflowClient, run_id: str) -> str:
-    """The run's final checkpoint artifact path, else its latest periodic one."""
+    """The run's final checkpoint artifact path, else its latest periodic one; a copy left
+    incomplete (a kill mid-upload: its state or metadata missing) is never chosen."""
     try:
-        entries = [a.path for a in client.list_artifacts(run_id, "checkpoints")]
+        entries = [a.path for a in client.list_artifacts(run_id, "checkpoints") if a.is_dir]
     except Exception as exc:
         raise ConfigError(f"run_id={run_id!r} is not a run in the tracking store ({exc})") from None
-    if "checkpoints/final" in entries:
-        return "checkpoints/final"
-    steps = sorted(e for e in entries if e.startswith("checkpoints/step_"))
-    if not steps:
-        raise ConfigError(f"run_id={run_id!r} has no checkpoint artifacts (checkpoints/*): "
-                          "was it trained with this library and did it reach a checkpoint?")
-    return steps[-1]
+
+    def complete(path: str) -> bool:
+        names = {Path(f.path).name for f in client.list_artifacts(run_id, path)}
+        return {STATE, META} <= names
+
+    steps = sorted((e for e in entries if e.startswith("checkpoints/step_")), reverse=True)
+    candidates = (["checkpoints/final"] if "checkpoints/final" in entries else []) + steps
+    for path in candidates:
+        if complete(path):
+            return path
+    if candidates:
+        raise ConfigError(f"run_id={run_id!r}: every checkpoint copy in its artifacts is "
+                          f"incomplete ({', '.join(candidates)}); evaluate its local checkpoint "
+                          "with checkpoint=<dir>, or resume the run to repair them")
+    raise ConfigError(f"run_id={run_id!r} has no checkpoint artifacts (checkpoints/*): "
+                      "was it trained with this library and did it reach a checkpoint?")
 
 
 def resolve_policy(*, run_id: str | None = None, checkpoint: str | None = None,
@@ -50,15 +61,19 @@ def resolve_policy(*, run_id: str | None = None, checkpoint: str | None = None,
     """``(user_actor, meta)`` from a checkpoint path, or from a run id's artifacts."""
     if (run_id is None) == (checkpoint is None):
         raise ConfigError("give exactly one of run_id=<mlflow run id> or checkpoint=<path>")
+    check_tracking_uri(tracking_uri(uri))
     if checkpoint is not None:
         if not Path(checkpoint).exists():
             raise bad_value("checkpoint", checkpoint, "an existing checkpoint directory")
         return load_user_policy(checkpoint)
-    client = MlflowClient(tracking_uri=tracking_uri(uri))
+    client = open_store(tracking_uri(uri))
     path = checkpoint_artifact(client, run_id)
     with tempfile.TemporaryDirectory() as tmp:
         local = client.download_artifacts(run_id, path, tmp)
-        return load_user_policy(local)
+        try:  # errors name what the user gave, not the temporary copy
+            return load_user_policy(local, label=f"run_id={run_id!r} (artifact {path})")
+        except ConfigError as err:
+            raise ConfigError(str(err).replace(str(local), path)) from None
 
 
 def nominal_cost(actor, env: str, *, episodes: int = 50, seed: int = 0) -> np.ndarray:
@@ -126,7 +141,7 @@ def evaluate_tracked_run(actor, meta: dict, *, uri: str | None, out_dir: str | P
     label = f"{cfg['algo']['name']} seed {cfg['seed']}"
     results, metrics = evaluate_policy(actor, cfg["env"]["name"], out_dir=out_dir,
                                        label=label, **kwargs)
-    client = MlflowClient(tracking_uri=tracking_uri(uri))
+    client = open_store(tracking_uri(uri))
     run_id = meta["run_id"]
     try:
         client.get_run(run_id)

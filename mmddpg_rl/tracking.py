@@ -3,11 +3,18 @@
 The default store is ``sqlite:///<project>/mlflow.db`` (absolute, so Hydra's per-job working
 directories all write into one database) with artifacts under ``<project>/mlartifacts``;
 ``MLFLOW_TRACKING_URI`` or ``mlflow.tracking_uri=`` replaces it.
+
+A new SQLite store is created (MLflow's schema migration) by one process at a time: a
+``fcntl`` lock on ``<database>.lock`` beside it, taken by every entry point's first client
+(:func:`open_store`), so simultaneous runs into a fresh store do not race on its tables.
 """
 
 from __future__ import annotations
 
+import fcntl
+import os
 import time
+from contextlib import contextmanager
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -16,9 +23,37 @@ import mlflow
 from mlflow.entities import Metric, Param, RunTag
 from mlflow.tracking import MlflowClient
 
-from .config import PROJECT_ROOT, tracking_uri
+from .config import PROJECT_ROOT, check_tracking_uri, tracking_uri
 
 _PARAMS_PER_CALL = 100  # MLflow's limit per log_batch call
+_READY: set[str] = set()  # stores this process has opened (checked, schema in place)
+
+
+@contextmanager
+def _store_lock(uri: str):
+    """Held while a SQLite store's schema may be created or migrated (no-op otherwise)."""
+    if not uri.startswith("sqlite:///") or uri.endswith(":memory:"):
+        yield
+        return
+    fd = os.open(uri[len("sqlite:///"):] + ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def open_store(uri: str) -> MlflowClient:
+    """A client of the store at ``uri``: the URI checked, and the store (its schema)
+    created under the store's lock the first time this process opens it."""
+    if uri in _READY:
+        return MlflowClient(tracking_uri=uri)
+    check_tracking_uri(uri)
+    with _store_lock(uri):
+        client = MlflowClient(tracking_uri=uri)
+        _retry(client.search_experiments, max_results=1)  # creates / migrates the schema
+    _READY.add(uri)
+    return client
 
 
 def _retry(fn, *args, attempts: int = 20, **kwargs):
@@ -44,7 +79,7 @@ def _default_artifact_root(uri: str) -> str | None:
 
 def ensure_experiment(uri: str, name: str) -> str:
     """Create the store and experiment if needed; return the experiment id."""
-    client = MlflowClient(tracking_uri=uri)
+    client = open_store(uri)
     exp = _retry(client.get_experiment_by_name, name)
     if exp is not None:
         return exp.experiment_id
@@ -78,7 +113,7 @@ class RunTracker:
     def __init__(self, uri: str | None, experiment: str, *, run_id: str | None = None,
                  run_name: str | None = None, tags: Mapping[str, str] | None = None):
         self.uri = tracking_uri(uri)
-        self.client = MlflowClient(tracking_uri=self.uri)
+        self.client = open_store(self.uri)
         self.experiment_id = ensure_experiment(self.uri, experiment)
         self._last_step: dict[str, int] = {}
         self._pending: list[Metric] = []
@@ -129,6 +164,16 @@ class RunTracker:
 
     def log_artifacts(self, path: str | Path, artifact_path: str | None = None) -> None:
         _retry(self.client.log_artifacts, self.run_id, str(path), artifact_path)
+
+    def list_artifacts(self, path: str | None = None) -> list:
+        return _retry(self.client.list_artifacts, self.run_id, path)
+
+    def delete_artifacts(self, path: str) -> None:
+        """Remove the artifact ``path`` of this run (a file or a directory)."""
+        from mlflow.store.artifact.artifact_repository_registry import get_artifact_repository
+
+        repo = get_artifact_repository(self.artifact_uri)
+        _retry(repo.delete_artifacts, path)
 
     def finish(self, status: str = "FINISHED") -> None:
         self.flush()

@@ -652,7 +652,7 @@ def test_algo_config_composes_with_documented_defaults(algo):
     yaml = OmegaConf.create(text)
     fields = {f.name for f in dataclasses.fields(ALGO_SCHEMAS[algo])}
     assert set(yaml.keys()) - {"defaults"} == fields
-    assert list(yaml.defaults) == [f"{algo}_schema", "_self_"]
+    assert list(yaml.defaults) == [f"/{algo}_schema@_here_", "_self_"]
     lines = text.splitlines()
     for i, line in enumerate(lines):
         key, _, rest = line.partition(":")

@@ -1,7 +1,7 @@
 # DDPG on cost, no adversary (the env applies no force).
 # Sources: [T2] paper Table II; [S] SPEC §3 (usual OU defaults); [ours] our choice.
 defaults:
-  - ddpg_schema
+  - /ddpg_schema@_here_
   - _self_
 
 name: ddpg

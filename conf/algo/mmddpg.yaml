@@ -1,7 +1,7 @@
 # MMDDPG: fractional minimax objective, user vs force adversary (SPEC §3).
 # Sources: [T2] paper Table II; [S] SPEC §3; [ours] our choice.
 defaults:
-  - mmddpg_schema
+  - /mmddpg_schema@_here_
   - _self_
 
 name: mmddpg

@@ -3,7 +3,7 @@
 # Sources: [T2] paper Table II; [S] SPEC §3; [Tessler] Tessler et al. 2019 and their code
 # (tesslerc/ActionRobustRL); [ours] our choice.
 defaults:
-  - nr_ddpg_schema
+  - /nr_ddpg_schema@_here_
   - _self_
 
 name: nr_ddpg

@@ -3,7 +3,7 @@
 # Sources: [T2] paper Table II; [S] SPEC §3; [Tessler] Tessler et al. 2019 and their code
 # (tesslerc/ActionRobustRL); [ours] our choice.
 defaults:
-  - pr_ddpg_schema
+  - /pr_ddpg_schema@_here_
   - _self_
 
 name: pr_ddpg

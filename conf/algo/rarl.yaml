@@ -2,7 +2,7 @@
 # Q1(s,a) for the user (minimised) and Q2(s,w) for the force adversary (maximised).
 # Sources: [T2] paper Table II; [S] SPEC §3; [ours] our choice.
 defaults:
-  - rarl_schema
+  - /rarl_schema@_here_
   - _self_
 
 name: rarl

@@ -2,7 +2,7 @@
 # `fingertip` along x, y within ±1 N during training (SPEC §2; the paper's `tips_arm` is a
 # Pusher body). Scales model a mismatched actuator (1.0 = nominal).
 defaults:
-  - env_schema
+  - /env_schema@_here_
   - _self_
 
 name: reacher
