@@ -8,6 +8,9 @@ algorithms lives in their loss and in :mod:`mmddpg_rl.algorithms`, never here.
 from __future__ import annotations
 
 import copy
+import os
+import signal
+import threading
 import time
 from collections import deque
 from collections.abc import Iterable
@@ -22,10 +25,11 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives.utils import ValueEstimators
 
 from .algorithms import Parts, get_algorithm
-from .checkpoint import BufferSnapshot, load_buffer, load_checkpoint, save_checkpoint
+from .checkpoint import (ARTIFACT_FILES, BufferSnapshot, load_buffer, load_checkpoint,
+                         non_finite, save_checkpoint)
 from .config import PROJECT_ROOT, validate
 from .envs import USER_ACTION, make_env
-from .errors import ConfigError, bad_value
+from .errors import ConfigError, Terminated, TrainingDiverged, bad_value
 from .objectives import FusedSoftUpdate
 from .objectives.action_robust import USER_POLICY_ACTION
 from .progress import Progress
@@ -36,9 +40,11 @@ from .tracking import RunTracker
 
 # Settings a resumed run may change; everything else comes from the checkpoint's config.
 RESUME_OVERRIDABLE = ("total_steps", "progress", "torch_threads", "log_every",
-                      "checkpoint_every", "keep_checkpoints", "evaluate_at_end", "eval_episodes")
-# Keys added after checkpoints were first written, with what runs without them did.
-ADDED_KEYS = {"seeds": None, "matmul_precision": "highest"}
+                      "checkpoint_every", "keep_checkpoints", "keep_artifact_checkpoints",
+                      "evaluate_at_end", "eval_episodes")
+# Keys added after checkpoints were first written, with what runs without them did
+# (keep_artifact_checkpoints: such runs kept every copy; resumed, they keep keep_checkpoints).
+ADDED_KEYS = {"seeds": None, "matmul_precision": "highest", "keep_artifact_checkpoints": None}
 
 
 @dataclass
@@ -140,7 +146,10 @@ def _open_run(cfg: DictConfig, resume_meta: dict | None = None, tags: dict | Non
         tracker.log_params(OmegaConf.to_container(cfg, resolve=True))
         tracker.client.log_text(tracker.run_id, OmegaConf.to_yaml(cfg), "config.yaml")
     tracker.set_tags({"checkpoint_dir": str(ckpt_root)})
-    return Member(cfg, tracker, EpisodeStats(cfg.algo.gamma), ckpt_root)
+    member = Member(cfg, tracker, EpisodeStats(cfg.algo.gamma), ckpt_root)
+    if tracker.resumed:
+        _repair_artifact_checkpoints(member)
+    return member
 
 
 def _write_checkpoint(member: Member, step: int, state: dict, meta: dict, buffer,
@@ -150,10 +159,58 @@ def _write_checkpoint(member: Member, step: int, state: dict, meta: dict, buffer
             "config": OmegaConf.to_container(member.cfg, resolve=True), "final": final}
     path = save_checkpoint(member.ckpt_root, step, state, meta, buffer,
                            member.cfg.keep_checkpoints)
-    name = "final" if final else path.name
-    for f in ("state.pt", "meta.json"):
-        member.tracker.log_artifact(path / f, f"checkpoints/{name}")
+    _upload_checkpoint(member, path, "final" if final else path.name)
+    _prune_artifact_checkpoints(member)
     return path
+
+
+def _upload_checkpoint(member: Member, path: Path, name: str) -> None:
+    # the manifest goes last: a copy that has it is complete
+    for f in ARTIFACT_FILES:
+        if (path / f).exists():
+            member.tracker.log_artifact(path / f, f"checkpoints/{name}")
+
+
+def artifact_checkpoints(tracker: RunTracker) -> dict[str, bool]:
+    """The run's checkpoint copies in MLflow: name -> complete (state and meta present;
+    MLflow publishes each file whole, so a kill mid-upload leaves files missing)."""
+    out = {}
+    for entry in tracker.list_artifacts("checkpoints"):
+        if entry.is_dir:
+            names = {Path(f.path).name for f in tracker.list_artifacts(entry.path)}
+            out[Path(entry.path).name] = {"state.pt", "meta.json"} <= names
+    return out
+
+
+def _intact(path: Path) -> bool:
+    try:
+        load_checkpoint(path, buffer=False)
+    except ConfigError:
+        return False
+    return True
+
+
+def _prune_artifact_checkpoints(member: Member) -> None:
+    """At most ``keep_artifact_checkpoints`` periodic copies (null: ``keep_checkpoints``)
+    besides ``final``."""
+    keep = member.cfg.get("keep_artifact_checkpoints")
+    keep = member.cfg.keep_checkpoints if keep is None else int(keep)
+    steps = sorted(n for n in artifact_checkpoints(member.tracker) if n.startswith("step_"))
+    for name in steps[:len(steps) - keep]:
+        member.tracker.delete_artifacts(f"checkpoints/{name}")
+
+
+def _repair_artifact_checkpoints(member: Member) -> None:
+    """A resumed run: upload again each incomplete copy whose local checkpoint is intact,
+    drop the others, then bound the copies."""
+    for name, complete in artifact_checkpoints(member.tracker).items():
+        if complete:
+            continue
+        local = member.ckpt_root / name
+        member.tracker.delete_artifacts(f"checkpoints/{name}")
+        if name.startswith("step_") and _intact(local):
+            _upload_checkpoint(member, local, name)
+    _prune_artifact_checkpoints(member)
 
 
 def _finish(members: list[Member], status: str) -> None:
@@ -189,6 +246,7 @@ def train(cfg: DictConfig, explicit: Iterable[str] = ()) -> str:
 
     torch.manual_seed(cfg.seed)
     env = _train_env(cfg, algo, device, seed=cfg.seed)
+    _check_replay_memory(cfg, env, device)
     with torch.device(device):  # networks, noise state and targets born on the run's device
         parts = algo.build(cfg, env)
     loss, optimizer, updater = _learning(parts, cfg)
@@ -243,6 +301,7 @@ def train_seeds(cfg: DictConfig, explicit: Iterable[str] = ()) -> list[str]:
     cfgs = [_one_seed(cfg, seed) for seed in seeds]
 
     env = _train_env(cfg, algo, device, seed=seeds, num_envs=k)
+    _check_replay_memory(cfg, env, device)
     spec_env = _spec_env(cfg, algo, device)
     members_parts = []
     with torch.device(device):
@@ -288,6 +347,23 @@ def train_seeds(cfg: DictConfig, explicit: Iterable[str] = ()) -> list[str]:
     _run(cfg, env, learner, members, counters, checkpoint, first,
          member_actor=lambda i: _member_actor(algo, cfgs[i], seed_slice(loss.state_dict(), i)))
     return [m.tracker.run_id for m in members]
+
+
+def _check_replay_memory(cfg, env, device: torch.device) -> None:
+    """Refuse, before any MLflow run exists, a replay buffer larger than this machine's
+    memory (the device's, for a GPU run): its rows are the env's specs times
+    ``buffer_size``."""
+    fake = env.fake_tensordict().select(*_buffer_keys(env))
+    row = sum(v.numel() * v.element_size() for v in fake.values(True, True))
+    if device.type == "cuda":
+        total = torch.cuda.mem_get_info(device)[1]
+    else:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    if row * int(cfg.buffer_size) > total:
+        raise bad_value("buffer_size", cfg.buffer_size,
+                        f"at most {total // row} here: a transition of this run takes {row} "
+                        f"bytes, so the buffer would need {row * int(cfg.buffer_size) / 2**30:.3g}"
+                        f" GiB, and this {device.type} has {total / 2**30:.3g} GiB")
 
 
 def _runtime(cfg) -> torch.device:
@@ -398,7 +474,15 @@ def _run(cfg, env, learner: Learner, members: list[Member], counters: Counters, 
     device = learner.device
     # a GPU run: policy and replay on the GPU, the env's TensorDicts moved there by the env
     placement = {} if device.type == "cpu" else dict(device=device, storing_device=device)
+    guard = FiniteGuard(learner, members, cfg)
+
+    def finite_checkpoint(final: bool = False) -> list[Path]:
+        guard.check_parameters(counters)  # a non-finite network never reaches a checkpoint
+        return checkpoint(final)
+
+    stop = _StopRequest()
     try:
+        stop.install()
         if remaining > 0:
             collector = Collector(
                 env, learner.parts.policy, frames_per_batch=k, total_frames=remaining * k,
@@ -410,13 +494,15 @@ def _run(cfg, env, learner: Learner, members: list[Member], counters: Counters, 
             )
             if resume_state is not None:
                 set_rng_state(resume_state, device)
-            _loop(cfg, learner, collector, members, counters, progress, checkpoint)
+            _loop(cfg, learner, collector, members, counters, progress, finite_checkpoint,
+                  guard, stop)
             collector.shutdown()
         if device.type == "cuda":
             # the collector runs the loop on a side stream: the last update's kernels must
             # be done before the final checkpoint reads the parameters
             torch.cuda.synchronize(device)
-        finals = checkpoint(final=True)
+        stop.in_loop = False
+        finals = finite_checkpoint(final=True)
         if cfg.evaluate_at_end:
             for i, (m, final) in enumerate(zip(members, finals)):
                 actor = learner.parts.user_actor if member_actor is None else member_actor(i)
@@ -427,12 +513,97 @@ def _run(cfg, env, learner: Learner, members: list[Member], counters: Counters, 
     except KeyboardInterrupt:
         _finish(members, "KILLED")
         raise
+    except TrainingDiverged as err:
+        for i, m in enumerate(members):  # the other seeds stopped at their last checkpoint
+            m.tracker.set_tags({"failure": str(err)} if i in err.seeds else {})
+            m.tracker.finish("FAILED" if i in err.seeds else "KILLED")
+        raise
     except Exception:
         _finish(members, "FAILED")
         raise
     finally:
+        stop.uninstall()
         progress.close()
         env.close(raise_if_closed=False)
+
+
+class _StopRequest:
+    """SIGTERM during training: finish the episode, checkpoint, stop (KILLED). Outside the
+    loop (setup, final checkpoint, evaluation) it stops at once."""
+
+    def __init__(self):
+        self.signum: int | None = None
+        self.in_loop = False
+        self._before = None
+
+    def _handle(self, signum, frame):
+        if self.in_loop and self.signum is None:
+            self.signum = signum  # the loop stops at the next episode boundary
+            return
+        raise Terminated(f"stopped by signal {signal.Signals(signum).name}")
+
+    def install(self) -> None:
+        if threading.current_thread() is threading.main_thread():
+            self._before = signal.signal(signal.SIGTERM, self._handle)
+
+    def uninstall(self) -> None:
+        if self._before is not None:
+            signal.signal(signal.SIGTERM, self._before)
+            self._before = None
+
+
+class FiniteGuard:
+    """Stops a run whose losses or networks stop being finite, cheaply: the losses are
+    checked once per logging interval on the stacked per-update entries the interval means
+    are computed from (and before each checkpoint), the parameters once before each
+    checkpoint; nothing is added to the update itself. ``user_grad_norm`` is NaN by design
+    on updates without a user step and is not checked."""
+
+    def __init__(self, learner: Learner, members: list[Member], cfg):
+        self.learner, self.members = learner, members
+        self.learning_starts = int(cfg.learning_starts)
+        self.updates_per_step = int(cfg.updates_per_step)
+
+    def _seeds(self, bad: torch.Tensor) -> list[int]:
+        """The seeds ``bad`` (a bool tensor whose leading dim is the seed one, when seeds
+        are trained together) marks."""
+        k = len(self.members)
+        if k == 1 or bad.dim() == 0 or bad.shape[0] != k:
+            return list(range(k))
+        return [i for i, b in enumerate(bad.reshape(k, -1).any(1).tolist()) if b]
+
+    def _who(self, seeds: list[int]) -> str:
+        if len(self.members) == 1:
+            return ""
+        return f"seed {', '.join(str(self.members[i].cfg.seed) for i in seeds)}: "
+
+    def _stop(self, what: str, seeds: list[int]) -> None:
+        raise TrainingDiverged(
+            f"{self._who(seeds)}{what}; training stopped, the last finite checkpoint "
+            f"(if any) is kept in {self.members[seeds[0]].ckpt_root}", seeds)
+
+    def check_losses(self, stacked: TensorDictBase, first_update: int) -> None:
+        """``stacked``: the interval's update entries, ``[updates]`` (``[updates, K]``)."""
+        for key in stacked.keys():
+            if not key.startswith("loss_"):
+                continue
+            v = stacked.get(key)
+            ok = torch.isfinite(v)
+            if bool(ok.all()):
+                continue
+            bad = ~ok.reshape(ok.shape[0], -1)  # [updates, K] (K = 1 alone)
+            update = first_update + int(bad.any(-1).nonzero()[0, 0])
+            step = self.learning_starts + 1 + update // self.updates_per_step
+            seeds = self._seeds(bad.T)
+            self._stop(f"{key} is not finite at update {update} (env step {step})", seeds)
+
+    def check_parameters(self, counters: Counters) -> None:
+        state = self.learner.parts.loss.state_dict()
+        bad = non_finite(state)
+        if bad:
+            seeds = self._seeds(~torch.isfinite(state[bad[0]]))
+            self._stop(f"network parameter {bad[0]} is not finite at env step "
+                       f"{counters.step}", seeds)
 
 
 def _step(optimizer, out: dict, keys) -> None:
@@ -481,10 +652,11 @@ def user_grad_norm(params: list[torch.Tensor], seeds: int = 1) -> torch.Tensor:
 SPIKE_KEYS = ("user_grad_norm",)
 
 
-def interval_means(logs: list[TensorDict]) -> dict[str, torch.Tensor]:
+def interval_means(logs: list[TensorDict] | TensorDictBase) -> dict[str, torch.Tensor]:
     """Per logging interval: every update entry's mean, and max / median of the spiky ones
-    (NaN entries, updates without that step, ignored)."""
-    stacked = torch.stack(logs).float()
+    (NaN entries, updates without that step, ignored). ``logs``: the updates' entries, or
+    them stacked."""
+    stacked = (logs if isinstance(logs, TensorDictBase) else torch.stack(logs)).float()
     out = dict(stacked.mean(dim=0).items())
     for key in SPIKE_KEYS:
         if key not in stacked.keys():
@@ -516,9 +688,16 @@ def progress_bar(cfg) -> bool:
 
 
 def _loop(cfg, learner: Learner, collector, members: list[Member], counters: Counters,
-          progress, checkpoint) -> None:
+          progress, checkpoint, guard: FiniteGuard, stop: _StopRequest) -> None:
     k = len(members)
     logs: list[TensorDict] = []
+    first_update = counters.updates  # the update logs[0] is of
+
+    def checked() -> TensorDictBase:  # the interval's entries, stacked, their losses finite
+        stacked = torch.stack(logs)
+        guard.check_losses(stacked, first_update)
+        return stacked
+
     pending_checkpoint = False
     t_last, step_last = time.perf_counter(), counters.step
     # plain ints: reading a DictConfig costs ~35 µs, four times per step
@@ -527,6 +706,7 @@ def _loop(cfg, learner: Learner, collector, members: list[Member], counters: Cou
     total_steps = int(cfg.total_steps)
     # the action-robust policies keep the user's own action beside the executed one
     mixed = USER_POLICY_ACTION in learner.parts.policy.out_keys
+    stop.in_loop = True
     for data in collector:
         step = data.reshape(k)  # one env step of each seed: [1] alone, [K, 1] together
         learner.store(step)
@@ -562,8 +742,8 @@ def _loop(cfg, learner: Learner, collector, members: list[Member], counters: Cou
             means = {}
             if logs:
                 means = {key: v.reshape(-1).expand(k).tolist()
-                         for key, v in interval_means(logs).items()}
-                logs = []
+                         for key, v in interval_means(checked()).items()}
+                logs, first_update = [], counters.updates
             for i, m in enumerate(members):
                 metrics = {"train/steps_per_second": rate, "train/episodes": counters.episodes,
                            "train/updates": counters.updates,
@@ -579,6 +759,14 @@ def _loop(cfg, learner: Learner, collector, members: list[Member], counters: Cou
         if counters.step % checkpoint_every == 0:
             pending_checkpoint = True
         # Checkpoints wait for an episode boundary so that resuming restarts the env exactly.
-        if pending_checkpoint and done and counters.step < total_steps:
-            checkpoint()
+        if (pending_checkpoint or stop.signum is not None) and done and \
+                counters.step < total_steps:
+            if logs:
+                checked()
+            paths = checkpoint()
             pending_checkpoint = False
+            if stop.signum is not None:
+                raise Terminated(f"stopped by {signal.Signals(stop.signum).name} at env step "
+                                 f"{counters.step}; resume with resume={paths[0].parent}")
+    if logs:  # the last interval's updates, before the final checkpoint
+        checked()

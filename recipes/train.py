@@ -11,7 +11,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, open_dict
 
 from mmddpg_rl.config import register_configs
-from mmddpg_rl.errors import ConfigError
+from mmddpg_rl.errors import ConfigError, RunFailed, Terminated
 from mmddpg_rl.sweeps import job_tags
 from mmddpg_rl.trainer import train
 
@@ -28,6 +28,12 @@ def main(cfg: DictConfig) -> None:
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
+    except RunFailed as err:  # e.g. diverged: the MLflow run is FAILED
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(1)
+    except Terminated as err:  # SIGTERM: the MLflow run is KILLED, resumable
+        print(f"{err}", file=sys.stderr)
+        sys.exit(err.exit_code)
     print(f"mlflow run id: {run_id}")
 
 
