@@ -12,7 +12,7 @@ import pytest
 import torch
 from mlflow.tracking import MlflowClient
 
-from conftest import run_recipe
+from conftest import ROOT, run_recipe
 from mmddpg_rl import bundle as bd
 from mmddpg_rl import report
 from mmddpg_rl.errors import ConfigError
@@ -81,10 +81,8 @@ def test_export_is_idempotent_and_additive(published, tmp_path):
             a = pd.read_parquet(bd.run_dir(root, r["env"], r["algo"], r["seed"]) / f)
             b = pd.read_parquet(bd.run_dir(tmp_path / "b", r["env"], r["algo"], r["seed"]) / f)
             pd.testing.assert_frame_equal(a, b)
-    proc = run_recipe("bundle.py", ["export", "study=other", f"bundle={tmp_path / 'b'}",
-                                    f"mlflow.tracking_uri={uri}"], cwd=tmp_path, check=False)
-    assert proc.returncode == 2 and "Traceback" not in proc.stderr
-    assert "study='other'" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    with pytest.raises(ConfigError, match="study='other' is not allowed.*'tiny'"):
+        bd.export_study(tmp_path / "b", study="other", tracking_uri=uri)
 
 
 def test_report_from_bundle_and_imported_store_equals_store(published, tmp_path, new_store):
@@ -95,9 +93,7 @@ def test_report_from_bundle_and_imported_store_equals_store(published, tmp_path,
     run_recipe("report.py", [f"bundle={root}", f"bootstrap_reps={REPS}",
                              f"output_dir={tmp_path / 'bundle'}"], cwd=tmp_path)
     fresh = new_store(tmp_path / "fresh")
-    out = run_recipe("bundle.py", ["import", f"bundle={root}", f"mlflow.tracking_uri={fresh}"],
-                     cwd=tmp_path).stdout
-    assert "4 runs imported" in out
+    assert bd.import_bundle(root, tracking_uri=fresh)["imported"] == sorted(RUNS)
     assert bd.import_bundle(root, tracking_uri=fresh) == {"imported": [],
                                                           "skipped": sorted(RUNS)}
     imported = report.load_study(fresh, study="tiny", cache_dir=tmp_path / "c2")
@@ -149,22 +145,38 @@ def test_published_actor_reproduces_its_evaluation(published):
         bd.load_user_actor(root, "reacher", "rarl", 0)
 
 
+def study_config(args):
+    from hydra import compose, initialize_config_dir
+
+    from mmddpg_rl.config import register_configs
+    from mmddpg_rl.study import register_study_config
+
+    register_configs()
+    register_study_config()
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        return compose("study", overrides=args)
+
+
 def test_study_resumed_from_a_bundle_skips_exactly_the_bundled_runs(published, tmp_path,
-                                                                    new_store):
+                                                                    new_store, capsys):
+    from mmddpg_rl.study import run_study
+
     _, _, root, _ = published
     fresh = new_store(tmp_path / "fresh")  # another machine: an empty store, the bundle
-    args = study_args(tmp_path, fresh, 3, bundle=str(root), dry_run="true")
-    out = run_recipe("study.py", args, cwd=tmp_path).stdout
+    jobs = run_study(study_config(study_args(tmp_path, fresh, 3, bundle=str(root),
+                                             dry_run="true")), tmp_path / "logs")
+    out = capsys.readouterr().out
     assert "6 runs — 4 done, 0 evaluate, 0 resume, 2 train (4 of the done in bundle" in out
+    assert {f"{j.env}/{j.algo}/seed{j.seed}" for j in jobs if j.in_bundle} == RUNS
     would = sorted(ln.strip() for ln in out.splitlines() if "would" in ln)
     assert would == ["would train: reacher/ddpg/seed2", "would train: reacher/mmddpg/seed2"]
     # the bundle's runs were trained with 150 steps: not a 200-step study's
-    out = run_recipe("study.py", study_args(tmp_path, fresh, 2, bundle=str(root),
-                                            dry_run="true", total_steps=200), cwd=tmp_path).stdout
-    assert "0 done" in out and "4 train" in out
-    proc = run_recipe("study.py", study_args(tmp_path, fresh, 2, bundle=str(root),
-                                             dry_run="true", name="else"), cwd=tmp_path,
-                      check=False)
-    assert proc.returncode == 2 and "study 'tiny'" in proc.stderr
+    jobs = run_study(study_config(study_args(tmp_path, fresh, 2, bundle=str(root),
+                                             dry_run="true", total_steps=200)),
+                     tmp_path / "logs")
+    assert [j.action for j in jobs] == ["train"] * 4
+    with pytest.raises(ConfigError, match="study 'tiny'"):
+        run_study(study_config(study_args(tmp_path, fresh, 2, bundle=str(root),
+                                          dry_run="true", name="else")), tmp_path / "logs")
     manifest = json.loads((root / "manifest.json").read_text())
     assert len(manifest["runs"]) == 4  # a dry run exports nothing
