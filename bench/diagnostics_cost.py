@@ -18,12 +18,12 @@ and prints both as a fraction of one update.
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
 import torch
 from hydra import compose, initialize_config_dir
 
+from _timing import best, timed_updates
 from mmddpg_rl.algorithms import get_algorithm
 from mmddpg_rl.config import register_configs
 from mmddpg_rl.envs import make_env
@@ -63,15 +63,6 @@ def learner_for(env_name: str, k: int) -> Learner:
     return Learner(parts, optimizer, updater, buffer, keys, seeds=k, device=torch.device("cpu"))
 
 
-def best(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return min(times)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--env", default="reacher")
@@ -82,16 +73,10 @@ def main() -> None:
     print(f"{args.env}/mmddpg, 1 thread, torch {torch.__version__}")
     for k in args.seeds:
         learner = learner_for(args.env, k)
-        for i in range(20):  # warm up
-            learner.update(i)
-        logs = []
-        t = time.perf_counter()
-        for i in range(args.updates):
-            logs.append(learner.update(i))
-        update = (time.perf_counter() - t) / args.updates
+        update, logs = timed_updates(learner, args.updates)
         params = learner.parts.groups["user"][0]
-        norm = best(lambda: user_grad_norm(params, k), 200)
-        means = best(lambda: interval_means(logs), 5) / args.updates
+        norm = best(lambda: user_grad_norm(params, k), 200)[0]
+        means = best(lambda: interval_means(logs), 5)[0] / args.updates
         print(f"K={k:2d}: update {update * 1e3:7.2f} ms | user_grad_norm {norm * 1e6:6.1f} µs "
               f"({100 * norm / update:.2f} %) | interval_means per step {means * 1e6:6.2f} µs "
               f"({100 * means / update:.3f} %)")

@@ -18,8 +18,6 @@ and prints the guard's cost per step as a fraction of one update.
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -27,21 +25,13 @@ import torch
 from hydra import compose, initialize_config_dir
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
+from _timing import best, timed_updates
 from mmddpg_rl.algorithms import get_algorithm
 from mmddpg_rl.config import register_configs
 from mmddpg_rl.envs import make_env
 from mmddpg_rl.trainer import Counters, FiniteGuard, Learner, _buffer_keys, _learning
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def _best(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return min(times), statistics.median(times)
 
 
 def main() -> None:
@@ -68,16 +58,10 @@ def main() -> None:
     member = SimpleNamespace(cfg=cfg, ckpt_root=Path("."))
     guard = FiniteGuard(learner, [member], cfg)
 
-    for i in range(50):  # warm up
-        learner.update(i)
-    logs = []
-    t = time.perf_counter()
-    for i in range(args.updates):
-        logs.append(learner.update(i))
-    update = (time.perf_counter() - t) / args.updates
+    update, logs = timed_updates(learner, args.updates, warmup=50)
     stacked = torch.stack(logs)  # what _loop stacks for the interval means anyway
-    losses, losses_med = _best(lambda: guard.check_losses(stacked, 0), 50)
-    params, params_med = _best(lambda: guard.check_parameters(Counters(step=1)), 20)
+    losses, losses_med = best(lambda: guard.check_losses(stacked, 0), 50)
+    params, params_med = best(lambda: guard.check_parameters(Counters(step=1)), 20)
     per_step = losses / args.updates + params / args.checkpoint_every
     print(f"{cfg.env.name}/{cfg.algo.name}, 1 thread, torch {torch.__version__}")
     print(f"update (mean of {args.updates}):             {update * 1e3:8.3f} ms")

@@ -311,15 +311,11 @@ def export(cfg, uri: str | None = None, *, provenance: dict | None = None) -> Pa
 
 def provenance(cfg) -> dict:
     """Which code trained and exported the results, and the command that reproduces them."""
-    import subprocess
     import sys
 
-    from .config import PROJECT_ROOT
+    from .provenance import git_commit
 
-    try:
-        head = subprocess.run(["git", "-C", str(PROJECT_ROOT), "rev-parse", "--short", "HEAD"],
-                              capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        head = "unknown (not a git checkout)"
+    head, dirty = git_commit()
+    head = (head[:7] + (" + local changes" if dirty else "")) if head else "unknown (no git)"
     return {"trained by commit": cfg.trained_commit or head, "exported by commit": head,
             "with the command": " ".join(["python recipes/ablation.py", *sys.argv[1:]])}

@@ -33,6 +33,7 @@ from .errors import ConfigError, Terminated, TrainingDiverged, bad_value
 from .objectives import FusedSoftUpdate
 from .objectives.action_robust import USER_POLICY_ACTION
 from .progress import Progress
+from .provenance import commit_tags
 from .runtime import matmul_precision, resolve_device, rng_state, set_rng_state, use_device
 from .seed_batch import (SeedBatchLoss, make_buffer, sample, seed_slice, stack_parts,
                          stack_seed_states)
@@ -142,10 +143,13 @@ def _open_run(cfg: DictConfig, resume_meta: dict | None = None, tags: dict | Non
                  if cfg.mlflow.get("parent_run_id") else {})},
     )
     ckpt_root = Path(cfg.checkpoint_dir or PROJECT_ROOT / "checkpoints") / tracker.run_id
+    code = commit_tags()  # the bundle publishes it with the run's results
     if not tracker.resumed:
         tracker.log_params(OmegaConf.to_container(cfg, resolve=True))
         tracker.client.log_text(tracker.run_id, OmegaConf.to_yaml(cfg), "config.yaml")
-    tracker.set_tags({"checkpoint_dir": str(ckpt_root)})
+    else:  # a resume may run other code: the first commit stays, the latest is added
+        code = {f"{k}_resumed": v for k, v in code.items()}
+    tracker.set_tags({"checkpoint_dir": str(ckpt_root), **code})
     member = Member(cfg, tracker, EpisodeStats(cfg.algo.gamma), ckpt_root)
     if tracker.resumed:
         _repair_artifact_checkpoints(member)

@@ -68,9 +68,18 @@ def test_mmddpg_diagnostics_logged(tmp_path, store):
     for key in ("train/M1", "train/M2", "train/M1_nonpositive", "train/adversary_norm",
                 "train/adversary_saturation", "train/episode_force_norm",
                 "train/loss_adversary", "train/loss_user", "train/loss_cost_critic",
-                "train/loss_disturbance_critic", "train/objective"):
+                "train/loss_disturbance_critic", "train/objective", "train/M2_nonpositive",
+                "train/user_grad_norm", "train/user_grad_norm_median",
+                "train/user_grad_norm_max"):
         assert key in m, key
+    assert 0 < m["train/user_grad_norm_median"] <= m["train/user_grad_norm_max"]
     assert 0 <= m["train/adversary_saturation"] <= 1
+    # the code that trained it, for the results bundle
+    import subprocess
+
+    head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True,
+                          text=True).stdout.strip()
+    assert run.data.tags["git_commit"] == head and run.data.tags["git_dirty"] in ("true", "false")
     assert 0 < m["train/episode_force_norm"] <= 2 ** 0.5  # within the ±1 N training box
     assert run_id == run.info.run_id
 
