@@ -65,7 +65,7 @@ class DDPGConfig(AlgoConfig):
 @dataclass
 class MMDDPGConfig(AlgoConfig):
     name: str = "mmddpg"
-    eps: float = 1e-6
+    eps: float = 1.0  # chosen by the normaliser ablation (docs/design.md); literal: 1e-6
     floor: float = 0.0  # normaliser floor ρ: D = max(M, ρ·mean(stage)/(1−γ)) + ε; 0 = off
 
 

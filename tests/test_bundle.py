@@ -48,7 +48,8 @@ def test_study_exports_each_finished_batch(published):
         assert {p.name for p in d.iterdir()} == {
             "run.json", "metrics.parquet", "user_actor.pt", "disturbance.parquet",
             "disturbance_episodes.parquet", "mismatch.parquet", "mismatch_episodes.parquet"}
-        assert len(r["commit"]) == 40 and "exporting checkout" in r["commit_source"]
+        # the run recorded the code that trained it (tag git_commit), not the exporter's
+        assert len(r["commit"]) == 40 and r["commit_source"] == "tag git_commit"
         assert r["tags"]["evaluated"] == "true" and r["params"]["total_steps"] == "150"
         m = pd.read_parquet(d / "metrics.parquet")
         assert m.loc[m["key"] == report.CURVE_METRIC, "step"].tolist() == [50, 100, 150]

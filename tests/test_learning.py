@@ -8,11 +8,12 @@ action on the very same 50 evaluation episodes.
 Budgets are far below the paper's 100k steps (seed 0, 1k random steps then learning), so the
 bars differ per algorithm; the measured costs at 5k steps on the 2-core machine were
 DDPG 6.5, PR-DDPG 7.7, NR-DDPG 8.4, MMDDPG (eps = 1) 7.5, against 9.1 for the zero action.
-MMDDPG with the default eps = 1e-6 is slower at such budgets (9.6 at 5k): while the cost
-critic is untrained its batch mean M1 can be <= 0, D1 is then eps and the user's first
-gradients are ~1e5 times too large, which holds Adam's step size down for thousands of
-updates (see the MMDDPG diagnostics `M1_nonpositive`). RARL (9.0 at 5k) is only required to
-be clearly below random here.
+MMDDPG with the literal eps = 1e-6 and no floor is slower at such budgets (9.6 at 5k): while
+the cost critic is untrained its batch mean M1 can be <= 0, D1 is then eps and the user's
+first gradients are ~1e5 times too large, which holds Adam's step size down for thousands of
+updates. The default normaliser (chosen by the ablation in results/ablations/mmddpg_eps/,
+docs/design.md) does not, and default MMDDPG is held to the zero-action bar again. RARL (9.0
+at 5k) is only required to be clearly below random here.
 """
 
 from __future__ import annotations
@@ -55,7 +56,6 @@ def learn(tmp_path, store, algo, steps, *extra):
     ("ddpg", [], 0.85),
     ("pr_ddpg", [], 0.9),
     ("nr_ddpg", [], 0.97),
-    ("mmddpg", ["algo.eps=1.0"], 0.92),
 ])
 def test_learns_to_beat_the_zero_action(tmp_path, store, zero_action_cost, algo, extra, ratio):
     assert 8.5 < zero_action_cost < 10.5  # SPEC §6: 9.8 over its own episodes
@@ -71,6 +71,27 @@ def test_adversarial_training_stays_far_below_random(tmp_path, store, algo):
     assert cost < 0.5 * RANDOM_POLICY_COST, cost
 
 
+def _batch_costs(tmp_path, store, algo, seeds="[0,1]"):
+    from mmddpg_rl.trainer import train_seeds
+
+    run_ids = train_seeds(compose([f"algo={algo}", "env=reacher", f"seeds={seeds}", *tiny_overrides(
+        tmp_path, store, total_steps=5000, learning_starts=1000, batch_size=128,
+        buffer_size=100_000, checkpoint_every=100_000, log_every=1000)]))
+    costs = []
+    for run_id in run_ids:
+        actor, _ = load_user_policy(tmp_path / "ck" / run_id)
+        costs.append(float(nominal_cost(actor, "reacher", episodes=EPISODES, seed=EVAL_SEED).mean()))
+    return costs
+
+
+def test_default_mmddpg_learns_to_beat_the_zero_action(tmp_path, store, zero_action_cost):
+    """Two seeds of default MMDDPG trained together, 5k steps: each beats the zero action."""
+    costs = _batch_costs(tmp_path, store, "mmddpg")
+    print(f"default mmddpg seeds 0, 1 of a batch: {costs}; zero {zero_action_cost:.2f}")
+    assert max(costs) < zero_action_cost, (costs, zero_action_cost)
+    assert sum(costs) / len(costs) < 0.92 * zero_action_cost, (costs, zero_action_cost)
+
+
 def test_seeds_trained_together_learn_like_lone_runs(tmp_path, store, zero_action_cost):
     """A batch of two DDPG seeds learns as lone runs do at the same budget.
 
@@ -78,15 +99,7 @@ def test_seeds_trained_together_learn_like_lone_runs(tmp_path, store, zero_actio
     and the two seeds of this batch 7.85 / 6.87, against 9.1 for the zero action. So the bar is
     on the batch's mean (lone seeds 0-2: 7.85), with each seed far below random.
     """
-    from mmddpg_rl.trainer import train_seeds
-
-    run_ids = train_seeds(compose(["algo=ddpg", "env=reacher", "seeds=[0,1]", *tiny_overrides(
-        tmp_path, store, total_steps=5000, learning_starts=1000, batch_size=128,
-        buffer_size=100_000, checkpoint_every=100_000, log_every=1000)]))
-    costs = []
-    for run_id in run_ids:
-        actor, _ = load_user_policy(tmp_path / "ck" / run_id)
-        costs.append(float(nominal_cost(actor, "reacher", episodes=EPISODES, seed=EVAL_SEED).mean()))
+    costs = _batch_costs(tmp_path, store, "ddpg")
     print(f"ddpg seeds 0, 1 of a batch: {costs} after 5000 steps; zero {zero_action_cost:.2f}")
     assert sum(costs) / len(costs) < 0.9 * zero_action_cost, (costs, zero_action_cost)
     assert max(costs) < 0.5 * RANDOM_POLICY_COST, costs

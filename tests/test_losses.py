@@ -175,7 +175,7 @@ def ddpg_loss(*, seed=0, q_bias=2.0, gamma=GAMMA, estimator=True):
     return loss
 
 
-def mm_hand(loss, batch, *, gamma=GAMMA, eps=1e-6):
+def mm_hand(loss, batch, *, gamma=GAMMA, eps=1e-6, floor=0.0):
     """Every MMDDPG quantity, written out from SPEC §3."""
     P = {n: getattr(loss, f"{n}_params") for n in MM_NETS}
     T = {n: getattr(loss, f"target_{n}_params") for n in MM_NETS}
@@ -191,8 +191,10 @@ def mm_hand(loss, batch, *, gamma=GAMMA, eps=1e-6):
     q1 = critic_fn(P["cost_critic"], s, a, w)
     q2 = critic_fn(P["disturbance_critic"], s, w)
     m1, m2 = q1.detach().mean(), q2.detach().mean()
-    d1 = torch.clamp(m1, min=0) + eps
-    d2 = torch.clamp(m2, min=0) + eps
+    delta1 = floor * batch["next", "cost"].mean() / (1 - gamma)
+    delta2 = floor * batch["next", "disturbance_cost"].mean() / (1 - gamma)
+    d1 = torch.maximum(m1, delta1) + eps
+    d2 = torch.maximum(m2, delta2) + eps
     pi = actor_fn(P["user_actor"], s, A_BOUND)
     mu = actor_fn(P["adversary_actor"], s, W_BOUND)
     q1_pm = critic_fn(P["cost_critic"], s, pi, mu)
@@ -257,6 +259,60 @@ def test_mmddpg_outputs_match_hand_computation():
     # the loss reads the batch and leaves it untouched
     assert set(batch.keys(True, True)) == set(before.keys(True, True))
     assert (batch == before).all()
+
+
+def test_mmddpg_floor_matches_hand_computation():
+    """With a floor, a young critic's batch mean (here ≤ 0) is replaced by ρ·mean(c)/(1−γ)."""
+    loss, batch = mm_loss(q_bias=-3.0, floor=0.1), make_batch()
+    out, hand = loss(batch), mm_hand(loss, batch, floor=0.1)
+    assert hand["M1"] <= 0 and out["M1_nonpositive"] == 1 and out["M1_floored"] == 1
+    for key in ("loss_user", "loss_adversary", "objective"):
+        torch.testing.assert_close(out[key], hand[key], rtol=1e-5, atol=1e-6, msg=key)
+    torch.testing.assert_close(hand["D1"], 0.1 * batch["next", "cost"].mean() / (1 - GAMMA)
+                               + 1e-6)
+    # a critic above the floor is used as it is: D = M + ε, as without a floor
+    loss, batch = mm_loss(q_bias=30.0, floor=0.1), make_batch()
+    out, hand = loss(batch), mm_hand(loss, batch, floor=0.1)
+    assert out["M1_floored"] == 0
+    torch.testing.assert_close(hand["D1"], hand["M1"] + 1e-6)
+    torch.testing.assert_close(out["loss_user"], hand["loss_user"], rtol=1e-5, atol=1e-6)
+
+
+def _user_grad_norm(loss, batch) -> float:
+    loss.zero_grad(set_to_none=True)
+    loss.actor_losses(batch)["loss_user"].backward()
+    return float(torch.linalg.vector_norm(torch.stack(
+        [p.grad.norm() for p in loss.user_actor_params.values(True, True) if p.grad is not None])))
+
+
+@pytest.mark.parametrize("m1_spike", [-1e-3, -0.5])  # M1 just below 0, and clearly below
+def test_one_batch_with_m1_nonpositive_gives_no_outsized_user_step(m1_spike):
+    """Shifting the cost critic's output by a constant leaves ∇θ Q1 unchanged, so the user's
+    gradient on a batch whose M1 ≤ 0 should be of the order of the same batch's with M1 > 0.
+    With the default normaliser (conf/algo/mmddpg.yaml) it is; with the literal ε = 1e-6 and
+    no floor it is orders of magnitude larger (the failure of issue 14)."""
+    from conftest import compose
+
+    a = compose(["algo=mmddpg"]).algo
+    batch = make_batch()
+
+    def user_grad(eps, floor, m1_target=None):
+        loss = mm_loss(q_bias=3.0, eps=eps, floor=floor)
+        if m1_target is not None:
+            with torch.no_grad():
+                m1 = loss.actor_losses(batch)["M1"]
+                loss.cost_critic_params.get(("module", "mlp", "4", "bias")).sub_(m1 - m1_target)
+        return _user_grad_norm(loss, batch), float(loss.actor_losses(batch)["M1"])
+
+    for eps, floor, literal in ((a.eps, a.floor, False), (1e-6, 0.0, True)):
+        neighbour, m_pos = user_grad(eps, floor)
+        spike, m_neg = user_grad(eps, floor, m1_spike)
+        assert m_pos > 1 and m_neg <= 0
+        ratio = spike / neighbour
+        if literal:  # the literal reading does blow up: this test can fail
+            assert ratio > 300, ratio
+        else:  # less than two orders of magnitude (ε = 1e-3 gives ~3e3 here, ε = 1e-6 ~3e6)
+            assert ratio < 100, (eps, floor, ratio)
 
 
 def test_mmddpg_targets_bootstrap_through_truncation_not_termination():
