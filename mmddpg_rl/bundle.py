@@ -16,7 +16,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import subprocess
 import tempfile
 import time
 from collections.abc import Sequence
@@ -34,6 +33,7 @@ from .config import PROJECT_ROOT
 from .config import tracking_uri as default_tracking_uri
 from .errors import bad_value
 from .evaluation import PROTOCOLS
+from .provenance import git_commit
 
 FORMAT = "mmddpg_rl.bundle"
 VERSION = 1
@@ -145,12 +145,8 @@ def _commit(tags: dict, params: dict) -> tuple[str, str]:
             return tags[key], f"tag {key}"
         if params.get(key):
             return params[key], f"param {key}"
-    try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=PROJECT_ROOT, text=True,
-                              capture_output=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               cwd=PROJECT_ROOT, text=True, capture_output=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
+    head, dirty = git_commit()
+    if head is None:
         return "unknown", "the run recorded none and the exporting checkout is not a git repo"
     return head, ("the run recorded none: HEAD of the exporting checkout"
                   + (" (with uncommitted changes)" if dirty else ""))
