@@ -1,0 +1,68 @@
+"""The five paper algorithms train bit for bit as the baseline commit trains them.
+
+The paper study's shards are trained by successive commits, so no refactoring may move a
+single bit of what a run produces. This test exports the baseline commit's ``mmddpg_rl``
+and ``conf`` with ``git archive``, runs ``tests/bitwise_probe.py`` (tiny runs of every
+algorithm, alone and as seeds trained together, through ``train``) with that code and with
+this checkout's, on this machine, and compares the fingerprints. Nothing is recorded: floats
+differ between CPUs, so both sides are computed here and now.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tarfile
+import io
+from pathlib import Path
+
+import pytest
+
+from conftest import ROOT
+
+#: The commit whose numbers the study's first shards were trained with.
+BASELINE = "fa5e14b"
+
+
+def _export(tmp_path: Path) -> Path:
+    try:
+        ok = subprocess.run(["git", "-C", str(ROOT), "cat-file", "-e", f"{BASELINE}^{{commit}}"],
+                            capture_output=True, timeout=30).returncode == 0
+    except (OSError, subprocess.SubprocessError):
+        pytest.skip("git is not available: cannot export the baseline commit")
+    if not ok:
+        pytest.skip(f"baseline commit {BASELINE} is not in this clone (shallow?): "
+                    "nothing to compare against")
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", BASELINE, "mmddpg_rl", "conf"],
+                             capture_output=True, check=True, timeout=60).stdout
+    dest = tmp_path / "baseline"
+    with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
+        tar.extractall(dest, filter="data")
+    return dest
+
+
+def _probe(code: Path, work: Path) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONPATH": str(code), "RL_WARNINGS": "0"}
+    return subprocess.Popen(
+        [sys.executable, str(ROOT / "tests" / "bitwise_probe.py"), str(code / "conf"),
+         str(work)], env=env, cwd=work.parent, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True)
+
+
+def _lines(proc: subprocess.Popen, code: Path) -> dict[str, str]:
+    out, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err[-4000:]
+    rows = dict(line.split(" ", 1) for line in out.splitlines()
+                if line and not line.startswith("\x1b") and " " in line)
+    assert Path(rows.pop("module")) == (code / "mmddpg_rl").resolve(), "probe ran other code"
+    return rows
+
+
+def test_five_algorithms_train_bitwise_as_the_baseline(tmp_path):
+    baseline = _export(tmp_path)
+    procs = [(_probe(baseline, tmp_path / "old"), baseline),
+             (_probe(ROOT, tmp_path / "new"), ROOT)]
+    old, new = (_lines(p, code) for p, code in procs)
+    assert old, "the baseline probe printed nothing"
+    assert new == old
