@@ -11,6 +11,8 @@ envs: [reacher, pusher]
 algos: [ddpg, mmddpg, rarl, pr_ddpg, nr_ddpg]
 seeds: 10
 seeds_together: true    # an (env, algo)'s seeds to train go to one process, trained as one batch
+batch_seeds: null       # or B: seeds together in fixed blocks of B (0..B-1, B..2B-1, ...)
+only_seeds: null        # or a list: this invocation trains/evaluates only these seeds (a piece)
 total_steps: 100000
 eval_episodes: null     # null: the paper's 500 (disturbance) / 100 (mismatch) per config
 jobs: 1                 # parallel runs; 2 on a 2-core machine with torch_threads=1

@@ -24,7 +24,11 @@ With ``seeds_together`` (the default) the seeds of one (env, algo) that are to b
 anew go to one job, ``recipes/train.py seeds=[...]``: they train together in one process
 (stacked networks, one batched update; see :mod:`mmddpg_rl.seed_batch`), each still its own
 MLflow run with its own checkpoints; seeds of one batch stopped at one checkpoint step resume
-together (``resume=[...]``), any other interrupted seed alone.
+together (``resume=[...]``), any other interrupted seed alone. ``batch_seeds=B`` trains them
+in fixed blocks of B seeds instead (seeds 0..B-1, B..2B-1, ...), and ``only_seeds=[...]``
+limits an invocation to some seeds: together they cut a study into pieces that each fit a
+sitting (a 10-seed MMDDPG batch takes ~4.5 h on a slow 2-core host) while a seed's batch
+mates, and so its numbers, stay the same however the pieces are run.
 """
 
 from __future__ import annotations
@@ -70,13 +74,16 @@ class Job:
         return f"{self.env}/{self.algo}/seed{self.seed}"
 
 
-def together(jobs: list[Job]) -> list[Job]:
-    """The ``train`` jobs of each (env, algo) merged into one job of all their seeds, and
-    the ``resume`` jobs of seeds stopped together (one batch, one step) into one resume."""
+def together(jobs: list[Job], batch_seeds: int | None = None) -> list[Job]:
+    """The ``train`` jobs of each (env, algo) merged into one job of all their seeds (with
+    ``batch_seeds``: of the seeds in each block ``b*batch_seeds .. (b+1)*batch_seeds - 1``,
+    so a seed's batch mates never depend on what was already done), and the ``resume``
+    jobs of seeds stopped together (one batch, one step) into one resume."""
     out, merged = [], {}
     for job in jobs:
         if job.action == "train":
-            key = (job.env, job.algo, "train")
+            block = job.seed // batch_seeds if batch_seeds else 0
+            key = (job.env, job.algo, "train", block)
         elif job.action == "resume" and job.batch:
             key = (job.env, job.algo, "resume", job.batch, job.step)
         else:
@@ -104,6 +111,14 @@ def validate_study(cfg) -> None:
     for key in ("seeds", "total_steps", "jobs", "torch_threads"):
         if not isinstance(cfg[key], int) or cfg[key] < 1:
             raise bad_value(key, cfg[key], "an integer >= 1")
+    batch = cfg.get("batch_seeds")
+    if batch is not None and (not isinstance(batch, int) or batch < 1):
+        raise bad_value("batch_seeds", batch, "null (all of an (env, algo)'s seeds in one "
+                        "batch) or an integer >= 1")
+    only = cfg.get("only_seeds")
+    if only is not None and (not len(only) or any(not 0 <= s < cfg.seeds for s in only)):
+        raise bad_value("only_seeds", list(only), f"null or a non-empty list of seeds from "
+                        f"0 to {cfg.seeds - 1} (seeds={cfg.seeds})")
     if not cfg.name or "'" in cfg.name:
         raise bad_value("name", cfg.name, "a non-empty name without quotes")
 
@@ -122,6 +137,10 @@ class StudyRunConfig(StudyConfig):
 
     # a results bundle: path; "auto": results/<name> if it exists; None: no bundle
     bundle: Optional[str] = "auto"
+    # seeds together in blocks of this many (seed // batch_seeds), not all of an (env, algo)'s
+    batch_seeds: Optional[int] = None
+    # this invocation's piece: only these of the seeds 0 .. seeds-1 (None: all of them)
+    only_seeds: Optional[list[int]] = None
 
 
 def register_study_config() -> None:
@@ -168,7 +187,8 @@ def plan(client: MlflowClient, exp_id: str, cfg, in_bundle: dict | None = None) 
             continue
         by_key.setdefault((t.get("env"), t.get("algo"), t.get("seed")), []).append(r)
     jobs = []
-    for env, algo, seed in itertools.product(cfg.envs, cfg.algos, range(cfg.seeds)):
+    seeds = sorted(set(cfg.get("only_seeds") or range(cfg.seeds)))
+    for env, algo, seed in itertools.product(cfg.envs, cfg.algos, seeds):
         candidates = sorted(by_key.get((env, algo, str(seed)), []),
                             key=lambda r: r.info.start_time, reverse=True)
         job = Job(env, algo, seed, "train")
@@ -240,7 +260,7 @@ def run_study(cfg, log_dir: Path) -> list[Job]:
     jobs = plan(client, exp_id, cfg, bundled(bundle, cfg))
     todo = [j for j in jobs if j.action != "done"]
     if cfg.get("seeds_together", True):
-        todo = together(todo)
+        todo = together(todo, cfg.get("batch_seeds"))
     counts = {a: sum(j.action == a for j in jobs) for a in ("done", "evaluate", "resume", "train")}
     from_bundle = sum(j.in_bundle for j in jobs)
     print(f"study {cfg.name!r}: {len(jobs)} runs — " +

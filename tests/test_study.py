@@ -95,3 +95,37 @@ def test_study_trains_an_algos_seeds_together(tmp_path, store):
     assert "2 resume" in out and "resume reacher/rarl/seeds0,1" in out, out
     _, runs, _ = study_runs(store)
     assert len(runs) == 2 and all(r.info.status == "FINISHED" for r in runs)
+
+
+def test_study_pieces_keep_their_batches():
+    """``batch_seeds`` groups by seed block, whatever else is done, so pieces run in any
+    order train every seed with the same batch mates; bad piece specs are refused."""
+    import pytest
+    from omegaconf import OmegaConf
+
+    from mmddpg_rl.errors import ConfigError
+    from mmddpg_rl.study import Job, StudyRunConfig, together, validate_study
+
+    def train(*seeds):
+        return [Job("reacher", "mmddpg", s, "train") for s in seeds]
+
+    assert [j.seeds for j in together(train(0, 1, 2, 3, 4), 2)] == [(0, 1), (2, 3), (4,)]
+    # seed 2 already done elsewhere: 3 still trains without a new mate
+    assert [j.seeds for j in together(train(0, 1, 3, 4), 2)] == [(0, 1), (3,), (4,)]
+    assert [j.seeds for j in together(train(0, 1, 3, 4))] == [(0, 1, 3, 4)]
+
+    cfg = OmegaConf.structured(StudyRunConfig)
+    validate_study(OmegaConf.merge(cfg, {"batch_seeds": 4, "only_seeds": [0, 9]}))
+    for bad, needle in (({"batch_seeds": 0}, "batch_seeds"), ({"only_seeds": [10]}, "only_seeds"),
+                        ({"only_seeds": []}, "only_seeds")):
+        with pytest.raises(ConfigError, match=needle):
+            validate_study(OmegaConf.merge(cfg, bad))
+
+
+def test_study_runs_a_piece(tmp_path, store):
+    args = study_args(tmp_path, store, 5, algos="[mmddpg]", jobs=1, batch_seeds=2,
+                      only_seeds="[1,2,3]", dry_run="true")
+    out = run_recipe("study.py", args, cwd=tmp_path).stdout
+    assert "3 runs — 0 done, 0 evaluate, 0 resume, 3 train" in out, out
+    assert "would train: reacher/mmddpg/seed1\n" in out
+    assert "would train: reacher/mmddpg/seeds2,3" in out
