@@ -71,7 +71,7 @@ def machine_info(threads: int) -> dict:
                                 capture_output=True, text=True).stdout.strip()
         dirty = subprocess.run(
             ["git", "status", "--porcelain", "--", "mmddpg_rl/trainer.py",
-             "mmddpg_rl/objectives", "mmddpg_rl/algorithms.py", "mmddpg_rl/models.py",
+             "mmddpg_rl/objectives", "mmddpg_rl/algorithms", "mmddpg_rl/models.py",
              "mmddpg_rl/exploration.py", "mmddpg_rl/envs"],
             cwd=ROOT, capture_output=True, text=True).stdout.split()
         dirty = [d for d in dirty if "/" in d or d.endswith(".py")]

@@ -1,9 +1,9 @@
 """Typed schemas behind the Hydra config tree, and the checks run before any work.
 
 Each config group (``env``, ``algo``) is backed by a dataclass in Hydra's ConfigStore, so a
-misspelt key is a composition error rather than a silently ignored value. Adding an
-algorithm is one dataclass here (or in its own module), one YAML under ``conf/algo`` and one
-registry entry in :mod:`mmddpg_rl.algorithms`.
+misspelt key is a composition error rather than a silently ignored value. The ``algo``
+schemas come from the algorithm registry (:mod:`mmddpg_rl.algorithms`): adding an algorithm
+is one module there and one YAML under ``conf/algo``.
 """
 
 from __future__ import annotations
@@ -42,57 +42,49 @@ class ExplorationConfig:
 
 @dataclass
 class AlgoConfig:
-    """Settings shared by every algorithm (paper Table II)."""
+    """Settings shared by every algorithm, declared here once (paper Table II).
+
+    Sources: [T2] paper Table II; [S] SPEC §3 (the usual OU defaults, not in the paper);
+    [ours] our choice. An algorithm's own keys live in its module's subclass
+    (:mod:`mmddpg_rl.algorithms`), their values and sources in ``conf/algo/<name>.yaml``.
+    """
 
     name: str = MISSING
-    gamma: float = 0.99
-    tau: float = 0.005
-    critic_lr: float = 1e-3
-    user_lr: float = 1e-4
-    adversary_lr: float = 1e-4
-    actor_hidden: list[int] = field(default_factory=lambda: [256, 256])
-    critic_hidden: list[int] = field(default_factory=lambda: [256, 256])
-    actor_activation: str = "tanh"
-    critic_activation: str = "relu"
+    gamma: float = 0.99  # [T2]
+    tau: float = 0.005  # [T2] soft update of every target after every gradient step
+    critic_lr: float = 1e-3  # [T2] every critic
+    user_lr: float = 1e-4  # [T2]
+    adversary_lr: float = 1e-4  # [T2] (unused without an adversary)
+    actor_hidden: list[int] = field(default_factory=lambda: [256, 256])  # [T2] every actor
+    critic_hidden: list[int] = field(default_factory=lambda: [256, 256])  # [T2]
+    actor_activation: str = "tanh"  # [T2] tanh in actor hidden layers
+    critic_activation: str = "relu"  # [ours] the paper does not say; ReLU is the DDPG norm
+    # [T2] sigma in units of each player's bound; [S] theta, dt. Action-robust adversaries
+    # act without noise [Tessler]
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
 
+    @classmethod
+    def check(cls, a) -> None:
+        """Raise ``ConfigError`` for a value of ``a`` (this schema's keys) that cannot work.
+        Subclasses check their own keys after ``super().check(a)``."""
+        from .models import _ACTIVATIONS
 
-@dataclass
-class DDPGConfig(AlgoConfig):
-    name: str = "ddpg"
-
-
-@dataclass
-class MMDDPGConfig(AlgoConfig):
-    name: str = "mmddpg"
-    eps: float = 1.0  # chosen by the normaliser ablation (docs/design.md); literal: 1e-6
-    floor: float = 0.0  # normaliser floor ρ: D = max(M, ρ·mean(stage)/(1−γ)) + ε; 0 = off
-
-
-@dataclass
-class RARLConfig(AlgoConfig):
-    name: str = "rarl"
-    # 0: simultaneous updates every step (paper Algorithm 2). N > 0: N user steps, then N
-    # adversary steps, as the original RARL alternates its players.
-    alternate_every: int = 0
-
-
-@dataclass
-class ActionRobustConfig(AlgoConfig):
-    name: str = MISSING
-    alpha: float = 0.1
-    # user gradient steps per adversary gradient step; Tessler et al.'s code uses 10.
-    user_steps_per_adversary_step: int = 1
-
-
-@dataclass
-class PRDDPGConfig(ActionRobustConfig):
-    name: str = "pr_ddpg"
-
-
-@dataclass
-class NRDDPGConfig(ActionRobustConfig):
-    name: str = "nr_ddpg"
+        for key in ("critic_lr", "user_lr", "adversary_lr", "tau", "gamma"):
+            _positive(f"algo.{key}", a[key])
+        for key in ("tau", "gamma"):
+            if a[key] > 1:
+                raise bad_value(f"algo.{key}", a[key], "a number in (0, 1]")
+        for key in ("actor_hidden", "critic_hidden"):
+            if len(a[key]) == 0 or any(not isinstance(h, int) or h <= 0 for h in a[key]):
+                raise bad_value(f"algo.{key}", list(a[key]), "a non-empty list of integers > 0")
+        for key in ("actor_activation", "critic_activation"):
+            if a[key] not in _ACTIVATIONS:
+                raise bad_value(f"algo.{key}", a[key], f"one of {sorted(_ACTIVATIONS)}")
+        ex = a.exploration
+        for key in ("theta", "dt"):
+            _positive(f"algo.exploration.{key}", ex[key])
+        if not isinstance(ex.sigma, (int, float)) or ex.sigma < 0:
+            raise bad_value("algo.exploration.sigma", ex.sigma, "a number >= 0")
 
 
 @dataclass
@@ -155,8 +147,7 @@ class StudyConfig:
 
     name: str = "paper"
     envs: list[str] = field(default_factory=lambda: ["reacher", "pusher"])
-    algos: list[str] = field(default_factory=lambda: ["ddpg", "mmddpg", "rarl", "pr_ddpg",
-                                                      "nr_ddpg"])
+    algos: list[str] = field(default_factory=lambda: _paper_algorithms())
     seeds: int = 10  # seeds 0 .. seeds-1
     seeds_together: bool = True  # train an (env, algo)'s new seeds in one process
     total_steps: int = 100_000
@@ -190,13 +181,10 @@ class AblationConfig:
     mlflow: MlflowConfig = field(default_factory=MlflowConfig)
 
 
-ALGO_SCHEMAS: dict[str, type[AlgoConfig]] = {
-    "ddpg": DDPGConfig,
-    "mmddpg": MMDDPGConfig,
-    "rarl": RARLConfig,
-    "pr_ddpg": PRDDPGConfig,
-    "nr_ddpg": NRDDPGConfig,
-}
+def _paper_algorithms() -> list[str]:
+    from .algorithms import paper_algorithms
+
+    return paper_algorithms()
 
 
 def register_configs() -> None:
@@ -209,8 +197,10 @@ def register_configs() -> None:
     # `/env_schema@_here_`, `/<algo>_schema@_here_`), so `env=` and `algo=` offer only the
     # YAML configs, never a schema.
     cs.store(name="env_schema", node=EnvConfig)
-    for name, schema in ALGO_SCHEMAS.items():
-        cs.store(name=f"{name}_schema", node=schema)
+    from .algorithms import REGISTRY
+
+    for name, algo in REGISTRY.items():
+        cs.store(name=f"{name}_schema", node=algo.config)
 
 
 # --------------------------------------------------------------------------- validation
@@ -223,16 +213,24 @@ def _positive(key: str, value: Any, *, integer: bool = False) -> None:
         raise bad_value(key, value, f"{kind} > 0")
 
 
+def check_number(key: str, value: Any, expected: str, ok, *, integer: bool = False) -> None:
+    """``value`` must be a finite number (an integer with ``integer``) for which ``ok`` holds;
+    else ``ConfigError`` saying ``key`` must be ``expected``."""
+    good = (isinstance(value, (int, float)) and not isinstance(value, bool)
+            and math.isfinite(value) and (not integer or float(value).is_integer()))
+    if not good or not ok(value):
+        raise bad_value(key, value, expected)
+
+
 def validate(cfg) -> None:
     """Raise ``ConfigError`` for any value that cannot work, before anything is built."""
+    from .algorithms import get_algorithm
     from .envs import TASKS
-    from .models import _ACTIVATIONS
     from .runtime import check_matmul_precision, resolve_device
 
     if cfg.env.name not in TASKS:
         raise bad_value("env", cfg.env.name, f"one of {sorted(TASKS)}")
-    if cfg.algo.name not in ALGO_SCHEMAS:
-        raise bad_value("algo", cfg.algo.name, f"one of {sorted(ALGO_SCHEMAS)}")
+    algo = get_algorithm(cfg.algo.name)
     for key in ("total_steps", "batch_size", "buffer_size", "checkpoint_every", "log_every",
                 "updates_per_step", "keep_checkpoints"):
         _positive(key, cfg[key], integer=True)
@@ -263,35 +261,7 @@ def validate(cfg) -> None:
     resolve_device(cfg.device)
     check_matmul_precision(cfg.matmul_precision)
     check_tracking_uri(tracking_uri(cfg.mlflow.tracking_uri))
-    a = cfg.algo
-    for key in ("critic_lr", "user_lr", "adversary_lr", "tau", "gamma"):
-        _positive(f"algo.{key}", a[key])
-    for key in ("tau", "gamma"):
-        if a[key] > 1:
-            raise bad_value(f"algo.{key}", a[key], "a number in (0, 1]")
-    for key in ("actor_hidden", "critic_hidden"):
-        if len(a[key]) == 0 or any(not isinstance(h, int) or h <= 0 for h in a[key]):
-            raise bad_value(f"algo.{key}", list(a[key]), "a non-empty list of integers > 0")
-    for key in ("actor_activation", "critic_activation"):
-        if a[key] not in _ACTIVATIONS:
-            raise bad_value(f"algo.{key}", a[key], f"one of {sorted(_ACTIVATIONS)}")
-    ex = a.exploration
-    for key in ("theta", "dt"):
-        _positive(f"algo.exploration.{key}", ex[key])
-    if not isinstance(ex.sigma, (int, float)) or ex.sigma < 0:
-        raise bad_value("algo.exploration.sigma", ex.sigma, "a number >= 0")
-    if "eps" in a:
-        _positive("algo.eps", a.eps)
-    if "floor" in a and (isinstance(a.floor, bool) or not isinstance(a.floor, (int, float))
-                         or not a.floor >= 0):
-        raise bad_value("algo.floor", a.floor, "a number >= 0 (0 = no floor)")
-    if "alpha" in a and not (0 <= a.alpha <= 1):
-        raise bad_value("algo.alpha", a.alpha, "a number in [0, 1]")
-    if "user_steps_per_adversary_step" in a:
-        _positive("algo.user_steps_per_adversary_step", a.user_steps_per_adversary_step,
-                  integer=True)
-    if "alternate_every" in a and (not isinstance(a.alternate_every, int) or a.alternate_every < 0):
-        raise bad_value("algo.alternate_every", a.alternate_every, "an integer >= 0 (0 = off)")
+    algo.config.check(cfg.algo)
     for key in ("gear_scale", "damping_scale"):
         _positive(f"env.{key}", cfg.env[key])
     if cfg.eval_episodes is not None:
@@ -361,7 +331,6 @@ def tracking_uri(cfg_uri: str | None) -> str:
 
 
 __all__ = [
-    "ALGO_SCHEMAS",
     "AlgoConfig",
     "ConfigError",
     "EnvConfig",

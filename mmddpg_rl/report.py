@@ -33,16 +33,16 @@ from mlflow.tracking import MlflowClient
 from rliable import metrics as rly
 
 from . import plots
+from .algorithms import REGISTRY, report_order
 from .config import tracking_uri as default_tracking_uri
 from .errors import ConfigError, bad_value
 from .evaluation import PROTOCOLS, across_seeds, config_columns, protocol_grid
 
 #: Known algorithms in report order (others follow, sorted), and their display names.
-ALGO_ORDER = ("mmddpg", "ddpg", "rarl", "pr_ddpg", "nr_ddpg")
-ALGO_LABELS = {"mmddpg": "MMDDPG", "ddpg": "DDPG", "rarl": "RARL", "pr_ddpg": "PR-DDPG",
-               "nr_ddpg": "NR-DDPG"}
+ALGO_ORDER = report_order()  # the registry's: the paper's own method first
+ALGO_LABELS = {name: algo.label for name, algo in REGISTRY.items()}
 #: The algorithm whose probability of improvement over every other one is reported.
-REFERENCE = "mmddpg"
+REFERENCE = ALGO_ORDER[0]  # the paper's own method
 CURVE_METRIC = "train/episode_discounted_cost"
 DEFAULT_EXPERIMENT = "mmddpg_rl"
 ENV_ORDER = ("reacher", "pusher")

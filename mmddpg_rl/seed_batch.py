@@ -120,6 +120,10 @@ class SeedBatchLoss(nn.Module):
         self._phases = {which: torch.vmap(self._phase(which), in_dims=(0, 0))
                         for which in ("critic_losses", "actor_losses")}
 
+    @property
+    def out_keys(self) -> list[str]:
+        return self.loss.out_keys
+
     def _phase(self, which: str):
         def one_seed(params: TensorDictBase, batch: TensorDictBase) -> dict:
             with self.loss.given_params(params):

@@ -610,6 +610,14 @@ class FiniteGuard:
                        f"{counters.step}", seeds)
 
 
+def _unmatched(parts: Parts, out: dict) -> None:
+    """A ``loss_*`` entry that no optimiser group takes is an error, never silently dropped."""
+    stray = [k for k in out if k.startswith("loss_") and k not in parts.loss_groups]
+    if stray:
+        raise RuntimeError(f"{type(parts.loss).__name__} returned {stray}, which no optimiser "
+                           f"group takes (the groups take {sorted(parts.loss_groups)})")
+
+
 def _step(optimizer, out: dict, keys) -> None:
     losses = [out[k] for k in keys if k in out]
     if not losses:
@@ -626,17 +634,25 @@ def update(parts: Parts, optimizer, updater, batch, index: int, *, seeds: int = 
 
     This is the order of the paper's algorithms (and of CleanRL's and SB3's DDPG). Within a
     phase the active ``loss_*`` entries touch disjoint parameters, so one backward serves
-    them all. Then every target moves by τ. ``user_grad_norm`` is the norm of the user's
+    them all. Then every target moves by τ (on the updates ``parts.targets_move`` says:
+    every one unless the algorithm delays its targets). ``user_grad_norm`` is the norm of the user's
     gradient as the optimiser received it (per seed when ``seeds`` > 1; NaN on an update
     without a user step): a normaliser that divides by nearly nothing shows up there first.
     """
     active = parts.active_losses(index)
     critic = parts.loss.critic_losses(batch)
+    _unmatched(parts, critic)
     _step(optimizer, critic, active)
     actor = parts.loss.actor_losses(batch)
+    _unmatched(parts, actor)
+    missing = [k for k in active if k not in critic and k not in actor]
+    if missing:
+        raise RuntimeError(f"update {index}: the schedule steps {missing}, which "
+                           f"{type(parts.loss).__name__} did not return")
     _step(optimizer, actor, active)
     grad_norm = user_grad_norm(parts.groups["user"][0], seeds)
-    updater.step()
+    if parts.targets_move(index):
+        updater.step()
     out = {k: v.detach() for k, v in {**critic, **actor}.items()}
     return TensorDict({**out, "user_grad_norm": grad_norm}, batch_size=[])
 

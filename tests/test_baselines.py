@@ -30,7 +30,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from mmddpg_rl.algorithms import REGISTRY, get_algorithm
-from mmddpg_rl.config import ALGO_SCHEMAS, ConfigError, register_configs, validate
+from mmddpg_rl.config import AlgoConfig, ConfigError, register_configs, validate
 from mmddpg_rl.envs import ADVERSARY_ACTION, USER_ACTION, make_env
 from mmddpg_rl.objectives import ActionRobustLoss, ActionRobustMixing, RARLLoss
 from mmddpg_rl.objectives.action_robust import USER_POLICY_ACTION
@@ -520,7 +520,7 @@ def test_rarl_force_reaches_the_env(env_name):
     torch.manual_seed(0)
     roll = env.rollout(20, parts.policy)
     w = roll[ADVERSARY_ACTION]
-    bound = parts.adversary_bound
+    bound = parts.loss.adversary_bound
     assert w.shape[-1] == (2 if env_name == "reacher" else 3)
     assert bound == (1.0 if env_name == "reacher" else 0.5)
     assert (w.abs() <= bound + 1e-6).all()
@@ -550,7 +550,7 @@ def test_action_robust_envs_apply_no_force(algo, env_name):
     exe, pol, mu = roll[USER_ACTION], roll[USER_POLICY_ACTION], roll[ADVERSARY_ACTION]
     # the adversary acts in the user's action space and bounds, without noise
     assert mu.shape == exe.shape
-    assert parts.adversary_bound == float(user_spec.space.high.max())
+    assert parts.loss.adversary_bound == float(user_spec.space.high.max())
     torch.testing.assert_close(mu, parts.loss.adversary_actor(roll.select("observation"))
                                .get(ADVERSARY_ACTION).detach())
     assert user_spec.is_in(exe) and user_spec.is_in(pol)
@@ -647,11 +647,17 @@ def test_algo_config_composes_with_documented_defaults(algo):
         assert a.alternate_every == 0
     else:
         assert a.alpha == 0.1 and a.user_steps_per_adversary_step == 1
-    # the YAML spells out every field of its schema, each line with a source tag
+    # the YAML holds the algorithm's own keys only (the shared ones are declared once, in
+    # AlgoConfig), each line with a source tag; NR-DDPG takes PR-DDPG's values
     text = (ROOT / "conf" / "algo" / f"{algo}.yaml").read_text()
     yaml = OmegaConf.create(text)
-    fields = {f.name for f in dataclasses.fields(ALGO_SCHEMAS[algo])}
-    assert set(yaml.keys()) - {"defaults"} == fields
+    shared = {f.name for f in dataclasses.fields(AlgoConfig)}
+    own = {f.name for f in dataclasses.fields(REGISTRY[algo].config)} - shared
+    if algo == "nr_ddpg":
+        assert set(yaml.keys()) - {"defaults"} == {"name"}
+        assert list(yaml.defaults) == ["pr_ddpg", "_self_"]
+        return
+    assert set(yaml.keys()) - {"defaults"} == own | {"name"}
     assert list(yaml.defaults) == [f"/{algo}_schema@_here_", "_self_"]
     lines = text.splitlines()
     for i, line in enumerate(lines):

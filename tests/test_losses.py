@@ -587,10 +587,10 @@ def reacher_envs():
 
 
 def _build(algo, env):
-    from mmddpg_rl.algorithms import build_ddpg, build_mmddpg
+    from mmddpg_rl.algorithms import get_algorithm
 
     torch.manual_seed(0)
-    return {"mmddpg": build_mmddpg, "ddpg": build_ddpg}[algo](_compose(algo), env)
+    return get_algorithm(algo).build(_compose(algo), env)
 
 
 def _env_batch(env, n=8, seed=0):

@@ -13,6 +13,7 @@ from rliable import metrics as rly
 
 from conftest import ROOT, compose, run_recipe, tiny_overrides
 from mmddpg_rl import report
+from mmddpg_rl.algorithms import paper_algorithms
 from mmddpg_rl.errors import ConfigError
 from mmddpg_rl.trainer import train
 
@@ -253,7 +254,10 @@ def test_notebook_executes_on_the_tiny_study(tiny_study, tmp_path, monkeypatch):
     assert (tmp_path / "nb" / "results.md").exists()
 
 
-def synthetic_study(seeds=3, algos=report.ALGO_ORDER, envs=("reacher", "pusher")):
+PAPER = tuple(a for a in report.ALGO_ORDER if a in paper_algorithms())
+
+
+def synthetic_study(seeds=3, algos=PAPER, envs=("reacher", "pusher")):
     """A Study built in memory (no store): every env, protocol and algorithm of the paper."""
     from mmddpg_rl.evaluation import protocol_grid
 

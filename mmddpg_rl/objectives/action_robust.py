@@ -41,6 +41,15 @@ def _check(mode: str, alpha: float) -> None:
 
 
 class ActionRobustLoss(TwoPlayerLoss):
+    """PR-/NR-MDP DDPG (``mode``): one critic on the executed action, the user descending and
+    the adversary ascending it through the mixing of the two actions (module docstring).
+
+    Losses: ``loss_critic`` (½·MSE to ``y``), ``loss_user``, ``loss_adversary`` (the negated
+    adversary objective); diagnostics ``q_value``, ``target_value``, ``adversary_objective``,
+    ``adversary_norm``, ``adversary_saturation``.
+    """
+
+    out_keys = ["loss_critic", "loss_user", "loss_adversary"]
     critic: TensorDictModule
     critic_params: TensorDictParams
     target_critic_params: TensorDictParams

@@ -36,8 +36,12 @@ _ESTIMATORS = {
 class CostLoss(LossModule):
     """Base class: functional networks with targets, one TD estimator per cost stream.
 
-    Subclasses list the ``("next", stream)`` entries they bootstrap in ``cost_streams``.
+    Subclasses list the ``("next", stream)`` entries they bootstrap in ``cost_streams`` and
+    their ``loss_*`` entries (each trains one optimiser group) in ``out_keys``; any other
+    entry they return is a diagnostic.
     """
+
+    out_keys: list[str] = []
 
     default_value_estimator = ValueEstimators.TD0
     cost_streams: tuple[str, ...] = ("cost",)

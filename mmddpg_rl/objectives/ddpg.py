@@ -10,18 +10,23 @@ from .common import CostLoss, half_mse
 
 
 class DDPGCostLoss(CostLoss):
+    """Deterministic policy gradient that *minimises* cost, with target actor and critic.
+
+    TorchRL's ``DDPGLoss`` maximises reward and has no target actor by default; this one
+    keeps the project's cost convention and always bootstraps through π'.
+
+    Losses: ``loss_critic`` (½·MSE to ``y``, trains the critic), ``loss_user``
+    (``mean Q(s, π(s))`` with the critic frozen, trains the actor); diagnostics ``q_value``,
+    ``target_value``.
+    """
+
+    out_keys = ["loss_critic", "loss_user"]
     user_actor: TensorDictModule
     critic: TensorDictModule
     user_actor_params: TensorDictParams
     critic_params: TensorDictParams
     target_user_actor_params: TensorDictParams
     target_critic_params: TensorDictParams
-
-    """Deterministic policy gradient that *minimises* cost, with target actor and critic.
-
-    TorchRL's ``DDPGLoss`` maximises reward and has no target actor by default; this one
-    keeps the project's cost convention and always bootstraps through π'.
-    """
 
     def __init__(self, actor: TensorDictModule, critic: TensorDictModule, *, gamma: float = 0.99):
         super().__init__(gamma=gamma)

@@ -26,6 +26,16 @@ from .common import TwoPlayerLoss, half_mse
 
 
 class FractionalMinimaxLoss(TwoPlayerLoss):
+    """MMDDPG's two critics and the players' shared fractional objective (module docstring).
+
+    Losses: ``loss_cost_critic`` and ``loss_disturbance_critic`` (½·MSE to ``y1``, ``y2`` at
+    the buffer actions), ``loss_user`` (``mean Q1(s, π(s), sg μ(s)) / D1``, descended),
+    ``loss_adversary`` (minus the objective with ``π(s)`` held fixed, so descending it ascends
+    the objective); diagnostics ``M1``, ``M2``, ``M*_nonpositive``, ``M*_floored`` (with a
+    floor), ``objective``, ``adversary_norm``, ``adversary_saturation``.
+    """
+
+    out_keys = ["loss_cost_critic", "loss_disturbance_critic", "loss_user", "loss_adversary"]
     cost_streams = ("cost", "disturbance_cost")
     cost_critic: TensorDictModule
     cost_critic_params: TensorDictParams

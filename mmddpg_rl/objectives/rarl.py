@@ -20,6 +20,15 @@ from .common import TwoPlayerLoss, half_mse
 
 
 class RARLLoss(TwoPlayerLoss):
+    """RARL's two critics on one cost, each player descending (user) or ascending (adversary)
+    its own critic (module docstring).
+
+    Losses: ``loss_user_critic``, ``loss_adversary_critic`` (½·MSE to ``y1``, ``y2``),
+    ``loss_user`` (``mean Q1(s, π(s))``), ``loss_adversary`` (``−mean Q2(s, μ(s))``);
+    diagnostics the critics' values and targets, ``adversary_norm``, ``adversary_saturation``.
+    """
+
+    out_keys = ["loss_user_critic", "loss_adversary_critic", "loss_user", "loss_adversary"]
     user_critic: TensorDictModule
     user_critic_params: TensorDictParams
     target_user_critic_params: TensorDictParams

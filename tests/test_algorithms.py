@@ -1,0 +1,80 @@
+"""The registry: every algorithm in one place, every list of algorithms from it, and no loss
+entry that trains nothing."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from conftest import ROOT, compose
+from mmddpg_rl import report
+from mmddpg_rl.algorithms import REGISTRY, Parts, get_algorithm, paper_algorithms
+from mmddpg_rl.config import StudyConfig
+from mmddpg_rl.envs import make_env
+from mmddpg_rl.trainer import make_optimizer, update
+
+
+def test_every_algorithm_has_one_yaml_and_every_list_comes_from_the_registry():
+    yamls = {p.stem for p in (ROOT / "conf" / "algo").glob("*.yaml")}
+    assert yamls == set(REGISTRY)
+    assert set(report.ALGO_ORDER) == set(REGISTRY)
+    assert report.ALGO_ORDER[0] == report.REFERENCE == "mmddpg"
+    assert {report.algo_label(a) for a in REGISTRY} == {a.label for a in REGISTRY.values()}
+    assert StudyConfig().algos == paper_algorithms()
+    assert {"ddpg", "mmddpg", "rarl", "pr_ddpg", "nr_ddpg"} <= set(paper_algorithms())
+    for name, algo in REGISTRY.items():
+        assert compose([f"algo={name}"]).algo.name == name
+        assert algo.config.__doc__
+
+
+class _Loss(torch.nn.Module):
+    """A stand-in loss: one parameter, and an extra ``loss_*`` entry when asked."""
+
+    out_keys = ["loss_user"]
+
+    def __init__(self, stray: bool):
+        super().__init__()
+        self.w = torch.nn.Parameter(torch.ones(()))
+        self.stray = stray
+
+    def critic_losses(self, batch):
+        return {"loss_forgotten": self.w * 2} if self.stray else {}
+
+    def actor_losses(self, batch):
+        return {"loss_user": self.w ** 2}
+
+
+class _NoTargets:
+    def step(self):
+        pass
+
+
+def _parts(stray: bool) -> Parts:
+    loss = _Loss(stray)
+    return Parts(loss=loss, policy=None, user_actor=None,
+                 groups={"user": ([loss.w], 0.1)}, loss_groups={"loss_user": "user"})
+
+
+def test_a_loss_entry_no_group_takes_is_an_error():
+    parts = _parts(stray=False)
+    update(parts, make_optimizer(parts), _NoTargets(), TensorDict(), 0)
+    parts = _parts(stray=True)
+    with pytest.raises(RuntimeError, match="loss_forgotten"):
+        update(parts, make_optimizer(parts), _NoTargets(), TensorDict(), 0)
+    loss = _Loss(False)
+    with pytest.raises(ValueError, match="every loss entry must train a group"):
+        Parts(loss=loss, policy=None, user_actor=None, groups={"user": ([loss.w], 0.1)},
+              loss_groups={"loss_user": "user", "loss_critic": "user"})
+
+
+@pytest.mark.parametrize("algo", sorted(REGISTRY))
+def test_declared_losses_are_what_each_loss_returns(algo):
+    spec = get_algorithm(algo)
+    env = make_env("reacher", seed=0, adversary_force=spec.uses_force, init_tracker=False)
+    parts = spec.build(compose([f"algo={algo}"]), env)
+    batch = env.rollout(8, break_when_any_done=False)
+    out = {**parts.loss.critic_losses(batch), **parts.loss.actor_losses(batch)}
+    assert sorted(k for k in out if k.startswith("loss_")) == sorted(parts.loss.out_keys)
+    assert type(parts.loss).__doc__
+    env.close()
