@@ -140,7 +140,7 @@ def install(timers: Timers) -> None:
             for attr, name in LOSS_ENTRY_POINTS.items():
                 if attr in cls.__dict__:
                     p(cls, attr, name)
-    p(CostLoss, "_run", "network call")
+    p(CostLoss, "network", "network call")
     p(CostLoss, "td_target", "td_target")
     p(TensorDictModule, "forward", "TensorDictModule")
     p(MLP, "forward", "MLP")

@@ -46,11 +46,6 @@ from .algorithms import Parts
 from .models import fast_forward, run_with
 
 
-def _functional_names(loss) -> list[str]:
-    """``<net>_params`` and ``target_<net>_params``: the loss's functional parameter sets."""
-    return [n for n, m in loss._modules.items() if isinstance(m, TensorDictParams)]
-
-
 def stack_parts(template: Parts, members: list[Parts]) -> Parts:
     """``template`` with every functional parameter set replaced by the members' stacked.
 
@@ -59,9 +54,8 @@ def stack_parts(template: Parts, members: list[Parts]) -> Parts:
     """
     loss, k = template.loss, len(members)
     replaced: dict[int, torch.Tensor] = {}
-    for name in _functional_names(loss):
-        own = loss._modules[name]
-        sets = [m.loss._modules[name] for m in members]
+    for name, own in loss.parameter_sets().items():
+        sets = [m.loss.parameter_sets()[name] for m in members]
 
         def stack(first, *rest):
             data = seed_stack([first.data, *(r.data for r in rest)])
@@ -73,7 +67,6 @@ def stack_parts(template: Parts, members: list[Parts]) -> Parts:
         for key, leaf in own.items(True, True):
             replaced[id(leaf)] = stacked.get(key)
         setattr(loss, name, TensorDictParams(stacked, no_convert=True))
-    loss.__dict__["_frozen"] = {}
     groups = {g: ([replaced[id(p)] for p in params], lr)
               for g, (params, lr) in template.groups.items()}
     return replace(template, groups=groups, policy=_stacked_policy(template))
@@ -99,43 +92,39 @@ def network_view(stacked: TensorDictBase) -> TensorDictBase:
 
 
 def num_seeds(loss) -> int:
-    return loss._modules[_functional_names(loss)[0]].batch_size[0]
+    return next(iter(loss.parameter_sets().values())).batch_size[0]
 
 
 class SeedBatchLoss(nn.Module):
     """The template loss's two phases, vmapped over the seed dimension.
 
     Every entry of the result has shape ``[K]``: entry k is exactly what the single-run loss
-    returns for seed k's parameters and minibatch ``batch[k]``.
+    returns for seed k's parameters and minibatch ``batch[k]``. Each seed's parameters are
+    passed to the loss explicitly (its phases' ``params``). A loss may draw random numbers
+    (``randomness="different"``): each seed gets its own draws.
     """
 
     def __init__(self, loss):
         super().__init__()
         self.loss = loss
         params = TensorDict(batch_size=[num_seeds(loss)])
-        for name in _functional_names(loss):
-            for key, leaf in loss._modules[name].items(True, True):
+        for name, stacked in loss.parameter_sets().items():
+            for key, leaf in stacked.items(True, True):
                 params.set((name, *(key if isinstance(key, tuple) else (key,))), leaf)
         self.__dict__["params"] = params  # the stacked leaves themselves (gradients flow)
-        self._phases = {which: torch.vmap(self._phase(which), in_dims=(0, 0))
+        self._phases = {which: torch.vmap(getattr(loss, which), in_dims=(0, 0),
+                                          randomness="different")
                         for which in ("critic_losses", "actor_losses")}
 
     @property
     def out_keys(self) -> list[str]:
         return self.loss.out_keys
 
-    def _phase(self, which: str):
-        def one_seed(params: TensorDictBase, batch: TensorDictBase) -> dict:
-            with self.loss.given_params(params):
-                return getattr(self.loss, which)(batch)
-
-        return one_seed
-
     def critic_losses(self, batch: TensorDictBase) -> dict:
-        return self._phases["critic_losses"](network_view(self.params), batch)
+        return self._phases["critic_losses"](batch, network_view(self.params))
 
     def actor_losses(self, batch: TensorDictBase) -> dict:
-        return self._phases["actor_losses"](network_view(self.params), batch)
+        return self._phases["actor_losses"](batch, network_view(self.params))
 
 
 class SeedStacked(TensorDictModuleBase):
@@ -163,12 +152,12 @@ class SeedStacked(TensorDictModuleBase):
 def _stacked_policy(template: Parts) -> TensorDictSequential:
     """The exploration policy with each of the loss's networks run per seed."""
     loss = template.loss
-    networks = {id(loss.__dict__[n[:-len("_params")]]): n for n in _functional_names(loss)
-                if not n.startswith("target_")}
+    networks = {id(getattr(loss, name)): name for name in loss.networks}
     modules = []
     for module in template.policy.module:
         name = networks.get(id(module))
-        modules.append(module if name is None else SeedStacked(module, loss._modules[name]))
+        modules.append(module if name is None
+                       else SeedStacked(module, getattr(loss, f"{name}_params")))
     return TensorDictSequential(*modules)
 
 

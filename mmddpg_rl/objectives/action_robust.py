@@ -78,37 +78,41 @@ class ActionRobustLoss(TwoPlayerLoss):
         self.mode = mode
         self.alpha = float(alpha)
 
-    def _q(self, obs: TensorDictBase, action: torch.Tensor, **kwargs) -> torch.Tensor:
-        """Q(s, action) with s from ``obs`` (``target`` / ``frozen`` as in ``_run``)."""
+    def _q(self, params: TensorDictBase | None, obs: TensorDictBase, action: torch.Tensor,
+           **kwargs) -> torch.Tensor:
+        """Q(s, action) with s from ``obs`` (``params``, ``target``, ``frozen`` as in
+        ``network``)."""
         td = obs.select("observation").set(USER_ACTION, action)
-        return self._run("critic", td, **kwargs).get(self.q_key)
+        return self.network("critic", params, td, **kwargs).get(self.q_key)
 
-    def critic_losses(self, batch: TensorDictBase) -> dict:
+    def critic_losses(self, batch: TensorDictBase,
+                      params: TensorDictBase | None = None) -> dict:
         alpha = self.alpha
         with torch.no_grad():
-            nxt = self.target_actions(batch, "user_actor", "adversary_actor")
+            nxt = self.target_actions(batch, params, "user_actor", "adversary_actor")
             pi_n, mu_n = nxt.get(USER_ACTION), nxt.get(ADVERSARY_ACTION)
             if self.mode == "nr":
-                next_q = self._q(nxt, (1 - alpha) * pi_n + alpha * mu_n, target=True)
+                next_q = self._q(params, nxt, (1 - alpha) * pi_n + alpha * mu_n, target=True)
             else:
-                next_q = ((1 - alpha) * self._q(nxt, pi_n, target=True)
-                          + alpha * self._q(nxt, mu_n, target=True))
+                next_q = ((1 - alpha) * self._q(params, nxt, pi_n, target=True)
+                          + alpha * self._q(params, nxt, mu_n, target=True))
             y = self.td_target(batch, "cost", next_q)
         # Critic at the stored (executed) action.
-        q = self._run("critic", self.state(batch, USER_ACTION)).get(self.q_key).squeeze(-1)
+        q = self.network("critic", params, self.state(batch, USER_ACTION)).get(self.q_key).squeeze(-1)
         return dict(loss_critic=half_mse(q, y), q_value=q.detach().mean(), target_value=y.mean())
 
-    def actor_losses(self, batch: TensorDictBase) -> dict:
+    def actor_losses(self, batch: TensorDictBase,
+                     params: TensorDictBase | None = None) -> dict:
         alpha = self.alpha
         # Both actors at s; each player's term holds the other's action fixed.
-        acts = self._run("adversary_actor", self._run("user_actor", self.state(batch)))
+        acts = self.network("adversary_actor", params, self.network("user_actor", params, self.state(batch)))
         pi, mu = acts.get(USER_ACTION), acts.get(ADVERSARY_ACTION)
         if self.mode == "nr":
-            user_q = self._q(acts, (1 - alpha) * pi + alpha * mu.detach(), frozen=True)
-            adv_q = self._q(acts, (1 - alpha) * pi.detach() + alpha * mu, frozen=True)
+            user_q = self._q(params, acts, (1 - alpha) * pi + alpha * mu.detach(), frozen=True)
+            adv_q = self._q(params, acts, (1 - alpha) * pi.detach() + alpha * mu, frozen=True)
         else:
-            user_q = self._q(acts, pi, frozen=True)
-            adv_q = self._q(acts, mu, frozen=True)
+            user_q = self._q(params, acts, pi, frozen=True)
+            adv_q = self._q(params, acts, mu, frozen=True)
         return dict(
             loss_user=user_q.mean(),
             loss_adversary=-adv_q.mean(),

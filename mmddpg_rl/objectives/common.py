@@ -15,8 +15,6 @@ or critic's parameters, so the entries of one phase can be summed for one backwa
 
 from __future__ import annotations
 
-from contextlib import contextmanager
-
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule
@@ -58,37 +56,47 @@ class CostLoss(LossModule):
         self.convert_to_functional(module, name, create_target_params=True)
         self._forwards[name] = fast_forward(module)
 
-    def _run(self, name: str, td: TensorDictBase, *, target: bool = False, frozen: bool = False):
+    def network(self, name: str, params: TensorDictBase | None, td: TensorDictBase, *,
+                target: bool = False, frozen: bool = False):
         """Run network ``name`` on ``td`` with its live, target or gradient-free parameters.
 
+        ``params``: ``None`` for the module's own parameter sets, else a TensorDict holding
+        them under the same names (``<name>_params``, ``target_<name>_params``): the seed
+        batch passes one seed's slice of its stacked parameters, under ``torch.vmap``.
         ``frozen`` detaches the parameters: gradients still flow to the *inputs* (an actor's
         output), never into this network.
         """
-        given = self.__dict__.get("_given_params")
-        if given is not None:  # one seed's slice of stacked parameters (see seed_batch.py)
-            params = given.get(f"target_{name}_params" if target else f"{name}_params")
+        key = f"target_{name}_params" if target else f"{name}_params"
+        if params is not None:
+            p = params.get(key)
             if frozen:
-                params = params.detach()
+                p = p.detach()
         elif frozen:
-            # detached views share storage with the live parameters, so one per network
-            # stays valid across optimiser steps (TorchRL's own losses cache them the same way)
-            params = self._frozen.get(name)
-            if params is None:
-                params = self._frozen[name] = getattr(self, f"{name}_params").detach()
+            p = self._frozen_params(name)
         else:
-            params = getattr(self, f"target_{name}_params" if target else f"{name}_params")
-        return run_with(getattr(self, name), self._forwards[name], params, td)
+            p = getattr(self, key)
+        return run_with(getattr(self, name), self._forwards[name], p, td)
 
-    @contextmanager
-    def given_params(self, params: TensorDictBase):
-        """Run the losses with ``params`` (keys ``<name>_params``, ``target_<name>_params``)
-        instead of the module's own: the seed batch calls the phases under ``torch.vmap``
-        with one seed's slice of its stacked parameters."""
-        self.__dict__["_given_params"] = params
-        try:
-            yield self
-        finally:
-            self.__dict__["_given_params"] = None
+    @property
+    def networks(self) -> tuple[str, ...]:
+        """The networks' names, in the order they were added; each has the parameter sets
+        ``<name>_params`` and ``target_<name>_params``."""
+        return tuple(self._forwards)
+
+    def parameter_sets(self) -> dict[str, TensorDictParams]:
+        """Every functional parameter set of the loss, live and target, by attribute name."""
+        return {key: getattr(self, key) for name in self.networks
+                for key in (f"{name}_params", f"target_{name}_params")}
+
+    def _frozen_params(self, name: str) -> TensorDictBase:
+        # detached views share storage with the live parameters, so one per network stays
+        # valid across optimiser steps (TorchRL's own losses cache them the same way); a
+        # parameter set replaced since (the seed batch stacks new ones in) gets a new view
+        live = getattr(self, f"{name}_params")
+        cached = self._frozen.get(name)
+        if cached is None or cached[0] is not live:
+            cached = self._frozen[name] = (live, live.detach())
+        return cached[1]
 
     def _apply(self, *args, **kwargs):
         self._frozen.clear()  # moved/cast parameters invalidate the cached detached views
@@ -126,11 +134,12 @@ class CostLoss(LossModule):
     def next_state(batch: TensorDictBase) -> TensorDictBase:
         return batch.get("next").select("observation").copy()
 
-    def target_actions(self, batch: TensorDictBase, *actors: str) -> TensorDictBase:
+    def target_actions(self, batch: TensorDictBase, params: TensorDictBase | None,
+                       *actors: str) -> TensorDictBase:
         """s' with the target actors' actions written in (call under ``no_grad``)."""
         nxt = self.next_state(batch)
         for name in actors:
-            nxt = self._run(name, nxt, target=True)
+            nxt = self.network(name, params, nxt, target=True)
         return nxt
 
     @staticmethod
@@ -141,10 +150,12 @@ class CostLoss(LossModule):
         return TensorDict(entries, batch_size=[])
 
     # ----------------------------------------------------------- the two phases
-    def critic_losses(self, batch: TensorDictBase) -> dict:
+    def critic_losses(self, batch: TensorDictBase,
+                      params: TensorDictBase | None = None) -> dict:
         raise NotImplementedError
 
-    def actor_losses(self, batch: TensorDictBase) -> dict:
+    def actor_losses(self, batch: TensorDictBase,
+                     params: TensorDictBase | None = None) -> dict:
         raise NotImplementedError
 
     def forward(self, batch: TensorDictBase) -> TensorDict:
@@ -168,12 +179,13 @@ class TwoPlayerLoss(CostLoss):
         self._add_network(adversary_actor, "adversary_actor")
         self.adversary_bound = adversary_bound
 
-    def critic_targets(self, batch: TensorDictBase, *critics: tuple[str, str, str]):
+    def critic_targets(self, batch: TensorDictBase, params: TensorDictBase | None,
+                       *critics: tuple[str, str, str]):
         """TD targets of critics ``(name, out_key, stream)`` at s' with both target actors."""
         with torch.no_grad():
-            nxt = self.target_actions(batch, "user_actor", "adversary_actor")
+            nxt = self.target_actions(batch, params, "user_actor", "adversary_actor")
             return [self.td_target(batch, stream,
-                                   self._run(name, nxt, target=True).get(key))
+                                   self.network(name, params, nxt, target=True).get(key))
                     for name, key, stream in critics]
 
     def adversary_diagnostics(self, mu) -> dict:

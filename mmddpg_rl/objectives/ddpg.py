@@ -35,14 +35,16 @@ class DDPGCostLoss(CostLoss):
         self.q_key = critic.out_keys[0]
         self.critic_in_keys = list(critic.in_keys)
 
-    def critic_losses(self, batch: TensorDictBase) -> dict:
+    def critic_losses(self, batch: TensorDictBase,
+                      params: TensorDictBase | None = None) -> dict:
         with torch.no_grad():
-            nxt = self.target_actions(batch, "user_actor")
-            next_q = self._run("critic", nxt, target=True).get(self.q_key)
+            nxt = self.target_actions(batch, params, "user_actor")
+            next_q = self.network("critic", params, nxt, target=True).get(self.q_key)
             y = self.td_target(batch, "cost", next_q)
-        q = self._run("critic", self.state(batch, *self.critic_in_keys)).get(self.q_key).squeeze(-1)
+        q = self.network("critic", params, self.state(batch, *self.critic_in_keys)).get(self.q_key).squeeze(-1)
         return dict(loss_critic=half_mse(q, y), q_value=q.detach().mean(), target_value=y.mean())
 
-    def actor_losses(self, batch: TensorDictBase) -> dict:
-        pi = self._run("user_actor", self.state(batch))
-        return dict(loss_user=self._run("critic", pi, frozen=True).get(self.q_key).mean())
+    def actor_losses(self, batch: TensorDictBase,
+                     params: TensorDictBase | None = None) -> dict:
+        pi = self.network("user_actor", params, self.state(batch))
+        return dict(loss_user=self.network("critic", params, pi, frozen=True).get(self.q_key).mean())

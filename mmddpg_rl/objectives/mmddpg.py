@@ -69,21 +69,23 @@ class FractionalMinimaxLoss(TwoPlayerLoss):
         self.eps = eps
         self.floor = floor
 
-    def _at_buffer_actions(self, batch: TensorDictBase):
+    def _at_buffer_actions(self, batch: TensorDictBase, params: TensorDictBase | None):
         stored = self.state(batch, USER_ACTION, ADVERSARY_ACTION)
-        q1 = self._run("cost_critic", stored).get(self.q1_key).squeeze(-1)
-        q2 = self._run("disturbance_critic", stored).get(self.q2_key).squeeze(-1)
+        q1 = self.network("cost_critic", params, stored).get(self.q1_key).squeeze(-1)
+        q2 = self.network("disturbance_critic", params, stored).get(self.q2_key).squeeze(-1)
         return q1, q2
 
-    def critic_losses(self, batch: TensorDictBase) -> dict:
-        y1, y2 = self.critic_targets(batch, ("cost_critic", self.q1_key, "cost"),
+    def critic_losses(self, batch: TensorDictBase,
+                      params: TensorDictBase | None = None) -> dict:
+        y1, y2 = self.critic_targets(batch, params, ("cost_critic", self.q1_key, "cost"),
                                      ("disturbance_critic", self.q2_key, "disturbance_cost"))
-        q1, q2 = self._at_buffer_actions(batch)  # critics at the buffer actions (a, w)
+        q1, q2 = self._at_buffer_actions(batch, params)  # critics at the buffer actions (a, w)
         return dict(loss_cost_critic=half_mse(q1, y1), loss_disturbance_critic=half_mse(q2, y2))
 
-    def actor_losses(self, batch: TensorDictBase) -> dict:
+    def actor_losses(self, batch: TensorDictBase,
+                     params: TensorDictBase | None = None) -> dict:
         with torch.no_grad():  # normalisers: batch means at the buffer actions, detached
-            q1, q2 = self._at_buffer_actions(batch)
+            q1, q2 = self._at_buffer_actions(batch, params)
             m1, m2 = q1.mean(), q2.mean()
             if self.floor:
                 scale = self.floor / (1 - self.gamma)
@@ -99,16 +101,16 @@ class FractionalMinimaxLoss(TwoPlayerLoss):
                 floored = {}
 
         # Fresh actions of both players at s.
-        acts = self._run("adversary_actor", self._run("user_actor", self.state(batch)))
+        acts = self.network("adversary_actor", params, self.network("user_actor", params, self.state(batch)))
         pi, mu = acts.get(USER_ACTION), acts.get(ADVERSARY_ACTION)
 
         # User's term: descend Q1(s, π(s), sg μ(s)) / D1 in θ.
         user_td = acts.select("observation").set(USER_ACTION, pi).set(ADVERSARY_ACTION, mu.detach())
-        q1_user = self._run("cost_critic", user_td, frozen=True).get(self.q1_key)
+        q1_user = self.network("cost_critic", params, user_td, frozen=True).get(self.q1_key)
         # Adversary's term: ascend Q1(s, sg π(s), μ(s))/D1 − Q2(s, μ(s))/D2 in φ.
         adv_td = acts.select("observation").set(USER_ACTION, pi.detach()).set(ADVERSARY_ACTION, mu)
-        q1_adv = self._run("cost_critic", adv_td, frozen=True).get(self.q1_key)
-        q2_adv = self._run("disturbance_critic", adv_td, frozen=True).get(self.q2_key)
+        q1_adv = self.network("cost_critic", params, adv_td, frozen=True).get(self.q1_key)
+        q2_adv = self.network("disturbance_critic", params, adv_td, frozen=True).get(self.q2_key)
         objective = q1_adv / d1 - q2_adv / d2
 
         out = dict(

@@ -53,13 +53,14 @@ class RARLLoss(TwoPlayerLoss):
         self.q1_key = user_critic.out_keys[0]
         self.q2_key = adversary_critic.out_keys[0]
 
-    def critic_losses(self, batch: TensorDictBase) -> dict:
-        y1, y2 = self.critic_targets(batch, ("user_critic", self.q1_key, "cost"),
+    def critic_losses(self, batch: TensorDictBase,
+                      params: TensorDictBase | None = None) -> dict:
+        y1, y2 = self.critic_targets(batch, params, ("user_critic", self.q1_key, "cost"),
                                      ("adversary_critic", self.q2_key, "cost"))
 
         # Critics at the buffer actions: Q1(s, a), Q2(s, w).
-        q1 = self._run("user_critic", self.state(batch, USER_ACTION)).get(self.q1_key).squeeze(-1)
-        q2 = self._run("adversary_critic", self.state(batch, ADVERSARY_ACTION)).get(
+        q1 = self.network("user_critic", params, self.state(batch, USER_ACTION)).get(self.q1_key).squeeze(-1)
+        q2 = self.network("adversary_critic", params, self.state(batch, ADVERSARY_ACTION)).get(
             self.q2_key
         ).squeeze(-1)
         return dict(
@@ -71,12 +72,13 @@ class RARLLoss(TwoPlayerLoss):
             adversary_target_value=y2.mean(),
         )
 
-    def actor_losses(self, batch: TensorDictBase) -> dict:
+    def actor_losses(self, batch: TensorDictBase,
+                     params: TensorDictBase | None = None) -> dict:
         # Each player through its own critic, critic parameters frozen.
-        pi = self._run("user_actor", self.state(batch))
-        q1_pi = self._run("user_critic", pi, frozen=True).get(self.q1_key)
-        mu = self._run("adversary_actor", self.state(batch))
-        q2_mu = self._run("adversary_critic", mu, frozen=True).get(self.q2_key)
+        pi = self.network("user_actor", params, self.state(batch))
+        q1_pi = self.network("user_critic", params, pi, frozen=True).get(self.q1_key)
+        mu = self.network("adversary_actor", params, self.state(batch))
+        q2_mu = self.network("adversary_critic", params, mu, frozen=True).get(self.q2_key)
         w = mu.get(ADVERSARY_ACTION).detach()
         return dict(loss_user=q1_pi.mean(), loss_adversary=-q2_mu.mean(),
                     **self.adversary_diagnostics(w))
