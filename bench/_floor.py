@@ -37,52 +37,44 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from mmddpg_rl.envs import task_spec
 
-ALGOS = ("ddpg", "mmddpg", "rarl", "pr_ddpg", "nr_ddpg")
-GAMMA, TAU, EPS, ALPHA = 0.99, 0.005, 1e-6, 0.1
-CRITIC_LR, ACTOR_LR = 1e-3, 1e-4
-HIDDEN = (256, 256)
+ACTIVATIONS = {nn.Tanh: torch.tanh, nn.ReLU: torch.relu, nn.ELU: F.elu}
+
+
+def algorithms() -> tuple[str, ...]:
+    """Every registered algorithm that supplies its floor (``Algorithm.floor``)."""
+    from mmddpg_rl.algorithms import REGISTRY
+
+    return tuple(name for name, a in REGISTRY.items() if a.floor is not None)
+
+
+ALGOS = algorithms()
 
 
 # --------------------------------------------------------------------------- networks
-def linear_stack(sizes) -> list[torch.Tensor]:
-    """``[W0, b0, W1, b1, ...]`` initialised like ``nn.Linear`` (as TorchRL's MLP is)."""
-    params = []
-    for i, o in zip(sizes[:-1], sizes[1:]):
-        layer = nn.Linear(i, o)
-        params += [layer.weight.detach().clone().requires_grad_(),
-                   layer.bias.detach().clone().requires_grad_()]
-    return params
+class PlainNet:
+    """One of the loss's networks as flat parameter lists: ``[W0, b0, W1, b1, ...]`` (a copy
+    of the loss's own initial weights) and a target copy. An actor's output goes through its
+    ``loc + scale·tanh`` head; a critic's inputs are concatenated."""
 
-
-class Actor:
-    """``loc + scale·tanh(L3 tanh(L2 tanh(L1 x)))``."""
-
-    def __init__(self, obs_dim: int, act_dim: int, bound: float):
-        self.params = linear_stack([obs_dim, *HIDDEN, act_dim])
-        self.target = [p.detach().clone() for p in self.params]
-        self.loc = torch.zeros(act_dim)
-        self.scale = torch.full((act_dim,), float(bound))
-        self.bound = float(bound)
-
-    def __call__(self, x, params=None):
-        w0, b0, w1, b1, w2, b2 = self.params if params is None else params
-        h = torch.tanh(F.linear(x, w0, b0))
-        h = torch.tanh(F.linear(h, w1, b1))
-        return self.loc + self.scale * torch.tanh(F.linear(h, w2, b2))
-
-
-class Critic:
-    """``L3 relu(L2 relu(L1 cat(inputs)))``, output ``[B, 1]``."""
-
-    def __init__(self, in_dim: int):
-        self.params = linear_stack([in_dim, *HIDDEN, 1])
-        self.target = [p.detach().clone() for p in self.params]
+    def __init__(self, module, params, target):
+        net = module.module
+        mlp = next(m for m in net.modules() if isinstance(m, nn.Sequential) and
+                   any(isinstance(c, nn.Linear) for c in m.children()))
+        self.act = ACTIVATIONS[next(type(c) for c in mlp.children()
+                                    if not isinstance(c, nn.Linear))]
+        head = [m for m in net.modules() if hasattr(m, "loc") and hasattr(m, "scale")]
+        self.loc, self.scale = (head[0].loc.clone(), head[0].scale.clone()) if head else (None,
+                                                                                          None)
+        self.params = [p.detach().clone().requires_grad_() for p in _weights(params)]
+        self.target = [p.detach().clone() for p in _weights(target)]
 
     def __call__(self, *inputs, params=None):
-        w0, b0, w1, b1, w2, b2 = self.params if params is None else params
-        h = torch.relu(F.linear(torch.cat(inputs, dim=-1), w0, b0))
-        h = torch.relu(F.linear(h, w1, b1))
-        return F.linear(h, w2, b2)
+        ps = self.params if params is None else params
+        h = torch.cat(inputs, dim=-1) if len(inputs) > 1 else inputs[0]
+        for i in range(0, len(ps) - 2, 2):
+            h = self.act(F.linear(h, ps[i], ps[i + 1]))
+        out = F.linear(h, ps[-2], ps[-1])
+        return out if self.loc is None else self.loc + self.scale * torch.tanh(out)
 
     def frozen(self, *inputs):
         """Gradient to the inputs only, never to the parameters (``params.detach()``)."""
@@ -92,8 +84,8 @@ class Critic:
         return self(*inputs, params=self.target)
 
 
-def half_mse(pred, target):
-    return 0.5 * (pred - target).pow(2).mean()
+def _weights(params) -> list[torch.Tensor]:
+    return [v for k, v in params.items(True, True) if k[-1] in ("weight", "bias")]
 
 
 # --------------------------------------------------------------------------- algorithms
@@ -101,123 +93,79 @@ def half_mse(pred, target):
 class Setup:
     algo: str
     env: str
+    cfg: object  # the run's config (``cfg.algo`` is what the floor's losses read)
+    spec: object  # the registry's Algorithm
     obs_dim: int
     act_dim: int
     act_bound: float
     adv_dim: int  # 0: no adversary actor
     adv_bound: float
-    force: bool  # the adversary's action is a force on a body (mmddpg, rarl)
-    user: Actor = None
-    adversary: Actor | None = None
-    critics: list = field(default_factory=list)
+    force: bool  # the adversary's action is a force on a body
+    nets: dict = field(default_factory=dict)  # loss network name -> PlainNet
     optimizer: torch.optim.Optimizer = None
     live: list = field(default_factory=list)  # every trainable tensor with a target
     targets: list = field(default_factory=list)
+    loss: object = None  # the loss module the networks were copied from
+
+    @property
+    def user(self) -> PlainNet:
+        return self.nets["user_actor"]
+
+    @property
+    def adversary(self) -> PlainNet | None:
+        return self.nets.get("adversary_actor")
 
 
 def make_setup(algo: str, env: str) -> Setup:
+    """The algorithm's networks as its registry entry builds them (same shapes, same initial
+    weights for a seed), one fused Adam over its learning-rate groups, its floor losses."""
+    from torchrl.objectives.utils import ValueEstimators
+
+    from _timing import compose
+    from mmddpg_rl.algorithms import get_algorithm
+    from mmddpg_rl.envs import ADVERSARY_ACTION, USER_ACTION, make_env
+
     if algo not in ALGOS:
         raise ValueError(f"algo={algo!r}: one of {ALGOS}")
-    task = task_spec(env)
-    genv = gym.make(task.gym_id)
-    obs_dim, act_dim = genv.observation_space.shape[0], genv.action_space.shape[0]
-    act_bound = float(genv.action_space.high.max())
-    genv.close()
-    force = algo in ("mmddpg", "rarl")
-    adv_dim = task.force_dim if force else (act_dim if algo in ("pr_ddpg", "nr_ddpg") else 0)
-    adv_bound = task.force_bound if force else act_bound
-    s = Setup(algo, env, obs_dim, act_dim, act_bound, adv_dim, adv_bound, force)
-    s.user = Actor(obs_dim, act_dim, act_bound)
-    if adv_dim:
-        s.adversary = Actor(obs_dim, adv_dim, adv_bound)
-    if algo == "ddpg" or algo in ("pr_ddpg", "nr_ddpg"):
-        s.critics = [Critic(obs_dim + act_dim)]  # Q(s, a) / Q(s, executed action)
-    elif algo == "mmddpg":
-        s.critics = [Critic(obs_dim + act_dim + adv_dim), Critic(obs_dim + adv_dim)]
-    else:  # rarl
-        s.critics = [Critic(obs_dim + act_dim), Critic(obs_dim + adv_dim)]
-    groups = [{"params": [p for c in s.critics for p in c.params], "lr": CRITIC_LR},
-              {"params": s.user.params, "lr": ACTOR_LR}]
-    nets = [*s.critics, s.user]
-    if s.adversary is not None:
-        groups.append({"params": s.adversary.params, "lr": ACTOR_LR})
-        nets.append(s.adversary)
+    spec = get_algorithm(algo)
+    cfg = compose([f"env={env}", f"algo={algo}"])
+    tenv = make_env(env, seed=0, adversary_force=spec.uses_force, init_tracker=False)
+    parts = spec.build(cfg, tenv)
+    actions = tenv.full_action_spec
+    tenv.close()
+    loss = parts.loss
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.algo.gamma)
+    user = actions[USER_ACTION]
+    adv = actions[ADVERSARY_ACTION] if spec.uses_force else (
+        user if "adversary_actor" in loss.networks else None)
+    s = Setup(algo, env, cfg, spec, tenv.observation_spec["observation"].shape[-1],
+              user.shape[-1], float(user.space.high.max()),
+              0 if adv is None else adv.shape[-1],
+              float(user.space.high.max()) if adv is None else float(adv.space.high.max()),
+              spec.uses_force, loss=loss)
+    for name in loss.networks:
+        s.nets[name] = PlainNet(getattr(loss, name), getattr(loss, f"{name}_params"),
+                                getattr(loss, f"target_{name}_params"))
+    owner = {id(p): name for name in loss.networks
+             for p in getattr(loss, f"{name}_params").values(True, True)}
+    groups = []
+    for params, lr in parts.groups.values():  # each group: the networks its leaves are of
+        names = list(dict.fromkeys(owner[id(p)] for p in params))
+        groups.append({"params": [p for n in names for p in s.nets[n].params], "lr": lr})
     s.optimizer = torch.optim.Adam(groups, fused=True)
-    s.live = [p for n in nets for p in n.params]
-    s.targets = [p for n in nets for p in n.target]
+    s.live = [p for n in s.nets.values() for p in n.params]
+    s.targets = [p for n in s.nets.values() for p in n.target]
     return s
 
 
 def critic_loss(s: Setup, b: dict) -> torch.Tensor:
     """Phase 1, the sum of the critics' losses (targets under ``no_grad``)."""
-    obs, nobs, a, c, term = b["obs"], b["next_obs"], b["action"], b["cost"], b["terminated"]
-    not_term = 1.0 - term
-    user, adv = s.user, s.adversary
-    if s.algo == "ddpg":
-        (q,) = s.critics
-        with torch.no_grad():
-            y = c + GAMMA * not_term * q.tgt(nobs, user(nobs, user.target)).squeeze(-1)
-        return half_mse(q(obs, a).squeeze(-1), y)
-    if s.algo == "mmddpg":
-        q1, q2 = s.critics
-        w = b["force"]
-        with torch.no_grad():
-            pi_n, mu_n = user(nobs, user.target), adv(nobs, adv.target)
-            y1 = c + GAMMA * not_term * q1.tgt(nobs, pi_n, mu_n).squeeze(-1)
-            y2 = b["disturbance_cost"] + GAMMA * not_term * q2.tgt(nobs, mu_n).squeeze(-1)
-        return half_mse(q1(obs, a, w).squeeze(-1), y1) + half_mse(q2(obs, w).squeeze(-1), y2)
-    if s.algo == "rarl":
-        q1, q2 = s.critics
-        w = b["force"]
-        with torch.no_grad():
-            pi_n, mu_n = user(nobs, user.target), adv(nobs, adv.target)
-            y1 = c + GAMMA * not_term * q1.tgt(nobs, pi_n).squeeze(-1)
-            y2 = c + GAMMA * not_term * q2.tgt(nobs, mu_n).squeeze(-1)
-        return half_mse(q1(obs, a).squeeze(-1), y1) + half_mse(q2(obs, w).squeeze(-1), y2)
-    # pr_ddpg / nr_ddpg: one critic on the executed action
-    (q,) = s.critics
-    with torch.no_grad():
-        pi_n, mu_n = user(nobs, user.target), adv(nobs, adv.target)
-        if s.algo == "nr_ddpg":
-            next_q = q.tgt(nobs, (1 - ALPHA) * pi_n + ALPHA * mu_n)
-        else:
-            next_q = (1 - ALPHA) * q.tgt(nobs, pi_n) + ALPHA * q.tgt(nobs, mu_n)
-        y = c + GAMMA * not_term * next_q.squeeze(-1)
-    return half_mse(q(obs, a).squeeze(-1), y)
+    return s.spec.floor.critic_loss(s.nets, b, s.cfg.algo)
 
 
 def actor_loss(s: Setup, b: dict) -> torch.Tensor:
     """Phase 2, the sum of the players' losses against the (updated) critics, frozen."""
-    obs = b["obs"]
-    user, adv = s.user, s.adversary
-    if s.algo == "ddpg":
-        (q,) = s.critics
-        return q.frozen(obs, user(obs)).mean()
-    if s.algo == "mmddpg":
-        q1, q2 = s.critics
-        with torch.no_grad():  # normalisers at the buffer actions, after the critic step
-            m1 = q1(obs, b["action"], b["force"]).mean()
-            m2 = q2(obs, b["force"]).mean()
-        d1, d2 = m1.clamp_min(0) + EPS, m2.clamp_min(0) + EPS
-        pi, mu = user(obs), adv(obs)
-        q1_user = q1.frozen(obs, pi, mu.detach())
-        q1_adv = q1.frozen(obs, pi.detach(), mu)
-        q2_adv = q2.frozen(obs, mu)
-        objective = q1_adv / d1 - q2_adv / d2
-        return (q1_user / d1).mean() - objective.mean()
-    if s.algo == "rarl":
-        q1, q2 = s.critics
-        pi, mu = user(obs), adv(obs)
-        return q1.frozen(obs, pi).mean() - q2.frozen(obs, mu).mean()
-    (q,) = s.critics
-    pi, mu = user(obs), adv(obs)
-    if s.algo == "nr_ddpg":
-        user_q = q.frozen(obs, (1 - ALPHA) * pi + ALPHA * mu.detach())
-        adv_q = q.frozen(obs, (1 - ALPHA) * pi.detach() + ALPHA * mu)
-    else:
-        user_q = q.frozen(obs, pi)
-        adv_q = q.frozen(obs, mu)
-    return user_q.mean() - adv_q.mean()
+    return s.spec.floor.actor_loss(s.nets, b, s.cfg.algo)
 
 
 # --------------------------------------------------------------------------- replay
@@ -262,7 +210,7 @@ def update(s: Setup, b: dict, phases: list | None = None) -> None:
         t3 = time.perf_counter_ns()
         forward, backward, adam = forward + t1 - t0, backward + t2 - t1, adam + t3 - t2
     with torch.no_grad():
-        torch._foreach_lerp_(s.targets, s.live, TAU)
+        torch._foreach_lerp_(s.targets, s.live, s.cfg.algo.tau)
     if phases is not None:
         phases.append((forward, backward, adam, time.perf_counter_ns() - t3))
 
@@ -287,8 +235,9 @@ class Acting:
         self.w = np.zeros(s.adv_dim)
 
     def _ou(self, x, bound):
-        x += 0.15 * (0.0 - x) * 0.01 + 0.2 * bound * math.sqrt(0.01) * self.rng.standard_normal(
-            x.shape)
+        ex = self.s.cfg.algo.exploration
+        x += ex.theta * (0.0 - x) * ex.dt + ex.sigma * bound * math.sqrt(ex.dt) * (
+            self.rng.standard_normal(x.shape))
         return x
 
     def act(self) -> np.ndarray:
@@ -302,10 +251,8 @@ class Acting:
                 if s.force:
                     w = mu + self._ou(self.noise_w, s.adv_bound)
                     self.w = np.clip(w, -s.adv_bound, s.adv_bound)
-                elif s.algo == "nr_ddpg":
-                    a = (1 - ALPHA) * a + ALPHA * mu
-                elif self.rng.random() < ALPHA:  # pr_ddpg
-                    a = mu
+                elif s.spec.floor.execute is not None:
+                    a = s.spec.floor.execute(s.cfg.algo, a, mu, self.rng)
         return a
 
     def step(self, a) -> None:
@@ -489,45 +436,19 @@ def matmul_ceiling(algo: str, env: str, cache: dict | None = None) -> Ceiling:
 
 
 # --------------------------------------------------------------------------- check
-_NETS = {  # floor network -> name in our loss module
-    "ddpg": ("critic",), "pr_ddpg": ("critic",), "nr_ddpg": ("critic",),
-    "mmddpg": ("cost_critic", "disturbance_critic"), "rarl": ("user_critic", "adversary_critic"),
-}
-
-
-def _weights(params) -> list[torch.Tensor]:
-    return [v for k, v in params.items(True, True) if k[-1] in ("weight", "bias")]
-
-
-def check_against_ours(algo: str, env: str, compose) -> tuple[float, float]:
-    """Both phases' losses of the floor and of our loss module on one batch, same weights.
+def check_against_ours(algo: str, env: str) -> tuple[float, float]:
+    """Both phases' losses of the floor and of our loss module on one batch, same weights
+    (the floor's networks are copies of the loss's).
 
     Returns the largest relative differences (critic phase, actor phase).
     """
     from tensordict import TensorDict
-    from torchrl.objectives.utils import ValueEstimators
 
-    from mmddpg_rl.algorithms import get_algorithm
-    from mmddpg_rl.envs import ADVERSARY_ACTION, USER_ACTION, make_env
+    from mmddpg_rl.envs import ADVERSARY_ACTION, USER_ACTION
 
     torch.manual_seed(0)
-    cfg = compose([f"env={env}", f"algo={algo}"])
-    spec = get_algorithm(algo)
-    tenv = make_env(env, seed=0, adversary_force=spec.uses_force)
-    loss = spec.build(cfg, tenv).loss
-    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.algo.gamma)
-    tenv.close()
     s = make_setup(algo, env)
-    pairs = [(s.user, "user_actor")] + list(zip(s.critics, _NETS[algo]))
-    if s.adversary is not None:
-        pairs.append((s.adversary, "adversary_actor"))
-    with torch.no_grad():
-        for net, name in pairs:
-            for mine, theirs in ((net.params, _weights(getattr(loss, f"{name}_params"))),
-                                 (net.target, _weights(getattr(loss, f"target_{name}_params")))):
-                assert [m.shape for m in mine] == [t.shape for t in theirs], name
-                for m, t in zip(mine, theirs):
-                    m.copy_(t)
+    loss = s.loss
     b = Replay(s, 1000, 128).sample()
     b["cost"] = b["cost"].abs()
     if "disturbance_cost" in b:

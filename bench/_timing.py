@@ -4,6 +4,21 @@ from __future__ import annotations
 
 import statistics
 import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def compose(overrides: list[str]):
+    """``conf/train.yaml`` composed with ``overrides``, as ``recipes/train.py`` composes it."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    from mmddpg_rl.config import register_configs
+
+    register_configs()
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        return hydra_compose("train", overrides=overrides)
 
 
 def best(fn, repeats: int) -> tuple[float, float]:

@@ -49,6 +49,9 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _floor  # noqa: E402
+from _timing import compose  # noqa: E402,F401  (the benches' one Hydra composition)
+
+from mmddpg_rl.config import AlgoConfig  # noqa: E402  (the shared defaults, paper Table II)
 
 ROOT = Path(__file__).resolve().parent.parent
 ALGOS = _floor.ALGOS
@@ -118,17 +121,6 @@ class Stores:
         return f"sqlite:///{d / 'mlflow.db'}", d
 
 
-def compose(overrides: list[str]):
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
-
-    from mmddpg_rl.config import register_configs
-
-    register_configs()
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        return hydra_compose("train", overrides=overrides)
-
-
 def plan(learning_starts: int, window: int, repeats: int) -> int:
     """total_steps: the first window boundary at or after L, then ``repeats`` windows."""
     first = -(-learning_starts // window) * window
@@ -181,8 +173,8 @@ def run_sb3(env, *, learning_starts, window, repeats, threads, seed=0):
         """Critic lr 1e-3, actor lr 1e-4 (SB3 otherwise gives both one learning rate)."""
 
         def _update_learning_rate(self, optimizers):
-            update_learning_rate(self.critic.optimizer, _floor.CRITIC_LR)
-            update_learning_rate(self.actor.optimizer, _floor.ACTOR_LR)
+            update_learning_rate(self.critic.optimizer, AlgoConfig.critic_lr)
+            update_learning_rate(self.actor.optimizer, AlgoConfig.user_lr)
 
     class Windows(BaseCallback):
         # on_step runs after env step n; the update of step n follows it. A window from
@@ -203,8 +195,8 @@ def run_sb3(env, *, learning_starts, window, repeats, threads, seed=0):
     noise = OrnsteinUhlenbeckActionNoise(mean=np.zeros(dim), sigma=0.2 * np.ones(dim),
                                          theta=0.15, dt=0.01)
     model = TableIIDDPG(
-        "MlpPolicy", genv, learning_rate=_floor.CRITIC_LR, buffer_size=1_000_000,
-        learning_starts=learning_starts, batch_size=128, tau=_floor.TAU, gamma=_floor.GAMMA,
+        "MlpPolicy", genv, learning_rate=AlgoConfig.critic_lr, buffer_size=1_000_000,
+        learning_starts=learning_starts, batch_size=128, tau=AlgoConfig.tau, gamma=AlgoConfig.gamma,
         train_freq=1, gradient_steps=1, action_noise=noise,
         policy_kwargs=dict(net_arch=dict(pi=[256, 256], qf=[256, 256])),
         verbose=0, seed=seed, device="cpu",
@@ -348,7 +340,7 @@ def main(argv=None) -> int:
 
     # the floor computes our losses: same weights, same batch -> same values
     diffs = [d for env in args.envs for algo in args.algos
-             for d in _floor.check_against_ours(algo, env, compose)]
+             for d in _floor.check_against_ours(algo, env)]
     check = (f"floor check: both phases' losses equal ours on the same weights and batch "
              f"(largest relative difference {max(diffs):.1e})")
     print(check, flush=True)

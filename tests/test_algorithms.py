@@ -78,3 +78,17 @@ def test_declared_losses_are_what_each_loss_returns(algo):
     assert sorted(k for k in out if k.startswith("loss_")) == sorted(parts.loss.out_keys)
     assert type(parts.loss).__doc__
     env.close()
+
+
+@pytest.mark.parametrize("algo", sorted(a for a, s in REGISTRY.items() if s.floor is not None))
+def test_the_bench_floor_computes_each_algorithms_losses(algo):
+    """bench/_floor.py runs each algorithm's registered plain-PyTorch update; on the loss's
+    own weights and one batch it gives the loss's values."""
+    import sys
+
+    sys.path.insert(0, str(ROOT / "bench"))
+    import _floor
+
+    assert algo in _floor.ALGOS
+    critic, actor = _floor.check_against_ours(algo, "reacher")
+    assert critic < 1e-5 and actor < 1e-5

@@ -98,14 +98,16 @@ class ActionRobustLoss(TwoPlayerLoss):
                           + alpha * self._q(params, nxt, mu_n, target=True))
             y = self.td_target(batch, "cost", next_q)
         # Critic at the stored (executed) action.
-        q = self.network("critic", params, self.state(batch, USER_ACTION)).get(self.q_key).squeeze(-1)
+        q = self.network("critic", params, self.state(batch, USER_ACTION)).get(self.q_key)
+        q = q.squeeze(-1)
         return dict(loss_critic=half_mse(q, y), q_value=q.detach().mean(), target_value=y.mean())
 
     def actor_losses(self, batch: TensorDictBase,
                      params: TensorDictBase | None = None) -> dict:
         alpha = self.alpha
         # Both actors at s; each player's term holds the other's action fixed.
-        acts = self.network("adversary_actor", params, self.network("user_actor", params, self.state(batch)))
+        acts = self.network("adversary_actor", params,
+                            self.network("user_actor", params, self.state(batch)))
         pi, mu = acts.get(USER_ACTION), acts.get(ADVERSARY_ACTION)
         if self.mode == "nr":
             user_q = self._q(params, acts, (1 - alpha) * pi + alpha * mu.detach(), frozen=True)

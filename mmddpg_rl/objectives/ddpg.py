@@ -41,10 +41,12 @@ class DDPGCostLoss(CostLoss):
             nxt = self.target_actions(batch, params, "user_actor")
             next_q = self.network("critic", params, nxt, target=True).get(self.q_key)
             y = self.td_target(batch, "cost", next_q)
-        q = self.network("critic", params, self.state(batch, *self.critic_in_keys)).get(self.q_key).squeeze(-1)
+        q = self.network("critic", params, self.state(batch, *self.critic_in_keys))
+        q = q.get(self.q_key).squeeze(-1)
         return dict(loss_critic=half_mse(q, y), q_value=q.detach().mean(), target_value=y.mean())
 
     def actor_losses(self, batch: TensorDictBase,
                      params: TensorDictBase | None = None) -> dict:
         pi = self.network("user_actor", params, self.state(batch))
-        return dict(loss_user=self.network("critic", params, pi, frozen=True).get(self.q_key).mean())
+        q = self.network("critic", params, pi, frozen=True).get(self.q_key)
+        return dict(loss_user=q.mean())

@@ -101,7 +101,8 @@ class FractionalMinimaxLoss(TwoPlayerLoss):
                 floored = {}
 
         # Fresh actions of both players at s.
-        acts = self.network("adversary_actor", params, self.network("user_actor", params, self.state(batch)))
+        acts = self.network("adversary_actor", params,
+                            self.network("user_actor", params, self.state(batch)))
         pi, mu = acts.get(USER_ACTION), acts.get(ADVERSARY_ACTION)
 
         # User's term: descend Q1(s, π(s), sg μ(s)) / D1 in θ.

@@ -59,7 +59,8 @@ class RARLLoss(TwoPlayerLoss):
                                      ("adversary_critic", self.q2_key, "cost"))
 
         # Critics at the buffer actions: Q1(s, a), Q2(s, w).
-        q1 = self.network("user_critic", params, self.state(batch, USER_ACTION)).get(self.q1_key).squeeze(-1)
+        q1 = self.network("user_critic", params, self.state(batch, USER_ACTION)).get(self.q1_key)
+        q1 = q1.squeeze(-1)
         q2 = self.network("adversary_critic", params, self.state(batch, ADVERSARY_ACTION)).get(
             self.q2_key
         ).squeeze(-1)
