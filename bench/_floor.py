@@ -462,9 +462,16 @@ def check_against_ours(algo: str, env: str) -> tuple[float, float]:
         root[ADVERSARY_ACTION] = b["force"]
         nxt["disturbance_cost"] = b["disturbance_cost"].unsqueeze(-1)
     td = TensorDict({**root, "next": nxt}, batch_size=[128])
+
+    def same_draws(phase, *args):  # a loss that samples noise draws the same numbers in both
+        with torch.random.fork_rng():
+            torch.manual_seed(1)
+            return phase(*args)
+
     out = []
-    for mine, theirs in ((critic_loss(s, b), loss.critic_losses(td.clone())),
-                         (actor_loss(s, b), loss.actor_losses(td.clone()))):
+    for floor_phase, our_phase in ((critic_loss, loss.critic_losses),
+                                   (actor_loss, loss.actor_losses)):
+        mine, theirs = same_draws(floor_phase, s, b), same_draws(our_phase, td.clone())
         ref = sum(v for k, v in theirs.items() if k.startswith("loss_"))
         out.append(float(((mine - ref).abs() / ref.abs().clamp_min(1e-8)).detach()))
     return tuple(out)
