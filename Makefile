@@ -12,8 +12,8 @@ $(STAMP): pyproject.toml
 	# torch first, pinned to the machines' local CPU build, so no multi-GB CUDA wheel is pulled
 	$(PY) -m pip install -q torch==2.13.0
 	$(PY) -m pip install -q -e ".[test]"
-	# the Ray launcher plugin alone (not ray itself), so its config composes in the tests;
-	# `pip install -e ".[cluster]"` brings ray to actually launch on a cluster
+	# the Ray launcher plugin without its pins (it asks for cloudpickle<3; MLflow has 3.x,
+	# which works): ray itself comes with the test extra, and the tests launch through it
 	$(PY) -m pip install -q --no-deps "hydra-ray-launcher==1.2.2"
 	touch $(STAMP)
 

@@ -1,11 +1,12 @@
 """A real two-job sweep through the Ray launcher (``hydra/launcher=ray_cluster``) on a local
 Ray instance, against the basic launcher: the same runs, the same metrics.
 
-Ray is not among the test dependencies (``pip install -e ".[cluster]"`` brings it; its
-launcher plugin pins ``cloudpickle<3`` while MLflow here has 3.x, which works). The test runs
-with the interpreter named by ``$RAY_PYTHON`` (one that can import ray and this project),
-else this one if it has ray, else it skips. Checked on 2026-12-15 with ray 2.60.0,
-hydra-ray-launcher 1.2.2, cloudpickle 3.1.3, Python 3.11 (docs/design.md).
+Ray is a test dependency (the test extra; the Makefile installs the launcher plugin without
+its ``cloudpickle<3`` pin, since MLflow here has 3.x, which works), so ``make test`` and CI
+launch through it. The test runs with the interpreter named by ``$RAY_PYTHON`` (one that can
+import ray and this project), else this one; it skips only where ray is missing, i.e. an
+environment set up without the test extra. Checked with ray 2.60.0 (2026-12-15) and 2.61.0
+(2026-12-18), hydra-ray-launcher 1.2.2, cloudpickle 3.1.3, Python 3.11 (docs/design.md).
 """
 
 from __future__ import annotations
