@@ -647,6 +647,10 @@ def test_algo_config_composes_with_documented_defaults(algo):
         assert a.alternate_every == 0
     else:
         assert a.alpha == 0.1 and a.user_steps_per_adversary_step == 1
+
+
+@pytest.mark.parametrize("algo", sorted(REGISTRY))
+def test_algo_yaml_holds_its_own_keys_each_with_a_source(algo):
     # the YAML holds the algorithm's own keys only (the shared ones are declared once, in
     # AlgoConfig), each line with a source tag; NR-DDPG takes PR-DDPG's values
     text = (ROOT / "conf" / "algo" / f"{algo}.yaml").read_text()
