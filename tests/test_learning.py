@@ -7,7 +7,8 @@ action on the very same 50 evaluation episodes.
 
 Budgets are far below the paper's 100k steps (seed 0, 1k random steps then learning), so the
 bars differ per algorithm; the measured costs at 5k steps on the 2-core machine were
-DDPG 6.5, PR-DDPG 7.7, NR-DDPG 8.4, MMDDPG (eps = 1) 7.5, against 9.1 for the zero action.
+DDPG 6.5, PR-DDPG 7.7, NR-DDPG 8.4, MMDDPG (eps = 1) 7.5, TD3 6.8 (its defaults: delay 2,
+smoothing 0.2 clipped at 0.5), against 9.1 for the zero action.
 MMDDPG with the literal eps = 1e-6 and no floor is slower at such budgets (9.6 at 5k): while
 the cost critic is untrained its batch mean M1 can be <= 0, D1 is then eps and the user's
 first gradients are ~1e5 times too large, which holds Adam's step size down for thousands of
@@ -56,6 +57,7 @@ def learn(tmp_path, store, algo, steps, *extra):
     ("ddpg", [], 0.85),
     ("pr_ddpg", [], 0.9),
     ("nr_ddpg", [], 0.97),
+    ("td3", [], 0.9),
 ])
 def test_learns_to_beat_the_zero_action(tmp_path, store, zero_action_cost, algo, extra, ratio):
     assert 8.5 < zero_action_cost < 10.5  # SPEC §6: 9.8 over its own episodes

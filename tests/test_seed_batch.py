@@ -65,9 +65,14 @@ def _train_both(algo_name: str, updates: int = 3, perturb=None, *extra, alone: b
     return members, stacked, plain, together
 
 
+#: Per algorithm: a non-default schedule to cover, and no noise drawn inside the loss (a seed
+#: of the batch draws its own, so it cannot equal the lone run's draw; tested in test_td3).
+BATCH_EXTRA = {"rarl": ["algo.alternate_every=2"], "td3": ["algo.policy_noise=0"]}
+
+
 @pytest.mark.parametrize("algo", sorted(REGISTRY))
 def test_batched_update_is_each_seeds_own_update(algo):
-    extra = ["algo.alternate_every=2"] if algo == "rarl" else []
+    extra = BATCH_EXTRA.get(algo, [])
     members, stacked, plain, together = _train_both(algo, 3, None, *extra)
     for u, out in enumerate(together):
         for i in range(K):

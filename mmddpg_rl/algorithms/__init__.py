@@ -3,7 +3,7 @@
 Importing this package registers them, in this order (the study's and reports' order).
 """
 
-from . import ddpg, mmddpg, rarl, action_robust  # noqa: F401  (registrations)
+from . import ddpg, mmddpg, rarl, action_robust, td3  # noqa: F401  (registrations)
 from .base import (REGISTRY, Algorithm, Parts, get_algorithm, paper_algorithms, params_of,
                    register, report_order, user_actor_for)
 

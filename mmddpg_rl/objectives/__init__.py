@@ -5,6 +5,7 @@ from .common import CostLoss
 from .ddpg import DDPGCostLoss
 from .mmddpg import FractionalMinimaxLoss
 from .rarl import RARLLoss
+from .td3 import TD3CostLoss
 from .target_update import FusedSoftUpdate
 
 __all__ = [
@@ -15,4 +16,5 @@ __all__ = [
     "FractionalMinimaxLoss",
     "FusedSoftUpdate",
     "RARLLoss",
+    "TD3CostLoss",
 ]
