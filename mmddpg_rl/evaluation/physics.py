@@ -152,6 +152,7 @@ class BatchedMujoco:
         self.body_id = nominal.body_id
         self.force_dim = nominal.force_dim
         self.obs_dim = nominal.observation_space.shape[0]
+        self.act_dim = int(g.model.nu)
         self.kernel = _TASK_KERNELS[task.gym_id](nominal)
         nthread = default_physics_threads() if nthread is None else nthread
         self.batch = Batch(g.model, num_envs, nthread=min(nthread, num_envs))
@@ -216,6 +217,11 @@ class BatchedMujoco:
         self._n = n
         self._ids = None if n == self.num_envs else np.arange(n, dtype=np.int32)
         return obs
+
+    def set_forces(self, forces: np.ndarray) -> None:
+        """Replace the running episodes' forces ``[n, force_dim]`` (newtons) from the next
+        step on: a state-dependent adversary sets them before every ``step``."""
+        self._xfrc[: self._n, self.body_id, : self.force_dim] = forces
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One env step of the ``n`` running episodes: ``(obs [n, obs], cost [n])``.

@@ -1,0 +1,368 @@
+"""Worst-case evaluation: a force attacker trained against each frozen user policy.
+
+The paper's protocols hold one random force per episode; its claim is robustness against an
+*adversary*. ``attack`` measures that the way adversarial-policy work does (Gleave et al.
+2020; the learned attacks of Zhang et al. 2021): it trains a DDPG attacker μ(s) that pushes
+the task's disturbed body with a force in the box ``[-bound, bound]^d`` to maximise the
+user's discounted cost while the user policy stays frozen and deterministic, then plays the
+user against μ's deterministic, state-dependent force.
+
+The attacker is the adversary half of RARL (SPEC §3) with the user fixed: a critic
+``Q(s, w)`` on the user's cost, ``y = c + γ·Q'(s', μ'(s'))`` (the tasks never terminate; a
+time limit keeps bootstrapping, as in training), ½·MSE; the actor ascends ``Q(s, μ(s))``
+through the frozen critic; OU exploration in units of the bound; soft targets. Sizes, rates,
+τ, γ and the OU settings are the paper's (``AlgoConfig``, Table II): [256, 256] networks,
+critic 1e-3, attacker 1e-4 (the paper's adversary rate), τ = 0.005, γ = 0.99.
+
+Every (policy, attacker seed) pair is one *instance*; all instances train together in one
+process: their networks are stacked (``TensorDict.from_modules``) and run under
+``torch.vmap``, one batched MuJoCo engine steps every instance's episode, and one replay
+buffer holds every instance's transitions side by side (a minibatch draws the same time
+indices for every instance; the instances' data differ, so their updates are still their
+own). Nothing of a user policy is trained or changed: its parameters are copied, detached,
+into the stack and read only.
+
+Evaluation: ``episodes`` episodes per instance with the reset seeds of the robustness
+protocols' scheme (``sampling.episode_draws(seed, episodes)``), played three ways on the
+same seeds: nominal (no force), uniform random forces (each step a fresh draw from the
+box, from episode ``e``'s own generator, the same for every policy), and the trained
+attacker (deterministic). The costs are the protocols' discounted episode costs (γ = 0.99).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import pandas as pd
+import torch
+from tensordict import TensorDict, TensorDictParams
+from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
+
+from ..config import AlgoConfig
+from ..envs import ADVERSARY_ACTION, task_spec
+from ..errors import bad_value
+from ..exploration import PlayerOUNoise
+from ..models import make_actor, make_critic
+from .grids import GAMMA
+from .physics import BatchedMujoco
+from .rollout import discounted_cost
+from .sampling import check_seed, episode_draws, episode_rng
+
+CONDITIONS = ("nominal", "random", "attacker")
+
+
+@dataclass(frozen=True)
+class AttackSettings:
+    """The attacker's budget and the evaluation's size (defaults: docs/attack.md).
+
+    ``steps`` env steps per instance, the first ``learning_starts`` with uniform random
+    forces and no updates (the "random phase"), then one update per step on minibatches of
+    ``batch_size``.
+    """
+
+    steps: int = 20_000
+    learning_starts: int = 5_000
+    batch_size: int = 128
+    attacker_seeds: tuple[int, ...] = (0, 1)
+    episodes: int = 100
+    seed: int = 0  # the evaluation episodes' seed (the protocols' scheme)
+    algo: AlgoConfig = field(default_factory=lambda: AlgoConfig(name="attack"))
+
+    def check(self) -> None:
+        for key in ("steps", "batch_size", "episodes"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise bad_value(f"attack.{key}", value, "an integer >= 1")
+        if (isinstance(self.learning_starts, bool) or not isinstance(self.learning_starts, int)
+                or not 0 <= self.learning_starts < self.steps):
+            raise bad_value("attack.learning_starts", self.learning_starts,
+                            f"an integer in [0, steps={self.steps})")
+        seeds = list(self.attacker_seeds)
+        if not seeds or len(set(seeds)) != len(seeds):
+            raise bad_value("attack.attacker_seeds", seeds, "a non-empty list of distinct seeds")
+        for s in seeds:
+            check_seed(s)
+        check_seed(self.seed)
+
+
+@dataclass
+class AttackResult:
+    """``episodes``: one row per (policy, condition, attacker_seed, episode) with its
+    discounted ``cost`` (nominal and random rows have ``attacker_seed = -1``: they do not
+    depend on the attacker); ``summary()``: per policy and condition, the mean over
+    episodes (and attacker seeds), the std over episodes, the std over attacker seeds."""
+
+    env: str
+    bound: float
+    episodes: pd.DataFrame
+    train_curve: pd.DataFrame  # per instance: mean training-episode discounted cost by step
+
+    def summary(self) -> pd.DataFrame:
+        rows = []
+        for (policy, condition), g in self.episodes.groupby(["policy", "condition"],
+                                                            sort=False):
+            per_seed = g.groupby("attacker_seed")["cost"]
+            rows.append({"policy": policy, "condition": condition, "bound": self.bound,
+                         "mean": g["cost"].mean(),
+                         "std_episodes": per_seed.std(ddof=1).mean(),
+                         "std_attacker_seeds": (per_seed.mean().std(ddof=1)
+                                                if per_seed.ngroups > 1 else 0.0)})
+        return pd.DataFrame(rows)
+
+
+# --------------------------------------------------------------------------- stacked nets
+class _Stack:
+    """``n`` networks of one architecture as one stacked parameter set, run under vmap."""
+
+    def __init__(self, modules: Sequence[torch.nn.Module], *, trainable: bool):
+        self.base = modules[0]
+        stacked = TensorDict.from_modules(*modules, as_module=False).detach().clone()
+        if trainable:  # the weights learn; buffers (an actor's output bounds) stay fixed
+            weights = {name for name, _ in self.base.named_parameters()}
+            for key in list(stacked.keys(True, True)):
+                if ".".join(key if isinstance(key, tuple) else (key,)) in weights:
+                    stacked.set(key, torch.nn.Parameter(stacked.get(key)))
+            self.params = TensorDictParams(stacked, no_convert=True)
+        else:
+            self.params = stacked.lock_()
+
+    def weights(self) -> list[torch.nn.Parameter]:
+        return [p for p in self.params.values(True, True) if p.requires_grad]
+
+    def __call__(self, params, *inputs: torch.Tensor) -> torch.Tensor:
+        """``inputs`` ``[n, B, ...]`` -> ``[n, B, out]`` with the stacked ``params``."""
+        def one(p, *x):
+            with p.to_module(self.base):
+                return self.base(*x)
+        return torch.vmap(one, randomness="error")(params, *inputs)
+
+
+def _actor_net(module) -> torch.nn.Module:
+    return module.module if hasattr(module, "module") else module
+
+
+def _instance_init(make: Callable[[], torch.nn.Module], seeds: Sequence[int]):
+    """One freshly initialised network per seed, each from its own torch generator state."""
+    out = []
+    for s in seeds:
+        torch.manual_seed(s)
+        out.append(make())
+    return out
+
+
+# --------------------------------------------------------------------------- checks
+def _check_users(users, env: str, obs_dim: int, act_dim: int) -> list[torch.nn.Module]:
+    users = list(users) if isinstance(users, (list, tuple)) else [users]
+    if not users:
+        raise bad_value("users", [], "one or more user actors")
+    nets = []
+    probe = torch.zeros(1, obs_dim)
+    for i, u in enumerate(users):
+        if not isinstance(u, torch.nn.Module):
+            raise bad_value(f"users[{i}]", f"<{type(u).__name__}>",
+                            "a user actor (a TensorDict module from a checkpoint or bundle)")
+        net = _actor_net(u)
+        try:
+            with torch.no_grad():
+                out = net(probe)
+        except Exception as err:  # wrong input width: not this env's policy
+            raise bad_value(f"users[{i}]", f"<{type(u).__name__}>",
+                            f"a user actor of {env} (observation width {obs_dim}): {err}") from None
+        if out.shape[-1] != act_dim:
+            raise bad_value(f"users[{i}]", f"<{type(u).__name__}>",
+                            f"a user actor of {env} with {act_dim} actions, not {out.shape[-1]}")
+        nets.append(net)
+    shapes = {tuple((k, tuple(v.shape)) for k, v in n.state_dict().items()) for n in nets}
+    if len(shapes) > 1:
+        raise bad_value("users", f"{len(nets)} actors", "actors of one architecture")
+    return nets
+
+
+def _check_bound(bound) -> float:
+    if (isinstance(bound, bool) or not isinstance(bound, (int, float))
+            or not math.isfinite(bound) or bound <= 0):
+        raise bad_value("bound", bound, "a finite number of newtons > 0 (per force axis)")
+    return float(bound)
+
+
+# --------------------------------------------------------------------------- attack
+def attack(env: str, users, *, bound: float, settings: AttackSettings | None = None,
+           body: str | None = None, progress: Callable[[int, float], None] | None = None,
+           physics_threads: int | None = 1) -> AttackResult:
+    """Train an attacker against each of ``users`` (one or several user actors of ``env``)
+    within ``bound`` newtons per axis, and evaluate them (module docstring).
+
+    ``settings``: budget, attacker seeds, episodes (``AttackSettings``). ``body``: the body
+    the attacker pushes (default: the task's disturbed body, SPEC §2). ``progress(step,
+    mean_train_cost)`` is called every 1,000 steps. Same arguments, same numbers.
+    """
+    task = task_spec(env)
+    if body is not None:
+        task = replace(task, body=body)  # checked against the MuJoCo model just below
+    bound = _check_bound(bound)
+    s = settings or AttackSettings()
+    s.check()
+    physics = BatchedMujoco(task, 1, nthread=1)
+    obs_dim, act_dim = physics.obs_dim, physics.act_dim
+    user_nets = _check_users(users, env, obs_dim, act_dim)
+    with torch.random.fork_rng(devices=[]):  # the caller's torch RNG is left as it was
+        return _attack(task, user_nets, obs_dim, bound, s, progress, physics_threads)
+
+
+def _attack(task, user_nets, obs_dim: int, bound: float, s: AttackSettings, progress,
+            physics_threads) -> AttackResult:
+    a = s.algo
+    P, S = len(user_nets), len(s.attacker_seeds)
+    n = P * S  # instance i: policy i // S against attacker seed s.attacker_seeds[i % S]
+    d = task.force_dim
+
+    users_stack = _Stack([user_nets[i // S] for i in range(n)], trainable=False)
+    low, high = -bound * torch.ones(d), bound * torch.ones(d)
+    seeds = [s.attacker_seeds[i % S] * 100_003 + i // S for i in range(n)]
+    actor = _Stack(_instance_init(lambda: _actor_net(make_actor(
+        obs_dim, low, high, out_key=ADVERSARY_ACTION, hidden=a.actor_hidden,
+        hidden_activation=a.actor_activation)), seeds), trainable=True)
+    critic = _Stack(_instance_init(lambda: make_critic(
+        ["observation", ADVERSARY_ACTION], obs_dim + d, out_key="attack_value",
+        hidden=a.critic_hidden, hidden_activation=a.critic_activation).module,
+        [x + 7 for x in seeds]), trainable=True)
+    targets = {"actor": actor.params.data.clone(), "critic": critic.params.data.clone()}
+    opt_actor = torch.optim.Adam(actor.weights(), lr=a.adversary_lr)
+    opt_critic = torch.optim.Adam(critic.weights(), lr=a.critic_lr)
+    ex = a.exploration
+    noise = PlayerOUNoise("adversary", Bounded(low.expand(n, d), high.expand(n, d), (n, d)),
+                          sigma=ex.sigma, theta=ex.theta, dt=ex.dt)
+
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(s.steps), batch_size=s.batch_size)
+    rng = np.random.default_rng([*s.attacker_seeds, P])  # training resets, random phase
+    torch.manual_seed(int(rng.integers(2**31)))  # the OU draws and the buffer's sampling
+    physics = BatchedMujoco(task, n, nthread=physics_threads)
+    T = task.max_episode_steps
+
+    def user_actions(obs: torch.Tensor) -> np.ndarray:
+        with torch.no_grad():
+            return users_stack(users_stack.params, obs.unsqueeze(1)).squeeze(1).numpy()
+
+    curve, ep_costs, obs, ou_state = [], np.zeros((n, T)), None, {}
+    for step in range(s.steps):
+        t = step % T
+        if t == 0:
+            obs = physics.reset(rng.integers(0, 2**31, size=n), None, np.ones(n), np.ones(n))
+        o = torch.from_numpy(obs.astype(np.float32))
+        if step < s.learning_starts:
+            w = torch.from_numpy(rng.uniform(-bound, bound, size=(n, d)).astype(np.float32))
+        else:
+            with torch.no_grad():
+                mu = actor(actor.params, o.unsqueeze(1)).squeeze(1)
+            td = TensorDict({"observation": o, ADVERSARY_ACTION: mu, **ou_state,
+                             "is_init": torch.full((n, 1), t == 0)}, batch_size=[n])
+            td = noise(td)  # the OU state travels from step to step, as in a collector
+            ou_state = {k: td.get(k) for k in noise.state_keys}
+            w = td.get(ADVERSARY_ACTION)
+        physics.set_forces(w.numpy().astype(np.float64))
+        next_obs, cost = physics.step(user_actions(o))
+        ep_costs[:, t] = cost
+        buffer.extend(TensorDict({
+            "observation": o, "force": w, "cost": torch.from_numpy(cost.astype(np.float32)),
+            "next_observation": torch.from_numpy(next_obs.astype(np.float32)),
+        }, batch_size=[n]).unsqueeze(0))
+        obs = next_obs
+        if t == T - 1:
+            curve.append(discounted_cost(ep_costs, a.gamma))
+        if step >= s.learning_starts:
+            _update(buffer.sample().transpose(0, 1), actor, critic, targets,
+                    opt_actor, opt_critic, a)
+        if progress is not None and (step + 1) % 1000 == 0 and curve:
+            progress(step + 1, float(np.mean(curve[-1])))
+
+    train_curve = pd.DataFrame([
+        {"instance": i, "policy": i // S, "attacker_seed": s.attacker_seeds[i % S],
+         "episode": k, "step": (k + 1) * T, "cost": c[i]}
+        for k, c in enumerate(curve) for i in range(n)])
+    episodes = _evaluate(task, user_nets, users_stack, actor, n, S, bound, s,
+                         physics_threads)
+    return AttackResult(task.name, bound, episodes, train_curve)
+
+
+def _update(b: TensorDict, actor: _Stack, critic: _Stack, targets: dict, opt_actor,
+            opt_critic, a: AlgoConfig) -> None:
+    """One DDPG step of every instance's attacker (``b``: ``[n, B]``): critic, then the
+    actor against the updated critic, then both targets by τ. Each instance's loss is its
+    own mean, summed over instances, so each gets exactly its own gradient."""
+    obs, w, nobs = b["observation"], b["force"], b["next_observation"]
+    with torch.no_grad():
+        q_next = critic(targets["critic"], nobs, actor(targets["actor"], nobs)).squeeze(-1)
+        y = b["cost"] + a.gamma * q_next  # no termination in these tasks
+    q = critic(critic.params, obs, w).squeeze(-1)
+    loss_critic = 0.5 * (q - y).pow(2).mean(-1).sum()
+    opt_critic.zero_grad(set_to_none=True)
+    loss_critic.backward()
+    opt_critic.step()
+    q_mu = critic(critic.params.detach(), obs, actor(actor.params, obs)).squeeze(-1)
+    loss_actor = -q_mu.mean(-1).sum()  # the attacker *maximises* the user's cost
+    opt_actor.zero_grad(set_to_none=True)
+    loss_actor.backward()
+    opt_actor.step()
+    with torch.no_grad():
+        targets["critic"].lerp_(critic.params.data, a.tau)
+        targets["actor"].lerp_(actor.params.data, a.tau)
+
+
+#: Most simulations one evaluation engine steps at once (the rows of one chunk of episodes).
+EVAL_ROWS = 1024
+
+
+def _evaluate(task, user_nets, users_stack: _Stack, actor: _Stack, n: int, S: int,
+              bound: float, s: AttackSettings, physics_threads: int | None) -> pd.DataFrame:
+    """The three conditions on the same reset seeds: nominal and random once per policy
+    (they do not depend on the attacker), the attacker once per instance."""
+    reset_seeds, _, _ = episode_draws(s.seed, s.episodes)
+    T, d = task.max_episode_steps, task.force_dim
+    # per-step random forces of episode e: from its own generator, the same for every policy
+    random_forces = np.stack([episode_rng(s.seed, e).uniform(-bound, bound, (T, d))
+                              for e in range(s.episodes)])  # [episodes, T, d]
+    policies = _Stack(user_nets, trainable=False)
+    P = len(user_nets)
+    rows = []
+    for condition, users, k in (("nominal", policies, P), ("random", policies, P),
+                                ("attacker", users_stack, n)):
+        def force(o, eps, t, condition=condition, k=k):
+            if condition == "attacker":
+                return actor(actor.params, o).reshape(-1, d).numpy().astype(np.float64)
+            if condition == "random":
+                return np.tile(random_forces[eps, t], (k, 1))
+            return np.zeros((k * len(eps), d))
+        disc = _play(task, users, k, force, reset_seeds, physics_threads)
+        for i in range(k):
+            rows += [{"policy": i if k == P else i // S,
+                      "attacker_seed": s.attacker_seeds[i % S] if k == n else -1,
+                      "condition": condition, "episode": e, "reset_seed": int(reset_seeds[e]),
+                      "cost": disc[i, e]} for e in range(s.episodes)]
+    return pd.DataFrame(rows)
+
+
+def _play(task, users: _Stack, k: int, force, reset_seeds: np.ndarray,
+          physics_threads: int | None) -> np.ndarray:
+    """Discounted costs ``[k, episodes]``: network set ``i`` of ``users`` plays every
+    episode, a chunk of episodes of all ``k`` sets at a time (rows ``[k, chunk]``);
+    ``force(obs [k, chunk, obs], episode indices, t)`` gives the forces of every row."""
+    episodes, T = len(reset_seeds), task.max_episode_steps
+    chunk = max(1, min(episodes, EVAL_ROWS // k))
+    physics = BatchedMujoco(task, k * chunk, nthread=physics_threads)
+    out = np.empty((k, episodes))
+    for start in range(0, episodes, chunk):
+        eps = np.arange(start, min(start + chunk, episodes))
+        m = k * len(eps)
+        obs = physics.reset(np.tile(reset_seeds[eps], k), None, np.ones(m), np.ones(m))
+        costs = np.empty((m, T))
+        for t in range(T):
+            o = torch.from_numpy(obs.astype(np.float32)).reshape(k, len(eps), -1)
+            with torch.no_grad():
+                physics.set_forces(force(o, eps, t))
+                u = users(users.params, o).reshape(m, -1).numpy()
+            obs, costs[:, t] = physics.step(u)
+        out[:, eps] = discounted_cost(costs, GAMMA).reshape(k, len(eps))
+    return out
