@@ -28,7 +28,8 @@ from mmddpg_rl.algorithms import get_algorithm
 from mmddpg_rl.config import register_configs
 from mmddpg_rl.envs import make_env
 from mmddpg_rl.seed_batch import SeedBatchLoss, make_buffer, stack_parts
-from mmddpg_rl.trainer import Learner, _buffer_keys, _learning, interval_means, user_grad_norm
+from mmddpg_rl.run_set import buffer_keys as _buffer_keys
+from mmddpg_rl.trainer import Learner, _learning, interval_means, user_grad_norm
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -29,7 +29,8 @@ from _timing import best, timed_updates
 from mmddpg_rl.algorithms import get_algorithm
 from mmddpg_rl.config import register_configs
 from mmddpg_rl.envs import make_env
-from mmddpg_rl.trainer import Counters, FiniteGuard, Learner, _buffer_keys, _learning
+from mmddpg_rl.run_set import buffer_keys as _buffer_keys
+from mmddpg_rl.trainer import Counters, FiniteGuard, Learner, _learning
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -1,51 +1,41 @@
-"""The one training loop shared by every algorithm.
+"""The one training loop shared by every algorithm and every run set.
 
 make env → build the algorithm's parts (registry) → replay buffer, optimiser, soft updates →
 collector → for each env step: store, update, log, checkpoint. What differs between
-algorithms lives in their loss and in :mod:`mmddpg_rl.algorithms`, never here.
+algorithms lives in their loss and in :mod:`mmddpg_rl.algorithms`; what differs between a
+lone run and seeds trained together in :mod:`mmddpg_rl.run_set`; which config a resumed run
+takes in :mod:`mmddpg_rl.resume`; never here.
 """
 
 from __future__ import annotations
 
 import copy
-import os
 import signal
 import threading
 import time
 from collections import deque
 from collections.abc import Iterable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
+from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import Collector
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives.utils import ValueEstimators
 
 from .algorithms import Parts, get_algorithm
-from .checkpoint import (ARTIFACT_FILES, BufferSnapshot, load_buffer, load_checkpoint,
-                         non_finite, save_checkpoint)
+from .checkpoint import ARTIFACT_FILES, load_checkpoint, non_finite, save_checkpoint
 from .config import PROJECT_ROOT, validate
-from .envs import USER_ACTION, make_env
-from .errors import ConfigError, Terminated, TrainingDiverged, bad_value
+from .errors import ConfigError, Terminated, TrainingDiverged
 from .objectives import FusedSoftUpdate
-from .objectives.action_robust import USER_POLICY_ACTION
 from .progress import Progress
 from .provenance import commit_tags
-from .runtime import matmul_precision, resolve_device, rng_state, set_rng_state, use_device
-from .seed_batch import (SeedBatchLoss, make_buffer, sample, seed_slice, stack_parts,
-                         stack_seed_states)
+from .resume import RESUME_OVERRIDABLE  # noqa: F401  (what a resume may change; documented here)
+from .run_set import LoneRun, SeedBatch, buffer_keys, run_set
+from .runtime import matmul_precision, resolve_device, set_rng_state, use_device
+from .seed_batch import sample
 from .tracking import RunTracker
-
-# Settings a resumed run may change; everything else comes from the checkpoint's config.
-RESUME_OVERRIDABLE = ("total_steps", "progress", "torch_threads", "log_every",
-                      "checkpoint_every", "keep_checkpoints", "keep_artifact_checkpoints",
-                      "evaluate_at_end", "eval_episodes")
-# Keys added after checkpoints were first written, with what runs without them did
-# (keep_artifact_checkpoints: such runs kept every copy; resumed, they keep keep_checkpoints).
-ADDED_KEYS = {"seeds": None, "matmul_precision": "highest", "keep_artifact_checkpoints": None}
 
 
 @dataclass
@@ -88,31 +78,6 @@ class EpisodeStats:
         self.recent.append(self.discounted)
         self._zero()
         return out
-
-
-def _merge_resume_config(cfg: DictConfig, stored: dict, explicit: Iterable[str]) -> DictConfig:
-    """The checkpoint's config, with the settings the user set explicitly for this attempt."""
-    merged = OmegaConf.create({**ADDED_KEYS, **stored})
-    merged.resume = cfg.resume
-    for key in explicit:
-        key = key.lstrip("+~")
-        if key in ("resume", "hydra") or key.startswith("hydra."):
-            continue
-        if key not in RESUME_OVERRIDABLE:
-            if OmegaConf.select(cfg, key) != OmegaConf.select(merged, key):
-                raise ConfigError(
-                    f"{key}={OmegaConf.select(cfg, key)!r} cannot change on resume (the run "
-                    f"has {OmegaConf.select(merged, key)!r}); only {list(RESUME_OVERRIDABLE)} can"
-                )
-            continue
-        merged[key] = cfg[key]
-    return merged
-
-
-def _buffer_keys(env) -> list:
-    keys = ["observation", *env.full_action_spec.keys(True, True)]
-    nxt = ["observation", *env.full_reward_spec.keys(True, True), *env.full_done_spec.keys(True, True)]
-    return keys + [("next", k) for k in nxt]
 
 
 def make_optimizer(parts: Parts) -> torch.optim.Optimizer:
@@ -223,151 +188,49 @@ def _finish(members: list[Member], status: str) -> None:
 
 
 def train(cfg: DictConfig, explicit: Iterable[str] = ()) -> str:
-    """Train one (env, algo, seed) run; returns its MLflow run id.
+    """Train one (env, algo, seed) run, or the seeds ``cfg.seeds`` together; returns the
+    MLflow run id (seeds together: their ids, comma-separated).
 
     With ``cfg.resume`` the run continues from that checkpoint with the checkpoint's own
     config; ``explicit`` names the keys the user set for this attempt (the recipe passes
-    Hydra's command-line overrides), of which only ``RESUME_OVERRIDABLE`` may differ.
-    With ``cfg.seeds`` the listed seeds are trained together (:func:`train_seeds`).
+    Hydra's command-line overrides), of which only ``RESUME_OVERRIDABLE`` may differ
+    (:mod:`mmddpg_rl.resume`). What a lone run and a batch of seeds do differently is in
+    :mod:`mmddpg_rl.run_set`; both go through :func:`_train`.
     """
-    if cfg.get("seeds"):
-        validate(cfg)
-        if "seed" in (k.lstrip("+~") for k in explicit):
-            raise bad_value("seed", cfg.seed, f"not given together with seeds={list(cfg.seeds)} "
-                            "(seeds lists every seed to train)")
-        if len(cfg.seeds) > 1:
-            return ",".join(train_seeds(cfg))
-        cfg = _one_seed(cfg, cfg.seeds[0])  # one seed "together" is a plain run
-    resume_state = resume_meta = None
-    if isinstance(cfg.get("resume"), ListConfig | list):  # several seeds' checkpoints
-        return ",".join(train_seeds(cfg, explicit))
-    if cfg.get("resume"):
-        resume_state, resume_meta, ckpt_path = load_checkpoint(cfg.resume)
-        cfg = _merge_resume_config(cfg, resume_meta["config"], explicit)
-    validate(cfg)
-    device = _runtime(cfg)
-    algo = get_algorithm(cfg.algo.name)
-
-    torch.manual_seed(cfg.seed)
-    env = _train_env(cfg, algo, device, seed=cfg.seed)
-    _check_replay_memory(cfg, env, device)
-    with torch.device(device):  # networks, noise state and targets born on the run's device
-        parts = algo.build(cfg, env)
-    loss, optimizer, updater = _learning(parts, cfg)
-    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size, device=device),
-                                    batch_size=cfg.batch_size)
-    counters = Counters()
-
-    if resume_state is not None:
-        loss.load_state_dict(resume_state["loss"])
-        optimizer.load_state_dict(resume_state["optimizer"])
-        load_buffer(buffer, ckpt_path / "buffer")
-        counters = Counters(**resume_meta["counters"])
-        env.base_env.set_reset_rng_state(resume_meta["env_reset_rng"])
-
-    member = _open_run(cfg, resume_meta)
-
-    def checkpoint(final: bool = False) -> list[Path]:
-        state = {"loss": loss.state_dict(), "optimizer": optimizer.state_dict(),
-                 **rng_state(device)}
-        meta = {"counters": vars(counters), "env_reset_rng": env.base_env.reset_rng_state()}
-        return [_write_checkpoint(member, counters.step, state, meta, BufferSnapshot.of(buffer),
-                                  final)]
-
-    learner = Learner(parts, optimizer, updater, buffer, _buffer_keys(env), seeds=1,
-                      device=device, precision=cfg.matmul_precision)
-    _run(cfg, env, learner, [member], counters, checkpoint, resume_state)
-    return member.tracker.run_id
+    return ",".join(_train(run_set(cfg, explicit)))
 
 
 def train_seeds(cfg: DictConfig, explicit: Iterable[str] = ()) -> list[str]:
-    """Train the seeds ``cfg.seeds`` of one (env, algo) together; one MLflow run per seed.
+    """Train the seeds ``cfg.seeds`` of one (env, algo) together (:class:`SeedBatch`); one
+    MLflow run per seed, whose ids are returned."""
+    return _train(SeedBatch(cfg, explicit))
 
-    Every seed starts from the networks and env stream it would have alone, is logged to its
-    own run with the config of a lone run (``seed`` = that seed, ``seeds`` = null), and
-    writes its own checkpoints in the single-run format, so any seed can be resumed alone
-    with ``resume=<its checkpoint>``. The collection noise, the random warm-up actions and
-    the minibatch indices come from one torch stream seeded from all the seeds: each seed
-    gets its own draws from it (rows, not shared values).
 
-    With ``cfg.resume`` a list of the seeds' checkpoints (all of one batch, at one step), the
-    batch continues together, exactly as if never stopped.
-    """
-    resumed = None
-    if cfg.get("resume"):
-        resumed = [load_checkpoint(path) for path in cfg.resume]
-        cfg = _merge_batch_resume(cfg, [meta for _, meta, _ in resumed], explicit)
+def _train(runs: LoneRun | SeedBatch) -> list[str]:
+    """Build, restore, open the MLflow runs, drive the loop: one path for every run set."""
+    cfg = runs.cfg
     validate(cfg)
-    seeds = [int(s) for s in cfg.seeds]
     device = _runtime(cfg)
     algo = get_algorithm(cfg.algo.name)
-    k = len(seeds)
-    cfgs = [_one_seed(cfg, seed) for seed in seeds]
-
-    env = _train_env(cfg, algo, device, seed=seeds, num_envs=k)
-    _check_replay_memory(cfg, env, device)
-    spec_env = _spec_env(cfg, algo, device)
-    members_parts = []
-    with torch.device(device):
-        for one in cfgs:  # each seed's networks exactly as its lone run initialises them
-            torch.manual_seed(one.seed)
-            members_parts.append(algo.build(one, spec_env))
-        parts = stack_parts(algo.build(cfg, spec_env), members_parts)
-    spec_env.close()
+    env, parts = runs.build(algo, device)
     loss, optimizer, updater = _learning(parts, cfg)
-    buffer = make_buffer(cfg.buffer_size, cfg.batch_size, k, device=device)
-    counters = Counters()
-    torch.manual_seed(batch_seed(seeds))
-    first = None
-    if resumed is not None:
-        states = [state for state, _, _ in resumed]
-        loss.load_state_dict(stack_seed_states([st["loss"] for st in states]))
-        optimizer.load_state_dict(stack_seed_states([st["optimizer"] for st in states]))
-        # the seeds' single-run buffers side by side, in the batch buffer's columns
-        BufferSnapshot.side_by_side([BufferSnapshot.load(path / "buffer")
-                                     for _, _, path in resumed]).restore(buffer)
-        counters = Counters(**resumed[0][1]["counters"])
-        env.base_env.set_reset_rng_state([meta["env_reset_rng"][0] for _, meta, _ in resumed])
-        first = states[0]
-
-    group = ",".join(map(str, seeds))
-    members = [_open_run(one, resumed[i][1] if resumed else None,
-                         tags={"seeds_trained_together": group}) for i, one in enumerate(cfgs)]
+    buffer = runs.make_buffer(device)
+    stored, first = runs.restore(loss, optimizer, buffer, env)
+    counters = Counters(**stored) if stored else Counters()
+    members = [_open_run(one, runs.resumed[i][1] if runs.resumed else None, tags=runs.tags)
+               for i, one in enumerate(runs.member_cfgs)]
 
     def checkpoint(final: bool = False) -> list[Path]:
-        stacked = {"loss": loss.state_dict(), "optimizer": optimizer.state_dict()}
-        rngs, env_rng = rng_state(device), env.base_env.reset_rng_state()
-        paths = []
-        for i, m in enumerate(members):
-            state = {**seed_slice(stacked, i), **rngs}
-            meta = {"counters": vars(counters), "env_reset_rng": [env_rng[i]]}
-            rows = BufferSnapshot.of(buffer, column=i)  # what a lone run's buffer holds
-            paths.append(_write_checkpoint(m, counters.step, state, meta, rows, final))
-        return paths
+        return [_write_checkpoint(m, counters.step, state, {"counters": vars(counters), **meta},
+                                  rows, final)
+                for m, (state, meta, rows) in zip(
+                    members, runs.checkpoints(loss, optimizer, env, buffer, device))]
 
-    learner = Learner(replace(parts, loss=SeedBatchLoss(loss)), optimizer, updater, buffer,
-                      _buffer_keys(env), seeds=k, device=device,
-                      precision=cfg.matmul_precision)
-    _run(cfg, env, learner, members, counters, checkpoint, first,
-         member_actor=lambda i: _member_actor(algo, cfgs[i], seed_slice(loss.state_dict(), i)))
+    learner = Learner(runs.learning_parts(parts), optimizer, updater, buffer, buffer_keys(env),
+                      seeds=runs.size, device=device, precision=cfg.matmul_precision)
+    _drive(cfg, env, learner, members, counters, checkpoint, first,
+           member_actor=lambda i: runs.member_actor(algo, loss, i))
     return [m.tracker.run_id for m in members]
-
-
-def _check_replay_memory(cfg, env, device: torch.device) -> None:
-    """Refuse, before any MLflow run exists, a replay buffer larger than this machine's
-    memory (the device's, for a GPU run): its rows are the env's specs times
-    ``buffer_size``."""
-    fake = env.fake_tensordict().select(*_buffer_keys(env))
-    row = sum(v.numel() * v.element_size() for v in fake.values(True, True))
-    if device.type == "cuda":
-        total = torch.cuda.mem_get_info(device)[1]
-    else:
-        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    if row * int(cfg.buffer_size) > total:
-        raise bad_value("buffer_size", cfg.buffer_size,
-                        f"at most {total // row} here: a transition of this run takes {row} "
-                        f"bytes, so the buffer would need {row * int(cfg.buffer_size) / 2**30:.3g}"
-                        f" GiB, and this {device.type} has {total / 2**30:.3g} GiB")
 
 
 def _runtime(cfg) -> torch.device:
@@ -377,74 +240,11 @@ def _runtime(cfg) -> torch.device:
     return use_device(resolve_device(cfg.device))
 
 
-def _spec_env(cfg, algo, device="cpu"):
-    """An env of the run's task that only lends its specs (to build networks from)."""
-    return make_env(cfg.env.name, adversary_force=algo.uses_force, init_tracker=False,
-                    body=cfg.env.body, arm_joints=cfg.env.arm_joints, device=str(device))
-
-
-def _train_env(cfg, algo, device, **instances):
-    """The env the run trains in (``instances``: ``seed`` and, for a batch, ``num_envs``)."""
-    return make_env(cfg.env.name, gear_scale=cfg.env.gear_scale,
-                    damping_scale=cfg.env.damping_scale, adversary_force=algo.uses_force,
-                    body=cfg.env.body, arm_joints=cfg.env.arm_joints, device=str(device),
-                    **instances)
-
-
 def _learning(parts: Parts, cfg):
     """The loss with its TD estimator, the optimiser and the target updater."""
     loss = parts.loss
     loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.algo.gamma)
     return loss, make_optimizer(parts), FusedSoftUpdate(loss, tau=cfg.algo.tau)
-
-
-def _merge_batch_resume(cfg: DictConfig, metas: list[dict], explicit) -> DictConfig:
-    """The batch's config from its seeds' checkpoints (which must be one batch at one step)."""
-    stored = [OmegaConf.create(m["config"]) for m in metas]
-    seeds = [int(c.seed) for c in stored]
-
-    def rest(c):
-        c = OmegaConf.to_container(c)
-        for key in ("seed", "seeds", "resume"):
-            c.pop(key, None)
-        return c
-
-    if any(rest(c) != rest(stored[0]) for c in stored) or len(set(seeds)) != len(seeds):
-        raise bad_value("resume", list(cfg.resume),
-                        "checkpoints of distinct seeds of one (env, algo) with one config")
-    steps = {m["counters"]["step"] for m in metas}
-    if len(steps) != 1:
-        raise bad_value("resume", list(cfg.resume),
-                        f"checkpoints at one step (these are at {sorted(steps)})")
-    merged = _merge_resume_config(cfg, metas[0]["config"], [k for k in explicit
-                                                            if k.lstrip("+~") != "seed"])
-    with open_dict(merged):
-        merged.seed, merged.seeds = seeds[0], seeds
-    return merged
-
-
-def _one_seed(cfg: DictConfig, seed: int) -> DictConfig:
-    """The config of the lone run with ``seed`` (``seeds`` = null)."""
-    one = copy.deepcopy(cfg)
-    with open_dict(one):
-        one.seed, one.seeds = int(seed), None
-    return one
-
-
-def batch_seed(seeds: list[int]) -> int:
-    """The torch seed of a batch's shared stream: a function of all its seeds."""
-    import numpy as np
-
-    return int(np.random.SeedSequence(seeds).generate_state(1)[0])
-
-
-def _member_actor(algo, cfg, loss_state):
-    """A lone-run user actor holding one seed's trained parameters (for evaluation)."""
-    env = _spec_env(cfg, algo)
-    parts = algo.build(cfg, env)
-    env.close()
-    parts.loss.load_state_dict(loss_state)
-    return parts.user_actor
 
 
 class Learner:
@@ -468,8 +268,8 @@ class Learner:
                           seeds=self.seeds)
 
 
-def _run(cfg, env, learner: Learner, members: list[Member], counters: Counters, checkpoint,
-         resume_state, member_actor=None) -> None:
+def _drive(cfg, env, learner: Learner, members: list[Member], counters: Counters, checkpoint,
+           resume_state, member_actor) -> None:
     remaining = cfg.total_steps - counters.step
     seeds = ",".join(str(m.cfg.seed) for m in members)
     progress = Progress(cfg.total_steps, counters.step, cfg.progress,
@@ -509,7 +309,9 @@ def _run(cfg, env, learner: Learner, members: list[Member], counters: Counters, 
         finals = finite_checkpoint(final=True)
         if cfg.evaluate_at_end:
             for i, (m, final) in enumerate(zip(members, finals)):
-                actor = learner.parts.user_actor if member_actor is None else member_actor(i)
+                actor = member_actor(i)
+                if actor is None:
+                    actor = learner.parts.user_actor
                 if device.type != "cpu":  # evaluate on the CPU, as a re-evaluation from the
                     actor = copy.deepcopy(actor).to("cpu")  # checkpoint does: same numbers
                 _evaluate_at_end(m.cfg, actor, final, m.tracker)
@@ -724,8 +526,8 @@ def _loop(cfg, learner: Learner, collector, members: list[Member], counters: Cou
     learning_starts, updates_per_step = int(cfg.learning_starts), int(cfg.updates_per_step)
     log_every, checkpoint_every = int(cfg.log_every), int(cfg.checkpoint_every)
     total_steps = int(cfg.total_steps)
-    # the action-robust policies keep the user's own action beside the executed one
-    mixed = USER_POLICY_ACTION in learner.parts.policy.out_keys
+    # how far the executed action is from the user's own (the algorithm says; 0 without)
+    action_gap = learner.parts.action_gap
     stop.in_loop = True
     for data in collector:
         step = data.reshape(k)  # one env step of each seed: [1] alone, [K, 1] together
@@ -738,9 +540,8 @@ def _loop(cfg, learner: Learner, collector, members: list[Member], counters: Cou
         gaps = [0.0] * k
         # warm-up steps execute a random action, and the collector's reused output still
         # holds a stale policy action then: no perturbation to measure before the policy acts
-        if mixed and counters.step > learning_starts:
-            gap = (step.get(USER_ACTION) - step.get(USER_POLICY_ACTION)).norm(dim=-1)
-            gaps = gap.reshape(k, -1).mean(-1).tolist()
+        if action_gap is not None and counters.step > learning_starts:
+            gaps = action_gap(step).reshape(k, -1).mean(-1).tolist()
         for m, cost, force, gap in zip(members, costs, forces, gaps):
             m.stats.add(cost, force, gap)
 

@@ -34,7 +34,7 @@ from mmddpg_rl.config import AlgoConfig, ConfigError, register_configs, validate
 from mmddpg_rl.envs import ADVERSARY_ACTION, USER_ACTION, make_env
 from mmddpg_rl.objectives import ActionRobustLoss, ActionRobustMixing, RARLLoss
 from mmddpg_rl.objectives.action_robust import USER_POLICY_ACTION
-from mmddpg_rl.trainer import _buffer_keys
+from mmddpg_rl.run_set import buffer_keys as _buffer_keys
 
 ROOT = Path(__file__).resolve().parent.parent
 B, OBS, A, W = 5, 3, 2, 2

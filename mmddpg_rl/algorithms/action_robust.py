@@ -14,6 +14,7 @@ import torch
 from tensordict.nn import TensorDictSequential
 
 from ..objectives import ActionRobustLoss, ActionRobustMixing
+from ..objectives.action_robust import USER_POLICY_ACTION
 from ..objectives.common import half_mse
 from .base import (Algorithm, Floor, Parts, action_spec, adversary_actor_for, critic_for,
                    every_nth, ou, player_parts, register, user_actor_for)
@@ -58,7 +59,15 @@ def build(cfg, env, mode: str) -> Parts:
     if n > 1:
         schedule = partial(every_nth, n=n, always=("loss_critic", "loss_user"),
                            sometimes=("loss_adversary",))
-    return player_parts(loss, a, policy, user, ("critic",), schedule=schedule)
+    parts = player_parts(loss, a, policy, user, ("critic",), schedule=schedule)
+    parts.action_gap = executed_action_gap
+    return parts
+
+
+def executed_action_gap(step) -> torch.Tensor:
+    """``‖executed − user's own action‖`` per env: the mixing keeps the user's action at
+    ``("user", "policy_action")``."""
+    return (step.get(USER_ACTION) - step.get(USER_POLICY_ACTION)).norm(dim=-1)
 
 
 def floor_critic_loss(n, b, a, mode: str):

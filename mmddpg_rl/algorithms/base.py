@@ -15,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.data import Bounded
 
@@ -37,6 +38,9 @@ class Parts:
     schedule: Callable[[int], tuple[str, ...]] | None = None
     # update index -> do the targets move by τ after it (default: after every update)
     target_schedule: Callable[[int], bool] | None = None
+    # a collected step -> per env, how far the executed action is from the user's own
+    # (logged per episode; None: the user's action is what the env executes)
+    action_gap: Callable[[TensorDictBase], torch.Tensor] | None = None
 
     def __post_init__(self):
         declared = set(getattr(self.loss, "out_keys", ()))
