@@ -2,9 +2,10 @@
 
 Run through ``python bench/train_speed.py --profile [--envs reacher] [--algos ddpg mmddpg]``.
 Nothing in the project is edited: for the duration of one ``train()`` call this module
-patches, at runtime, the callables the loop goes through with perf-counter timers, and
-switches them on only for ``steps`` steps once learning has run for ``warmup`` updates (a
-hook in the trainer's ``Progress.update``, called once per env step).
+wraps, at runtime, the library callables the loop goes through (TorchRL, TensorDict, the
+env, the losses) with perf-counter timers, and switches them on only for ``steps`` steps
+once learning has run for ``warmup`` updates, through the trainer's explicit loop hook
+(``train(cfg, hook=...)``: once per env step, and around each gradient step).
 
 Each timed region records its time *exclusive* of the timed regions it calls, under its
 call path (``collector > rollout > policy > MLP``), so the regions add up to the measured
@@ -30,6 +31,7 @@ from pathlib import Path
 import torch
 
 import _floor
+from _timing import Stores, compose, ours_overrides
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -120,11 +122,7 @@ def install(timers: Timers) -> None:
     from mmddpg_rl.objectives.common import CostLoss
     from mmddpg_rl.tracking import RunTracker
 
-    import mmddpg_rl.trainer as trainer
-
     p = timers.patch
-    if callable(getattr(trainer, "update", None)):  # the trainer's one-gradient-step helper
-        p(trainer, "update", UPDATE)
     p(Collector, "iterator", "collector")
     p(Collector, "rollout", "rollout")
     p(TensorDictSequential, "forward", "policy")
@@ -166,33 +164,42 @@ def install(timers: Timers) -> None:
 
 
 class Window:
-    """Replaces the trainer's Progress: counts steps and switches ``on``/``off`` callbacks."""
+    """The trainer's explicit loop hook: counts env steps and switches ``on``/``off``
+    callbacks for ``steps`` steps from ``start``; with ``timers``, times each gradient step
+    as the region ``trainer.update``."""
 
-    def __init__(self, start: int, steps: int, on, off):
+    def __init__(self, start: int, steps: int, on, off, timers: Timers | None = None):
         self.start, self.stop = start, start + steps
         self.on, self.off = on, off
         self.t_on = self.t_off = None
+        self.timers = timers
 
-    def progress_class(self):
-        from mmddpg_rl.progress import Progress
+    def hook(self):
+        from mmddpg_rl.trainer import LoopHook
 
         window = self
 
-        class Hooked(Progress):
-            def __init__(self, total, initial=0, mode="auto", desc="train"):
-                super().__init__(total, initial, "none", desc)
-                self.step = initial
-
-            def update(self, n: int = 1) -> None:
-                self.step += n
-                if self.step == window.start:
+        class Hook(LoopHook):
+            def step(self, step: int) -> None:
+                if step == window.start:
                     window.t_on = time.perf_counter()
                     window.on()
-                elif self.step == window.stop:
+                elif step == window.stop:
                     window.off()
                     window.t_off = time.perf_counter()
 
-        return Hooked
+            def update(self, run):
+                timers = window.timers
+                if timers is None or not timers.active:
+                    return run()
+                timers._enter(UPDATE)
+                t0 = time.perf_counter()
+                try:
+                    return run()
+                finally:
+                    timers._exit(time.perf_counter() - t0)
+
+        return Hook()
 
     @property
     def seconds(self) -> float:
@@ -204,24 +211,16 @@ class Window:
 def _train(env, algo, *, threads, learning_starts, warmup, steps, log_every, window: Window):
     import tempfile
 
-    import mmddpg_rl.trainer as trainer
-    import train_speed
+    from mmddpg_rl.trainer import train
 
     total = learning_starts + warmup + steps + 10
     with tempfile.TemporaryDirectory(prefix="profile_") as tmp:
-        stores = train_speed.Stores(Path(tmp))
+        stores = Stores(Path(tmp))
         uri, directory = stores.new()
-        overrides = train_speed.ours_overrides(env, algo, uri, directory,
-                                               learning_starts=learning_starts,
-                                               window=log_every, repeats=1, threads=threads)
+        overrides = ours_overrides(env, algo, uri, directory, learning_starts=learning_starts,
+                                   window=log_every, repeats=1, threads=threads)
         overrides = [o for o in overrides if not o.startswith("total_steps=")]
-        cfg = train_speed.compose(overrides + [f"total_steps={total}"])
-        saved = trainer.Progress
-        trainer.Progress = window.progress_class()
-        try:
-            trainer.train(cfg)
-        finally:
-            trainer.Progress = saved
+        train(compose(overrides + [f"total_steps={total}"]), hook=window.hook())
 
 
 # the loss methods the trainer calls (older trainers: forward; now the two phases)
@@ -310,7 +309,7 @@ def profile_one(env, algo, *, threads, learning_starts, warmup=100, steps=400) -
     timers = Timers()
     install(timers)
     win = Window(start, steps, lambda: setattr(timers, "active", True),
-                 lambda: setattr(timers, "active", False))
+                 lambda: setattr(timers, "active", False), timers)
     try:
         _train(env, algo, window=win, **kw)
     finally:

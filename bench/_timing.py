@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import statistics
 import time
 from pathlib import Path
@@ -41,3 +42,40 @@ def timed_updates(learner, updates: int, warmup: int = 20) -> tuple[float, list]
     for i in range(updates):
         logs.append(learner.update(i))
     return (time.perf_counter() - t) / updates, logs
+
+
+# --------------------------------------------------------------------------- our trainer
+class Stores:
+    """Fresh SQLite MLflow stores: migrate one template once, copy it per run."""
+
+    def __init__(self, root: Path):
+        from mlflow.tracking import MlflowClient
+
+        self.root = root
+        self.template = root / "template.db"
+        MlflowClient(tracking_uri=f"sqlite:///{self.template}").search_experiments()
+        self.n = 0
+
+    def new(self) -> tuple[str, Path]:
+        self.n += 1
+        d = self.root / f"run{self.n}"
+        d.mkdir()
+        shutil.copyfile(self.template, d / "mlflow.db")
+        return f"sqlite:///{d / 'mlflow.db'}", d
+
+
+def plan(learning_starts: int, window: int, repeats: int) -> int:
+    """total_steps: the first window boundary at or after L, then ``repeats`` windows."""
+    first = -(-learning_starts // window) * window
+    return first + repeats * window
+
+
+def ours_overrides(env, algo, uri, directory, *, learning_starts, window, repeats, threads,
+                   seed=0, extra=()) -> list[str]:
+    values = dict(total_steps=plan(learning_starts, window, repeats),
+                  learning_starts=learning_starts, log_every=window,
+                  checkpoint_every=10**9, batch_size=128, buffer_size=1_000_000,
+                  updates_per_step=1, torch_threads=threads, progress="none", seed=seed)
+    return [f"env={env}", f"algo={algo}", *(f"{k}={v}" for k, v in values.items()),
+            "algo.actor_hidden=[256,256]", "algo.critic_hidden=[256,256]",
+            f"mlflow.tracking_uri={uri}", f"checkpoint_dir={directory / 'ck'}", *extra]

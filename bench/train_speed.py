@@ -49,7 +49,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _floor  # noqa: E402
-from _timing import compose  # noqa: E402,F401  (the benches' one Hydra composition)
+from _timing import Stores, compose, ours_overrides, plan  # noqa: E402,F401
 
 from mmddpg_rl.config import AlgoConfig  # noqa: E402  (the shared defaults, paper Table II)
 
@@ -102,42 +102,6 @@ def load() -> str:
 
 
 # --------------------------------------------------------------------------- ours
-class Stores:
-    """Fresh SQLite MLflow stores: migrate one template once, copy it per run."""
-
-    def __init__(self, root: Path):
-        from mlflow.tracking import MlflowClient
-
-        self.root = root
-        self.template = root / "template.db"
-        MlflowClient(tracking_uri=f"sqlite:///{self.template}").search_experiments()
-        self.n = 0
-
-    def new(self) -> tuple[str, Path]:
-        self.n += 1
-        d = self.root / f"run{self.n}"
-        d.mkdir()
-        shutil.copyfile(self.template, d / "mlflow.db")
-        return f"sqlite:///{d / 'mlflow.db'}", d
-
-
-def plan(learning_starts: int, window: int, repeats: int) -> int:
-    """total_steps: the first window boundary at or after L, then ``repeats`` windows."""
-    first = -(-learning_starts // window) * window
-    return first + repeats * window
-
-
-def ours_overrides(env, algo, uri, directory, *, learning_starts, window, repeats, threads,
-                   seed=0, extra=()) -> list[str]:
-    values = dict(total_steps=plan(learning_starts, window, repeats),
-                  learning_starts=learning_starts, log_every=window,
-                  checkpoint_every=10**9, batch_size=128, buffer_size=1_000_000,
-                  updates_per_step=1, torch_threads=threads, progress="none", seed=seed)
-    return [f"env={env}", f"algo={algo}", *(f"{k}={v}" for k, v in values.items()),
-            "algo.actor_hidden=[256,256]", "algo.critic_hidden=[256,256]",
-            f"mlflow.tracking_uri={uri}", f"checkpoint_dir={directory / 'ck'}", *extra]
-
-
 def run_ours(env, algo, stores: Stores, *, learning_starts, window, repeats, threads,
              extra=()):
     """steps/s of every steady-state window (those that start at or after L)."""

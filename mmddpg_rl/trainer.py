@@ -14,8 +14,9 @@ import signal
 import threading
 import time
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import torch
@@ -187,7 +188,21 @@ def _finish(members: list[Member], status: str) -> None:
         m.tracker.finish(status)
 
 
-def train(cfg: DictConfig, explicit: Iterable[str] = ()) -> str:
+class LoopHook:
+    """Explicit instrumentation of the training loop (benches, profilers): ``step(n)`` after
+    each env step (``n`` env steps taken), ``update(run)`` around each gradient step (it
+    must return ``run()``). This default does nothing; ``train(cfg, hook=...)`` takes one.
+    Without a hook the loop calls neither."""
+
+    def step(self, step: int) -> None:
+        pass
+
+    def update(self, run: Callable[[], TensorDict]) -> TensorDict:
+        return run()
+
+
+def train(cfg: DictConfig, explicit: Iterable[str] = (), *, hook: LoopHook | None = None
+          ) -> str:
     """Train one (env, algo, seed) run, or the seeds ``cfg.seeds`` together; returns the
     MLflow run id (seeds together: their ids, comma-separated).
 
@@ -197,16 +212,17 @@ def train(cfg: DictConfig, explicit: Iterable[str] = ()) -> str:
     (:mod:`mmddpg_rl.resume`). What a lone run and a batch of seeds do differently is in
     :mod:`mmddpg_rl.run_set`; both go through :func:`_train`.
     """
-    return ",".join(_train(run_set(cfg, explicit)))
+    return ",".join(_train(run_set(cfg, explicit), hook))
 
 
-def train_seeds(cfg: DictConfig, explicit: Iterable[str] = ()) -> list[str]:
+def train_seeds(cfg: DictConfig, explicit: Iterable[str] = (), *,
+                hook: LoopHook | None = None) -> list[str]:
     """Train the seeds ``cfg.seeds`` of one (env, algo) together (:class:`SeedBatch`); one
     MLflow run per seed, whose ids are returned."""
-    return _train(SeedBatch(cfg, explicit))
+    return _train(SeedBatch(cfg, explicit), hook)
 
 
-def _train(runs: LoneRun | SeedBatch) -> list[str]:
+def _train(runs: LoneRun | SeedBatch, hook: LoopHook | None = None) -> list[str]:
     """Build, restore, open the MLflow runs, drive the loop: one path for every run set."""
     cfg = runs.cfg
     validate(cfg)
@@ -229,7 +245,7 @@ def _train(runs: LoneRun | SeedBatch) -> list[str]:
     learner = Learner(runs.learning_parts(parts), optimizer, updater, buffer, buffer_keys(env),
                       seeds=runs.size, device=device, precision=cfg.matmul_precision)
     _drive(cfg, env, learner, members, counters, checkpoint, first,
-           member_actor=lambda i: runs.member_actor(algo, loss, i))
+           member_actor=lambda i: runs.member_actor(algo, loss, i), hook=hook)
     return [m.tracker.run_id for m in members]
 
 
@@ -269,7 +285,7 @@ class Learner:
 
 
 def _drive(cfg, env, learner: Learner, members: list[Member], counters: Counters, checkpoint,
-           resume_state, member_actor) -> None:
+           resume_state, member_actor, hook: LoopHook | None = None) -> None:
     remaining = cfg.total_steps - counters.step
     seeds = ",".join(str(m.cfg.seed) for m in members)
     progress = Progress(cfg.total_steps, counters.step, cfg.progress,
@@ -299,7 +315,7 @@ def _drive(cfg, env, learner: Learner, members: list[Member], counters: Counters
             if resume_state is not None:
                 set_rng_state(resume_state, device)
             _loop(cfg, learner, collector, members, counters, progress, finite_checkpoint,
-                  guard, stop)
+                  guard, stop, hook)
             collector.shutdown()
         if device.type == "cuda":
             # the collector runs the loop on a side stream: the last update's kernels must
@@ -510,7 +526,8 @@ def progress_bar(cfg) -> bool:
 
 
 def _loop(cfg, learner: Learner, collector, members: list[Member], counters: Counters,
-          progress, checkpoint, guard: FiniteGuard, stop: _StopRequest) -> None:
+          progress, checkpoint, guard: FiniteGuard, stop: _StopRequest,
+          hook: LoopHook | None = None) -> None:
     k = len(members)
     logs: list[TensorDict] = []
     first_update = counters.updates  # the update logs[0] is of
@@ -547,7 +564,10 @@ def _loop(cfg, learner: Learner, collector, members: list[Member], counters: Cou
 
         if counters.step > learning_starts:
             for _ in range(updates_per_step):
-                logs.append(learner.update(counters.updates))
+                if hook is None:
+                    logs.append(learner.update(counters.updates))
+                else:
+                    logs.append(hook.update(partial(learner.update, counters.updates)))
                 counters.updates += 1
 
         for m, done in zip(members, dones):
@@ -557,6 +577,8 @@ def _loop(cfg, learner: Learner, collector, members: list[Member], counters: Cou
         if done:
             counters.episodes += 1
         progress.update()
+        if hook is not None:
+            hook.step(counters.step)
         if counters.step % log_every == 0:
             now = time.perf_counter()
             rate = (counters.step - step_last) / (now - t_last)
