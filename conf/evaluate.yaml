@@ -6,12 +6,19 @@ defaults:
 
 run_id: null          # an MLflow run trained by recipes/train.py
 checkpoint: null      # or a checkpoint directory
-protocols: [disturbance, mismatch]
+protocols: [disturbance, mismatch]   # and/or attack: a trained attacker (docs/attack.md)
 episodes: null        # per configuration; null = the paper's 500 / 100
 seed: 0               # evaluation seed (forces, resets); same seed → same numbers
 num_envs: null        # episodes in lockstep; null = library default
 progress: true
 output_dir: null      # null: Hydra's job directory
+attack:               # protocols=[attack]: a DDPG force attacker trained against the policy
+  bounds: null        # newtons per force axis; null: the task's defaults (training bound, grid's largest)
+  steps: 20000        # attacker training steps per bound and attacker seed
+  learning_starts: 5000   # of which uniform random forces, no updates
+  batch_size: 128
+  attacker_seeds: [0, 1]
+  episodes: 100       # evaluation episodes per condition (nominal, random, attacker)
 mlflow:
   tracking_uri: null  # null: $MLFLOW_TRACKING_URI, else the project's SQLite store
 

@@ -383,8 +383,13 @@ def load_user_policy(path: str | Path, key: str = "checkpoint", label: str | Non
     env = make_env(cfg.env.name, adversary_force=algo.uses_force, init_tracker=False,
                    body=cfg.env.get("body"), arm_joints=cfg.env.get("arm_joints"))
     parts = algo.build(cfg, env)
-    parts.loss.load_state_dict(state["loss"])
     env.close()
+    wanted = {f"user_actor_params.{k}" for k in parts.user_actor.state_dict()}
+    missing = sorted(wanted - set(state["loss"]))
+    if missing:
+        raise ConfigError(f"{label}: {where.name} holds no user actor for {cfg.algo.name} "
+                          f"(missing {missing[0]}{' and others' if len(missing) > 1 else ''})")
+    parts.loss.load_state_dict(state["loss"])
     parts.user_actor.eval()
     return parts.user_actor, meta
 

@@ -129,6 +129,18 @@ class TrainConfig:
 
 
 @dataclass
+class AttackProtocolConfig:
+    """The ``attack`` protocol (:mod:`mmddpg_rl.evaluation.attack`, docs/attack.md)."""
+
+    bounds: Optional[list[float]] = None  # N per force axis; None: the task's defaults
+    steps: int = 20_000  # attacker training steps per bound and seed
+    learning_starts: int = 5_000  # of which uniform random forces, no updates
+    batch_size: int = 128
+    attacker_seeds: list[int] = field(default_factory=lambda: [0, 1])
+    episodes: int = 100  # evaluation episodes per condition
+
+
+@dataclass
 class EvaluateConfig:
     run_id: Optional[str] = None
     checkpoint: Optional[str] = None
@@ -138,6 +150,7 @@ class EvaluateConfig:
     num_envs: Optional[int] = None
     progress: bool = True
     output_dir: Optional[str] = None
+    attack: AttackProtocolConfig = field(default_factory=AttackProtocolConfig)
     mlflow: MlflowConfig = field(default_factory=MlflowConfig)
 
 

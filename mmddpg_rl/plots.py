@@ -98,6 +98,29 @@ def learning_curves(curves: Mapping[str, pd.DataFrame], env: str, *, metric: str
     return fig
 
 
+def attack_bars(table: pd.DataFrame, env: str, *, group: str = "bound",
+                title: str | None = None):
+    """Bars of the attack protocol: one group per value of ``group`` (a bound, or an
+    algorithm), one bar per condition (nominal / random force / trained attacker), ``mean``
+    with ``std`` error bars."""
+    conditions = ["nominal", "random", "attacker"]
+    names = list(dict.fromkeys(table[group]))
+    x = np.arange(len(names))
+    width = 0.8 / len(conditions)
+    fig, ax = plt.subplots(figsize=(min(max(4.5, 1.3 * len(names)), MAX_BAR_WIDTH) + 1.6, 3.8))
+    for i, condition in enumerate(conditions):
+        t = table[table.condition == condition].set_index(group).reindex(names)
+        ax.bar(x + (i - 1) * width, t["mean"], width, yerr=t["std"].fillna(0), capsize=2,
+               label={"random": "random force", "attacker": "trained attacker"}.get(
+                   condition, condition))
+    ax.set_xticks(x, [f"{n:g} N" if isinstance(n, float) else str(n) for n in names])
+    ax.set_ylabel("discounted cost")
+    ax.set_title(title or f"{env}: trained attacker vs random force")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.005, 1.0))
+    fig.tight_layout()
+    return fig
+
+
 def save(fig, path_stem) -> list[str]:
     """Write ``<stem>.png`` and ``<stem>.svg``; returns the paths."""
     paths = [f"{path_stem}.png", f"{path_stem}.svg"]

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -106,17 +106,86 @@ def summary_metrics(result: pd.DataFrame, env: str, protocol: str) -> dict[str, 
     return out
 
 
+#: Every protocol a run can be evaluated on: the paper's two, and the trained attacker
+#: (``evaluation.attack``, optional: it trains one attacker per bound and seed).
+RUN_PROTOCOLS = (*PROTOCOLS, "attack")
+
+
+def attack_settings(attack: Mapping | None, seed: int) -> tuple[list[float] | None, object]:
+    """``(bounds or None for the task's defaults, AttackSettings)`` from the ``attack``
+    config node (``conf/evaluate.yaml``)."""
+    from .evaluation.attack import AttackSettings
+
+    a = dict(attack or {})
+    bounds = a.pop("bounds", None)
+    if bounds is not None and (isinstance(bounds, (str, bytes)) or not len(bounds)):
+        raise bad_value("attack.bounds", bounds, "null (the task's defaults) or a list of "
+                        "newtons per force axis")
+    if "attacker_seeds" in a:
+        a["attacker_seeds"] = tuple(a["attacker_seeds"])
+    known = set(AttackSettings.__dataclass_fields__) - {"algo", "seed"}
+    unknown = sorted(set(a) - known)
+    if unknown:
+        raise bad_value(f"attack.{unknown[0]}", a[unknown[0]], f"keys from {sorted(known)}")
+    settings = AttackSettings(**a, seed=seed)
+    settings.check()
+    return (None if bounds is None else [float(b) for b in bounds]), settings
+
+
+def run_attack(actor, env: str, attack: Mapping | None, *, seed: int, out_dir: Path,
+               label: str, progress: bool) -> tuple[pd.DataFrame, dict[str, float]]:
+    """The attack protocol: ``attack.csv`` (per bound and condition), ``attack_episodes.csv``,
+    ``attack_training.csv``, a figure, and ``eval/attack/b<bound>/...`` metrics."""
+    from .evaluation.attack import DEFAULT_BOUNDS, attack as run, attack_table
+
+    bounds, settings = attack_settings(attack, seed)
+    results = []
+    for bound in bounds or DEFAULT_BOUNDS[env]:
+        def report(step, cost, bound=bound):
+            print(f"attack {env} bound {bound:g} N: step {step}/{settings.steps} "
+                  f"train cost {cost:.3f}", flush=True)
+        results.append(run(env, actor, bound=bound, settings=settings,
+                           progress=report if progress else None))
+    table = attack_table(results).drop(columns="policy")
+    table = table.rename(columns={"std_episodes": "std"})
+    table.to_csv(out_dir / "attack.csv", index=False)
+    pd.concat([r.episodes.assign(bound=r.bound) for r in results]).drop(columns="policy").to_csv(
+        out_dir / "attack_episodes.csv", index=False)
+    pd.concat([r.train_curve.assign(bound=r.bound) for r in results]).drop(
+        columns="policy").to_csv(out_dir / "attack_training.csv", index=False)
+    plots.save(plots.attack_bars(table, env, title=f"{env} / {label}: trained attacker"),
+               out_dir / "attack")
+    metrics = {}
+    for _, row in table.iterrows():
+        key = f"eval/attack/b{row.bound:g}"
+        metrics[f"{key}/{row.condition}_cost"] = float(row["mean"])
+        if row.condition != "nominal":
+            metrics[f"{key}/{row.condition}_rise"] = float(row["rise"])
+    return table, metrics
+
+
 def evaluate_policy(actor, env: str, *, protocols: Sequence[str] = PROTOCOLS,
                     episodes: int | None = None, seed: int = 0, num_envs: int | None = None,
-                    out_dir: str | Path, progress: bool = True, label: str = "policy"):
-    """Run ``protocols``, write tables and figures into ``out_dir``; return (results, metrics)."""
+                    out_dir: str | Path, progress: bool = True, label: str = "policy",
+                    attack: Mapping | None = None):
+    """Run ``protocols``, write tables and figures into ``out_dir``; return (results, metrics).
+
+    ``attack``: the attack protocol's settings (``conf/evaluate.yaml``'s ``attack`` node)."""
     for p in protocols:
-        if p not in PROTOCOLS:
-            raise bad_value("protocols", list(protocols), f"a list drawn from {list(PROTOCOLS)}")
+        if p not in RUN_PROTOCOLS:
+            raise bad_value("protocols", list(protocols),
+                            f"a list drawn from {list(RUN_PROTOCOLS)}")
+    if "attack" in protocols:
+        attack_settings(attack, seed)  # a bad attack setting fails before any work
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     results, metrics = {}, {}
     for protocol in protocols:
+        if protocol == "attack":
+            results[protocol], m = run_attack(actor, env, attack, seed=seed, out_dir=out_dir,
+                                              label=label, progress=progress)
+            metrics.update(m)
+            continue
         result = evaluate(actor, env, protocol, episodes=episodes, seed=seed,
                           num_envs=num_envs, progress=progress)
         results[protocol] = result

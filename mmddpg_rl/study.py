@@ -222,8 +222,8 @@ def plan(client: MlflowClient, exp_id: str, cfg, in_bundle: dict | None = None) 
 def _full_eval(tags: dict, cfg) -> bool:
     """Both protocols, with the episode count this study asks for."""
     wanted = str(cfg.eval_episodes or "paper")
-    return (tags.get("eval_protocols") == "disturbance,mismatch"
-            and tags.get("eval_episodes") == wanted)
+    done = set((tags.get("eval_protocols") or "").split(","))
+    return {"disturbance", "mismatch"} <= done and tags.get("eval_episodes") == wanted
 
 
 def command(job: Job, cfg, uri: str, parent: str) -> list[str]:

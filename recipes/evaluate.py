@@ -1,14 +1,15 @@
 """Evaluate a trained run on the paper's protocols and store the results in its MLflow run.
 
 `python recipes/evaluate.py run_id=<id>` (or `checkpoint=<dir>`); `protocols=[mismatch]`,
-`episodes=50` for a quicker look.
+`episodes=50` for a quicker look; `protocols=[attack]` for the trained attacker
+(`attack.bounds=[1.0,5.0]`, `attack.steps=...`, docs/attack.md).
 """
 
 import sys
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from mmddpg_rl.config import register_configs
 from mmddpg_rl.errors import ConfigError
@@ -26,11 +27,13 @@ def main(cfg: DictConfig) -> None:
         _, metrics, run_id = evaluate_tracked_run(
             actor, meta, uri=cfg.mlflow.tracking_uri, out_dir=out_dir,
             protocols=list(cfg.protocols), episodes=cfg.episodes, seed=cfg.seed,
-            num_envs=cfg.num_envs, progress=cfg.progress)
+            num_envs=cfg.num_envs, progress=cfg.progress,
+            attack=OmegaConf.to_container(cfg.attack))
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
-    for key in sorted(k for k in metrics if k.count("/") == 2 and k.split("/")[2].endswith("_cost")):
+    for key in sorted(k for k in metrics if k.endswith("_cost")
+                      and (k.count("/") == 2 or k.startswith("eval/attack/"))):
         print(f"{key}: {metrics[key]:.3f}")
     where = f"run {run_id}" if run_id else "local files only (run not in this store)"
     print(f"results in {out_dir}; logged to {where}")

@@ -85,3 +85,52 @@ def test_training_can_evaluate_at_end(tmp_path, store):
     client, run = only_run(store)
     assert "eval/mismatch/worst_cost" in run.data.metrics
     assert "eval/disturbance.csv" in {a.path for a in client.list_artifacts(run_id, "eval")}
+
+
+ATTACK_TINY = ["protocols=[attack]", "attack.bounds=[1.0]", "attack.steps=150",
+               "attack.learning_starts=100", "attack.batch_size=16", "attack.episodes=2",
+               "attack.attacker_seeds=[0]", "progress=false"]
+
+
+def test_evaluate_recipe_attack_protocol(trained, tmp_path):
+    tmp, uri, run_id = trained
+    proc = run_recipe("evaluate.py", [f"checkpoint={tmp / 'ck' / run_id}", *ATTACK_TINY,
+                                      f"mlflow.tracking_uri={uri}", f"output_dir={tmp_path}"],
+                      cwd=tmp_path)
+    assert "eval/attack/b1/attacker_cost" in proc.stdout
+    table = pd.read_csv(tmp_path / "attack.csv")
+    assert list(table["condition"]) == ["nominal", "random", "attacker"]
+    assert (table["bound"] == 1.0).all() and table.loc[0, "rise"] == 0.0
+    episodes = pd.read_csv(tmp_path / "attack_episodes.csv")
+    assert len(episodes) == 3 * 2
+    assert (tmp_path / "attack.png").exists() and (tmp_path / "attack_training.csv").exists()
+
+
+def test_evaluate_refuses_bad_attack_settings_and_a_checkpoint_without_user(trained, tmp_path):
+    import shutil
+
+    import torch
+
+    from mmddpg_rl.checkpoint import MANIFEST, STATE, resolve_checkpoint, write_manifest
+
+    tmp, uri, run_id = trained
+    ck = [f"checkpoint={tmp / 'ck' / run_id}", f"mlflow.tracking_uri={uri}",
+          f"output_dir={tmp_path}"]
+    proc = run_recipe("evaluate.py", ck + [*ATTACK_TINY, "attack.bounds=[0]"], cwd=tmp_path,
+                      check=False)
+    assert proc.returncode == 2 and "bound=0.0" in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr
+    # a checkpoint whose networks hold no user actor (a crafted or foreign file)
+    src = resolve_checkpoint(tmp / "ck" / run_id)
+    bad = tmp_path / "bad" / src.name
+    shutil.copytree(src, bad)
+    state = torch.load(bad / STATE, weights_only=True)
+    state["loss"] = {k: v for k, v in state["loss"].items() if not k.startswith("user_actor")}
+    torch.save(state, bad / STATE)
+    (bad / MANIFEST).unlink()
+    write_manifest(bad)  # consistent again: only the missing networks are wrong
+    proc = run_recipe("evaluate.py", [f"checkpoint={bad}", f"mlflow.tracking_uri={uri}",
+                                      *ATTACK_TINY, f"output_dir={tmp_path}"], cwd=tmp_path,
+                      check=False)
+    assert proc.returncode == 2 and "holds no user actor" in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1

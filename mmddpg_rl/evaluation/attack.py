@@ -53,6 +53,21 @@ from .sampling import check_seed, episode_draws, episode_rng
 
 CONDITIONS = ("nominal", "random", "attacker")
 
+#: Default bounds per task, newtons per force axis (docs/attack.md): the training bound
+#: (SPEC §2), and one matching the largest force of the Gaussian grid (Reacher: the largest
+#: mean magnitude, 5 N; Pusher: the largest per-axis std, 2 N).
+DEFAULT_BOUNDS = {"reacher": (1.0, 5.0), "pusher": (0.5, 2.0)}
+
+
+def attack_table(results: Sequence["AttackResult"]) -> pd.DataFrame:
+    """One row per (bound, policy, condition) of several attacks of the same policies, with
+    ``rise``: the condition's mean cost over the policy's nominal mean cost, minus one."""
+    table = pd.concat([r.summary() for r in results], ignore_index=True)
+    nominal = table[table.condition == "nominal"].set_index(["bound", "policy"])["mean"]
+    table["rise"] = [row["mean"] / nominal[(row.bound, row.policy)] - 1
+                     for _, row in table.iterrows()]
+    return table
+
 
 @dataclass(frozen=True)
 class AttackSettings:
