@@ -108,18 +108,28 @@ def _open_run(cfg: DictConfig, resume_meta: dict | None = None, tags: dict | Non
               **({"mlflow.parentRunId": cfg.mlflow.parent_run_id}
                  if cfg.mlflow.get("parent_run_id") else {})},
     )
-    ckpt_root = Path(cfg.checkpoint_dir or PROJECT_ROOT / "checkpoints") / tracker.run_id
-    code = commit_tags()  # the bundle publishes it with the run's results
-    if not tracker.resumed:
-        tracker.log_params(OmegaConf.to_container(cfg, resolve=True))
-        tracker.client.log_text(tracker.run_id, OmegaConf.to_yaml(cfg), "config.yaml")
-    else:  # a resume may run other code: the first commit stays, the latest is added
-        code = {f"{k}_resumed": v for k, v in code.items()}
-    tracker.set_tags({"checkpoint_dir": str(ckpt_root), **code})
-    member = Member(cfg, tracker, EpisodeStats(cfg.algo.gamma), ckpt_root)
-    if tracker.resumed:
-        _repair_artifact_checkpoints(member)
-    return member
+    try:  # the run exists from here on: a signal or failure while it opens ends it
+        ckpt_root = Path(cfg.checkpoint_dir or PROJECT_ROOT / "checkpoints") / tracker.run_id
+        code = commit_tags()  # the bundle publishes it with the run's results
+        if not tracker.resumed:
+            tracker.log_params(OmegaConf.to_container(cfg, resolve=True))
+            tracker.client.log_text(tracker.run_id, OmegaConf.to_yaml(cfg), "config.yaml")
+        else:  # a resume may run other code: the first commit stays, the latest is added
+            code = {f"{k}_resumed": v for k, v in code.items()}
+        tracker.set_tags({"checkpoint_dir": str(ckpt_root), **code})
+        member = Member(cfg, tracker, EpisodeStats(cfg.algo.gamma), ckpt_root)
+        if tracker.resumed:
+            _repair_artifact_checkpoints(member)
+        return member
+    except BaseException as exc:
+        tracker.finish(_ended(exc))
+        raise
+
+
+def _ended(exc: BaseException) -> str:
+    """The MLflow status of runs stopped by ``exc``: a signal or Ctrl-C is KILLED
+    (resumable), anything else FAILED."""
+    return "KILLED" if isinstance(exc, KeyboardInterrupt) else "FAILED"
 
 
 def _write_checkpoint(member: Member, step: int, state: dict, meta: dict, buffer,
@@ -226,26 +236,39 @@ def _train(runs: LoneRun | SeedBatch, hook: LoopHook | None = None) -> list[str]
     """Build, restore, open the MLflow runs, drive the loop: one path for every run set."""
     cfg = runs.cfg
     validate(cfg)
-    device = _runtime(cfg)
-    algo = get_algorithm(cfg.algo.name)
-    env, parts = runs.build(algo, device)
-    loss, optimizer, updater = _learning(parts, cfg)
-    buffer = runs.make_buffer(device)
-    stored, first = runs.restore(loss, optimizer, buffer, env)
-    counters = Counters(**stored) if stored else Counters()
-    members = [_open_run(one, runs.resumed[i][1] if runs.resumed else None, tags=runs.tags)
-               for i, one in enumerate(runs.member_cfgs)]
+    stop = _StopRequest()
+    stop.install()  # from here on SIGTERM stops the run(s), setup included: none stays RUNNING
+    try:
+        device = _runtime(cfg)
+        algo = get_algorithm(cfg.algo.name)
+        env, parts = runs.build(algo, device)
+        loss, optimizer, updater = _learning(parts, cfg)
+        buffer = runs.make_buffer(device)
+        stored, first = runs.restore(loss, optimizer, buffer, env)
+        counters = Counters(**stored) if stored else Counters()
+        members: list[Member] = []
+        try:
+            for i, one in enumerate(runs.member_cfgs):
+                members.append(_open_run(one, runs.resumed[i][1] if runs.resumed else None,
+                                         tags=runs.tags))
+            learner = Learner(runs.learning_parts(parts), optimizer, updater, buffer,
+                              buffer_keys(env), seeds=runs.size, device=device,
+                              precision=cfg.matmul_precision)
+        except BaseException as exc:
+            _finish(members, _ended(exc))
+            env.close(raise_if_closed=False)
+            raise
 
-    def checkpoint(final: bool = False) -> list[Path]:
-        return [_write_checkpoint(m, counters.step, state, {"counters": vars(counters), **meta},
-                                  rows, final)
-                for m, (state, meta, rows) in zip(
-                    members, runs.checkpoints(loss, optimizer, env, buffer, device))]
+        def checkpoint(final: bool = False) -> list[Path]:
+            return [_write_checkpoint(m, counters.step, state,
+                                      {"counters": vars(counters), **meta}, rows, final)
+                    for m, (state, meta, rows) in zip(
+                        members, runs.checkpoints(loss, optimizer, env, buffer, device))]
 
-    learner = Learner(runs.learning_parts(parts), optimizer, updater, buffer, buffer_keys(env),
-                      seeds=runs.size, device=device, precision=cfg.matmul_precision)
-    _drive(cfg, env, learner, members, counters, checkpoint, first,
-           member_actor=lambda i: runs.member_actor(algo, loss, i), hook=hook)
+        _drive(cfg, env, learner, members, counters, checkpoint, first, stop,
+               member_actor=lambda i: runs.member_actor(algo, loss, i), hook=hook)
+    finally:
+        stop.uninstall()
     return [m.tracker.run_id for m in members]
 
 
@@ -285,7 +308,8 @@ class Learner:
 
 
 def _drive(cfg, env, learner: Learner, members: list[Member], counters: Counters, checkpoint,
-           resume_state, member_actor, hook: LoopHook | None = None) -> None:
+           resume_state, stop: "_StopRequest", member_actor,
+           hook: LoopHook | None = None) -> None:
     remaining = cfg.total_steps - counters.step
     seeds = ",".join(str(m.cfg.seed) for m in members)
     progress = Progress(cfg.total_steps, counters.step, cfg.progress,
@@ -300,9 +324,7 @@ def _drive(cfg, env, learner: Learner, members: list[Member], counters: Counters
         guard.check_parameters(counters)  # a non-finite network never reaches a checkpoint
         return checkpoint(final)
 
-    stop = _StopRequest()
     try:
-        stop.install()
         if remaining > 0:
             collector = Collector(
                 env, learner.parts.policy, frames_per_batch=k, total_frames=remaining * k,
@@ -344,7 +366,6 @@ def _drive(cfg, env, learner: Learner, members: list[Member], counters: Counters
         _finish(members, "FAILED")
         raise
     finally:
-        stop.uninstall()
         progress.close()
         env.close(raise_if_closed=False)
 
