@@ -101,7 +101,7 @@ def functional_forward(module: nn.Module) -> Forward | None:
     ``forward`` (``F.linear``, the activation modules, the affine tanh) on the tensors of
     ``params`` (a TensorDict laid out like ``TensorDict.from_module(module)``), so the result
     is bitwise that of ``params.to_module(module)`` + ``module(*inputs)``, without swapping
-    parameters in and out (~150 µs a call, most of a small network's forward). ``None`` for
+    parameters in and out (which costs most of a small network's forward). ``None`` for
     a module it does not know: callers then fall back to ``to_module``.
     """
     if isinstance(module, ConcatMLP):
@@ -135,6 +135,14 @@ def functional_forward(module: nn.Module) -> Forward | None:
     if isinstance(module, tuple(_ACTIVATIONS.values())):
         return lambda p, x: module(x)
     return None
+
+
+def linear_weight_keys(module: nn.Module) -> list[tuple[str, ...]]:
+    """The keys, as in ``TensorDict.from_module(module)``, of every ``nn.Linear`` weight
+    matrix of ``module``: the parameters seeds trained together store transposed
+    (:mod:`mmddpg_rl.seed_batch`)."""
+    return [(*name.split("."), "weight") if name else ("weight",)
+            for name, m in module.named_modules() if isinstance(m, nn.Linear)]
 
 
 def run_with(module: TensorDictModule, forward: Forward | None, params, td):

@@ -24,7 +24,7 @@ from .envs import make_env
 from .errors import bad_value
 from .resume import merge_batch_resume, merge_resume_config, one_seed
 from .runtime import rng_state
-from .seed_batch import SeedBatchLoss, make_buffer, seed_slice, stack_parts, stack_seed_states
+from .seed_batch import SeedBatchLoss, SeedLayout, make_buffer, stack_parts
 
 
 def run_set(cfg: DictConfig, explicit=()) -> "LoneRun | SeedBatch":
@@ -151,6 +151,7 @@ class SeedBatch:
                 members.append(algo.build(one, specs))
             parts = stack_parts(algo.build(cfg, specs), members)
         specs.close()
+        self.layout = SeedLayout(parts)
         return env, parts
 
     def make_buffer(self, device: torch.device) -> TensorDictReplayBuffer:
@@ -162,8 +163,9 @@ class SeedBatch:
         if self.resumed is None:
             return None, None
         states = [state for state, _, _ in self.resumed]
-        loss.load_state_dict(stack_seed_states([st["loss"] for st in states]))
-        optimizer.load_state_dict(stack_seed_states([st["optimizer"] for st in states]))
+        stacked = self.layout.stack(states)
+        loss.load_state_dict(stacked["loss"])
+        optimizer.load_state_dict(stacked["optimizer"])
         # the seeds' single-run buffers side by side, in the batch buffer's columns
         BufferSnapshot.side_by_side([BufferSnapshot.load(path / "buffer")
                                      for _, _, path in self.resumed]).restore(buffer)
@@ -179,7 +181,7 @@ class SeedBatch:
         optimiser, its replay column, its env's RNG (the batch's torch RNG is shared)."""
         stacked = {"loss": loss.state_dict(), "optimizer": optimizer.state_dict()}
         rngs, env_rng = rng_state(device), env.base_env.reset_rng_state()
-        return [({**seed_slice(stacked, i), **rngs}, {"env_reset_rng": [env_rng[i]]},
+        return [({**self.layout.slice(stacked, i), **rngs}, {"env_reset_rng": [env_rng[i]]},
                  BufferSnapshot.of(buffer, column=i)) for i in range(self.size)]
 
     def member_actor(self, algo: Algorithm, loss, i: int):
@@ -188,7 +190,7 @@ class SeedBatch:
         env = spec_env(cfg, algo)
         parts = algo.build(cfg, env)
         env.close()
-        parts.loss.load_state_dict(seed_slice(loss.state_dict(), i))
+        parts.loss.load_state_dict(self.layout.slice({"loss": loss.state_dict()}, i)["loss"])
         return parts.user_actor
 
 

@@ -20,19 +20,19 @@ the exploration noise modules act row-wise on that batch, one independent proces
 Replay is one TensorDict buffer whose items hold one transition per seed; its sampler
 (:class:`PerSeedSampler`) draws each seed's minibatch from that seed's own column.
 
-Layout: the batch stores every per-seed matrix *transposed* (a weight ``W`` of shape
+Layout: the batch stores every per-seed weight matrix *transposed* (a weight ``W`` of shape
 ``[out, in]`` as the contiguous ``[K, in, out]`` stack of ``W^T``), and the networks get
 ``W`` back as a view (:func:`network_view`). Under ``vmap`` a linear layer multiplies by
 ``W^T`` in one ``bmm``, so this layout feeds it contiguous memory, and ``bmm``'s backward
 produces the weight gradient already in the stored layout (autograd keeps it rather than
 copying it into a row-major tensor), while fused Adam, which copies any non-contiguous
-tensor, still sees contiguous leaves. :func:`seed_stack` and :func:`seed_slice` convert
-between this layout and a lone run's row-major tensors (checkpoints are always row-major).
+tensor, still sees contiguous leaves. Which leaves are stored so is declared per parameter
+(:func:`transposed_leaves`: the networks' ``nn.Linear`` weights); :class:`SeedLayout`
+converts a batch's state to and from its seeds' lone-run, row-major states (checkpoints).
 """
 
 from __future__ import annotations
 
-import copy
 from dataclasses import replace
 
 import torch
@@ -43,7 +43,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import RandomSampler
 
 from .algorithms import Parts
-from .models import fast_forward, run_with
+from .models import fast_forward, linear_weight_keys, run_with
 
 
 def stack_parts(template: Parts, members: list[Parts]) -> Parts:
@@ -53,17 +53,20 @@ def stack_parts(template: Parts, members: list[Parts]) -> Parts:
     its learning-rate groups are remapped to the stacked leaves.
     """
     loss, k = template.loss, len(members)
+    transposed = transposed_leaves(loss)
     replaced: dict[int, torch.Tensor] = {}
     for name, own in loss.parameter_sets().items():
         sets = [m.loss.parameter_sets()[name] for m in members]
 
-        def stack(first, *rest):
-            data = seed_stack([first.data, *(r.data for r in rest)])
+        def stack(key, first, *rest):
+            data = seed_stack([first.data, *(r.data for r in rest)],
+                              transposed=(name, *key) in transposed)
             if isinstance(first, nn.Parameter):
                 return nn.Parameter(data, requires_grad=first.requires_grad)
             return data
 
-        stacked = sets[0].apply(stack, *sets[1:], batch_size=[k], filter_empty=False)
+        stacked = sets[0].named_apply(stack, *sets[1:], nested_keys=True, batch_size=[k],
+                                      filter_empty=False)
         for key, leaf in own.items(True, True):
             replaced[id(leaf)] = stacked.get(key)
         setattr(loss, name, TensorDictParams(stacked, no_convert=True))
@@ -72,23 +75,76 @@ def stack_parts(template: Parts, members: list[Parts]) -> Parts:
     return replace(template, groups=groups, policy=_stacked_policy(template))
 
 
-def _swap_matrices(stacked: torch.Tensor) -> torch.Tensor:
-    """A stack of K matrices with each one transposed (a view); any other stack as it is.
-
-    The one place that says which stacked tensors the batch layout transposes: both ways
-    between the stored ``W^T`` and the networks' (and a lone run's) ``W``.
-    """
-    return stacked.mT if stacked.ndim == 3 else stacked
-
-
-def seed_stack(tensors: list[torch.Tensor]) -> torch.Tensor:
-    """K seeds' row-major tensors in the batch layout: stacked, matrices transposed."""
-    return _swap_matrices(torch.stack(tensors)).contiguous()
+def transposed_leaves(loss) -> frozenset[tuple[str, ...]]:
+    """The leaves, ``(parameter set, *key)``, the batch stores transposed: each network's
+    ``nn.Linear`` weights (:func:`mmddpg_rl.models.linear_weight_keys`), live and target."""
+    return frozenset((prefix + name + "_params", *key) for name in loss.networks
+                     for key in linear_weight_keys(getattr(loss, name))
+                     for prefix in ("", "target_"))
 
 
-def network_view(stacked: TensorDictBase) -> TensorDictBase:
-    """The batch's stacked leaves as the networks take them: each matrix as ``W`` (a view)."""
-    return stacked.apply(_swap_matrices)
+def seed_stack(tensors: list[torch.Tensor], *, transposed: bool) -> torch.Tensor:
+    """K seeds' row-major tensors in the batch layout: stacked, and each matrix transposed
+    where the layout says so."""
+    stacked = torch.stack(tensors)
+    return (stacked.mT if transposed else stacked).contiguous()
+
+
+def network_view(stacked: TensorDictBase, transposed) -> TensorDictBase:
+    """The batch's stacked leaves as the networks take them: each stored ``W^T`` (keys in
+    ``transposed``) as ``W``, a view."""
+    return stacked.named_apply(lambda key, v: v.mT if key in transposed else v,
+                               nested_keys=True)
+
+
+class SeedLayout:
+    """How a seed batch's state maps to its seeds' lone-run states, declared per parameter:
+    the loss's stacked leaves in ``transposed`` (and their optimiser state) are stored
+    transposed, everything else as stacked; 0-d tensors are shared. Checkpoints are always
+    a lone run's row-major tensors."""
+
+    def __init__(self, parts: Parts):
+        loss = parts.loss
+        transposed = transposed_leaves(loss)
+        self.loss_keys = frozenset(".".join(key) for key in transposed)
+        leaves = {id(loss.parameter_sets()[key[0]].get(key[1:])) for key in transposed}
+        # the optimiser's state is indexed by its parameters in group order
+        self.optimizer_params = [id(p) in leaves for params, _ in parts.groups.values()
+                                 for p in params]
+
+    def _map(self, states: list[dict], fn) -> dict:
+        """The first state's layout, each tensor replaced by ``fn(that tensor in every
+        state, stored transposed?)``; ``states``: dicts with ``loss`` / ``optimizer``."""
+        first = states[0]
+        out = dict(first)
+        if "loss" in first:
+            out["loss"] = {key: fn([s["loss"][key] for s in states], key in self.loss_keys)
+                           for key in first["loss"]}
+        if "optimizer" in first:
+            opt = first["optimizer"]
+            out["optimizer"] = {**opt, "state": {
+                i: {name: fn([s["optimizer"]["state"][i][name] for s in states],
+                             self.optimizer_params[int(i)]) for name in entry}
+                for i, entry in opt["state"].items()}}
+        return out
+
+    def slice(self, state: dict, k: int) -> dict:
+        """Seed k's part of the batch's ``loss`` / ``optimizer`` state, as its lone run
+        holds it (row-major)."""
+        def one(values, transposed):
+            (value,) = values
+            if not value.ndim:
+                return value.clone()
+            return (value.mT if transposed else value)[k].clone(
+                memory_format=torch.contiguous_format)
+
+        return self._map([state], one)
+
+    def stack(self, states: list[dict]) -> dict:
+        """The inverse of :meth:`slice`: K seeds' ``loss`` / ``optimizer`` states in the
+        batch layout."""
+        return self._map(states, lambda values, transposed: seed_stack(
+            values, transposed=transposed) if values[0].ndim else values[0])
 
 
 def num_seeds(loss) -> int:
@@ -112,6 +168,7 @@ class SeedBatchLoss(nn.Module):
             for key, leaf in stacked.items(True, True):
                 params.set((name, *(key if isinstance(key, tuple) else (key,))), leaf)
         self.__dict__["params"] = params  # the stacked leaves themselves (gradients flow)
+        self._transposed = transposed_leaves(loss)
         self._phases = {which: torch.vmap(getattr(loss, which), in_dims=(0, 0),
                                           randomness="different")
                         for which in ("critic_losses", "actor_losses")}
@@ -121,10 +178,13 @@ class SeedBatchLoss(nn.Module):
         return self.loss.out_keys
 
     def critic_losses(self, batch: TensorDictBase) -> dict:
-        return self._phases["critic_losses"](batch, network_view(self.params))
+        return self._phases["critic_losses"](batch, self._view())
 
     def actor_losses(self, batch: TensorDictBase) -> dict:
-        return self._phases["actor_losses"](batch, network_view(self.params))
+        return self._phases["actor_losses"](batch, self._view())
+
+    def _view(self) -> TensorDictBase:
+        return network_view(self.params, self._transposed)
 
 
 class SeedStacked(TensorDictModuleBase):
@@ -135,7 +195,7 @@ class SeedStacked(TensorDictModuleBase):
         self.in_keys, self.out_keys = list(module.in_keys), list(module.out_keys)
         self.__dict__["module"] = module  # not a submodule: its own parameters are unused
         # views of the stored leaves, made once: they follow every optimiser step and load
-        self.__dict__["params"] = network_view(params.data)
+        self.__dict__["params"] = network_view(params.data, set(linear_weight_keys(module)))
 
         forward = fast_forward(module)
 
@@ -189,31 +249,3 @@ def make_buffer(capacity: int, batch_size: int, seeds: int, device="cpu"
 
 def sample(buffer: TensorDictReplayBuffer, seeds: int) -> TensorDictBase:
     return buffer.sample().exclude("index").reshape(seeds, -1)
-
-
-# --------------------------------------------------------------------------- one seed's state
-def stack_seed_states(states: list):
-    """The inverse of :func:`seed_slice`: K seeds' states stacked in the batch layout (0-d
-    tensors shared)."""
-    first = states[0]
-    if isinstance(first, torch.Tensor):
-        return seed_stack(states) if first.ndim else first
-    if isinstance(first, dict):
-        return {key: stack_seed_states([s[key] for s in states]) for key in first}
-    if isinstance(first, list):
-        return [stack_seed_states([s[i] for s in states]) for i in range(len(first))]
-    return first
-
-
-def seed_slice(value, k: int):
-    """Seed k's part of a stacked state (nested dicts/lists of tensors; 0-d tensors shared),
-    row-major, as the seed's lone run holds it."""
-    if isinstance(value, torch.Tensor):
-        if not value.ndim:
-            return value.clone()
-        return _swap_matrices(value)[k].clone(memory_format=torch.contiguous_format)
-    if isinstance(value, dict):
-        return {key: seed_slice(v, k) for key, v in value.items()}
-    if isinstance(value, list):
-        return [seed_slice(v, k) for v in value]
-    return copy.deepcopy(value)

@@ -20,7 +20,7 @@ from mmddpg_rl.checkpoint import load_checkpoint, resolve_checkpoint
 from mmddpg_rl.envs import make_env
 from mmddpg_rl.errors import ConfigError
 from mmddpg_rl.objectives import FusedSoftUpdate
-from mmddpg_rl.seed_batch import (PerSeedSampler, SeedBatchLoss, make_buffer, sample, seed_slice,
+from mmddpg_rl.seed_batch import (PerSeedSampler, SeedBatchLoss, SeedLayout, make_buffer, sample,
                                   stack_parts)
 from mmddpg_rl.trainer import make_optimizer, train, train_seeds, update
 from torchrl.objectives.utils import ValueEstimators
@@ -81,7 +81,7 @@ def test_batched_update_is_each_seeds_own_update(algo):
                                            msg=f"{key} seed {i} update {u}")
     state = stacked.loss.state_dict()
     for i, parts in enumerate(members):
-        mine_all = seed_slice(state, i)  # row-major, as the lone run holds it
+        mine_all = SeedLayout(stacked).slice({"loss": state}, i)["loss"]  # row-major
         for key, value in parts.loss.state_dict().items():
             mine = mine_all[key]
             # Adam's first steps are ±lr whatever the gradient's size, so a last-bit
