@@ -351,7 +351,7 @@ def import_bundle(bundle: str | Path, *, tracking_uri: str | None = None,
     "skipped": [...]}`` of ``env/algo/seedN`` names.
     """
     from .study import study_parent
-    from .tracking import _PARAMS_PER_CALL, _retry, ensure_experiment
+    from .tracking import _PARAMS_PER_CALL, ensure_experiment, retry
 
     root = Path(bundle)
     manifest = read_manifest(root)
@@ -370,29 +370,29 @@ def import_bundle(bundle: str | Path, *, tracking_uri: str | None = None,
         tags = {k: v for k, v in r["tags"].items() if k != "mlflow.parentRunId"}
         tags.update({"mlflow.parentRunId": parent, "source_run_id": r["run_id"],
                      "imported_from": str(root)})
-        run = _retry(client.create_run, exp_id, start_time=r["start_time"],
+        run = retry(client.create_run, exp_id, start_time=r["start_time"],
                      run_name=r.get("run_name"), tags=tags)
         rid = run.info.run_id
         params = [Param(k, v) for k, v in r["params"].items()]
         for i in range(0, len(params), _PARAMS_PER_CALL):
-            _retry(client.log_batch, rid, params=params[i:i + _PARAMS_PER_CALL])
+            retry(client.log_batch, rid, params=params[i:i + _PARAMS_PER_CALL])
         d = run_dir(root, r["env"], r["algo"], r["seed"])
         m = pd.read_parquet(d / METRICS)
         metrics = [Metric(k, float(v), int(t), int(s))
                    for k, s, t, v in m[["key", "step", "timestamp", "value"]].itertuples(
                        index=False)]
         for i in range(0, len(metrics), 1000):
-            _retry(client.log_batch, rid, metrics=metrics[i:i + 1000])
+            retry(client.log_batch, rid, metrics=metrics[i:i + 1000])
         with tempfile.TemporaryDirectory() as tmp:
             ev = Path(tmp) / "eval"
             ev.mkdir()
             for f in sorted(d.glob("*.parquet")):
                 if f.name != METRICS:
                     pd.read_parquet(f).to_csv(ev / f"{f.stem}.csv", index=False)
-            _retry(client.log_artifacts, rid, str(ev), "eval")
+            retry(client.log_artifacts, rid, str(ev), "eval")
             for f in (RUN_FILE, ACTOR):
-                _retry(client.log_artifact, rid, str(d / f), "bundle")
-        _retry(client.set_terminated, rid, r["status"], r.get("end_time"))
+                retry(client.log_artifact, rid, str(d / f), "bundle")
+        retry(client.set_terminated, rid, r["status"], r.get("end_time"))
         out["imported"].append(name)
     return out
 

@@ -16,7 +16,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
 from .config import tracking_uri
-from .tracking import _retry, ensure_experiment
+from .tracking import ensure_experiment, retry
 
 SWEEP_FILE = "mlflow_sweep.json"
 
@@ -35,7 +35,7 @@ class SweepCallback(Callback):
         sweep_dir.mkdir(parents=True, exist_ok=True)
         client = MlflowClient(tracking_uri=uri)
         overrides = " ".join(config.hydra.overrides.task)
-        run = _retry(client.create_run, exp_id, run_name=f"sweep {sweep_id(sweep_dir)}",
+        run = retry(client.create_run, exp_id, run_name=f"sweep {sweep_id(sweep_dir)}",
                      tags={"sweep": sweep_id(sweep_dir), "sweep_parent": "true",
                            "sweep_overrides": overrides})
         (sweep_dir / SWEEP_FILE).write_text(json.dumps(
@@ -48,7 +48,7 @@ class SweepCallback(Callback):
         if path.exists():
             info = json.loads(path.read_text())
             client = MlflowClient(tracking_uri=info["tracking_uri"])
-            _retry(client.set_terminated, info["parent_run_id"], "FINISHED")
+            retry(client.set_terminated, info["parent_run_id"], "FINISHED")
 
 
 def job_tags() -> dict[str, str]:

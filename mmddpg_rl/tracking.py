@@ -51,13 +51,14 @@ def open_store(uri: str) -> MlflowClient:
     check_tracking_uri(uri)
     with _store_lock(uri):
         client = MlflowClient(tracking_uri=uri)
-        _retry(client.search_experiments, max_results=1)  # creates / migrates the schema
+        retry(client.search_experiments, max_results=1)  # creates / migrates the schema
     _READY.add(uri)
     return client
 
 
-def _retry(fn, *args, attempts: int = 20, **kwargs):
-    """SQLite under concurrent writers answers "database is locked"; wait and retry."""
+def retry(fn, *args, attempts: int = 20, **kwargs):
+    """``fn(*args, **kwargs)``, retried while SQLite under concurrent writers answers
+    "database is locked" (every MLflow write of the project goes through it)."""
     for i in range(attempts):
         try:
             return fn(*args, **kwargs)
@@ -66,6 +67,9 @@ def _retry(fn, *args, attempts: int = 20, **kwargs):
             if i == attempts - 1 or not ("locked" in msg or "duplicate column" in msg):
                 raise
             time.sleep(0.2 * (i + 1))
+
+
+_retry = retry  # the former private name, still imported by study.py and run_evaluation.py
 
 
 def _default_artifact_root(uri: str) -> str | None:
@@ -80,11 +84,11 @@ def _default_artifact_root(uri: str) -> str | None:
 def ensure_experiment(uri: str, name: str) -> str:
     """Create the store and experiment if needed; return the experiment id."""
     client = open_store(uri)
-    exp = _retry(client.get_experiment_by_name, name)
+    exp = retry(client.get_experiment_by_name, name)
     if exp is not None:
         return exp.experiment_id
     try:
-        return _retry(client.create_experiment, name, artifact_location=_default_artifact_root(uri))
+        return retry(client.create_experiment, name, artifact_location=_default_artifact_root(uri))
     except Exception:
         exp = client.get_experiment_by_name(name)  # created concurrently by another job
         if exp is None:
@@ -118,14 +122,14 @@ class RunTracker:
         self._last_step: dict[str, int] = {}
         self._pending: list[Metric] = []
         if run_id is None:
-            run = _retry(self.client.create_run, self.experiment_id, run_name=run_name,
+            run = retry(self.client.create_run, self.experiment_id, run_name=run_name,
                          tags=dict(tags or {}))
             self.run_id = run.info.run_id
             self.resumed = False
         else:
             self.run_id = run_id
             self.resumed = True
-            _retry(self.client.update_run, run_id, status="RUNNING")
+            retry(self.client.update_run, run_id, status="RUNNING")
             run = self.client.get_run(run_id)
             for key in run.data.metrics:
                 hist = self.client.get_metric_history(run_id, key)
@@ -140,10 +144,10 @@ class RunTracker:
             return  # params are immutable in MLflow and were logged by the first attempt
         items = [Param(k, str(v)[:6000]) for k, v in flatten(params).items()]
         for i in range(0, len(items), _PARAMS_PER_CALL):
-            _retry(self.client.log_batch, self.run_id, params=items[i:i + _PARAMS_PER_CALL])
+            retry(self.client.log_batch, self.run_id, params=items[i:i + _PARAMS_PER_CALL])
 
     def set_tags(self, tags: Mapping[str, Any]) -> None:
-        _retry(self.client.log_batch, self.run_id,
+        retry(self.client.log_batch, self.run_id,
                tags=[RunTag(k, str(v)) for k, v in tags.items()])
 
     def log_metrics(self, metrics: Mapping[str, float], step: int) -> None:
@@ -156,28 +160,28 @@ class RunTracker:
 
     def flush(self) -> None:
         for i in range(0, len(self._pending), 1000):
-            _retry(self.client.log_batch, self.run_id, metrics=self._pending[i:i + 1000])
+            retry(self.client.log_batch, self.run_id, metrics=self._pending[i:i + 1000])
         self._pending = []
 
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
-        _retry(self.client.log_artifact, self.run_id, str(path), artifact_path)
+        retry(self.client.log_artifact, self.run_id, str(path), artifact_path)
 
     def log_artifacts(self, path: str | Path, artifact_path: str | None = None) -> None:
-        _retry(self.client.log_artifacts, self.run_id, str(path), artifact_path)
+        retry(self.client.log_artifacts, self.run_id, str(path), artifact_path)
 
     def list_artifacts(self, path: str | None = None) -> list:
-        return _retry(self.client.list_artifacts, self.run_id, path)
+        return retry(self.client.list_artifacts, self.run_id, path)
 
     def delete_artifacts(self, path: str) -> None:
         """Remove the artifact ``path`` of this run (a file or a directory)."""
         from mlflow.store.artifact.artifact_repository_registry import get_artifact_repository
 
         repo = get_artifact_repository(self.artifact_uri)
-        _retry(repo.delete_artifacts, path)
+        retry(repo.delete_artifacts, path)
 
     def finish(self, status: str = "FINISHED") -> None:
         self.flush()
-        _retry(self.client.set_terminated, self.run_id, status)
+        retry(self.client.set_terminated, self.run_id, status)
 
 
 def download_run_file(uri: str | None, run_id: str, artifact_path: str, dst: str | Path) -> Path:

@@ -1,8 +1,7 @@
 """TorchRL's ``SoftUpdate`` in one fused kernel call.
 
-``SoftUpdate`` lerps target towards online parameters one network (tensordict) at a time;
-with four networks that is several hundred microseconds of Python per gradient step on a
-~5 ms step. This subclass keeps its discovery and checks and replaces only the update by one
+``SoftUpdate`` lerps target towards online parameters one network (tensordict) at a time,
+a Python loop per gradient step (its cost: docs/speed.md). This subclass keeps its discovery and checks and replaces only the update by one
 ``torch._foreach_lerp_`` over every trainable leaf. Same arithmetic, same result.
 """
 

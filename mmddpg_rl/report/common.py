@@ -1,0 +1,39 @@
+"""What every part of the report shares: the algorithms' order and labels (from the
+registry), the envs' order, configuration labels."""
+
+from __future__ import annotations
+
+from ..algorithms import REGISTRY, report_order
+
+
+#: Known algorithms in report order (others follow, sorted), and their display names.
+ALGO_ORDER = report_order()  # the registry's: the paper's own method first
+ALGO_LABELS = {name: algo.label for name, algo in REGISTRY.items()}
+#: The algorithm whose probability of improvement over every other one is reported.
+REFERENCE = ALGO_ORDER[0]  # the paper's own method
+CURVE_METRIC = "train/episode_discounted_cost"
+DEFAULT_EXPERIMENT = "mmddpg_rl"
+ENV_ORDER = ("reacher", "pusher")
+ALL_CONFIG_COLUMNS = ("mean_magnitude", "std", "std_x", "std_y", "std_z", "gear_scale",
+                      "damping_scale")
+
+
+def algo_label(algo: str) -> str:
+    return ALGO_LABELS.get(algo, algo)
+
+
+def _ordered(names, order) -> list[str]:
+    names = set(names)
+    return [n for n in order if n in names] + sorted(names - set(order))
+
+
+def config_label(env: str, protocol: str, row) -> str:
+    """Short human name of one configuration, e.g. ``m=1, σ=0.5`` or ``gear=0.8, damping=2``."""
+    if protocol == "mismatch":
+        return f"gear={row['gear_scale']:g}, damping={row['damping_scale']:g}"
+    if env == "reacher":
+        return f"m={row['mean_magnitude']:g}, σ={row['std']:g}"
+    return f"σ=[{row['std_x']:g},{row['std_y']:g},{row['std_z']:g}]"
+
+
+# =========================================================================== loading

@@ -1,0 +1,201 @@
+"""The report's figures and markdown, written to a directory and optionally logged to
+MLflow."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+from mlflow.tracking import MlflowClient
+
+from .. import plots
+from ..config import tracking_uri as default_tracking_uri
+from ..evaluation import across_seeds
+from .common import ALGO_ORDER, DEFAULT_EXPERIMENT, _ordered, algo_label, config_label
+from .loading import Study, search_runs
+from .statistics import Tables, compute_tables
+
+
+def make_figures(study: Study, tables: Tables) -> dict[str, object]:
+    """``{file stem: matplotlib Figure}``: per env the disturbance bars, the mismatch
+    heatmaps (one colour scale shared by the env's algorithms) and the learning curves."""
+    figs = {}
+    a = tables.across_seeds
+    for env in study.envs:
+        for protocol in study.protocols(env):
+            sub = a[(a["env"] == env) & (a["protocol"] == protocol)]
+            algos = _ordered(sub["algo"].unique(), ALGO_ORDER)
+            per_algo = {algo_label(al): sub[sub["algo"] == al].sort_values("config")
+                        for al in algos}
+            seeds = sorted({int(s) for s in sub["seeds"]})
+            seeds_txt = "/".join(map(str, seeds))
+            if protocol == "disturbance":
+                fig = plots.disturbance_bars(
+                    per_algo, env, ylabel="discounted cost (lower is better)",
+                    title=f"{env}: constant force per episode — mean ± 1 std over "
+                          f"{seeds_txt} seeds")
+                figs[f"disturbance_{env}"] = fig
+            else:
+                vmin, vmax = float(sub["mean_cost"].min()), float(sub["mean_cost"].max())
+                fig = plots.mismatch_heatmaps(per_algo, env, vmin=vmin, vmax=vmax)
+                heat_axes = fig.axes[:len(per_algo)]  # the last axes is the colour bar
+                left = heat_axes[0].get_position().x0
+                right = heat_axes[-1].get_position().x1
+                fig.suptitle(f"{env}: model mismatch, mean over {seeds_txt} seeds "
+                             "(shared colour scale; lower is better)", fontsize=10,
+                             x=(left + right) / 2)
+                figs[f"mismatch_{env}"] = fig
+        c = tables.curves
+        c = c[c["env"] == env]
+        if len(c):
+            curves = {algo_label(al): c[c["algo"] == al]
+                      for al in _ordered(c["algo"].unique(), ALGO_ORDER)}
+            fig = plots.learning_curves(curves, env, metric="episode discounted cost")
+            fig.axes[0].set_title(f"{env}: training episodes, mean ± 1 std over seeds")
+            figs[f"learning_{env}"] = fig
+    return figs
+
+
+# =========================================================================== markdown
+def _num(v, digits: int = 2) -> str:
+    return "—" if v is None or not np.isfinite(v) else f"{v:.{digits}f}"
+
+
+def _pm(m, s) -> str:
+    return _num(m) if s is None or not np.isfinite(s) else f"{_num(m)} ± {_num(s)}"
+
+
+def _ci(v, lo, hi, digits: int = 2) -> str:
+    return f"{_num(v, digits)} [{_num(lo, digits)}, {_num(hi, digits)}]"
+
+
+def _md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return out + [""]
+
+
+def markdown(study: Study, tables: Tables, figures: Sequence[str] = ()) -> str:
+    """``results.md``: summary, P(MMDDPG better), per-configuration tables, figures, runs."""
+    conf = f"{100 * tables.confidence:g}%"
+    where = study.source or f"Store `{study.tracking_uri}`, experiment `{study.experiment}`"
+    lines = [f"# Study report: {study.label}", "",
+             f"{where}, study tag `{study.label}`: {len(study.runs)} finished, evaluated "
+             "runs.", "",
+             "All numbers are **discounted costs** (Σ γ^k c, γ = 0.99): **lower is better**. "
+             "± is one standard deviation (ddof = 1) across training seeds of the per-seed "
+             "mean over evaluation episodes (the paper's error bars). "
+             f"IQM: interquartile mean over the seeds × configurations matrix of per-seed mean "
+             f"costs, with a {conf} bootstrap percentile CI "
+             f"({tables.reps} replicates, seed {tables.seed}; training seeds resampled "
+             "jointly across configurations, since one seed's policy plays every "
+             "configuration). P(MMDDPG better) = P(cost of MMDDPG < cost of the baseline) on "
+             "one configuration, averaged over the grid (rliable's probability of "
+             "improvement on negated costs, ties ½; > 0.5 favours MMDDPG), with the same "
+             "bootstrap, each algorithm's seeds resampled independently of the other's.", ""]
+    runs = study.runs
+    lines += ["## Runs", ""]
+    lines += _md_table(["env", "algorithm", "seeds"], [
+        [env, algo_label(algo), ", ".join(map(str, sorted(
+            runs.loc[(runs["env"] == env) & (runs["algo"] == algo), "seed"])))]
+        for env in study.envs for algo in study.algos(env)])
+    for env in study.envs:
+        lines += [f"## {env}", ""]
+        w = tables.worst_case[tables.worst_case["env"] == env]
+        q = tables.iqm[tables.iqm["env"] == env]
+        rows = []
+        for _, r in w.iterrows():
+            iq = q[(q["protocol"] == r["protocol"]) & (q["algo"] == r["algo"])].iloc[0]
+            rows.append([r["protocol"], algo_label(r["algo"]), r["seeds"],
+                         _pm(r["grid_mean"], r["grid_std"]),
+                         f"{_pm(r['worst_mean_cost'], r['worst_std_cost'])} "
+                         f"({r['worst_config_label']})",
+                         _pm(r["seed_worst_mean"], r["seed_worst_std"]),
+                         _ci(iq["iqm"], iq["ci_low"], iq["ci_high"])])
+        lines += ["### Summary", ""]
+        lines += _md_table(["protocol", "algorithm", "seeds", "grid mean ± std",
+                            "worst configuration: mean ± std (config)",
+                            "per-seed worst case: mean ± std", f"IQM [{conf} CI]"], rows)
+        p = tables.improvement[tables.improvement["env"] == env]
+        lines += ["### P(MMDDPG better)", ""]
+        if len(p):
+            lines += _md_table(
+                ["protocol", "baseline", "seeds (MMDDPG / baseline)",
+                 f"P(cost MMDDPG < cost baseline) [{conf} CI]"],
+                [[r["protocol"], algo_label(r["baseline"]),
+                  f"{r['seeds']} / {r['baseline_seeds']}",
+                  _ci(r["probability"], r["ci_low"], r["ci_high"], 3)]
+                 for _, r in p.iterrows()])
+        else:
+            lines += ["Skipped: needs MMDDPG and at least one baseline on the same protocol.", ""]
+        a = tables.across_seeds[tables.across_seeds["env"] == env]
+        for protocol in study.protocols(env):
+            sub = a[a["protocol"] == protocol]
+            algos = _ordered(sub["algo"].unique(), ALGO_ORDER)
+            by = {al: sub[sub["algo"] == al].set_index("config") for al in algos}
+            lines += [f"### {protocol}: mean ± std across seeds per configuration", ""]
+            rows = []
+            for c in sorted(sub["config"].unique()):
+                rows.append([by[algos[0]].loc[c, "config_label"]]
+                            + [_pm(by[al].loc[c, "mean_cost"], by[al].loc[c, "std_cost"])
+                               if c in by[al].index else "—" for al in algos])
+            lines += _md_table(["configuration", *map(algo_label, algos)], rows)
+        for name in figures:
+            if name.endswith(f"_{env}.png"):
+                lines += [f"![{name}]({name})", ""]
+    if study.notes:
+        lines += ["## Runs left out", ""] + [f"- {n}" for n in study.notes] + [""]
+    lines += ["## Run ids", ""]
+    lines += _md_table(["env", "algorithm", "seed", "run id"],
+                       [[r["env"], algo_label(r["algo"]), r["seed"],
+                         f"`{r.get('source_run_id', r['run_id'])}`"]
+                        for env in study.envs for algo in study.algos(env)
+                        for _, r in runs[(runs["env"] == env) & (runs["algo"] == algo)]
+                        .sort_values("seed").iterrows()])
+    return "\n".join(lines)
+
+
+def write_report(study: Study, out_dir: str | Path, *, reps: int = 2000, seed: int = 0,
+                 confidence: float = 0.95, curve_points: int = 100,
+                 tables: Tables | None = None) -> list[Path]:
+    """Write ``results.md``, ``results.csv`` and every figure (PNG + SVG) into ``out_dir``.
+
+    Returns the files written. ``tables`` reuses an earlier ``compute_tables``.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if tables is None:
+        tables = compute_tables(study, reps=reps, seed=seed, confidence=confidence,
+                                curve_points=curve_points)
+    files: list[Path] = []
+    for stem, fig in make_figures(study, tables).items():
+        files += [Path(p) for p in plots.save(fig, out / stem)]
+    csv = out / "results.csv"
+    tables.tidy().to_csv(csv, index=False)
+    md = out / "results.md"
+    md.write_text(markdown(study, tables, [f.name for f in files if f.suffix == ".png"]) + "\n")
+    return [md, csv, *files]
+
+
+def log_report(files: Sequence[str | Path], *, tracking_uri: str | None = None,
+               experiment: str = DEFAULT_EXPERIMENT, name: str = "all") -> str:
+    """Log ``files`` under ``report/`` of the run tagged ``study_report=<name>`` (created on
+    first use, reused after, so one study has one report run); returns its run id."""
+    from ..tracking import ensure_experiment, retry
+
+    uri = default_tracking_uri(tracking_uri)
+    client = MlflowClient(tracking_uri=uri)
+    exp_id = ensure_experiment(uri, experiment)
+    found = client.search_runs([exp_id], f"tags.study_report = '{name}'", max_results=1,
+                               order_by=["attributes.start_time DESC"])
+    if found:
+        run_id = found[0].info.run_id
+    else:
+        run = retry(client.create_run, exp_id, run_name=f"report-{name}",
+                     tags={"study_report": name})
+        run_id = run.info.run_id
+        retry(client.set_terminated, run_id, "FINISHED")
+    for f in files:
+        retry(client.log_artifact, run_id, str(f), "report")
+    return run_id

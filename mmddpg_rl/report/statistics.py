@@ -1,0 +1,286 @@
+"""The report's numbers: mean ± std across seeds per configuration, worst cases, IQM with
+seed-bootstrap CIs and the probability of improvement (on costs: lower is better), learning
+curves on a common step grid."""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+import scipy.stats
+from rliable import metrics as rly
+
+from ..errors import bad_value
+from ..evaluation import across_seeds
+from .common import ALGO_ORDER, ALL_CONFIG_COLUMNS, REFERENCE, _ordered, config_label
+from .loading import Study
+
+
+def _rng(seed: int, *names: str) -> np.random.Generator:
+    """A generator that depends on ``seed`` and the names only (not on what else is computed)."""
+    key = [zlib.crc32(n.encode()) for n in names]
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
+
+
+def _percentile_ci(samples: np.ndarray, confidence: float) -> tuple[float, float]:
+    lo, hi = np.percentile(samples, [50 * (1 - confidence), 50 * (1 + confidence)])
+    return float(lo), float(hi)
+
+
+def resample_seeds(scores: np.ndarray, reps: int, rng: np.random.Generator) -> np.ndarray:
+    """``reps`` bootstrap copies ``[reps, seeds, configs]`` of ``scores [seeds, configs]``.
+
+    Training seeds are drawn with replacement **jointly across configurations**: one draw of
+    seed indices per replicate, applied to every column. One seed's policy is evaluated on
+    every configuration, so a grid's columns are not independent replicates; resampling them
+    separately (rliable's ``StratifiedBootstrap``, made for tasks from separate training runs)
+    would treat a 20-configuration grid as 20 independent replicates and shrink every CI.
+    """
+    n = scores.shape[0]
+    idx = rng.integers(0, n, size=(reps, n))
+    return scores[idx]
+
+
+def iqm_interval(costs: np.ndarray, *, reps: int, rng: np.random.Generator,
+                 confidence: float = 0.95) -> tuple[float, float, float]:
+    """IQM of ``costs [seeds, configs]`` (``rliable.metrics.aggregate_iqm``) and its CI."""
+    point = float(rly.aggregate_iqm(costs))
+    boot = resample_seeds(costs, reps, rng).reshape(reps, -1)
+    # the same 25 % trimmed mean as aggregate_iqm, over every replicate at once
+    samples = scipy.stats.trim_mean(boot, proportiontocut=0.25, axis=1)
+    return (point, *_percentile_ci(samples, confidence))
+
+
+def _improvement(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``P(X > Y)`` (ties ½) per task, averaged over tasks, for ``[..., runs, tasks]`` batches.
+
+    Equal to ``rliable.metrics.probability_of_improvement`` (Mann–Whitney U / (n_x n_y)).
+    """
+    gt = x[..., :, None, :] > y[..., None, :, :]
+    eq = x[..., :, None, :] == y[..., None, :, :]
+    per_task = (gt + 0.5 * eq).mean(axis=(-3, -2))
+    return per_task.mean(axis=-1)
+
+
+def improvement_interval(costs_x: np.ndarray, costs_y: np.ndarray, *, reps: int,
+                         rng: np.random.Generator, confidence: float = 0.95):
+    """Probability that X has the lower cost than Y, and its CI.
+
+    ``rliable`` scores are higher-is-better, so it is given the negated costs:
+    ``probability_of_improvement(-costs_x, -costs_y) = P(cost_X < cost_Y)``. The bootstrap
+    resamples each algorithm's training seeds independently of the other's (separate
+    training runs), each jointly across configurations (``resample_seeds``).
+    """
+    sx, sy = -np.asarray(costs_x, np.float64), -np.asarray(costs_y, np.float64)
+    point = float(rly.probability_of_improvement(sx, sy))
+    bx = resample_seeds(sx, reps, rng)
+    by = resample_seeds(sy, reps, rng)
+    samples = np.concatenate([_improvement(bx[i:i + 250], by[i:i + 250])
+                              for i in range(0, reps, 250)])
+    return (point, *_percentile_ci(samples, confidence))
+
+
+def score_matrix(study: Study, env: str, protocol: str, algo: str) -> np.ndarray:
+    """Per-seed mean costs ``[seeds, configurations]`` (seed order, grid order)."""
+    t = study.tables[(env, protocol)]
+    t = t[t["algo"] == algo]
+    return t.pivot_table(index="seed", columns="config", values="mean_cost").to_numpy(np.float64)
+
+
+@dataclass
+class Tables:
+    """The report's numbers (every cost: lower is better).
+
+    Attributes:
+        across_seeds: per (env, protocol, algo, configuration): the configuration columns,
+            ``config``, ``config_label``, ``mean_cost`` and ``std_cost`` (mean and std,
+            ``ddof=1``, over seeds of the per-seed mean costs) and ``seeds``.
+        worst_case: per (env, protocol, algo): ``worst_config_label``,
+            ``worst_mean_cost``/``worst_std_cost`` (the configuration with the highest
+            across-seed mean, and its across-seed std), ``seed_worst_mean``/``seed_worst_std``
+            (mean and std over seeds of each seed's own worst configuration),
+            ``grid_mean``/``grid_std`` (over seeds of each seed's mean over the grid), ``seeds``.
+        iqm: per (env, protocol, algo): ``iqm``, ``ci_low``, ``ci_high`` over the
+            seeds × configurations matrix of per-seed mean costs.
+        improvement: per (env, protocol, baseline): ``probability`` that the reference
+            (``algo``, MMDDPG) has the lower cost, ``ci_low``, ``ci_high``.
+        curves: per (env, algo, step): ``mean``, ``std`` (over seeds), ``seeds``.
+    """
+
+    across_seeds: pd.DataFrame
+    worst_case: pd.DataFrame
+    iqm: pd.DataFrame
+    improvement: pd.DataFrame
+    curves: pd.DataFrame
+    reps: int
+    seed: int
+    confidence: float
+
+    def tidy(self) -> pd.DataFrame:
+        """Every number in one long frame (``results.csv``).
+
+        Columns: ``table``, ``env``, ``protocol``, ``algo``, ``baseline``, ``config``,
+        the configuration columns, ``step``, ``statistic``, ``value``, ``ci_low``,
+        ``ci_high``, ``seeds``, ``lower_is_better``.
+        """
+        parts = []
+
+        def add(frame, table, stats, **fixed):
+            for stat in stats:
+                f = frame.copy()
+                f["table"] = table
+                f["statistic"] = stat
+                f["value"] = frame[stat]
+                for k, v in fixed.items():
+                    f[k] = v
+                parts.append(f)
+
+        a = self.across_seeds.rename(columns={"config_label": "config_name"})
+        add(a, "across_seeds", ["mean_cost", "std_cost"], lower_is_better=True)
+        w = self.worst_case.rename(columns={"worst_config_label": "config_name"})
+        add(w, "worst_case", ["worst_mean_cost", "worst_std_cost", "seed_worst_mean",
+                              "seed_worst_std", "grid_mean", "grid_std"], lower_is_better=True)
+        i = self.iqm.copy()
+        add(i, "iqm", ["iqm"], lower_is_better=True)
+        p = self.improvement.copy()
+        add(p, "probability_of_improvement", ["probability"], lower_is_better=False)
+        c = self.curves.copy()
+        add(c, "learning_curve", ["mean", "std"], protocol="train", lower_is_better=True)
+        out = pd.concat(parts, ignore_index=True)
+        cols = ["table", "env", "protocol", "algo", "baseline", "config", "config_name",
+                *ALL_CONFIG_COLUMNS, "step", "statistic", "value", "ci_low", "ci_high", "seeds",
+                "lower_is_better"]
+        for col in cols:
+            if col not in out:
+                out[col] = np.nan
+        for col in ("ci_low", "ci_high"):  # a CI belongs to its point estimate only
+            out.loc[~out["statistic"].isin(["iqm", "probability"]), col] = np.nan
+        out = out[cols].reset_index(drop=True)
+        for col in ("config", "seeds"):
+            out[col] = out[col].astype("Int64")
+        return out
+
+
+def learning_curve(study: Study, env: str, algo: str, *, points: int = 100) -> pd.DataFrame:
+    """Mean and std over seeds of the learning curve on a common step grid.
+
+    Steps are binned into ``points`` equal bins over ``(0, last step of env]``; each seed's
+    values are averaged within a bin, then mean/std (``ddof=1``) are taken over the seeds
+    with a value in that bin. A bin's ``step`` is the mean of the steps that fell in it, so
+    fixed-length episodes (every seed ends episodes on the same steps) align exactly when
+    ``points`` is at least the number of episodes.
+    """
+    c = study.curves[study.curves["env"] == env]
+    empty = pd.DataFrame(columns=["step", "mean", "std", "seeds"])
+    if c.empty:
+        return empty
+    last = float(c["step"].max())
+    c = c[c["algo"] == algo]
+    if c.empty:
+        return empty
+    width = last / points if last > 0 else 1.0
+    c = c.assign(bin=np.clip(np.ceil(c["step"] / width) - 1, 0, points - 1).astype(int))
+    per_seed = c.groupby(["bin", "seed"]).agg(step=("step", "mean"), value=("value", "mean"))
+    per_seed = per_seed.reset_index()
+    g = per_seed.groupby("bin")
+    out = pd.DataFrame({"step": g["step"].mean(), "mean": g["value"].mean(),
+                        "std": g["value"].std(ddof=1), "seeds": g["seed"].nunique()})
+    return out.reset_index(drop=True)
+
+
+def compute_tables(study: Study, *, reps: int = 2000, seed: int = 0, confidence: float = 0.95,
+                   curve_points: int = 100, reference: str = REFERENCE) -> Tables:
+    """Every table of the report. Bootstrap: ``reps`` replicates, seeded by ``seed``.
+
+    The generator of each (env, protocol, algo[, baseline]) entry depends only on ``seed``
+    and those names, so an entry does not change when other algorithms join the study.
+    Comparisons that need ``reference`` or a baseline absent from an (env, protocol) are
+    skipped.
+    """
+    if isinstance(reps, bool) or not isinstance(reps, (int, np.integer)) or reps < 1:
+        raise bad_value("bootstrap_reps", reps, "an integer >= 1")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise bad_value("bootstrap_seed", seed, "an integer >= 0")
+    if not 0 < confidence < 1:
+        raise bad_value("confidence", confidence, "a number in (0, 1)")
+    if isinstance(curve_points, bool) or not isinstance(curve_points, int) or curve_points < 1:
+        raise bad_value("curve_points", curve_points, "an integer >= 1")
+    across, worst, iqm, imp, curves = [], [], [], [], []
+    for env in study.envs:
+        for protocol in study.protocols(env):
+            algos = _ordered(study.tables[(env, protocol)]["algo"].unique(), ALGO_ORDER)
+            labels = study.tables[(env, protocol)].drop_duplicates("config").set_index("config")
+            labels = labels["config_label"]
+            matrices = {}
+            for algo in algos:
+                frames = study.per_seed(env, protocol, algo)
+                a = across_seeds(frames)
+                a.insert(0, "config", np.arange(len(a)))
+                a.insert(1, "config_label", labels.loc[a["config"]].to_numpy())
+                a.insert(0, "algo", algo)
+                a.insert(0, "protocol", protocol)
+                a.insert(0, "env", env)
+                across.append(a)
+                m = score_matrix(study, env, protocol, algo)
+                matrices[algo] = m
+                w = a.loc[a["mean_cost"].idxmax()]
+                seed_worst = m.max(axis=1)
+                grid = m.mean(axis=1)
+                ddof = 1 if len(m) > 1 else 0
+                worst.append({
+                    "env": env, "protocol": protocol, "algo": algo,
+                    "config": int(w["config"]), "worst_config_label": w["config_label"],
+                    "worst_mean_cost": float(w["mean_cost"]),
+                    "worst_std_cost": float(w["std_cost"]),
+                    "seed_worst_mean": float(seed_worst.mean()),
+                    "seed_worst_std": float(seed_worst.std(ddof=ddof)) if ddof else np.nan,
+                    "grid_mean": float(grid.mean()),
+                    "grid_std": float(grid.std(ddof=ddof)) if ddof else np.nan,
+                    "seeds": len(m)})
+                point, lo, hi = iqm_interval(m, reps=reps, confidence=confidence,
+                                             rng=_rng(seed, "iqm", env, protocol, algo))
+                iqm.append({"env": env, "protocol": protocol, "algo": algo, "iqm": point,
+                            "ci_low": lo, "ci_high": hi, "seeds": len(m),
+                            "configs": m.shape[1]})
+            if reference in matrices:
+                for base in algos:
+                    if base == reference:
+                        continue
+                    point, lo, hi = improvement_interval(
+                        matrices[reference], matrices[base], reps=reps, confidence=confidence,
+                        rng=_rng(seed, "poi", env, protocol, reference, base))
+                    imp.append({"env": env, "protocol": protocol, "algo": reference,
+                                "baseline": base, "probability": point, "ci_low": lo,
+                                "ci_high": hi, "seeds": len(matrices[reference]),
+                                "baseline_seeds": len(matrices[base])})
+        for algo in study.algos(env):
+            c = learning_curve(study, env, algo, points=curve_points)
+            if len(c):
+                c.insert(0, "algo", algo)
+                c.insert(0, "env", env)
+                curves.append(c)
+
+    def frame(rows, columns):
+        if not rows:
+            return pd.DataFrame(columns=columns)
+        if isinstance(rows[0], pd.DataFrame):
+            return pd.concat(rows, ignore_index=True)
+        return pd.DataFrame(rows)
+
+    return Tables(
+        across_seeds=frame(across, ["env", "protocol", "algo", "config", "config_label",
+                                    "mean_cost", "std_cost", "seeds"]),
+        worst_case=frame(worst, ["env", "protocol", "algo", "config", "worst_config_label",
+                                 "worst_mean_cost", "worst_std_cost", "seed_worst_mean",
+                                 "seed_worst_std", "grid_mean", "grid_std", "seeds"]),
+        iqm=frame(iqm, ["env", "protocol", "algo", "iqm", "ci_low", "ci_high", "seeds",
+                        "configs"]),
+        improvement=frame(imp, ["env", "protocol", "algo", "baseline", "probability", "ci_low",
+                                "ci_high", "seeds", "baseline_seeds"]),
+        curves=frame(curves, ["env", "algo", "step", "mean", "std", "seeds"]),
+        reps=int(reps), seed=int(seed), confidence=float(confidence))
+
+
+# =========================================================================== figures
