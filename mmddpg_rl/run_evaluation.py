@@ -222,9 +222,12 @@ def evaluate_tracked_run(actor, meta: dict, *, uri: str | None, out_dir: str | P
     for i in range(0, len(batch), 1000):
         _retry(client.log_batch, run_id, metrics=batch[i:i + 1000])
     _retry(client.log_artifacts, run_id, str(out_dir), "eval")
-    # what was evaluated, so a study can tell a full paper evaluation from a quick look
-    protocols = sorted(results)
+    # what was evaluated, so a study can tell a full paper evaluation from a quick look; an
+    # attack alone adds to the protocols already evaluated and leaves their episode count
+    before = _retry(client.get_run, run_id).data.tags.get("eval_protocols")
+    protocols = sorted(set(results) | (set(before.split(",")) if before else set()))
     _retry(client.set_tag, run_id, "eval_protocols", ",".join(protocols))
-    _retry(client.set_tag, run_id, "eval_episodes", str(kwargs.get("episodes") or "paper"))
+    if set(results) - {"attack"}:
+        _retry(client.set_tag, run_id, "eval_episodes", str(kwargs.get("episodes") or "paper"))
     _retry(client.set_tag, run_id, "evaluated", "true")
     return results, metrics, run_id

@@ -94,10 +94,18 @@ ATTACK_TINY = ["protocols=[attack]", "attack.bounds=[1.0]", "attack.steps=150",
 
 def test_evaluate_recipe_attack_protocol(trained, tmp_path):
     tmp, uri, run_id = trained
-    proc = run_recipe("evaluate.py", [f"checkpoint={tmp / 'ck' / run_id}", *ATTACK_TINY,
+    _, run = only_run(uri)
+    before = run.data.tags.get("eval_protocols"), run.data.tags.get("eval_episodes")
+    proc = run_recipe("evaluate.py", [f"run_id={run_id}", *ATTACK_TINY,
                                       f"mlflow.tracking_uri={uri}", f"output_dir={tmp_path}"],
                       cwd=tmp_path)
     assert "eval/attack/b1/attacker_cost" in proc.stdout
+    _, run = only_run(uri)
+    assert run.data.metrics["eval/attack/b1/attacker_cost"] > 0
+    # the attack adds to what was evaluated; the paper protocols' episode count stays
+    assert run.data.tags["eval_protocols"] == ",".join(sorted(
+        {"attack", *(before[0].split(",") if before[0] else [])}))
+    assert run.data.tags.get("eval_episodes") == before[1]
     table = pd.read_csv(tmp_path / "attack.csv")
     assert list(table["condition"]) == ["nominal", "random", "attacker"]
     assert (table["bound"] == 1.0).all() and table.loc[0, "rise"] == 0.0
