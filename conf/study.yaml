@@ -8,7 +8,8 @@ defaults:
 
 name: paper
 envs: [reacher, pusher]
-algos: [ddpg, mmddpg, rarl, pr_ddpg, nr_ddpg]
+# algos: the paper's five from the registry (ddpg, mmddpg, rarl, pr_ddpg, nr_ddpg); TD3 is an
+# optional baseline: algos=[ddpg,mmddpg,rarl,pr_ddpg,nr_ddpg,td3]
 seeds: 10
 seeds_together: true    # an (env, algo)'s seeds to train go to one process, trained as one batch
 batch_seeds: null       # or B: seeds together in fixed blocks of B (0..B-1, B..2B-1, ...)

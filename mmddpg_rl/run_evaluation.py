@@ -204,7 +204,7 @@ def evaluate_policy(actor, env: str, *, protocols: Sequence[str] = PROTOCOLS,
 def evaluate_tracked_run(actor, meta: dict, *, uri: str | None, out_dir: str | Path,
                          **kwargs):
     """Evaluate and log tables, figures and ``eval/...`` metrics into the training run."""
-    from .tracking import _retry
+    from .tracking import retry
 
     cfg = meta["config"]
     label = f"{cfg['algo']['name']} seed {cfg['seed']}"
@@ -220,14 +220,14 @@ def evaluate_tracked_run(actor, meta: dict, *, uri: str | None, out_dir: str | P
     step = int(meta["counters"]["step"])
     batch = [Metric(k, v, now, step) for k, v in metrics.items()]
     for i in range(0, len(batch), 1000):
-        _retry(client.log_batch, run_id, metrics=batch[i:i + 1000])
-    _retry(client.log_artifacts, run_id, str(out_dir), "eval")
+        retry(client.log_batch, run_id, metrics=batch[i:i + 1000])
+    retry(client.log_artifacts, run_id, str(out_dir), "eval")
     # what was evaluated, so a study can tell a full paper evaluation from a quick look; an
     # attack alone adds to the protocols already evaluated and leaves their episode count
-    before = _retry(client.get_run, run_id).data.tags.get("eval_protocols")
+    before = retry(client.get_run, run_id).data.tags.get("eval_protocols")
     protocols = sorted(set(results) | (set(before.split(",")) if before else set()))
-    _retry(client.set_tag, run_id, "eval_protocols", ",".join(protocols))
+    retry(client.set_tag, run_id, "eval_protocols", ",".join(protocols))
     if set(results) - {"attack"}:
-        _retry(client.set_tag, run_id, "eval_episodes", str(kwargs.get("episodes") or "paper"))
-    _retry(client.set_tag, run_id, "evaluated", "true")
+        retry(client.set_tag, run_id, "eval_episodes", str(kwargs.get("episodes") or "paper"))
+    retry(client.set_tag, run_id, "evaluated", "true")
     return results, metrics, run_id

@@ -48,7 +48,7 @@ from mlflow.tracking import MlflowClient
 from .checkpoint import resolve_checkpoint
 from .config import PROJECT_ROOT, StudyConfig, tracking_uri
 from .errors import ConfigError, bad_value
-from .tracking import _retry, ensure_experiment
+from .tracking import ensure_experiment, retry
 
 RECIPES = PROJECT_ROOT / "recipes"
 
@@ -127,7 +127,7 @@ def study_parent(client: MlflowClient, exp_id: str, name: str) -> str:
     found = client.search_runs([exp_id], f"tags.study = '{name}' and tags.study_parent = 'true'")
     if found:
         return found[0].info.run_id
-    return _retry(client.create_run, exp_id, run_name=f"study {name}",
+    return retry(client.create_run, exp_id, run_name=f"study {name}",
                   tags={"study": name, "study_parent": "true"}).info.run_id
 
 
@@ -305,7 +305,7 @@ def run_study(cfg, log_dir: Path) -> list[Job]:
     if failures:
         raise RuntimeError(f"{len(failures)} study jobs failed: "
                            + ", ".join(j.name for j in failures) + f"; logs in {log_dir}")
-    _retry(client.set_terminated, parent, "FINISHED")
+    retry(client.set_terminated, parent, "FINISHED")
     return jobs
 
 

@@ -69,7 +69,6 @@ def retry(fn, *args, attempts: int = 20, **kwargs):
             time.sleep(0.2 * (i + 1))
 
 
-_retry = retry  # the former private name, still imported by study.py and run_evaluation.py
 
 
 def _default_artifact_root(uri: str) -> str | None:
