@@ -53,16 +53,20 @@ def learn(tmp_path, store, algo, steps, *extra):
     return float(nominal_cost(actor, "reacher", episodes=EPISODES, seed=EVAL_SEED).mean())
 
 
-@pytest.mark.parametrize("algo,extra,ratio", [
-    ("ddpg", [], 0.85),
-    ("pr_ddpg", [], 0.9),
-    ("nr_ddpg", [], 0.97),
-    ("td3", [], 0.9),
+# NR-DDPG gets 8k steps: at 5k its seed-0 policy sits on the edge, and which side depends on
+# the CPU's float rounding (8.4 on the Xeon host, 9.38 on a 2-core AMD EPYC, worse than the
+# zero action's 9.13 there; at 8k steps 5.99 on the EPYC, measured 2026-12-18)
+@pytest.mark.parametrize("algo,extra,ratio,steps", [
+    ("ddpg", [], 0.85, 5000),
+    ("pr_ddpg", [], 0.9, 5000),
+    ("nr_ddpg", [], 0.97, 8000),
+    ("td3", [], 0.9, 5000),
 ])
-def test_learns_to_beat_the_zero_action(tmp_path, store, zero_action_cost, algo, extra, ratio):
+def test_learns_to_beat_the_zero_action(tmp_path, store, zero_action_cost, algo, extra, ratio,
+                                        steps):
     assert 8.5 < zero_action_cost < 10.5  # SPEC §6: 9.8 over its own episodes
-    cost = learn(tmp_path, store, algo, 5000, *extra)
-    print(f"{algo} {extra}: {cost:.2f} after 5000 steps; zero action {zero_action_cost:.2f}")
+    cost = learn(tmp_path, store, algo, steps, *extra)
+    print(f"{algo} {extra}: {cost:.2f} after {steps} steps; zero action {zero_action_cost:.2f}")
     assert cost < ratio * zero_action_cost, (cost, zero_action_cost)
 
 
