@@ -132,13 +132,13 @@ def attack_settings(attack: Mapping | None, seed: int) -> tuple[list[float] | No
     return (None if bounds is None else [float(b) for b in bounds]), settings
 
 
-def run_attack(actor, env: str, attack: Mapping | None, *, seed: int, out_dir: Path,
+def run_attack(actor, env: str, bounds: list[float] | None, settings, *, out_dir: Path,
                label: str, progress: bool) -> tuple[pd.DataFrame, dict[str, float]]:
-    """The attack protocol: ``attack.csv`` (per bound and condition), ``attack_episodes.csv``,
-    ``attack_training.csv``, a figure, and ``eval/attack/b<bound>/...`` metrics."""
+    """The attack protocol (``bounds, settings`` from ``attack_settings``): ``attack.csv``
+    (per bound and condition), ``attack_episodes.csv``, ``attack_training.csv``, a figure,
+    and ``eval/attack/b<bound>/...`` metrics."""
     from .evaluation.attack import DEFAULT_BOUNDS, attack as run, attack_table
 
-    bounds, settings = attack_settings(attack, seed)
     results = []
     for bound in bounds or DEFAULT_BOUNDS[env]:
         def report(step, cost, bound=bound):
@@ -176,13 +176,13 @@ def evaluate_policy(actor, env: str, *, protocols: Sequence[str] = PROTOCOLS,
             raise bad_value("protocols", list(protocols),
                             f"a list drawn from {list(RUN_PROTOCOLS)}")
     if "attack" in protocols:
-        attack_settings(attack, seed)  # a bad attack setting fails before any work
+        parsed = attack_settings(attack, seed)  # a bad attack setting fails before any work
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     results, metrics = {}, {}
     for protocol in protocols:
         if protocol == "attack":
-            results[protocol], m = run_attack(actor, env, attack, seed=seed, out_dir=out_dir,
+            results[protocol], m = run_attack(actor, env, *parsed, out_dir=out_dir,
                                               label=label, progress=progress)
             metrics.update(m)
             continue

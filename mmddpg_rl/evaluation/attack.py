@@ -42,7 +42,7 @@ from tensordict import TensorDict, TensorDictParams
 from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
 
 from ..config import AlgoConfig
-from ..envs import ADVERSARY_ACTION, task_spec
+from ..envs import ADVERSARY_ACTION, make_gym_env, task_spec
 from ..errors import bad_value
 from ..exploration import PlayerOUNoise
 from ..models import make_actor, make_critic
@@ -220,8 +220,9 @@ def attack(env: str, users, *, bound: float, settings: AttackSettings | None = N
     bound = _check_bound(bound)
     s = settings or AttackSettings()
     s.check()
-    physics = BatchedMujoco(task, 1, nthread=1)
-    obs_dim, act_dim = physics.obs_dim, physics.act_dim
+    probe = make_gym_env(task)  # also checks the body against the MuJoCo model
+    obs_dim, act_dim = probe.observation_space.shape[0], probe.action_space.shape[0]
+    probe.close()
     user_nets = _check_users(users, env, obs_dim, act_dim)
     with torch.random.fork_rng(devices=[]):  # the caller's torch RNG is left as it was
         return _attack(task, user_nets, obs_dim, bound, s, progress, physics_threads)
