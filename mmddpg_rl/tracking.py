@@ -24,6 +24,7 @@ from mlflow.entities import Metric, Param, RunTag
 from mlflow.tracking import MlflowClient
 
 from .config import PROJECT_ROOT, check_tracking_uri, tracking_uri
+from .interrupts import shielded
 
 _PARAMS_PER_CALL = 100  # MLflow's limit per log_batch call
 _READY: set[str] = set()  # stores this process has opened (checked, schema in place)
@@ -58,15 +59,17 @@ def open_store(uri: str) -> MlflowClient:
 
 def retry(fn, *args, attempts: int = 20, **kwargs):
     """``fn(*args, **kwargs)``, retried while SQLite under concurrent writers answers
-    "database is locked" (every MLflow write of the project goes through it)."""
-    for i in range(attempts):
-        try:
-            return fn(*args, **kwargs)
-        except Exception as exc:  # MLflow wraps sqlite errors in several types
-            msg = str(exc).lower()
-            if i == attempts - 1 or not ("locked" in msg or "duplicate column" in msg):
-                raise
-            time.sleep(0.2 * (i + 1))
+    "database is locked" (every MLflow write of the project goes through it, and the reads
+    of a run being trained), shielded from stop signals (:mod:`mmddpg_rl.interrupts`)."""
+    with shielded():
+        for i in range(attempts):
+            try:
+                return fn(*args, **kwargs)
+            except Exception as exc:  # MLflow wraps sqlite errors in several types
+                msg = str(exc).lower()
+                if i == attempts - 1 or not ("locked" in msg or "duplicate column" in msg):
+                    raise
+                time.sleep(0.2 * (i + 1))
 
 
 
@@ -89,7 +92,7 @@ def ensure_experiment(uri: str, name: str) -> str:
     try:
         return retry(client.create_experiment, name, artifact_location=_default_artifact_root(uri))
     except Exception:
-        exp = client.get_experiment_by_name(name)  # created concurrently by another job
+        exp = retry(client.get_experiment_by_name, name)  # created concurrently by another job
         if exp is None:
             raise
         return exp.experiment_id
@@ -129,14 +132,17 @@ class RunTracker:
             self.run_id = run_id
             self.resumed = True
             retry(self.client.update_run, run_id, status="RUNNING")
-            run = self.client.get_run(run_id)
+            run = retry(self.client.get_run, run_id)
             for key in run.data.metrics:
-                hist = self.client.get_metric_history(run_id, key)
+                hist = retry(self.client.get_metric_history, run_id, key)
                 self._last_step[key] = max(m.step for m in hist)
 
     @property
     def artifact_uri(self) -> str:
-        return self.client.get_run(self.run_id).info.artifact_uri
+        return retry(self.client.get_run, self.run_id).info.artifact_uri
+
+    def log_text(self, text: str, artifact_file: str) -> None:
+        retry(self.client.log_text, self.run_id, text, artifact_file)
 
     def log_params(self, params: Mapping[str, Any]) -> None:
         if self.resumed:

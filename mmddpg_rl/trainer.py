@@ -29,6 +29,7 @@ from .algorithms import Parts, get_algorithm
 from .checkpoint import ARTIFACT_FILES, load_checkpoint, non_finite, save_checkpoint
 from .config import PROJECT_ROOT, validate
 from .errors import ConfigError, Terminated, TrainingDiverged
+from .interrupts import shielded, stop_now
 from .objectives import FusedSoftUpdate
 from .progress import Progress
 from .provenance import commit_tags
@@ -113,7 +114,7 @@ def _open_run(cfg: DictConfig, resume_meta: dict | None = None, tags: dict | Non
         code = commit_tags()  # the bundle publishes it with the run's results
         if not tracker.resumed:
             tracker.log_params(OmegaConf.to_container(cfg, resolve=True))
-            tracker.client.log_text(tracker.run_id, OmegaConf.to_yaml(cfg), "config.yaml")
+            tracker.log_text(OmegaConf.to_yaml(cfg), "config.yaml")
         else:  # a resume may run other code: the first commit stays, the latest is added
             code = {f"{k}_resumed": v for k, v in code.items()}
         tracker.set_tags({"checkpoint_dir": str(ckpt_root), **code})
@@ -249,8 +250,9 @@ def _train(runs: LoneRun | SeedBatch, hook: LoopHook | None = None) -> list[str]
         members: list[Member] = []
         try:
             for i, one in enumerate(runs.member_cfgs):
-                members.append(_open_run(one, runs.resumed[i][1] if runs.resumed else None,
-                                         tags=runs.tags))
+                with shielded():  # a stop raised here finds the new run among ``members``
+                    members.append(_open_run(one, runs.resumed[i][1] if runs.resumed else None,
+                                             tags=runs.tags))
             learner = Learner(runs.learning_parts(parts), optimizer, updater, buffer,
                               buffer_keys(env), seeds=runs.size, device=device,
                               precision=cfg.matmul_precision)
@@ -380,19 +382,22 @@ class _StopRequest:
         self._before = None
 
     def _handle(self, signum, frame):
-        if self.in_loop and self.signum is None:
+        if signum == signal.SIGINT:  # Ctrl-C: at once, as Python's own handler, but shielded
+            stop_now(KeyboardInterrupt())
+        elif self.in_loop and self.signum is None:
             self.signum = signum  # the loop stops at the next episode boundary
-            return
-        raise Terminated(f"stopped by signal {signal.Signals(signum).name}")
+        else:
+            stop_now(Terminated(f"stopped by signal {signal.Signals(signum).name}"))
 
     def install(self) -> None:
         if threading.current_thread() is threading.main_thread():
-            self._before = signal.signal(signal.SIGTERM, self._handle)
+            self._before = {s: signal.signal(s, self._handle)
+                            for s in (signal.SIGTERM, signal.SIGINT)}
 
     def uninstall(self) -> None:
-        if self._before is not None:
-            signal.signal(signal.SIGTERM, self._before)
-            self._before = None
+        for s, before in (self._before or {}).items():
+            signal.signal(s, before)
+        self._before = None
 
 
 class FiniteGuard:

@@ -247,6 +247,35 @@ def test_sigterm_while_runs_open_ends_every_run_killed(tmp_path, store):
     assert len(opened) < 8  # the signal came while the runs were opening, before the loop
 
 
+def test_a_signal_waits_for_the_store_call_it_lands_in(store):
+    """A real SIGTERM delivered in the middle of a store call (between two of its reads) is
+    raised only when the call returns, and the store then takes the write that ends the
+    run: no half-finished SQLAlchemy read holds SQLite's lock (the CI failure behind this)."""
+    from mmddpg_rl.errors import Terminated
+    from mmddpg_rl.tracking import RunTracker, retry
+    from mmddpg_rl.trainer import _StopRequest
+
+    tracker = RunTracker(store, "signals")
+    done = []
+
+    def call():
+        tracker.client.get_run(tracker.run_id)
+        os.kill(os.getpid(), signal.SIGTERM)  # the handler runs at the next bytecode
+        tracker.client.get_run(tracker.run_id)
+        done.append(True)
+
+    stop = _StopRequest()
+    stop.install()
+    try:
+        with pytest.raises(Terminated, match="SIGTERM"):
+            retry(call)
+    finally:
+        stop.uninstall()
+    assert done == [True]
+    tracker.finish("KILLED")
+    assert MlflowClient(tracking_uri=store).get_run(tracker.run_id).info.status == "KILLED"
+
+
 def test_sigterm_checkpoints_kills_and_resumes(tmp_path, store):
     args = ["algo=ddpg", *tiny_overrides(tmp_path, store, total_steps=100_000,
                                          checkpoint_every=100, keep_checkpoints=1)]

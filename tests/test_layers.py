@@ -10,7 +10,7 @@ from pathlib import Path
 from conftest import ROOT
 
 LAYERS = [
-    {"errors", "runtime", "progress"},
+    {"errors", "interrupts", "runtime", "progress"},
     {"envs", "models", "exploration"},
     {"config", "provenance", "tracking"},
     {"objectives"},
