@@ -141,6 +141,20 @@ class AttackProtocolConfig:
 
 
 @dataclass
+class AttackScanConfig:
+    """``recipes/attack_scan.py``: the measured attack bound (docs/attack.md)."""
+
+    bundle: str = "results/paper"  # the published policy comes from here
+    task: str = "reacher"  # the env (``env`` is the training config group)
+    algo: str = "ddpg"
+    seed: int = 0  # which training seed's policy
+    threshold: float = 0.2  # the rise to reach: +20 %
+    stop_at_first: bool = True
+    output: str = "results/attack_scan"
+    attack: AttackProtocolConfig = field(default_factory=AttackProtocolConfig)  # bounds: the scan
+
+
+@dataclass
 class EvaluateConfig:
     run_id: Optional[str] = None
     checkpoint: Optional[str] = None
@@ -206,6 +220,7 @@ def register_configs() -> None:
     cs.store(name="evaluate_schema", node=EvaluateConfig)
     cs.store(name="study_schema", node=StudyConfig)
     cs.store(name="ablation_schema", node=AblationConfig)
+    cs.store(name="attack_scan_schema", node=AttackScanConfig)
     # The group schemas live outside the groups (the group YAMLs extend them through
     # `/env_schema@_here_`, `/<algo>_schema@_here_`), so `env=` and `algo=` offer only the
     # YAML configs, never a schema.

@@ -1,0 +1,105 @@
+"""The measured attack bound: the smallest bound of a fixed scan at which the trained
+attacker raises a trained policy's cost by at least ``threshold`` (docs/attack.md).
+
+The scan goes up a documented list of bounds (``SCAN_BOUNDS``) and, by default, stops at
+the first bound that reaches the threshold: the cost an attacker can inflict grows with its
+bound, and each bound costs a full attacker training, so the bounds above it would only
+confirm what is already known. The table says which bounds were run.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from dataclasses import dataclass
+
+import pandas as pd
+
+from ..errors import bad_value
+from .attack import AttackSettings, attack, attack_table
+
+#: Bounds scanned per task, N per force axis, in increasing order. Reacher starts at the
+#: Gaussian grid's largest force (the two lower default bounds are already in every attack
+#: run); Pusher, whose cost does move under its training bound, starts below it.
+SCAN_BOUNDS = {"reacher": (5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0),
+               "pusher": (0.1, 0.2, 0.5, 1.0, 2.0)}
+
+
+@dataclass
+class ScanResult:
+    """``table``: one row per scanned bound with the nominal, random-force and attacker
+    mean costs, the attacker's std over attacker seeds and both rises; ``bound``: the
+    first bound whose attacker rise reaches ``threshold`` (None: none did)."""
+
+    env: str
+    threshold: float
+    table: pd.DataFrame
+    attacks: pd.DataFrame  # attack_table of every bound run: per condition, for figures
+    bound: float | None
+
+
+def scan_bounds(env: str, user, *, bounds: Sequence[float] | None = None,
+                threshold: float = 0.2, settings: AttackSettings | None = None,
+                stop_at_first: bool = True,
+                progress: Callable[[str], None] | None = None) -> ScanResult:
+    """Attack one trained ``user`` actor at each of ``bounds`` (default ``SCAN_BOUNDS[env]``)
+    in increasing order; see the module docstring."""
+    if env not in SCAN_BOUNDS:
+        raise bad_value("env", env, f"one of {sorted(SCAN_BOUNDS)}")
+    bounds = list(SCAN_BOUNDS[env] if bounds is None else bounds)
+    if not bounds or sorted(bounds) != bounds or len(set(bounds)) != len(bounds):
+        raise bad_value("bounds", bounds, "a non-empty, strictly increasing list of newtons")
+    if not 0 < threshold:
+        raise bad_value("threshold", threshold, "a rise > 0 (0.2: +20 %)")
+    results, rows, found = [], [], None
+    for bound in bounds:
+        result = attack(env, [user], bound=bound, settings=settings)
+        results.append(result)
+        s = attack_table([result]).set_index("condition")
+        rows.append({"bound": bound, "nominal": s.loc["nominal", "mean"],
+                     "random": s.loc["random", "mean"], "attacker": s.loc["attacker", "mean"],
+                     "attacker_std_seeds": s.loc["attacker", "std_attacker_seeds"],
+                     "random_rise": s.loc["random", "rise"],
+                     "attacker_rise": s.loc["attacker", "rise"]})
+        if progress is not None:
+            progress(f"{env} bound {bound:g} N: attacker rise {rows[-1]['attacker_rise']:+.1%}"
+                     f", random {rows[-1]['random_rise']:+.1%}")
+        if found is None and rows[-1]["attacker_rise"] >= threshold:
+            found = bound
+            if stop_at_first:
+                break
+    return ScanResult(env, threshold, pd.DataFrame(rows), attack_table(results), found)
+
+
+def write_scan(result: ScanResult, out: Path, *, source: str, command: str,
+               seconds: float) -> list[str]:
+    """``<out>/<env>.csv`` (the table), ``<env>.md`` (table, chosen bound, provenance) and
+    ``<env>.png/.svg`` (nominal / random / attacker bars per bound); returns the paths."""
+    from .. import plots
+    from ..provenance import git_commit
+
+    out.mkdir(parents=True, exist_ok=True)
+    stem = out / result.env
+    result.table.to_csv(f"{stem}.csv", index=False)
+    bars = result.attacks.rename(columns={"std_episodes": "std"})
+    figures = plots.save(plots.attack_bars(
+        bars, result.env, title=f"{result.env}: attack scan on {source}"), stem)
+    head, dirty = git_commit()
+    chosen = (f"**{result.bound:g} N** per force axis: the first scanned bound at which the "
+              f"trained attacker raises the cost by at least {result.threshold:.0%}."
+              if result.bound is not None else
+              f"**none**: no scanned bound raised the cost by {result.threshold:.0%}.")
+    cols = ["bound", "nominal", "random", "attacker", "attacker_std_seeds", "random_rise",
+            "attacker_rise"]
+    lines = [f"# Attack scan: {result.env}", "", f"Policy: {source}. Measured bound: {chosen}",
+             "", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for _, r in result.table.iterrows():
+        lines.append("| " + " | ".join(
+            f"{r[c]:+.1%}" if c.endswith("rise") else f"{r[c]:g}" if c == "bound"
+            else f"{r[c]:.3f}" for c in cols) + " |")
+    lines += ["", "Costs are discounted (γ = 0.99) means over the evaluation episodes (and "
+              "attacker seeds); rises are over the nominal cost.", "",
+              f"Produced by `{command}` at commit `{head}`{' (local changes)' if dirty else ''}"
+              f" in {seconds / 60:.0f} min."]
+    Path(f"{stem}.md").write_text("\n".join(lines) + "\n")
+    return [f"{stem}.csv", f"{stem}.md", *figures]

@@ -1,0 +1,40 @@
+"""The measured attack bound: `python recipes/attack_scan.py task=pusher [seed=0]` attacks a
+published policy (bundle=results/paper, algo=ddpg) at increasing bounds until the trained
+attacker raises its cost by `threshold`; writes <output>/<env>.csv, .md and a figure."""
+
+import sys
+import time
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from mmddpg_rl.bundle import load_user_actor
+from mmddpg_rl.config import register_configs
+from mmddpg_rl.errors import ConfigError
+from mmddpg_rl.evaluation.attack_scan import scan_bounds, write_scan
+from mmddpg_rl.run_evaluation import attack_settings
+
+register_configs()
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="attack_scan")
+def main(cfg: DictConfig) -> None:
+    try:
+        bounds, settings = attack_settings(OmegaConf.to_container(cfg.attack), 0)
+        actor, _ = load_user_actor(cfg.bundle, cfg.task, cfg.algo, cfg.seed)
+        t0 = time.time()
+        result = scan_bounds(cfg.task, actor, bounds=bounds, threshold=cfg.threshold,
+                             settings=settings, stop_at_first=cfg.stop_at_first,
+                             progress=lambda line: print(line, flush=True))
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    command = "python recipes/attack_scan.py " + " ".join(sys.argv[1:])
+    paths = write_scan(result, Path(cfg.output), source=f"{cfg.bundle} {cfg.task}/{cfg.algo}/"
+                       f"seed{cfg.seed}", command=command, seconds=time.time() - t0)
+    print("\n".join(paths))
+
+
+if __name__ == "__main__":
+    main()
