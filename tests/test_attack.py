@@ -4,9 +4,12 @@ than random forces of the same bound."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import torch
 
+from conftest import ROOT
 from mmddpg_rl.algorithms import user_actor_for
 from mmddpg_rl.config import AlgoConfig
 from mmddpg_rl.envs import make_env
@@ -64,3 +67,40 @@ def test_attack_refuses_bad_input_in_one_line(kwargs, needle):
 def test_attack_refuses_a_policy_of_the_other_task():
     with pytest.raises(ConfigError, match="users\\[0\\]"):
         attack("reacher", actors("pusher"), bound=1.0, settings=TINY)
+
+
+# The published DDPG policies (results/paper, seed 0) at a bound where forces can hurt
+# them (results/attack_scan): a short attacker budget already beats random forces there.
+PUBLISHED = {"reacher": (300.0, AttackSettings(steps=1200, learning_starts=300, episodes=10)),
+             "pusher": (2.0, AttackSettings(steps=600, learning_starts=200, episodes=10))}
+
+
+@pytest.mark.parametrize("env", sorted(PUBLISHED))
+def test_attacker_beats_random_forces_on_a_published_policy(env):
+    from mmddpg_rl.bundle import load_user_actor
+
+    bound, settings = PUBLISHED[env]
+    user, _ = load_user_actor(ROOT / "results" / "paper", env, "ddpg", 0)
+    s = attack(env, [user], bound=bound, settings=settings).summary().set_index("condition")
+    # on the same episode seeds: the attacker's mean cost, and the worse attacker seed too
+    worst_seed = s.loc["attacker", "mean"] - s.loc["attacker", "std_attacker_seeds"]
+    assert worst_seed > s.loc["random", "mean"] * 1.1, s
+    assert s.loc["random", "mean"] > 0 and s.loc["nominal", "mean"] > 0
+
+
+def test_scan_stops_at_the_first_bound_that_hurts(tmp_path):
+    from mmddpg_rl.bundle import load_user_actor
+    from mmddpg_rl.evaluation.attack_scan import scan_bounds, write_scan
+
+    user, _ = load_user_actor(ROOT / "results" / "paper", "pusher", "ddpg", 0)
+    settings = PUBLISHED["pusher"][1]
+    result = scan_bounds("pusher", user, bounds=[0.02, 2.0, 5.0], settings=settings)
+    assert list(result.table.bound) == [0.02, 2.0]  # 5 N is never run
+    low, high = result.table.attacker_rise
+    assert low < 0.2 <= high and result.bound == 2.0
+    paths = write_scan(result, tmp_path, source="pusher/ddpg/seed0", command="test",
+                       seconds=1.0)
+    assert all(Path(p).exists() for p in paths)
+    assert "**2 N**" in (tmp_path / "pusher.md").read_text()
+    with pytest.raises(ConfigError, match=r"bounds.*\[2\.0, 1\.0\].*increasing"):
+        scan_bounds("pusher", user, bounds=[2.0, 1.0])
