@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -75,6 +77,33 @@ def run_recipe(script: str, args: list[str], cwd: Path, timeout: float = 600, ch
         raise AssertionError(f"{script} {args} failed ({proc.returncode}):\n"
                              f"{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
     return proc
+
+
+def signal_train(tmp_path, args: list[str], ready, sig: int = signal.SIGTERM) -> str:
+    """Start ``recipes/train.py args``, send it a real ``sig`` once ``ready()`` holds, and
+    check it stopped as it should (SIGTERM: exit 143, one line, no traceback; SIGKILL: killed
+    by it); its stderr."""
+    env = {**os.environ, "RL_WARNINGS": "0", "HYDRA_FULL_ERROR": "0"}
+    proc = subprocess.Popen([sys.executable, str(ROOT / "recipes" / "train.py"), *args],
+                            cwd=tmp_path, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 900  # a loaded machine: a signal before ready() is no test
+        while time.time() < deadline and proc.poll() is None and not ready():
+            time.sleep(0.02)
+        assert proc.poll() is None, proc.stderr.read()
+        assert ready(), "the training process was not ready to signal within 900 s"
+        proc.send_signal(sig)
+        _, stderr = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    if sig == signal.SIGKILL:
+        assert proc.returncode == -signal.SIGKILL, stderr[-2000:]
+        return stderr
+    assert proc.returncode == 143, stderr[-2000:]
+    assert "Traceback" not in stderr and "SIGTERM" in stderr
+    return stderr
 
 
 def only_run(uri: str):

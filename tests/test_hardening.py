@@ -21,7 +21,7 @@ import pytest
 import torch
 from mlflow.tracking import MlflowClient
 
-from conftest import ROOT, compose, only_run, run_recipe, tiny_overrides
+from conftest import ROOT, compose, only_run, run_recipe, signal_train, tiny_overrides
 from mmddpg_rl.checkpoint import (BufferSnapshot, load_checkpoint, load_user_policy,
                                   resolve_checkpoint)
 from mmddpg_rl.errors import ConfigError
@@ -207,28 +207,6 @@ def _history_steps(client, run_id, key):
     return sorted(m.step for m in client.get_metric_history(run_id, key))
 
 
-def _sigterm_train(tmp_path, args: list[str], ready) -> str:
-    """Start ``recipes/train.py args``, send it a real SIGTERM once ``ready()`` holds, and
-    check it stopped as SIGTERM should (exit 143, one line, no traceback); its stderr."""
-    env = {**os.environ, "RL_WARNINGS": "0", "HYDRA_FULL_ERROR": "0"}
-    proc = subprocess.Popen([sys.executable, str(ROOT / "recipes" / "train.py"), *args],
-                            cwd=tmp_path, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.time() + 240
-        while time.time() < deadline and proc.poll() is None and not ready():
-            time.sleep(0.02)
-        assert proc.poll() is None, proc.stderr.read()
-        proc.send_signal(signal.SIGTERM)
-        _, stderr = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 143, stderr[-2000:]
-    assert "Traceback" not in stderr and "SIGTERM" in stderr
-    return stderr
-
-
 def test_sigterm_while_runs_open_ends_every_run_killed(tmp_path, store):
     """SIGTERM during setup, before the loop: eight seeds together open eight MLflow runs one
     after the other (seconds), and the signal lands as soon as the first exists. Every run
@@ -238,9 +216,9 @@ def test_sigterm_while_runs_open_ends_every_run_killed(tmp_path, store):
     def runs():
         return client.search_runs([e.experiment_id for e in client.search_experiments()])
 
-    _sigterm_train(tmp_path, ["algo=ddpg", "seeds=[0,1,2,3,4,5,6,7]",
-                              *tiny_overrides(tmp_path, store, total_steps=100_000)],
-                   ready=lambda: bool(runs()))
+    signal_train(tmp_path, ["algo=ddpg", "seeds=[0,1,2,3,4,5,6,7]",
+                             *tiny_overrides(tmp_path, store, total_steps=100_000)],
+                  ready=lambda: bool(runs()))
     opened = runs()
     assert opened and all(r.info.status == "KILLED" for r in opened), \
         [(r.data.tags.get("seed"), r.info.status) for r in opened]
@@ -280,7 +258,7 @@ def test_sigterm_checkpoints_kills_and_resumes(tmp_path, store):
     args = ["algo=ddpg", *tiny_overrides(tmp_path, store, total_steps=100_000,
                                          checkpoint_every=100, keep_checkpoints=1)]
     ck = tmp_path / "ck"
-    _sigterm_train(tmp_path, args, ready=lambda: bool(list(ck.glob("*/step_000000300/meta.json"))))
+    signal_train(tmp_path, args, ready=lambda: bool(list(ck.glob("*/step_000000300/meta.json"))))
     client, run = only_run(store)
     assert run.info.status == "KILLED"
     run_id = run.info.run_id
