@@ -1,7 +1,8 @@
 """Train one (env, algo, seed) run: `python recipes/train.py env=reacher algo=mmddpg seed=0`.
 
 Hydra composes conf/train.yaml; `-m ... seed='range(10)'` sweeps seeds. Runs land in the
-MLflow store given by `mlflow.tracking_uri` (default: the project's SQLite database).
+MLflow store given by `mlflow.tracking_uri` (default: the project's SQLite database). Under
+Slurm a requeued job resumes the run(s) it was training (mmddpg_rl.requeue).
 """
 
 import sys
@@ -12,6 +13,7 @@ from omegaconf import DictConfig, open_dict
 
 from mmddpg_rl.config import register_configs
 from mmddpg_rl.errors import ConfigError, RunFailed, Terminated
+from mmddpg_rl.requeue import requeued
 from mmddpg_rl.sweeps import job_tags
 from mmddpg_rl.trainer import train
 
@@ -24,6 +26,9 @@ def main(cfg: DictConfig) -> None:
     with open_dict(cfg):  # multirun jobs: nest under the sweep's parent run
         cfg.mlflow.tags.update(job_tags())
     try:
+        # here, not in train(): a run's config alone says what train() does, the
+        # environment of a job is read by its entry point
+        cfg, explicit = requeued(cfg, explicit)
         run_id = train(cfg, explicit)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)

@@ -18,7 +18,7 @@ LAYERS = [
     {"seed_batch", "checkpoint", "resume", "run_set"},
     {"trainer"},
     {"evaluation", "run_evaluation", "plots"},
-    {"report", "bundle", "claims", "study", "ablation", "ablation_results", "sweeps"},
+    {"report", "bundle", "claims", "study", "ablation", "ablation_results", "sweeps", "requeue"},
 ]
 #: Imports the table allows across layers, each with its reason.
 ALLOWED = {

@@ -1,0 +1,129 @@
+"""A requeued Slurm job resumes the run(s) it was training (mmddpg_rl.requeue).
+
+Slurm is simulated by its environment variables (``SLURM_JOB_ID``, ``SLURM_RESTART_COUNT``,
+...), the rest is real: `recipes/train.py` processes, real SIGTERM / SIGKILL, a real SQLite
+store. A requeue reruns the very same command, so every attempt here does.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+
+import pytest
+from mlflow.tracking import MlflowClient
+
+from conftest import compose, only_run, run_recipe, signal_train, tiny_overrides
+from mmddpg_rl.checkpoint import load_checkpoint
+from mmddpg_rl.errors import ConfigError
+from mmddpg_rl.requeue import requeued, slurm_job
+
+TOTAL = 400  # checkpoints every 100 steps, episodes of 50 steps
+
+
+@pytest.fixture(autouse=True)
+def no_slurm(monkeypatch):
+    """Only the Slurm variables a test sets (the suite may itself run under Slurm)."""
+    for key in [k for k in os.environ if k.startswith("SLURM_")]:
+        monkeypatch.delenv(key)
+
+
+def _args(tmp_path, store, *extra):
+    return ["algo=ddpg", *extra, *tiny_overrides(tmp_path, store, total_steps=TOTAL)]
+
+
+def _checkpointed(tmp_path, seeds=1):
+    return lambda: len(list((tmp_path / "ck").glob("*/step_000000200/meta.json"))) >= seeds
+
+
+def _runs(store):
+    client = MlflowClient(tracking_uri=store)
+    return client, client.search_runs([e.experiment_id for e in client.search_experiments()])
+
+
+def _stopped_step(tmp_path, run_id) -> int:
+    return load_checkpoint(tmp_path / "ck" / run_id)[1]["counters"]["step"]
+
+
+def _first_progress_step(stdout: str) -> int:
+    return min(int(s) for s in re.findall(rf" step (\d+)/{TOTAL} ", stdout))
+
+
+def _episode_steps(client, run_id):
+    return sorted(m.step for m in client.get_metric_history(run_id, "train/episode_cost"))
+
+
+def test_requeued_job_continues_its_killed_run(tmp_path, store, monkeypatch):
+    args = _args(tmp_path, store)
+    monkeypatch.setenv("SLURM_JOB_ID", "4242")
+    signal_train(tmp_path, args, ready=_checkpointed(tmp_path))
+    client, killed = only_run(store)
+    run_id = killed.info.run_id
+    assert killed.info.status == "KILLED" and killed.data.tags["slurm_job"] == "4242"
+    stopped = _stopped_step(tmp_path, run_id)
+
+    # another job's restart does not take this job's run: a new run, from step 0
+    monkeypatch.setenv("SLURM_JOB_ID", "4343")
+    monkeypatch.setenv("SLURM_RESTART_COUNT", "1")
+    other = run_recipe("train.py", args, cwd=tmp_path, timeout=1800)
+    assert "requeued Slurm job 4343 (restart 1): no KILLED or RUNNING run" in other.stderr
+    assert "training anew" in other.stderr and _first_progress_step(other.stdout) == 50
+    client, runs = _runs(store)
+    assert {r.info.run_id: r.info.status for r in runs}[run_id] == "KILLED" and len(runs) == 2
+
+    # this job's restart: the same run, from its checkpoint, to the end
+    monkeypatch.setenv("SLURM_JOB_ID", "4242")
+    again = run_recipe("train.py", args, cwd=tmp_path, timeout=1800)
+    assert f"resuming run {run_id} from {tmp_path / 'ck' / run_id}" in again.stderr
+    assert _first_progress_step(again.stdout) > stopped
+    assert again.stdout.strip().endswith(f"mlflow run id: {run_id}")
+    client, runs = _runs(store)
+    assert len(runs) == 2
+    run = client.get_run(run_id)
+    assert run.info.status == "FINISHED" and run.data.tags["slurm_job"] == "4242"
+    assert _episode_steps(client, run_id) == list(range(50, TOTAL + 1, 50))  # none twice
+
+
+def test_requeued_seeds_together_resume_together_after_sigkill(tmp_path, store, monkeypatch):
+    """SIGKILL (Slurm's after its grace time) leaves the runs RUNNING: they resume from
+    their last periodic checkpoint, together."""
+    args = _args(tmp_path, store, "seeds=[0,1]")
+    monkeypatch.setenv("SLURM_ARRAY_JOB_ID", "77")
+    monkeypatch.setenv("SLURM_ARRAY_TASK_ID", "3")
+    monkeypatch.setenv("SLURM_JOB_ID", "80")  # an array task's own id changes nothing
+    signal_train(tmp_path, args, ready=_checkpointed(tmp_path, seeds=2), sig=signal.SIGKILL)
+    client, runs = _runs(store)
+    ids = {r.data.tags["seed"]: r.info.run_id for r in runs}
+    assert sorted(ids) == ["0", "1"] and {r.info.status for r in runs} == {"RUNNING"}
+    assert {r.data.tags["slurm_job"] for r in runs} == {"77_3"}
+
+    monkeypatch.setenv("SLURM_RESTART_COUNT", "2")
+    again = run_recipe("train.py", args, cwd=tmp_path, timeout=1800)
+    assert f"resuming run {ids['0']}, {ids['1']} from" in again.stderr
+    assert _first_progress_step(again.stdout) > 200
+    client, runs = _runs(store)
+    assert sorted(r.info.run_id for r in runs) == sorted(ids.values())
+    for r in runs:
+        assert r.info.status == "FINISHED" and r.data.tags["seeds_trained_together"] == "0,1"
+        assert _episode_steps(client, r.info.run_id) == list(range(50, TOTAL + 1, 50))
+
+
+# ------------------------------------------------------------------ without training
+def test_job_identity():
+    assert slurm_job({}) is None
+    assert slurm_job({"SLURM_JOB_ID": "12"}) == "12"
+    assert slurm_job({"SLURM_JOB_ID": "12", "SLURM_ARRAY_JOB_ID": "10",
+                      "SLURM_ARRAY_TASK_ID": "2", "SLURM_CLUSTER_NAME": "c"}) == "c/10_2"
+
+
+def test_explicit_resume_and_first_attempts_look_nothing_up(tmp_path, capsys):
+    # an unreachable store: a lookup would fail
+    cfg = compose(tiny_overrides(tmp_path, "http://127.0.0.1:9"))
+    out, explicit = requeued(cfg, ["seed"], {"SLURM_JOB_ID": "5"})
+    assert out.resume is None and explicit == ["seed"] and out.mlflow.tags.slurm_job == "5"
+    cfg.resume = str(tmp_path)
+    out, _ = requeued(cfg, ["resume"], {"SLURM_JOB_ID": "5", "SLURM_RESTART_COUNT": "1"})
+    assert out.resume == str(tmp_path) and capsys.readouterr().err == ""
+    with pytest.raises(ConfigError, match=r"^SLURM_RESTART_COUNT='x' is not allowed"):
+        requeued(cfg, [], {"SLURM_JOB_ID": "5", "SLURM_RESTART_COUNT": "x"})
