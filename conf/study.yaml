@@ -16,6 +16,14 @@ batch_seeds: null       # or B: seeds together in fixed blocks of B (0..B-1, B..
 only_seeds: null        # or a list: this invocation trains/evaluates only these seeds (a piece)
 total_steps: 100000
 eval_episodes: null     # null: the paper's 500 (disturbance) / 100 (mismatch) per config
+protocols: [disturbance, mismatch]   # the paper's two; add attack for the trained attacker too
+attack:                 # with protocols=[...,attack]: recipes/evaluate.py's attack node
+  bounds: null          # newtons per force axis; null: the task's defaults (docs/attack.md)
+  steps: 20000          # attacker training steps per bound and attacker seed
+  learning_starts: 5000 # of which uniform random forces, no updates
+  batch_size: 128
+  attacker_seeds: [0, 1]
+  episodes: 100         # evaluation episodes per condition (nominal, random, attacker)
 jobs: 1                 # parallel runs; 2 on a 2-core machine with torch_threads=1
 torch_threads: 1
 train_overrides: []     # extra recipes/train.py arguments, e.g. ["learning_starts=1000"]

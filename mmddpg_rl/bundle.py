@@ -4,8 +4,10 @@ A *bundle* (``results/<study>/``, layout in ``docs/bundle.md``) holds, per finis
 evaluated training run, everything the report, the claims and a later evaluation need:
 its config, params, tags and code commit (``run.json``), both protocols' per-configuration
 tables and per-episode costs, every metric history (learning curve, adversary diagnostics,
-``eval/*`` summaries) and the final user actor's weights (tensors only). ``manifest.json``
-lists the runs; it is rebuilt from the run directories after every export, so subsets
+``eval/*`` summaries) and the final user actor's weights (tensors only); for a run evaluated
+on the attack protocol too, its attack tables (per bound and condition, per episode, the
+attackers' training curves); ``attack_bundle`` attacks bundled runs in place.
+``manifest.json`` lists the runs; it is rebuilt from the run directories after every export, so subsets
 exported separately (other envs, other algorithms, other machines) merge into one bundle.
 
 Nothing read from a bundle executes code: JSON, parquet, and ``torch.load(weights_only=True)``.
@@ -29,7 +31,7 @@ from mlflow.entities import Metric, Param, RunTag
 from mlflow.tracking import MlflowClient
 
 from . import report
-from .config import PROJECT_ROOT
+from .config import PROJECT_ROOT, AttackProtocolConfig
 from .config import tracking_uri as default_tracking_uri
 from .errors import bad_value
 from .evaluation import PROTOCOLS
@@ -62,6 +64,13 @@ LAYOUT = {
         "every metric history of the run: key, step, timestamp (ms), value"),
     "runs/<env>/<algo>/seed<seed>/" + ACTOR: (
         "the final user actor's state dict (tensors only; torch.load(weights_only=True))"),
+    "runs/<env>/<algo>/seed<seed>/attack.parquet": (
+        "only for a run evaluated on the attack protocol: its eval/attack.csv, one row per "
+        "bound and condition (nominal, random, attacker): mean, std, std_attacker_seeds, rise"),
+    "runs/<env>/<algo>/seed<seed>/attack_episodes.parquet": (
+        "with attack.parquet: eval/attack_episodes.csv, one row per evaluation episode"),
+    "runs/<env>/<algo>/seed<seed>/attack_training.parquet": (
+        "with attack.parquet: eval/attack_training.csv, each attacker's training episodes"),
 }
 
 
@@ -109,15 +118,27 @@ def write_manifest(bundle: Path, study: str) -> dict:
         os.close(fd)  # releases the lock
 
 
+def _manifest_entry(bundle: Path, r: dict) -> dict:
+    from .study import ATTACK_TAG
+
+    entry = {"env": r["env"], "algo": r["algo"], "seed": r["seed"], "run_id": r["run_id"],
+             "path": run_dir(Path("."), r["env"], r["algo"], r["seed"]).as_posix(),
+             "commit": r["commit"], "total_steps": r["params"].get("total_steps"),
+             "eval_episodes": r["tags"].get("eval_episodes")}
+    d = run_dir(bundle, r["env"], r["algo"], r["seed"])
+    files = [f"{stem}.parquet" for stem in report.ATTACK_FILES
+             if (d / f"{stem}.parquet").exists()]
+    if files:  # only then: a bundle without attack results keeps its manifest
+        entry["attack"] = {"files": files, "settings": r["tags"].get(ATTACK_TAG)}
+    return entry
+
+
 def _write_manifest(bundle: Path, study: str) -> dict:
     runs = read_runs(bundle)
     manifest = {
         "format": FORMAT, "version": VERSION, "study": study, "layout": LAYOUT,
         "lower_is_better": "every cost is a discounted cost (sum of 0.99^k c): lower is better",
-        "runs": [{"env": r["env"], "algo": r["algo"], "seed": r["seed"], "run_id": r["run_id"],
-                  "path": run_dir(Path("."), r["env"], r["algo"], r["seed"]).as_posix(),
-                  "commit": r["commit"], "total_steps": r["params"].get("total_steps"),
-                  "eval_episodes": r["tags"].get("eval_episodes")} for r in runs],
+        "runs": [_manifest_entry(bundle, r) for r in runs],
     }
     _atomic_write(bundle / MANIFEST, json.dumps(manifest, indent=1) + "\n")
     return manifest
@@ -171,21 +192,39 @@ def _metric_history(client: MlflowClient, run) -> pd.DataFrame:
     return frame.sort_values(["key", "step", "timestamp"], kind="stable").reset_index(drop=True)
 
 
+def _paper_protocols(tags: dict) -> set[str]:
+    return set((tags.get("eval_protocols") or "").split(",")) - {"attack", ""}
+
+
 def _is_current(path: Path, run) -> bool:
-    """The bundled copy is of this run and of its latest evaluation."""
+    """The bundled copy is of this run and of its latest evaluation. A bundled attack that
+    the store's run does not have (attacked in the bundle, ``attack_bundle``) is kept."""
+    from .study import ATTACK_TAG
+
     if not (path / RUN_FILE).exists():
         return False
     have = json.loads((path / RUN_FILE).read_text())
     tags = run.data.tags
-    return (have["run_id"] == run.info.run_id
-            and all(have["tags"].get(k) == tags.get(k) for k in ("eval_protocols",
-                                                                    "eval_episodes"))
-            and have.get("eval_summary") == _eval_summary(run))
+    summary, old = _eval_summary(run), have.get("eval_summary") or {}
+    if not (have["run_id"] == run.info.run_id
+            and _paper_protocols(have["tags"]) == _paper_protocols(tags)
+            and have["tags"].get("eval_episodes") == tags.get("eval_episodes")
+            and all(old.get(p) == summary.get(p) for p in PROTOCOLS)):
+        return False
+    if "attack" not in summary:
+        return True
+    return (old.get("attack") == summary["attack"]
+            and have["tags"].get(ATTACK_TAG) == tags.get(ATTACK_TAG))
 
 
 def _eval_summary(run) -> dict:
-    """The run's ``eval/<protocol>/mean_cost`` metrics: they change when it is re-evaluated."""
-    return {p: run.data.metrics.get(f"eval/{p}/mean_cost") for p in PROTOCOLS}
+    """The run's ``eval/<protocol>/mean_cost`` metrics, and its ``eval/attack/...`` ones when
+    it was attacked: they change when it is evaluated again."""
+    out = {p: run.data.metrics.get(f"eval/{p}/mean_cost") for p in PROTOCOLS}
+    attack = report.attack_metrics(run.data.metrics)
+    if attack:  # absent otherwise: a run never attacked keeps the summary it always had
+        out["attack"] = attack
+    return out
 
 
 @dataclass
@@ -257,6 +296,13 @@ def _export_run(client: MlflowClient, run, found: report.Study, row, dst: Path) 
             src = found.cache_dir / run.info.run_id / "eval" / f"{protocol}{suffix}.csv"
             if src.exists():
                 report.read_table(src).to_parquet(tmp / f"{protocol}{suffix}.parquet", **PARQUET)
+    arts = {a.path: a for a in client.list_artifacts(run.info.run_id, "eval")}
+    stamp = report.attack_stamp(run.data.metrics)
+    for stem in report.ATTACK_FILES:
+        art = arts.get(f"eval/{stem}.csv")
+        if art is not None:
+            src = report._fetch(client, run.info.run_id, art, found.cache_dir, stamp)
+            report.read_table(src).to_parquet(tmp / f"{stem}.parquet", **PARQUET)
     _metric_history(client, run).to_parquet(tmp / METRICS, **METRIC_PARQUET)
     info = {
         "env": row["env"], "algo": row["algo"], "seed": int(row["seed"]),
@@ -289,10 +335,13 @@ def load_bundle(bundle: str | Path, *, envs: Sequence[str] | None = None,
     if not runs:
         raise bad_value("bundle", str(bundle), f"a bundle with runs of envs={envs} "
                         f"algos={algos} (it has {len(read_runs(root))} runs)")
-    rows, tables, curves, episode_files = [], {}, [], {}
+    rows, tables, curves, episode_files, attack = [], {}, [], {}, []
     for r in runs:
         d = run_dir(root, r["env"], r["algo"], r["seed"])
         run_id = r["run_id"]
+        if (d / "attack.parquet").exists():
+            attack.append(report.attack_run_table(pd.read_parquet(d / "attack.parquet"),
+                                                  r["env"], r["algo"], r["seed"], run_id))
         for protocol in PROTOCOLS:
             if (d / f"{protocol}.parquet").exists():
                 raw = pd.read_parquet(d / f"{protocol}.parquet")
@@ -310,7 +359,7 @@ def load_bundle(bundle: str | Path, *, envs: Sequence[str] | None = None,
     return report.assemble_study(
         name=manifest["study"], tracking_uri=f"bundle:{root}", experiment=runs[0]["experiment"],
         rows=rows, tables=tables, curves=curves, metric=metric, cache_dir=root,
-        episode_files=episode_files, source=f"bundle `{root}`")
+        episode_files=episode_files, source=f"bundle `{root}`", attack=attack)
 
 
 def load_user_actor(bundle: str | Path, env: str, algo: str, seed: int):
@@ -345,7 +394,8 @@ def import_bundle(bundle: str | Path, *, tracking_uri: str | None = None,
     Each run gets its params, tags (plus ``source_run_id``, the id it had where it was
     trained), every metric history, its status and times, and as artifacts the evaluation
     tables as the training run stored them (``eval/<protocol>.csv``,
-    ``eval/<protocol>_episodes.csv``), ``bundle/run.json`` and ``bundle/user_actor.pt``. A
+    ``eval/<protocol>_episodes.csv``, and ``eval/attack*.csv`` for an attacked run),
+    ``bundle/run.json`` and ``bundle/user_actor.pt``. A
     run already imported (same ``source_run_id`` in the experiment) is skipped, so importing
     twice, or a grown bundle, adds only what is new. Returns ``{"imported": [...],
     "skipped": [...]}`` of ``env/algo/seedN`` names.
@@ -397,6 +447,82 @@ def import_bundle(bundle: str | Path, *, tracking_uri: str | None = None,
     return out
 
 
+# =========================================================================== attack
+def attack_bundle(bundle: str | Path, *, attack: dict | None = None,
+                  envs: Sequence[str] | None = None, algos: Sequence[str] | None = None,
+                  seeds: Sequence[int] | None = None,
+                  progress: bool = False) -> dict[str, list[str]]:
+    """The attack protocol on bundled policies, written into the bundle: for a study
+    continued on a machine whose store does not hold the runs (their checkpoints are not in
+    the bundle, only the user actors).
+
+    ``attack`` is ``recipes/evaluate.py``'s ``attack`` node (missing keys: its defaults).
+    Each selected run that is not yet attacked at these settings (``study.attack_current``)
+    gets its attack tables, ``eval/attack/...`` metrics (in ``metrics.parquet`` and its
+    ``eval_summary``) and the tags an attack evaluation in the store would give it
+    (``eval_protocols`` with ``attack``, ``eval_attack``), as a store run attacked by the
+    study would be exported. Returns ``{"attacked": [...], "current": [...]}`` of
+    ``env/algo/seedN`` names.
+    """
+    from .run_evaluation import attack_settings, run_attack
+    from .study import ATTACK_TAG, attack_current, attack_tag, bundled_attack_metrics
+
+    root = Path(bundle)
+    study = read_manifest(root)["study"]
+    attack = dict(attack or {})
+    bounds, settings = attack_settings(attack, 0)  # a bad setting fails before any work
+    every = read_runs(root)
+    runs = [r for r in every if (envs is None or r["env"] in envs)
+            and (algos is None or r["algo"] in algos)
+            and (seeds is None or r["seed"] in seeds)]
+    if not runs:
+        raise bad_value("bundle", str(bundle), f"a bundle with runs of envs={envs} "
+                        f"algos={algos} seeds={seeds} (it has {len(every)} runs)")
+    head, dirty = git_commit()
+    out = {"attacked": [], "current": []}
+    for r in runs:
+        env, algo, seed = r["env"], r["algo"], r["seed"]
+        name = f"{env}/{algo}/seed{seed}"
+        if attack_current(r["tags"], bundled_attack_metrics(r), attack, env):
+            out["current"].append(name)
+            continue
+        actor, info = load_user_actor(root, env, algo, seed)
+        dst = run_dir(root, env, algo, seed)
+        tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.copytree(dst, tmp)
+        with tempfile.TemporaryDirectory() as ev:
+            _, metrics = run_attack(actor, env, bounds, settings, out_dir=Path(ev),
+                                    label=f"{algo} seed {seed}", progress=progress)
+            for stem in report.ATTACK_FILES:  # through CSV, as a store run's files are
+                report.read_table(Path(ev) / f"{stem}.csv").to_parquet(
+                    tmp / f"{stem}.parquet", **PARQUET)
+        metrics = report.attack_metrics(metrics)
+        now = int(time.time() * 1000)
+        step = int(info["counters"]["step"])
+        m = pd.read_parquet(tmp / METRICS)
+        m = pd.concat([m, pd.DataFrame({"key": list(metrics), "step": step, "timestamp": now,
+                                        "value": list(metrics.values())})], ignore_index=True)
+        m = m.sort_values(["key", "step", "timestamp"], kind="stable").reset_index(drop=True)
+        m.to_parquet(tmp / METRICS, **METRIC_PARQUET)
+        tags = info["tags"]
+        tags["eval_protocols"] = ",".join(sorted(_paper_protocols(tags) | {"attack"}))
+        tags["evaluated"] = "true"
+        tags[ATTACK_TAG] = attack_tag(attack, env, metrics)
+        info["eval_summary"] = {**(info.get("eval_summary") or {}), "attack": metrics}
+        info["attacked_in_bundle"] = {
+            "at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "commit": head or "unknown", "dirty": bool(dirty)}
+        (tmp / RUN_FILE).write_text(json.dumps(info, indent=1, sort_keys=True) + "\n")
+        old = dst.with_name(f".{dst.name}.{os.getpid()}.old")
+        os.replace(dst, old)
+        os.replace(tmp, dst)
+        shutil.rmtree(old, ignore_errors=True)
+        out["attacked"].append(name)
+    write_manifest(root, study)
+    return out
+
+
 # =========================================================================== config
 @dataclass
 class BundleMlflowConfig:
@@ -406,11 +532,16 @@ class BundleMlflowConfig:
 
 @dataclass
 class BundleConfig:
-    action: str = "export"  # export (store -> bundle) | import (bundle -> store)
+    # export (store -> bundle) | import (bundle -> store) | attack (the attack protocol on
+    # bundled policies, written into the bundle)
+    action: str = "export"
     study: Optional[str] = None  # export: the runs' study tag (required)
     bundle: Optional[str] = None  # None: results/<study> under the project root
     envs: Optional[list[str]] = None  # export only these envs (None: all)
     algos: Optional[list[str]] = None  # export only these algorithms (None: all)
+    seeds: Optional[list[int]] = None  # attack only these seeds (None: all)
+    # attack: recipes/evaluate.py's attack node (docs/attack.md)
+    attack: AttackProtocolConfig = field(default_factory=AttackProtocolConfig)
     cache_dir: Optional[str] = None  # downloaded eval CSVs (None: the report's user cache)
     mlflow: BundleMlflowConfig = field(default_factory=BundleMlflowConfig)
 
@@ -442,9 +573,20 @@ def run_bundle_command(cfg) -> str:
         return (f"bundle {root}: {len(res['imported'])} runs imported into "
                 f"{default_tracking_uri(cfg.mlflow.tracking_uri)}, "
                 f"{len(res['skipped'])} already there")
-    raise bad_value("action", cfg.action, "export or import")
+    if cfg.action == "attack":
+        from omegaconf import OmegaConf
+
+        if cfg.bundle is None and not cfg.study:
+            raise bad_value("bundle", None, "the bundle directory to attack (or study=<name> "
+                            "for results/<name>)")
+        root = Path(cfg.bundle) if cfg.bundle else default_bundle_dir(cfg.study)
+        res = attack_bundle(root, attack=OmegaConf.to_container(cfg.attack), envs=cfg.envs,
+                            algos=cfg.algos, seeds=cfg.get("seeds"), progress=True)
+        return (f"bundle {root}: {len(res['attacked'])} runs attacked, "
+                f"{len(res['current'])} already attacked at these settings")
+    raise bad_value("action", cfg.action, "export, import or attack")
 
 
-__all__ = ["BundleConfig", "ExportResult", "default_bundle_dir", "export_study",
+__all__ = ["BundleConfig", "ExportResult", "attack_bundle", "default_bundle_dir", "export_study",
            "import_bundle", "load_bundle", "load_user_actor", "read_manifest", "read_runs",
            "register_bundle_config", "run_bundle_command", "write_manifest"]

@@ -14,6 +14,10 @@ rule is fixed here, before any full-study number was seen:
   across-seed standard deviations (A / B) lies below 1, is contradicted when it lies above
   1, else is not resolved; other "lower than" statistics (worst cell, spread, sensitivity)
   use the CI of their difference the same way;
+- the attack claim (ours, issue 16) compares each seed's *rise* under the trained attacker
+  (its mean cost against the attacker ÷ its nominal mean cost − 1), the attack bounds taken
+  as the configurations, by the comparison rule; a bundle without attack results leaves it
+  **not evaluated**;
 - a claim holds when all its statements hold, is contradicted when any is contradicted, and
   is otherwise not resolved;
 - a protocol whose every algorithm's across-seed mean cost moves less than ``FLAT_TOL``
@@ -38,6 +42,7 @@ from .evaluation import protocol_grid
 
 HOLDS, CONTRADICTED, UNRESOLVED, NO_VERDICT = ("holds", "contradicted", "not resolved",
                                                 "no verdict")
+NOT_EVALUATED = "not evaluated"
 #: a grid whose across-seed mean costs move less than this (discounted cost) for every
 #: algorithm does not separate anything: "identical to the third decimal"
 FLAT_TOL = 1e-3
@@ -70,6 +75,9 @@ QUOTES = {
           "explicit regularization. [...] By penalizing the disturbance magnitude through "
           "$J_2$, the adversary is discouraged from generating extreme perturbations. As a "
           "result, the training process becomes more stable.",
+    "A": "(issue 16, not the paper) The paper's claim is robustness against an adversary; "
+         "against a force attacker trained on each frozen policy (docs/attack.md), MMDDPG's "
+         "cost should rise the least.",
     "nominal": "(SPEC §6, not the paper) Our DDPG should land within seed noise of "
                "Stable-Baselines3 DDPG at the paper's settings.",
 }
@@ -191,9 +199,12 @@ class Claim:
     flat: Optional[str] = None  # why the protocol cannot separate (then no verdict)
     notes: list[str] = field(default_factory=list)
     seeds: int = 0
+    missing: Optional[str] = None  # what data it lacks (then not evaluated)
 
     @property
     def verdict(self) -> str:
+        if self.missing:
+            return NOT_EVALUATED
         if self.flat:
             return NO_VERDICT
         v = combine([s.verdict for s in self.statements])
@@ -213,6 +224,18 @@ class Evidence:
 
     def matrix(self, env: str, protocol: str, algo: str) -> np.ndarray:
         return report.score_matrix(self.study, env, protocol, algo)
+
+    def attack_bounds(self, env: str, algo: str) -> list[float]:
+        a = self.study.attack
+        return sorted(a.loc[(a["env"] == env) & (a["algo"] == algo), "bound"].unique())
+
+    def attack_rise(self, env: str, algo: str, bounds: Sequence[float]) -> np.ndarray:
+        """Per-seed rise under the trained attacker ``[seeds, bounds]`` (seed order)."""
+        a = self.study.attack
+        a = a[(a["env"] == env) & (a["algo"] == algo) & (a["condition"] == "attacker")
+              & a["bound"].isin(list(bounds))]
+        m = a.pivot_table(index="seed", columns="bound", values="rise")
+        return m[list(bounds)].to_numpy(np.float64)
 
     def nominal(self, env: str, algo: str) -> np.ndarray:
         """Per-seed nominal cost: the mismatch grid's gear = damping = 1 cell."""
@@ -243,13 +266,18 @@ class Evidence:
                      "into it")
 
 
-def lower_cost(ev: Evidence, env, protocol, a, b) -> Statement:
-    """A's mean cost over the grid is lower than B's (difference of means and P(better))."""
-    ma, mb = ev.matrix(env, protocol, a), ev.matrix(env, protocol, b)
+def _lower(ev: Evidence, ma, mb, env, protocol, a, b) -> tuple[Stat, Stat, str]:
+    """The comparison rule on score matrices: difference of means, P(lower), verdict."""
     d = ev.boot.diff(grid_mean, ma, mb, "mean", env, protocol, a, b)
     p = ev.boot.improvement(ma, mb, env, protocol, a, b)
     va, vp = below(d, 0.0), below(Stat(-p.value, -p.high, -p.low), -0.5)  # P above ½
-    verdict = va if va == vp else UNRESOLVED  # both must agree
+    return d, p, (va if va == vp else UNRESOLVED)  # both must agree
+
+
+def lower_cost(ev: Evidence, env, protocol, a, b) -> Statement:
+    """A's mean cost over the grid is lower than B's (difference of means and P(better))."""
+    d, p, verdict = _lower(ev, ev.matrix(env, protocol, a), ev.matrix(env, protocol, b), env,
+                           protocol, a, b)
     la, lb = report.algo_label(a), report.algo_label(b)
     return Statement(f"{la} has a lower mean cost than {lb} ({env}, {protocol})",
                      "difference of grid means; P(cost lower)",
@@ -409,6 +437,60 @@ def claim_c4(ev: Evidence, bundle: Path) -> Claim:
     return claim
 
 
+def lower_rise(ev: Evidence, env: str, a: str, b: str, bounds: Sequence[float]) -> Statement:
+    """A's cost rises less than B's under the trained attacker, over ``bounds``."""
+    d, p, verdict = _lower(ev, ev.attack_rise(env, a, bounds), ev.attack_rise(env, b, bounds),
+                           env, "attack", a, b)
+    la, lb = report.algo_label(a), report.algo_label(b)
+    at = ", ".join(f"{x:g} N" for x in bounds)
+    return Statement(f"{la}'s cost rises less than {lb}'s under a trained attacker ({env}, "
+                     f"bounds {at})", "difference of mean rises over the bounds; P(rise lower)",
+                     [(f"rise {la} − rise {lb}", d), (f"P({la} < {lb})", p)], verdict)
+
+
+ATTACK_TITLE = ("trained attacker: MMDDPG's cost rises least (rise: the mean cost against "
+                "the attacker ÷ the nominal one − 1)")
+
+
+def claim_attack(ev: Evidence) -> list[Claim]:
+    """Per env, MMDDPG's rise under the trained attacker against every attacked baseline;
+    one not-evaluated claim when the bundle holds no attack results."""
+    if ev.study.attack.empty:
+        return [Claim("A", ATTACK_TITLE, QUOTES["A"],
+                      missing="the bundle holds no attack results (a study with "
+                      "protocols=[disturbance,mismatch,attack], or recipes/bundle.py attack)")]
+    out = []
+    for env in ev.study.envs:
+        attacked = [x for x in ev.study.algos(env) if ev.attack_bounds(env, x)]
+        claim = Claim(f"A {env}", f"{env}, {ATTACK_TITLE}", QUOTES["A"])
+        bases = [x for x in attacked if x != "mmddpg"]
+        if "mmddpg" not in attacked or not bases:
+            has = ", ".join(map(report.algo_label, attacked)) or "none"
+            claim.missing = (f"{env}: needs the attack results of MMDDPG and of a baseline "
+                             f"(attacked: {has})")
+            out.append(claim)
+            continue
+        seeds = []
+        for b in bases:
+            bounds = sorted(set(ev.attack_bounds(env, "mmddpg")) & set(ev.attack_bounds(env, b)))
+            if not bounds:
+                claim.notes.append(f"{report.algo_label(b)}: no bound in common with MMDDPG")
+                continue
+            claim.statements.append(lower_rise(ev, env, "mmddpg", b, bounds))
+            seeds += [ev.attack_rise(env, x, bounds).shape[0] for x in ("mmddpg", b)]
+        for x in attacked:
+            bounds = ev.attack_bounds(env, x)
+            rise = ev.attack_rise(env, x, bounds).mean(axis=0)
+            claim.notes.append(f"{report.algo_label(x)}: mean rise under the attacker "
+                               + ", ".join(f"{100 * r:+.1f} % at {b:g} N"
+                                           for b, r in zip(bounds, rise)))
+        claim.seeds = min(seeds, default=0)
+        if not claim.statements:
+            claim.notes.append("nothing to compare")
+        out.append(claim)
+    return out
+
+
 def nominal_rows(ev: Evidence) -> list[dict]:
     """Every algorithm's nominal cost (no force, nominal parameters) with its CI, and for
     DDPG whether it is within seed noise of SB3 DDPG (SPEC §6)."""
@@ -478,6 +560,7 @@ def check_claims(bundle: str | Path, *, reps: int = 2000, seed: int = 0,
         claims.append(claim_c2(ev))
     claims += claim_c3(ev)
     claims.append(claim_c4(ev, root))
+    claims += claim_attack(ev)
     return ClaimsResult(root, study.label, claims, sensitivity_rows(ev), nominal_rows(ev),
                         ev.boot)
 
@@ -509,6 +592,8 @@ def markdown(res: ClaimsResult) -> str:
     for c in res.claims:
         lines += [f"## {c.key}: {c.title}", "", f"> {c.quote}", "",
                   f"Verdict: **{c.verdict}**", ""]
+        if c.missing:
+            lines += [f"**Not evaluated:** {c.missing}.", ""]
         if c.flat:
             lines += [f"**No verdict:** {c.flat}. The statements below compare costs that "
                       "the grid does not move; they measure nominal performance, not "
@@ -567,5 +652,5 @@ def register_claims_config() -> None:
     ConfigStore.instance().store(name="claims_schema", node=ClaimsConfig)
 
 
-__all__ = ["CONTRADICTED", "HOLDS", "ClaimsConfig", "check_claims", "markdown",
+__all__ = ["CONTRADICTED", "HOLDS", "NOT_EVALUATED", "ClaimsConfig", "check_claims", "markdown",
            "register_claims_config", "write_claims"]

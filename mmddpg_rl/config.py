@@ -179,6 +179,10 @@ class StudyConfig:
     seeds_together: bool = True  # train an (env, algo)'s new seeds in one process
     total_steps: int = 100_000
     eval_episodes: Optional[int] = None  # null: the paper's 500 / 100 per configuration
+    # the paper's two; add "attack" for the trained attacker too (docs/attack.md), which a
+    # run then needs, at the settings of `attack`, to be done
+    protocols: list[str] = field(default_factory=lambda: ["disturbance", "mismatch"])
+    attack: AttackProtocolConfig = field(default_factory=AttackProtocolConfig)
     jobs: int = 1  # runs in parallel (processes)
     torch_threads: int = 1  # per run
     train_overrides: list[str] = field(default_factory=list)  # extra recipes/train.py args

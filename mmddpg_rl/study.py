@@ -3,9 +3,11 @@
 The MLflow store is the only state. A run belongs to the study through its tags (``study``,
 ``env``, ``algo``, ``seed``); on every invocation each combination is classified as
 
-- ``done``     — a FINISHED run evaluated on both protocols with the study's episode count:
-  skipped;
-- ``evaluate`` — FINISHED but not (fully) evaluated: ``recipes/evaluate.py run_id=...``;
+- ``done``     — a FINISHED run evaluated on both protocols with the study's episode count
+  (with ``protocols=[disturbance,mismatch,attack]`` also attacked at the study's ``attack``
+  settings, tag ``eval_attack``): skipped;
+- ``evaluate`` — FINISHED but not (fully) evaluated: ``recipes/evaluate.py run_id=...`` on
+  the protocols it lacks (a run done for the paper's two only gets ``protocols=[attack]``);
 - ``resume``   — an interrupted run with a local checkpoint: ``recipes/train.py resume=...``;
 - ``train``    — nothing usable: a new ``recipes/train.py`` run with ``evaluate_at_end``.
 
@@ -15,7 +17,9 @@ With a results bundle (``bundle=``, :mod:`mmddpg_rl.bundle`) the bundle is state
 combination bundled with the study's ``total_steps`` and episode count is ``done`` without
 looking at the store (so a study continues on another machine from a committed bundle), and
 each (env, algo) batch is exported to the bundle as soon as its job finishes (runs already
-done in the store but missing from the bundle are exported before anything trains).
+done in the store but missing from the bundle are exported before anything trains). A
+bundled run that lacks only the attack evaluation, with no run of its own in the store, is
+attacked in the bundle (``recipes/bundle.py attack``) rather than trained again.
 ``bundle=auto`` (the default) is ``results/<name>`` when that directory exists, else none. Each job is its own process
 (``jobs`` at a time), so stopping the study loses at most the work since each running job's
 last checkpoint.
@@ -34,16 +38,19 @@ mates, and so its numbers, stay the same however the pieces are run.
 from __future__ import annotations
 
 import itertools
+import math
 import subprocess
 import sys
 import threading
 import time
+from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Optional
 
 from mlflow.tracking import MlflowClient
+from omegaconf import OmegaConf
 
 from .checkpoint import resolve_checkpoint
 from .config import PROJECT_ROOT, StudyConfig, tracking_uri
@@ -51,6 +58,9 @@ from .errors import ConfigError, bad_value
 from .tracking import ensure_experiment, retry
 
 RECIPES = PROJECT_ROOT / "recipes"
+PAPER_PROTOCOLS = ("disturbance", "mismatch")
+#: the run tag that says at which settings a run was attacked, and with which results
+ATTACK_TAG = "eval_attack"
 
 
 @dataclass
@@ -65,7 +75,8 @@ class Job:
     batch: str | None = None  # resume: the seeds its run was trained together with
     step: str | None = None  # resume: its latest checkpoint
     checkpoints: tuple[str, ...] = ()  # a batch resume: every seed's checkpoint root
-    in_bundle: bool = False  # done: found in the results bundle (not looked up in the store)
+    in_bundle: bool = False  # done / evaluate: the results bundle's run (not the store's)
+    protocols: tuple[str, ...] = ()  # evaluate: the protocols the run lacks
 
     @property
     def name(self) -> str:
@@ -121,6 +132,71 @@ def validate_study(cfg) -> None:
                         f"0 to {cfg.seeds - 1} (seeds={cfg.seeds})")
     if not cfg.name or "'" in cfg.name:
         raise bad_value("name", cfg.name, "a non-empty name without quotes")
+    protocols = list(cfg.get("protocols") or PAPER_PROTOCOLS)
+    if len(set(protocols)) != len(protocols) or set(protocols) not in (
+            set(PAPER_PROTOCOLS), {*PAPER_PROTOCOLS, "attack"}):
+        raise bad_value("protocols", protocols, "[disturbance, mismatch] (the paper's study) "
+                        "or [disturbance, mismatch, attack] (with the trained attacker, "
+                        "docs/attack.md)")
+    if attacking(cfg):
+        from .run_evaluation import attack_settings
+
+        bounds, _ = attack_settings(attack_node(cfg), 0)  # one line for a bad setting
+        if bounds is not None and any(not math.isfinite(b) or b <= 0 for b in bounds):
+            raise bad_value("attack.bounds", bounds, "null (the task's defaults) or a list "
+                            "of finite newtons > 0 per force axis")
+
+
+def wanted_protocols(cfg) -> tuple[str, ...]:
+    """The protocols a run of this study is evaluated on, in a fixed order."""
+    return (*PAPER_PROTOCOLS, "attack") if attacking(cfg) else PAPER_PROTOCOLS
+
+
+def attacking(cfg) -> bool:
+    return "attack" in (cfg.get("protocols") or PAPER_PROTOCOLS)
+
+
+def attack_node(cfg) -> dict:
+    """The study's ``attack`` settings as ``recipes/evaluate.py``'s ``attack`` node takes
+    them (a study config without one, like an ablation's piece: the defaults)."""
+    node = cfg.get("attack")
+    return dict(OmegaConf.to_container(node) if node is not None else {})
+
+
+def attack_tag(attack: Mapping, env: str, metrics: Mapping) -> str:
+    """The ``eval_attack`` tag of a run attacked at ``attack`` (an ``attack`` node) whose
+    metrics are ``metrics``: every setting, the task's default bounds written out (so a
+    change of the defaults is a change of settings), and a fingerprint of the run's
+    ``eval/attack/...`` results, so that attacking the run again by hand at other settings
+    makes the tag stale instead of wrong."""
+    from .evaluation.attack import DEFAULT_BOUNDS
+    from .report import attack_stamp
+    from .run_evaluation import attack_settings
+
+    bounds, s = attack_settings(attack, 0)
+    bounds = bounds or DEFAULT_BOUNDS[env]
+    return (f"bounds={','.join(f'{b:g}' for b in bounds)} steps={s.steps} "
+            f"learning_starts={s.learning_starts} batch_size={s.batch_size} "
+            f"attacker_seeds={','.join(map(str, s.attacker_seeds))} episodes={s.episodes}; "
+            f"results {attack_stamp(metrics)}")
+
+
+def attack_current(tags: Mapping, metrics: Mapping, attack: Mapping, env: str) -> bool:
+    """The run was attacked at these settings, and its attack results are those tagged."""
+    from .report import attack_stamp
+
+    done = set((tags.get("eval_protocols") or "").split(","))
+    return ("attack" in done and attack_stamp(metrics) != "none"
+            and tags.get(ATTACK_TAG) == attack_tag(attack, env, metrics))
+
+
+def missing_protocols(tags: Mapping, metrics: Mapping, cfg, env: str) -> tuple[str, ...]:
+    """What an evaluated run still lacks for this study: the paper's two (with the study's
+    episode count), and the attack at the study's settings when the study has it."""
+    out = () if _full_eval(tags, cfg) else PAPER_PROTOCOLS
+    if attacking(cfg) and not attack_current(tags, metrics, attack_node(cfg), env):
+        out += ("attack",)
+    return out
 
 
 def study_parent(client: MlflowClient, exp_id: str, name: str) -> str:
@@ -162,7 +238,8 @@ def resolve_bundle(cfg) -> Path | None:
 
 
 def bundled(bundle: Path | None, cfg) -> dict[tuple[str, str, str], dict]:
-    """The bundle's runs that count as this study's finished work, by (env, algo, seed)."""
+    """The bundle's runs trained and evaluated on the paper's protocols as this study asks,
+    by (env, algo, seed); ``plan`` checks their attack evaluation."""
     if bundle is None or not (bundle / "manifest.json").exists():
         return {}
     from .bundle import read_manifest, read_runs
@@ -176,8 +253,14 @@ def bundled(bundle: Path | None, cfg) -> dict[tuple[str, str, str], dict]:
             and _full_eval(r["tags"], cfg)}
 
 
+def bundled_attack_metrics(run: dict) -> dict:
+    """A bundled run's ``eval/attack/...`` results, as its ``run.json`` holds them."""
+    return dict((run.get("eval_summary") or {}).get("attack") or {})
+
+
 def plan(client: MlflowClient, exp_id: str, cfg, in_bundle: dict | None = None) -> list[Job]:
-    """Every (env, algo, seed)'s next action; ``in_bundle`` (from ``bundled``) are done."""
+    """Every (env, algo, seed)'s next action; ``in_bundle`` (from ``bundled``) are done
+    unless the study attacks and they lack that evaluation."""
     in_bundle = in_bundle or {}
     runs = client.search_runs([exp_id], f"tags.study = '{cfg.name}'", max_results=50000)
     by_key: dict[tuple, list] = {}
@@ -192,19 +275,22 @@ def plan(client: MlflowClient, exp_id: str, cfg, in_bundle: dict | None = None) 
         candidates = sorted(by_key.get((env, algo, str(seed)), []),
                             key=lambda r: r.info.start_time, reverse=True)
         job = Job(env, algo, seed, "train")
-        if (env, algo, str(seed)) in in_bundle:
-            jobs.append(Job(env, algo, seed, "done", in_bundle[(env, algo, str(seed))]["run_id"],
-                            in_bundle=True))
-            continue
+        packed = in_bundle.get((env, algo, str(seed)))
+        if packed is not None:
+            bundle_lacks = missing_protocols(packed["tags"], bundled_attack_metrics(packed), cfg,
+                                             env)
+            if not bundle_lacks:
+                jobs.append(Job(env, algo, seed, "done", packed["run_id"], in_bundle=True))
+                continue
         for r in candidates:
             status, tags = r.info.status, r.data.tags
             if r.data.params.get("total_steps") != str(cfg.total_steps):
                 continue  # another training budget: not this study's run
-            if status == "FINISHED" and tags.get("evaluated") == "true" and _full_eval(tags, cfg):
-                job = Job(env, algo, seed, "done", r.info.run_id)
-                break
             if status == "FINISHED":
-                job = Job(env, algo, seed, "evaluate", r.info.run_id)
+                lacks = (missing_protocols(tags, r.data.metrics, cfg, env)
+                         if tags.get("evaluated") == "true" else wanted_protocols(cfg))
+                job = Job(env, algo, seed, "evaluate" if lacks else "done", r.info.run_id,
+                          protocols=lacks)
                 break
             ckpt_dir = tags.get("checkpoint_dir")
             if ckpt_dir and Path(ckpt_dir).exists():
@@ -215,6 +301,10 @@ def plan(client: MlflowClient, exp_id: str, cfg, in_bundle: dict | None = None) 
                 job = Job(env, algo, seed, "resume", r.info.run_id, str(ckpt.parent),
                           batch=tags.get("seeds_trained_together"), step=ckpt.name)
                 break
+        if packed is not None and job.action == "train":
+            # the bundle holds the trained policy and lacks only its attack: attack it there
+            job = Job(env, algo, seed, "evaluate", packed["run_id"], in_bundle=True,
+                      protocols=bundle_lacks)
         jobs.append(job)
     return jobs
 
@@ -226,12 +316,39 @@ def _full_eval(tags: dict, cfg) -> bool:
     return {"disturbance", "mismatch"} <= done and tags.get("eval_episodes") == wanted
 
 
-def command(job: Job, cfg, uri: str, parent: str) -> list[str]:
+def attack_overrides(cfg) -> list[str]:
+    """The study's ``attack`` settings as ``attack.<key>=<value>`` recipe arguments."""
+    out = []
+    for key, value in attack_node(cfg).items():
+        if value is None:
+            out.append(f"attack.{key}=null")
+        elif isinstance(value, (list, tuple)):
+            out.append(f"attack.{key}=[{','.join(map(str, value))}]")
+        else:
+            out.append(f"attack.{key}={value}")
+    return out
+
+
+def command(job: Job, cfg, uri: str, parent: str, bundle: Path | None = None,
+            out_dir: Path | None = None) -> list[str]:
+    """The recipe call of ``job``; ``out_dir``: an evaluation's own output directory (two
+    evaluations started in the same second would share Hydra's time-stamped one, and each
+    would log the other's tables)."""
     common = [f"mlflow.tracking_uri={uri}", f"mlflow.experiment={cfg.mlflow.experiment}"]
+    if job.action == "evaluate" and job.in_bundle:
+        return [sys.executable, str(RECIPES / "bundle.py"), "action=attack",
+                f"bundle={Path(bundle).resolve()}", f"envs=[{job.env}]", f"algos=[{job.algo}]",
+                f"seeds=[{job.seed}]", *attack_overrides(cfg)]
     if job.action == "evaluate":
-        args = [f"run_id={job.run_id}", "progress=false", *common]
+        protocols = job.protocols or wanted_protocols(cfg)
+        args = [f"run_id={job.run_id}", "progress=false", f"protocols=[{','.join(protocols)}]",
+                *common]
         if cfg.eval_episodes:
             args.append(f"episodes={cfg.eval_episodes}")
+        if "attack" in protocols:
+            args += attack_overrides(cfg)
+        if out_dir is not None:
+            args.append(f"output_dir={out_dir}")
         return [sys.executable, str(RECIPES / "evaluate.py"), *args]
     if job.action == "resume":
         resume = (f"resume=[{','.join(job.checkpoints)}]" if len(job.checkpoints) > 1
@@ -262,15 +379,18 @@ def run_study(cfg, log_dir: Path) -> list[Job]:
     if cfg.get("seeds_together", True):
         todo = together(todo, cfg.get("batch_seeds"))
     counts = {a: sum(j.action == a for j in jobs) for a in ("done", "evaluate", "resume", "train")}
-    from_bundle = sum(j.in_bundle for j in jobs)
+    from_bundle = sum(j.in_bundle and j.action == "done" for j in jobs)
     print(f"study {cfg.name!r}: {len(jobs)} runs — " +
           ", ".join(f"{n} {a}" for a, n in counts.items()) +
           (f" ({from_bundle} of the done in bundle {bundle})" if bundle else ""), flush=True)
     if cfg.dry_run:
         for j in todo:
-            print(f"  would {j.action}: {j.name}")
+            what = (f" ({','.join(j.protocols)}{', in the bundle' if j.in_bundle else ''})"
+                    if j.action == "evaluate" and j.protocols else "")
+            print(f"  would {j.action}: {j.name}{what}")
         return jobs
-    export = _exporter(bundle, cfg, uri, client, exp_id)
+    store_lock = threading.Lock()  # one study-side store write or export at a time
+    export = _exporter(bundle, cfg, uri, client, exp_id, store_lock)
     for env, algo in sorted({(j.env, j.algo) for j in jobs
                              if j.action == "done" and not j.in_bundle}):
         export(env, algo)  # finished before this bundle existed (or before bundles)
@@ -279,14 +399,39 @@ def run_study(cfg, log_dir: Path) -> list[Job]:
     log_dir.mkdir(parents=True, exist_ok=True)
     failures = []
 
+    def call(job: Job, log: Path) -> int:
+        out_dir = (log_dir / "eval" / job.name.replace("/", "-")).resolve()
+        with open(log, "a") as out:
+            rc = subprocess.call(command(job, cfg, uri, parent, bundle, out_dir), stdout=out,
+                                 stderr=subprocess.STDOUT, cwd=PROJECT_ROOT)
+        if rc == 0 and job.action == "evaluate" and "attack" in job.protocols \
+                and not job.in_bundle:  # a bundled run's attack tags itself
+            with store_lock:
+                _tag_attack(client, job.run_id, cfg, job.env)
+        return rc
+
+    def attack_new(job: Job, log: Path, i: int) -> int:
+        """The runs a train or resume job just finished, attacked as the study asks."""
+        piece = OmegaConf.merge(cfg, {"envs": [job.env], "algos": [job.algo],
+                                      "only_seeds": list(job.seeds or (job.seed,))})
+        with store_lock:
+            follow = [j for j in plan(client, exp_id, piece) if j.action == "evaluate"]
+        for j in follow:
+            print(f"[{i + 1}/{len(todo)}] evaluate {j.name} ({','.join(j.protocols)})",
+                  flush=True)
+            rc = call(j, log)
+            if rc != 0:
+                return rc
+        return 0
+
     def execute(item):
         i, job = item
         log = log_dir / (job.name.replace("/", "-") + ".log")
         start = time.time()
         print(f"[{i + 1}/{len(todo)}] {job.action} {job.name} (log: {log})", flush=True)
-        with open(log, "a") as out:
-            rc = subprocess.call(command(job, cfg, uri, parent), stdout=out,
-                                 stderr=subprocess.STDOUT, cwd=PROJECT_ROOT)
+        rc = call(job, log)
+        if rc == 0 and job.action in ("train", "resume") and attacking(cfg):
+            rc = attack_new(job, log, i)
         status = "ok" if rc == 0 else f"FAILED (exit {rc})"
         print(f"[{i + 1}/{len(todo)}] {job.name}: {status} in {time.time() - start:.0f}s",
               flush=True)
@@ -309,16 +454,20 @@ def run_study(cfg, log_dir: Path) -> list[Job]:
     return jobs
 
 
-def _exporter(bundle: Path | None, cfg, uri: str, client: MlflowClient, exp_id: str):
+def _tag_attack(client: MlflowClient, run_id: str, cfg, env: str) -> None:
+    """Say at which settings the study attacked the run, with which results."""
+    metrics = retry(client.get_run, run_id).data.metrics
+    retry(client.set_tag, run_id, ATTACK_TAG, attack_tag(attack_node(cfg), env, metrics))
+
+
+def _exporter(bundle: Path | None, cfg, uri: str, client: MlflowClient, exp_id: str,
+              lock: threading.Lock):
     """``export(env, algo)``: that batch's done runs into the bundle (one export at a time:
     two jobs may finish together and the manifest is rebuilt by each export)."""
-    lock = threading.Lock()
 
     def export(env: str, algo: str) -> None:
         if bundle is None:
             return
-        from omegaconf import OmegaConf
-
         from .bundle import export_study
 
         piece = OmegaConf.merge(cfg, {"envs": [env], "algos": [algo]})

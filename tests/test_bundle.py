@@ -11,15 +11,18 @@ import pandas as pd
 import pytest
 import torch
 from mlflow.tracking import MlflowClient
+from omegaconf import OmegaConf
 
 from conftest import ROOT, run_recipe
 from mmddpg_rl import bundle as bd
 from mmddpg_rl import report
 from mmddpg_rl.errors import ConfigError
-from test_study import study_args
+from test_study import study_args, study_runs
 
 REPS = 100
 RUNS = {f"reacher/{a}/seed{s}" for a in ("ddpg", "mmddpg") for s in (0, 1)}
+#: a tiny study takes about a minute, but ten times that on a machine shared with trainings
+STUDY_TIMEOUT = 1800
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +32,7 @@ def published(tmp_path_factory, _template_store):
     shutil.copyfile(_template_store, tmp / "mlflow.db")
     uri = f"sqlite:///{tmp / 'mlflow.db'}"
     out = run_recipe("study.py", study_args(tmp, uri, 2, bundle=str(tmp / "bundle")),
-                     cwd=tmp).stdout
+                     cwd=tmp, timeout=STUDY_TIMEOUT).stdout
     return tmp, uri, tmp / "bundle", out
 
 
@@ -181,3 +184,154 @@ def test_study_resumed_from_a_bundle_skips_exactly_the_bundled_runs(published, t
                                           dry_run="true", name="else")), tmp_path / "logs")
     manifest = json.loads((root / "manifest.json").read_text())
     assert len(manifest["runs"]) == 4  # a dry run exports nothing
+
+
+# =========================================================================== the attack protocol
+# These continue the published study with the attack protocol, so they change its store and
+# bundle: they come after every test above (pytest runs a module's tests in order).
+ATTACK = ["protocols=[disturbance,mismatch,attack]", "attack.bounds=[1.0]", "attack.steps=150",
+          "attack.learning_starts=100", "attack.batch_size=16", "attack.episodes=3",
+          "attack.attacker_seeds=[0]"]
+ATTACK_SETTINGS = ("bounds=1 steps=150 learning_starts=100 batch_size=16 attacker_seeds=0 "
+                   "episodes=3; results ")
+ATTACK_FILES = {"attack.parquet", "attack_episodes.parquet", "attack_training.parquet"}
+
+
+@pytest.fixture(scope="module")
+def attacked(published):
+    """The published study run again with the attack protocol on: a dry run first (what it
+    plans), then for real (what it does)."""
+    from mmddpg_rl.study import run_study
+
+    tmp, uri, root, _ = published
+    planned = run_study(study_config(study_args(tmp, uri, 2, bundle=str(root), dry_run="true")
+                                     + ATTACK), tmp / "logs")
+    out = run_recipe("study.py", study_args(tmp, uri, 2, bundle=str(root)) + ATTACK,
+                     cwd=tmp, timeout=STUDY_TIMEOUT).stdout
+    return tmp, uri, root, planned, out
+
+
+def dry_plan(tmp, uri, root, *extra):
+    from mmddpg_rl.study import run_study
+
+    return run_study(study_config(study_args(tmp, uri, 2, bundle=root, dry_run="true")
+                                  + list(extra)), tmp / "logs")
+
+
+def test_attack_study_attacks_only_what_is_missing(attacked):
+    tmp, uri, root, planned, out = attacked
+    # done for the paper's two protocols, without the attack: evaluate, on the attack alone
+    assert [(j.action, j.protocols, j.in_bundle) for j in planned] == [
+        ("evaluate", ("attack",), False)] * 4
+    assert "4 runs — 0 done, 4 evaluate, 0 resume, 0 train" in out, out
+    assert "exported reacher/ddpg to" in out and "exported reacher/mmddpg to" in out
+    client, runs, _ = study_runs(uri)
+    for r in runs:
+        tags = r.data.tags
+        assert tags["eval_protocols"] == "attack,disturbance,mismatch"
+        assert tags["eval_episodes"] == "2" and tags["eval_attack"].startswith(ATTACK_SETTINGS)
+        assert r.data.metrics["eval/attack/b1/attacker_cost"] > 0
+        # the paper's protocols were not evaluated again
+        assert len(client.get_metric_history(r.info.run_id, "eval/mismatch/mean_cost")) == 1
+    # now done, in the store and in the bundle; other attack settings are not this study's
+    assert [j.action for j in dry_plan(tmp, uri, str(root), *ATTACK)] == ["done"] * 4
+    again = dry_plan(tmp, uri, str(root), *ATTACK, "attack.episodes=4")
+    assert [(j.action, j.protocols) for j in again] == [("evaluate", ("attack",))] * 4
+    assert [j.action for j in dry_plan(tmp, uri, str(root))] == ["done"] * 4  # paper only
+
+
+def test_bundle_holds_the_attack_tables(attacked, tmp_path):
+    tmp, uri, root, _, _ = attacked
+    client = MlflowClient(tracking_uri=uri)
+    manifest = bd.read_manifest(root)
+    for r, entry in zip(bd.read_runs(root), manifest["runs"]):
+        d = bd.run_dir(root, r["env"], r["algo"], r["seed"])
+        assert ATTACK_FILES <= {p.name for p in d.iterdir()}
+        assert set(entry["attack"]["files"]) == ATTACK_FILES
+        assert entry["attack"]["settings"] == r["tags"]["eval_attack"]
+        assert r["eval_summary"]["attack"]["eval/attack/b1/attacker_cost"] > 0
+        for stem in ("attack", "attack_episodes", "attack_training"):
+            local = client.download_artifacts(r["run_id"], f"eval/{stem}.csv",
+                                              str(tmp_path / r["run_id"]))
+            pd.testing.assert_frame_equal(pd.read_parquet(d / f"{stem}.parquet"),
+                                          report.read_table(local))
+    assert "attack.parquet" in " ".join(manifest["layout"])
+
+
+def test_bundled_runs_without_their_attack_are_attacked_in_the_bundle(attacked, tmp_path,
+                                                                      new_store):
+    tmp, _, root, _, _ = attacked
+    copy = tmp_path / "bundle"
+    shutil.copytree(root, copy)
+    fresh = new_store(tmp_path / "fresh")  # another machine: the bundle, no store runs
+    assert [(j.action, j.in_bundle) for j in dry_plan(tmp_path, fresh, str(copy), *ATTACK)] \
+        == [("done", True)] * 4
+    other = [*ATTACK, "attack.episodes=4"]
+    planned = dry_plan(tmp_path, fresh, str(copy), *other)
+    assert [(j.action, j.protocols, j.in_bundle) for j in planned] == [
+        ("evaluate", ("attack",), True)] * 4  # attacked where they are, not trained again
+    attack = OmegaConf.to_container(study_config(study_args(tmp_path, fresh, 2) + other).attack)
+    res = bd.attack_bundle(copy, attack=attack, algos=["ddpg"], seeds=[0])
+    assert res == {"attacked": ["reacher/ddpg/seed0"], "current": []}
+    assert bd.attack_bundle(copy, attack=attack, algos=["ddpg"], seeds=[0]) == {
+        "attacked": [], "current": ["reacher/ddpg/seed0"]}
+    assert [j.action for j in dry_plan(tmp_path, fresh, str(copy), *other)] == [
+        "done", "evaluate", "evaluate", "evaluate"]
+    d = bd.run_dir(copy, "reacher", "ddpg", 0)
+    episodes = pd.read_parquet(d / "attack_episodes.parquet")
+    assert len(episodes) == 3 * 4 and set(episodes["condition"]) == {"nominal", "random",
+                                                                     "attacker"}
+    m = pd.read_parquet(d / "metrics.parquet")
+    assert len(m[m["key"] == "eval/attack/b1/attacker_cost"]) == 2  # the store's, then this
+    with pytest.raises(ConfigError, match="attack.steps=0"):
+        bd.attack_bundle(copy, attack={"steps": 0})
+
+
+def test_report_and_claims_with_the_attack_from_bundle_store_and_import(attacked, tmp_path,
+                                                                        new_store):
+    from mmddpg_rl import claims
+
+    tmp, uri, root, _, _ = attacked
+    store = report.load_study(uri, study="tiny", cache_dir=tmp_path / "c")
+    from_store = report.write_report(store, tmp_path / "store", reps=REPS)
+    report.write_report(bd.load_bundle(root), tmp_path / "bundle", reps=REPS)
+    fresh = new_store(tmp_path / "fresh")
+    assert len(bd.import_bundle(root, tracking_uri=fresh)["imported"]) == 4
+    imported = report.load_study(fresh, study="tiny", cache_dir=tmp_path / "c2")
+    report.write_report(imported, tmp_path / "imported", reps=REPS)
+    # the imported runs carry their attack: a study on that store finds them done
+    assert [j.action for j in dry_plan(tmp_path, fresh, "null", *ATTACK)] == ["done"] * 4
+
+    names = {f.name for f in from_store}
+    assert {"attack_reacher.png", "attack_reacher.svg"} <= names
+    for d in ("bundle", "imported"):
+        assert {p.name for p in (tmp_path / d).iterdir()} == names
+        assert (tmp_path / d / "results.csv").read_text() == \
+            (tmp_path / "store" / "results.csv").read_text()
+        body = [ln for ln in (tmp_path / d / "results.md").read_text().splitlines()
+                if "study tag `tiny`" not in ln]
+        assert body == [ln for ln in (tmp_path / "store" / "results.md").read_text()
+                        .splitlines() if "study tag `tiny`" not in ln]
+    md = (tmp_path / "store" / "results.md").read_text()
+    assert "### Trained attacker" in md and "| 1 N | MMDDPG | 2 |" in md
+    assert "![attack_reacher.png](attack_reacher.png)" in md
+    # the row's numbers: the mean over seeds of each run's own attack table, with its CI
+    tidy = pd.read_csv(tmp_path / "store" / "results.csv")
+    a = store.attack
+    for algo in ("ddpg", "mmddpg"):
+        rows = tidy[(tidy["table"] == "attack") & (tidy["algo"] == algo)].set_index("statistic")
+        mine = a[(a["algo"] == algo) & (a["condition"] == "attacker")]
+        assert len(mine) == 2 and (rows["bound"] == 1.0).all()
+        for stat, col in (("attacker_cost", "mean"), ("attacker_rise", "rise")):
+            assert rows.loc[stat, "value"] == pytest.approx(mine[col].mean(), rel=1e-12)
+            assert mine[col].min() <= rows.loc[stat, "ci_low"] <= rows.loc[stat, "ci_high"] \
+                <= mine[col].max()
+            assert rows.loc[f"{stat}_std", "value"] == pytest.approx(mine[col].std(ddof=1))
+
+    res = claims.check_claims(root, reps=REPS)
+    (claim,) = [c for c in res.claims if c.key == "A reacher"]
+    assert [s.text for s in claim.statements] == [
+        "MMDDPG's cost rises less than DDPG's under a trained attacker (reacher, bounds 1 N)"]
+    assert claim.verdict in ("holds", "contradicted", "not resolved at 2 seeds")
+    assert "## A reacher: reacher, trained attacker: MMDDPG's cost rises least" \
+        in claims.markdown(res)

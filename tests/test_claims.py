@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pandas as pd
@@ -19,10 +20,12 @@ SEEDS = 8
 REPS = 200
 
 
-def write_bundle(root, cost, adversary=(0.1, 0.3), seeds=SEEDS):
+def write_bundle(root, cost, adversary=(0.1, 0.3), seeds=SEEDS, rise=None):
     """A bundle in the real layout. ``cost(env, algo, seed, load, rng) -> mean cost`` where
     ``load`` in [0, 1] is how hard the configuration is; ``adversary`` is MMDDPG's final
-    (saturation, force norm as a fraction of its largest)."""
+    (saturation, force norm as a fraction of its largest); ``rise(env, algo, seed, bound,
+    rng)``, when given, the attacker's rise over the nominal cost in an ``attack.parquet``
+    (Reacher only, so Pusher's attack claim has no data)."""
     rng = np.random.default_rng(0)
     for env in ("reacher", "pusher"):
         for algo in ALGOS:
@@ -47,6 +50,16 @@ def write_bundle(root, cost, adversary=(0.1, 0.3), seeds=SEEDS):
                                             ("train/adversary_norm", norm * largest),
                                             ("train/episode_discounted_cost", 1.0))])
                 m.to_parquet(d / "metrics.parquet", index=False)
+                if rise is not None and env == "reacher":
+                    rows = []
+                    for bound in (1.0, 5.0):
+                        nominal = cost(env, algo, seed, 0.0, rng)
+                        r = {"nominal": 0.0, "random": 0.01,
+                             "attacker": rise(env, algo, seed, bound, rng)}
+                        rows += [{"bound": bound, "condition": c, "mean": nominal * (1 + x),
+                                  "std": 1.0, "std_attacker_seeds": 0.1, "rise": x}
+                                 for c, x in r.items()]
+                    pd.DataFrame(rows).to_parquet(d / "attack.parquet", index=False)
                 info = {"env": env, "algo": algo, "seed": seed, "run_id": f"{env}{algo}{seed}",
                         "experiment": "x", "start_time": 0, "commit": "0" * 40,
                         "tags": {"study": "syn", "eval_episodes": "2"},
@@ -71,7 +84,7 @@ def test_clearly_better_holds(tmp_path):
 
     got, res = verdicts(write_bundle(tmp_path / "b", cost))
     assert got == {"C1": "holds", "C2": "holds", "C3 reacher": "holds", "C3 pusher": "holds",
-                   "C4": "holds"}, got
+                   "C4": "holds", "A": "not evaluated"}, got
     md = claims.markdown(res)
     assert claims.QUOTES["C2"] in md and "## Verdict rule" in md
     sens = {(r["env"], r["protocol"], r["algo"]): r for r in res.sensitivity}
@@ -86,6 +99,7 @@ def test_clearly_worse_is_contradicted(tmp_path):
         return 10 + 0.5 * load + rng.normal(0, 0.05)
 
     got, _ = verdicts(write_bundle(tmp_path / "b", cost, adversary=(0.97, 0.9)))
+    assert got.pop("A") == "not evaluated"  # no attack results in this bundle
     assert set(got.values()) == {"contradicted"}, got
 
 
@@ -111,6 +125,32 @@ def test_a_flat_grid_gets_no_verdict_but_its_number(tmp_path):
     assert "reacher disturbance: across all 20 configurations no algorithm's mean cost " \
            "moves by more than 1e-05" in md
     assert "| reacher | disturbance | MMDDPG |" in md and "no (range < 0.001)" in md
+
+
+def test_attack_claim_from_the_rises(tmp_path):
+    """MMDDPG's rise under the attacker against every baseline's, per env; an env without
+    attack results is marked not evaluated, and so is the claim of a bundle without any."""
+    def cost(env, algo, seed, load, rng):
+        return 10 + load + rng.normal(0, 0.1)
+
+    def rise(env, algo, seed, bound, rng):  # MMDDPG rises least; the others 3x as much
+        return (0.02 if algo == "mmddpg" else 0.06) * bound + rng.normal(0, 0.005)
+
+    got, res = verdicts(write_bundle(tmp_path / "b", cost, rise=rise))
+    assert got["A reacher"] == "holds" and got["A pusher"] == "not evaluated", got
+    (a,) = [c for c in res.claims if c.key == "A reacher"]
+    assert [s.text for s in a.statements] == [
+        f"MMDDPG's cost rises less than {b}'s under a trained attacker (reacher, bounds 1 N, "
+        "5 N)" for b in ("DDPG", "RARL", "PR-DDPG", "NR-DDPG")]
+    assert a.seeds == SEEDS and any(re.fullmatch(r"MMDDPG: mean rise under the attacker "
+                                                 r"\+[12]\.\d % at 1 N, \+\d+\.\d % at 5 N", n)
+                                    for n in a.notes), a.notes
+    md = claims.markdown(res)
+    assert "| A reacher |" in md and "**Not evaluated:** pusher: needs the attack" in md
+
+    got, _ = verdicts(write_bundle(tmp_path / "worse", cost, rise=lambda e, al, s, b, r:
+                                   (0.2 if al == "mmddpg" else 0.02) * b + r.normal(0, 0.005)))
+    assert got["A reacher"] == "contradicted", got
 
 
 def test_bad_input_is_a_clear_error(tmp_path):

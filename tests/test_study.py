@@ -116,10 +116,52 @@ def test_study_pieces_keep_their_batches():
 
     cfg = OmegaConf.structured(StudyRunConfig)
     validate_study(OmegaConf.merge(cfg, {"batch_seeds": 4, "only_seeds": [0, 9]}))
+    attack = ["disturbance", "mismatch", "attack"]
     for bad, needle in (({"batch_seeds": 0}, "batch_seeds"), ({"only_seeds": [10]}, "only_seeds"),
-                        ({"only_seeds": []}, "only_seeds")):
+                        ({"only_seeds": []}, "only_seeds"), ({"protocols": ["attack"]},
+                                                             "protocols=\\['attack'\\]"),
+                        ({"protocols": [*attack, "attack"]}, "protocols"),
+                        ({"protocols": attack, "attack": {"bounds": [-1.0]}}, "attack.bounds"),
+                        ({"protocols": attack, "attack": {"steps": 0}}, "attack.steps=0")):
         with pytest.raises(ConfigError, match=needle):
             validate_study(OmegaConf.merge(cfg, bad))
+
+
+def test_study_evaluates_what_a_run_lacks():
+    """The evaluate command runs only the protocols a run lacks, with the study's attack
+    settings; an attacked run is done only at the settings (and results) it was tagged."""
+    from omegaconf import OmegaConf
+
+    from mmddpg_rl.study import (Job, StudyRunConfig, attack_tag, command, missing_protocols,
+                                 validate_study)
+
+    cfg = OmegaConf.merge(OmegaConf.structured(StudyRunConfig), {
+        "protocols": ["disturbance", "mismatch", "attack"], "eval_episodes": 2,
+        "attack": {"bounds": [1.0], "steps": 150, "learning_starts": 100}})
+    validate_study(cfg)
+    cmd = command(Job("reacher", "ddpg", 0, "evaluate", "rid", protocols=("attack",)), cfg,
+                  "sqlite:///x.db", "parent")
+    assert "protocols=[attack]" in cmd and "attack.bounds=[1.0]" in cmd
+    assert "attack.steps=150" in cmd and "attack.attacker_seeds=[0,1]" in cmd
+    node = OmegaConf.to_container(cfg.attack)
+    metrics = {"eval/attack/b1/attacker_cost": 3.5, "eval/mismatch/mean_cost": 3.0}
+    paper = {"eval_protocols": "disturbance,mismatch", "eval_episodes": "2"}
+    assert missing_protocols(paper, metrics, cfg, "reacher") == ("attack",)
+    tags = {**paper, "eval_protocols": "attack,disturbance,mismatch",
+            "eval_attack": attack_tag(node, "reacher", metrics)}
+    assert tags["eval_attack"].startswith("bounds=1 steps=150 learning_starts=100 ")
+    assert missing_protocols(tags, metrics, cfg, "reacher") == ()
+    # attacked again (other results), or asked at other settings: not done any more
+    assert missing_protocols(tags, {**metrics, "eval/attack/b1/attacker_cost": 3.6}, cfg,
+                             "reacher") == ("attack",)
+    other = OmegaConf.merge(cfg, {"attack": {"episodes": 4}})
+    assert missing_protocols(tags, metrics, other, "reacher") == ("attack",)
+    assert missing_protocols({**tags, "eval_episodes": "paper"}, metrics, cfg, "reacher") == (
+        "disturbance", "mismatch")
+    paper_only = OmegaConf.merge(cfg, {"protocols": ["disturbance", "mismatch"]})
+    assert missing_protocols(paper, {}, paper_only, "reacher") == ()
+    # the task's default bounds are written out in the tag
+    assert attack_tag({}, "pusher", {}).startswith("bounds=0.5,2 steps=20000 ")
 
 
 def test_study_runs_a_piece(tmp_path, store):

@@ -44,6 +44,9 @@ class Study:
         episode_files: ``(run_id, protocol) ->`` the per-episode table (CSV or parquet);
             runs not in it are looked up under ``cache_dir``.
         source: where the runs were read, for ``results.md`` (empty: the store).
+        attack: the attack protocol's tables of the runs that have one (``eval/attack.csv``):
+            ``env``, ``algo``, ``seed``, ``run_id``, then one row per bound and condition
+            (``ATTACK_COLUMNS``); empty when no run was attacked.
     """
 
     name: Optional[str]
@@ -57,6 +60,7 @@ class Study:
     notes: list[str] = field(default_factory=list)
     episode_files: dict[tuple[str, str], Path] = field(default_factory=dict)
     source: str = ""
+    attack: pd.DataFrame = field(default_factory=lambda: pd.DataFrame(columns=ATTACK_RUN_COLUMNS))
 
     @property
     def label(self) -> str:
@@ -102,6 +106,50 @@ class Study:
         if not frames:
             return pd.DataFrame()
         return pd.concat(frames, ignore_index=True)
+
+
+#: The attack protocol's files in a run's ``eval/`` (``run_evaluation.run_attack``), and
+#: the columns of ``attack.csv`` (one row per bound and condition).
+ATTACK_FILES = ("attack", "attack_episodes", "attack_training")
+ATTACK_COLUMNS = ["bound", "condition", "mean", "std", "std_attacker_seeds", "rise"]
+ATTACK_CONDITIONS = ("nominal", "random", "attacker")
+ATTACK_RUN_COLUMNS = ["env", "algo", "seed", "run_id", *ATTACK_COLUMNS]
+
+
+def attack_metrics(metrics: dict) -> dict[str, float]:
+    """The ``eval/attack/...`` entries of a run's metrics (they change when it is attacked
+    again)."""
+    return {k: float(v) for k, v in sorted(metrics.items()) if k.startswith("eval/attack/")}
+
+
+def attack_stamp(metrics: dict) -> str:
+    """A short fingerprint of a run's attack results (``attack_metrics``), ``none`` without
+    any: what a study's ``eval_attack`` tag and the report's cache tie the files to."""
+    found = attack_metrics(metrics)
+    if not found:
+        return "none"
+    return hashlib.sha1(json.dumps(found, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def attack_run_table(raw: pd.DataFrame, env: str, algo: str, seed: int,
+                     run_id: str) -> pd.DataFrame:
+    """One run's ``eval/attack.csv`` as a row block of ``Study.attack``."""
+    missing = [c for c in ATTACK_COLUMNS if c not in raw]
+    if missing:
+        raise ConfigError(f"run {run_id}: eval/attack.csv lacks columns {missing}")
+    bad = sorted(set(raw["condition"]) - set(ATTACK_CONDITIONS))
+    if bad:
+        raise ConfigError(f"run {run_id}: eval/attack.csv has conditions {bad}, not "
+                          f"{list(ATTACK_CONDITIONS)}")
+    short = [f"{b:g}" for b, g in raw.groupby("bound") if len(g) != len(ATTACK_CONDITIONS)
+             or set(g["condition"]) != set(ATTACK_CONDITIONS)]
+    if short:
+        raise ConfigError(f"run {run_id}: eval/attack.csv lacks a condition at bounds {short} "
+                          f"(each bound has one row per {list(ATTACK_CONDITIONS)})")
+    frame = raw[ATTACK_COLUMNS].copy()
+    for col, value in (("run_id", run_id), ("seed", seed), ("algo", algo), ("env", env)):
+        frame.insert(0, col, value)
+    return frame
 
 
 def read_table(path: str | Path) -> pd.DataFrame:
@@ -225,9 +273,11 @@ CURVE_COLUMNS = ["env", "algo", "seed", "run_id", "step", "value"]
 
 
 def assemble_study(*, name, tracking_uri, experiment, rows, tables, curves, metric, cache_dir,
-                   notes=(), episode_files=None, source="") -> Study:
-    """A ``Study`` from per-run pieces (shared by the store and the bundle readers)."""
+                   notes=(), episode_files=None, source="", attack=()) -> Study:
+    """A ``Study`` from per-run pieces (shared by the store and the bundle readers);
+    ``attack``: ``attack_run_table`` blocks."""
     curves = [c for c in curves if len(c)]
+    attack = [a for a in attack if len(a)]
     return Study(
         name=name, tracking_uri=tracking_uri, experiment=experiment,
         runs=pd.DataFrame(rows),
@@ -235,7 +285,10 @@ def assemble_study(*, name, tracking_uri, experiment, rows, tables, curves, metr
         curves=(pd.concat(curves, ignore_index=True) if curves
                 else pd.DataFrame(columns=CURVE_COLUMNS)),
         metric=metric, cache_dir=Path(cache_dir), notes=list(notes),
-        episode_files=dict(episode_files or {}), source=source)
+        episode_files=dict(episode_files or {}), source=source,
+        attack=(pd.concat(attack, ignore_index=True).sort_values(
+            ["env", "algo", "seed", "bound"], kind="stable").reset_index(drop=True)
+            if attack else pd.DataFrame(columns=ATTACK_RUN_COLUMNS)))
 
 
 def load_study(tracking_uri: str | None = None, *, experiment: str = DEFAULT_EXPERIMENT,
@@ -295,7 +348,7 @@ def load_study(tracking_uri: str | None = None, *, experiment: str = DEFAULT_EXP
             continue
         kept[key] = r
 
-    rows, tables, curves, episode_files = [], {}, [], {}
+    rows, tables, curves, episode_files, attack = [], {}, [], {}, []
     for (env, algo, seed), r in sorted(kept.items()):
         run_id = r.info.run_id
         arts = {a.path: a for a in client.list_artifacts(run_id, "eval")}
@@ -315,6 +368,10 @@ def load_study(tracking_uri: str | None = None, *, experiment: str = DEFAULT_EXP
         if not have:
             notes.append(f"run {run_id}: tagged evaluated but has no eval/<protocol>.csv, left out")
             continue
+        art = arts.get("eval/attack.csv")
+        if art is not None:
+            raw = read_table(_fetch(client, run_id, art, cache, attack_stamp(r.data.metrics)))
+            attack.append(attack_run_table(raw, env, algo, seed, run_id))
         # an imported run keeps the id it had where it was trained (mmddpg_rl.bundle)
         rows.append({"env": env, "algo": algo, "seed": seed, "run_id": run_id,
                      "start_time": r.info.start_time, "study": r.data.tags.get("study"),
@@ -327,7 +384,7 @@ def load_study(tracking_uri: str | None = None, *, experiment: str = DEFAULT_EXP
                           "eval/<protocol>.csv artifacts")
     return assemble_study(name=study, tracking_uri=uri, experiment=experiment, rows=rows,
                           tables=tables, curves=curves, metric=metric, cache_dir=cache,
-                          notes=notes, episode_files=episode_files)
+                          notes=notes, episode_files=episode_files, attack=attack)
 
 
 # =========================================================================== statistics

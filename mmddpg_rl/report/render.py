@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 from mlflow.tracking import MlflowClient
 
 from .. import plots
@@ -17,9 +18,30 @@ from .loading import Study, search_runs
 from .statistics import Tables, compute_tables
 
 
+def attack_figure(tables: Tables, env: str):
+    """The env's attack bars: one group per (bound, algorithm), one bar per condition
+    (nominal / random force / trained attacker), mean ± 1 std over seeds; ``None`` when no
+    run of the env was attacked."""
+    t = tables.attack[tables.attack["env"] == env]
+    if t.empty:
+        return None
+    rows = []
+    for _, r in t.iterrows():
+        group = f"{algo_label(r['algo'])}\n{r['bound']:g} N"
+        rows += [{"group": group, "condition": c, "mean": r[f"{c}_cost"],
+                  "std": r[f"{c}_cost_std"]} for c in ("nominal", "random", "attacker")]
+    seeds = "/".join(map(str, sorted({int(s) for s in t["seeds"]})))
+    fig = plots.attack_bars(pd.DataFrame(rows), env, group="group",
+                            title=f"{env}: trained attacker vs random force — mean ± 1 std "
+                                  f"over {seeds} seeds")
+    fig.axes[0].set_ylabel("discounted cost (lower is better)")
+    return fig
+
+
 def make_figures(study: Study, tables: Tables) -> dict[str, object]:
     """``{file stem: matplotlib Figure}``: per env the disturbance bars, the mismatch
-    heatmaps (one colour scale shared by the env's algorithms) and the learning curves."""
+    heatmaps (one colour scale shared by the env's algorithms), the learning curves and,
+    when runs of it were attacked, the attack bars (``attack_<env>``)."""
     figs = {}
     a = tables.across_seeds
     for env in study.envs:
@@ -54,6 +76,9 @@ def make_figures(study: Study, tables: Tables) -> dict[str, object]:
             fig = plots.learning_curves(curves, env, metric="episode discounted cost")
             fig.axes[0].set_title(f"{env}: training episodes, mean ± 1 std over seeds")
             figs[f"learning_{env}"] = fig
+        fig = attack_figure(tables, env)
+        if fig is not None:
+            figs[f"attack_{env}"] = fig
     return figs
 
 
@@ -94,6 +119,13 @@ def markdown(study: Study, tables: Tables, figures: Sequence[str] = ()) -> str:
              "one configuration, averaged over the grid (rliable's probability of "
              "improvement on negated costs, ties ½; > 0.5 favours MMDDPG), with the same "
              "bootstrap, each algorithm's seeds resampled independently of the other's.", ""]
+    if len(tables.attack):
+        lines += ["Trained attacker (docs/attack.md): per run and bound, the mean discounted "
+                  "cost with no force (nominal), with a uniform random force in the bound's "
+                  "box each step, and against a DDPG attacker trained on the frozen policy; "
+                  "rise = the condition's mean cost ÷ the run's nominal mean cost − 1. Each "
+                  "is a mean over seeds ± std, with the same seed bootstrap (one draw of "
+                  "seeds for every column).", ""]
     runs = study.runs
     lines += ["## Runs", ""]
     lines += _md_table(["env", "algorithm", "seeds"], [
@@ -129,6 +161,7 @@ def markdown(study: Study, tables: Tables, figures: Sequence[str] = ()) -> str:
                  for _, r in p.iterrows()])
         else:
             lines += ["Skipped: needs MMDDPG and at least one baseline on the same protocol.", ""]
+        lines += _attack_lines(tables, env, conf)
         a = tables.across_seeds[tables.across_seeds["env"] == env]
         for protocol in study.protocols(env):
             sub = a[a["protocol"] == protocol]
@@ -154,6 +187,27 @@ def markdown(study: Study, tables: Tables, figures: Sequence[str] = ()) -> str:
                         for _, r in runs[(runs["env"] == env) & (runs["algo"] == algo)]
                         .sort_values("seed").iterrows()])
     return "\n".join(lines)
+
+
+def _attack_lines(tables: Tables, env: str, conf: str) -> list[str]:
+    t = tables.attack[tables.attack["env"] == env]
+    if t.empty:
+        return []
+
+    def ci(r, stat, scale=1.0, digits=2):
+        return _ci(scale * r[stat], scale * r[f"{stat}_ci_low"], scale * r[f"{stat}_ci_high"],
+                   digits)
+
+    rows = [[f"{r['bound']:g} N", algo_label(r["algo"]), r["seeds"],
+             _pm(r["nominal_cost"], r["nominal_cost_std"]),
+             _pm(r["random_cost"], r["random_cost_std"]),
+             _pm(r["attacker_cost"], r["attacker_cost_std"]),
+             ci(r, "attacker_cost"), ci(r, "attacker_rise", 100, 1), ci(r, "random_rise", 100, 1)]
+            for _, r in t.iterrows()]
+    return ["### Trained attacker", ""] + _md_table(
+        ["bound", "algorithm", "seeds", "nominal: mean ± std", "random force: mean ± std",
+         "trained attacker: mean ± std", f"attacker cost [{conf} CI]",
+         f"attacker rise % [{conf} CI]", f"random-force rise % [{conf} CI]"], rows)
 
 
 def write_report(study: Study, out_dir: str | Path, *, reps: int = 2000, seed: int = 0,

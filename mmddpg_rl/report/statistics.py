@@ -5,7 +5,7 @@ curves on a common step grid."""
 from __future__ import annotations
 
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
@@ -14,7 +14,7 @@ from rliable import metrics as rly
 
 from ..errors import bad_value
 from ..evaluation import across_seeds
-from .common import ALGO_ORDER, ALL_CONFIG_COLUMNS, REFERENCE, _ordered, config_label
+from .common import ALGO_ORDER, ALL_CONFIG_COLUMNS, ENV_ORDER, REFERENCE, _ordered, config_label
 from .loading import Study
 
 
@@ -107,6 +107,8 @@ class Tables:
         improvement: per (env, protocol, baseline): ``probability`` that the reference
             (``algo``, MMDDPG) has the lower cost, ``ci_low``, ``ci_high``.
         curves: per (env, algo, step): ``mean``, ``std`` (over seeds), ``seeds``.
+        attack: per (env, algo, bound) of the runs attacked (``attack_summary``); empty
+            when none was.
     """
 
     across_seeds: pd.DataFrame
@@ -117,13 +119,17 @@ class Tables:
     reps: int
     seed: int
     confidence: float
+    attack: pd.DataFrame = field(default_factory=lambda: pd.DataFrame(
+        columns=ATTACK_SUMMARY_COLUMNS))
 
     def tidy(self) -> pd.DataFrame:
         """Every number in one long frame (``results.csv``).
 
         Columns: ``table``, ``env``, ``protocol``, ``algo``, ``baseline``, ``config``,
         the configuration columns, ``step``, ``statistic``, ``value``, ``ci_low``,
-        ``ci_high``, ``seeds``, ``lower_is_better``.
+        ``ci_high``, ``seeds``, ``lower_is_better``; with attack rows (table ``attack``,
+        protocol ``attack``) also ``bound``, after the configuration columns (a report of
+        the paper's two protocols keeps the columns it always had).
         """
         parts = []
 
@@ -148,19 +154,75 @@ class Tables:
         add(p, "probability_of_improvement", ["probability"], lower_is_better=False)
         c = self.curves.copy()
         add(c, "learning_curve", ["mean", "std"], protocol="train", lower_is_better=True)
+        attacked = len(self.attack) > 0
+        if attacked:
+            base = self.attack[["env", "algo", "bound", "seeds"]]
+            for stat in ATTACK_STATS:
+                for name in (stat, f"{stat}_std"):
+                    f = base.assign(table="attack", protocol="attack", statistic=name,
+                                    value=self.attack[name], lower_is_better=True,
+                                    config_name=[f"{b:g} N" for b in base["bound"]])
+                    if name == stat:  # the mean over seeds carries its bootstrap CI
+                        f = f.assign(ci_low=self.attack[f"{stat}_ci_low"],
+                                     ci_high=self.attack[f"{stat}_ci_high"])
+                    parts.append(f)
         out = pd.concat(parts, ignore_index=True)
         cols = ["table", "env", "protocol", "algo", "baseline", "config", "config_name",
-                *ALL_CONFIG_COLUMNS, "step", "statistic", "value", "ci_low", "ci_high", "seeds",
-                "lower_is_better"]
+                *ALL_CONFIG_COLUMNS, *(["bound"] if attacked else []), "step", "statistic",
+                "value", "ci_low", "ci_high", "seeds", "lower_is_better"]
         for col in cols:
             if col not in out:
                 out[col] = np.nan
-        for col in ("ci_low", "ci_high"):  # a CI belongs to its point estimate only
-            out.loc[~out["statistic"].isin(["iqm", "probability"]), col] = np.nan
+        # a CI belongs to its point estimate only
+        point = out["statistic"].isin(["iqm", "probability"]) | (out["table"] == "attack")
+        for col in ("ci_low", "ci_high"):
+            out.loc[~point, col] = np.nan
         out = out[cols].reset_index(drop=True)
         for col in ("config", "seeds"):
             out[col] = out[col].astype("Int64")
         return out
+
+
+#: The attack protocol's per-seed statistics: each condition's mean cost, and the rise of
+#: the random force and of the trained attacker (the condition's mean ÷ the nominal mean − 1).
+ATTACK_STATS = ("nominal_cost", "random_cost", "attacker_cost", "random_rise", "attacker_rise")
+ATTACK_SUMMARY_COLUMNS = ["env", "algo", "bound", "seeds"] + [
+    f"{s}{k}" for s in ATTACK_STATS for k in ("", "_std", "_ci_low", "_ci_high")]
+
+
+def attack_matrix(study: Study, env: str, algo: str, bound: float) -> np.ndarray:
+    """Per-seed ``[seeds, ATTACK_STATS]`` of one (env, algo, bound), seed order."""
+    a = study.attack
+    g = a[(a["env"] == env) & (a["algo"] == algo) & (a["bound"] == bound)]
+    cost = g.pivot_table(index="seed", columns="condition", values="mean")
+    rise = g.pivot_table(index="seed", columns="condition", values="rise")
+    return np.column_stack([cost["nominal"], cost["random"], cost["attacker"],
+                            rise["random"], rise["attacker"]]).astype(np.float64)
+
+
+def attack_summary(study: Study, *, reps: int, seed: int, confidence: float) -> pd.DataFrame:
+    """Per (env, algo, bound) of the attacked runs: the mean over seeds of each
+    ``ATTACK_STATS`` entry, its std over seeds (ddof=1) and a seed-bootstrap percentile CI of
+    the mean. Seeds are resampled jointly across the five statistics (one draw per
+    replicate: one seed's policy played all three conditions)."""
+    a = study.attack
+    rows = []
+    for env in _ordered(a["env"].unique(), ENV_ORDER):
+        e = a[a["env"] == env]
+        for bound in sorted(e["bound"].unique()):  # bound by bound, algorithms side by side
+            for algo in _ordered(e.loc[e["bound"] == bound, "algo"].unique(), ALGO_ORDER):
+                m = attack_matrix(study, env, algo, bound)
+                boot = resample_seeds(m, reps, _rng(seed, "attack", env, algo, f"{bound:g}"))
+                boot = boot.mean(axis=1)  # [reps, stats]
+                row = {"env": env, "algo": algo, "bound": float(bound), "seeds": len(m)}
+                for j, stat in enumerate(ATTACK_STATS):
+                    lo, hi = _percentile_ci(boot[:, j], confidence)
+                    row.update({stat: float(m[:, j].mean()),
+                                f"{stat}_std": (float(m[:, j].std(ddof=1)) if len(m) > 1
+                                                else np.nan),
+                                f"{stat}_ci_low": lo, f"{stat}_ci_high": hi})
+                rows.append(row)
+    return pd.DataFrame(rows, columns=ATTACK_SUMMARY_COLUMNS)
 
 
 def learning_curve(study: Study, env: str, algo: str, *, points: int = 100) -> pd.DataFrame:
@@ -280,7 +342,8 @@ def compute_tables(study: Study, *, reps: int = 2000, seed: int = 0, confidence:
         improvement=frame(imp, ["env", "protocol", "algo", "baseline", "probability", "ci_low",
                                 "ci_high", "seeds", "baseline_seeds"]),
         curves=frame(curves, ["env", "algo", "step", "mean", "std", "seeds"]),
-        reps=int(reps), seed=int(seed), confidence=float(confidence))
+        reps=int(reps), seed=int(seed), confidence=float(confidence),
+        attack=attack_summary(study, reps=reps, seed=seed, confidence=confidence))
 
 
 # =========================================================================== figures
