@@ -72,7 +72,7 @@ def save_checkpoint(root: Path, step: int, state: dict[str, Any], meta: dict[str
     write_manifest(tmp)
     shutil.rmtree(final, ignore_errors=True)
     tmp.rename(final)
-    for old in sorted(root.glob("step_*"))[:-keep]:
+    for old in checkpoint_steps(root)[keep:]:
         shutil.rmtree(old, ignore_errors=True)
     return final
 
@@ -318,10 +318,13 @@ def _open(path: Path, *, buffer: bool) -> tuple[dict[str, Any], dict[str, Any]]:
     return state, meta
 
 
+def checkpoint_steps(root: Path) -> list[Path]:
+    """A run's checkpoint directories under ``root``, newest first (intact or not)."""
+    return sorted((p for p in Path(root).glob("step_*") if p.is_dir()), reverse=True)
+
+
 def _candidates(path: Path) -> list[Path]:
-    if _is_checkpoint(path):
-        return [path]
-    return sorted((p for p in path.glob("step_*") if p.is_dir()), reverse=True)
+    return [path] if _is_checkpoint(path) else checkpoint_steps(path)
 
 
 def _load(path: str | Path, label: str, buffer: bool):

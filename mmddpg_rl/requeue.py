@@ -25,7 +25,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, open_dict
 
-from .checkpoint import resolve_checkpoint
+from .checkpoint import checkpoint_steps, resolve_checkpoint
 from .config import tracking_uri
 from .errors import ConfigError, bad_value
 from .tracking import open_store, retry
@@ -101,12 +101,12 @@ def _resumable(cfg: DictConfig, job: str) -> tuple[list[str], list[str]] | None:
     for seed in cfg.seeds or [cfg.seed]:
         run = next((r for r in runs if r.data.tags.get("seed") == str(seed)
                     and r.info.status in RESUMABLE and r.data.tags.get("checkpoint_dir")
-                    and any(Path(r.data.tags["checkpoint_dir"]).glob("step_*"))), None)
+                    and checkpoint_steps(r.data.tags["checkpoint_dir"])), None)
         if run is None:
             return None
         chosen.append(run)
     roots = [Path(r.data.tags["checkpoint_dir"]) for r in chosen]
-    steps = set.intersection(*({p.name for p in root.glob("step_*")} for root in roots))
+    steps = set.intersection(*({p.name for p in checkpoint_steps(root)} for root in roots))
     for step in sorted(steps, reverse=True):
         try:
             paths = [str(resolve_checkpoint(root / step)) for root in roots]

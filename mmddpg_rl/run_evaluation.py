@@ -114,13 +114,19 @@ RUN_PROTOCOLS = (*PROTOCOLS, "attack")
 def attack_settings(attack: Mapping | None, seed: int) -> tuple[list[float] | None, object]:
     """``(bounds or None for the task's defaults, AttackSettings)`` from the ``attack``
     config node (``conf/evaluate.yaml``)."""
-    from .evaluation.attack import AttackSettings
+    from .evaluation.attack import AttackSettings, check_bound
 
     a = dict(attack or {})
     bounds = a.pop("bounds", None)
+    allowed = "null (the task's defaults) or a list of newtons per force axis"
     if bounds is not None and (isinstance(bounds, (str, bytes)) or not len(bounds)):
-        raise bad_value("attack.bounds", bounds, "null (the task's defaults) or a list of "
-                        "newtons per force axis")
+        raise bad_value("attack.bounds", bounds, allowed)
+    try:  # every bound checked here, before any work, for evaluate and the study alike
+        bounds = None if bounds is None else [check_bound(float(b)) for b in bounds]
+    except ConfigError as err:
+        raise ConfigError(f"attack.bounds: {err}") from None
+    except (TypeError, ValueError):
+        raise bad_value("attack.bounds", bounds, allowed) from None
     if "attacker_seeds" in a:
         a["attacker_seeds"] = tuple(a["attacker_seeds"])
     known = set(AttackSettings.__dataclass_fields__) - {"algo", "seed"}
@@ -129,7 +135,7 @@ def attack_settings(attack: Mapping | None, seed: int) -> tuple[list[float] | No
         raise bad_value(f"attack.{unknown[0]}", a[unknown[0]], f"keys from {sorted(known)}")
     settings = AttackSettings(**a, seed=seed)
     settings.check()
-    return (None if bounds is None else [float(b) for b in bounds]), settings
+    return bounds, settings
 
 
 def run_attack(actor, env: str, bounds: list[float] | None, settings, *, out_dir: Path,
@@ -137,7 +143,7 @@ def run_attack(actor, env: str, bounds: list[float] | None, settings, *, out_dir
     """The attack protocol (``bounds, settings`` from ``attack_settings``): ``attack.csv``
     (per bound and condition), ``attack_episodes.csv``, ``attack_training.csv``, a figure,
     and ``eval/attack/b<bound>/...`` metrics."""
-    from .evaluation.attack import DEFAULT_BOUNDS, attack as run, attack_table
+    from .evaluation.attack import DEFAULT_BOUNDS, OUTPUT_TABLES, attack as run, attack_table
 
     results = []
     for bound in bounds or DEFAULT_BOUNDS[env]:
@@ -148,11 +154,11 @@ def run_attack(actor, env: str, bounds: list[float] | None, settings, *, out_dir
                            progress=report if progress else None))
     table = attack_table(results).drop(columns="policy")
     table = table.rename(columns={"std_episodes": "std"})
-    table.to_csv(out_dir / "attack.csv", index=False)
-    pd.concat([r.episodes.assign(bound=r.bound) for r in results]).drop(columns="policy").to_csv(
-        out_dir / "attack_episodes.csv", index=False)
-    pd.concat([r.train_curve.assign(bound=r.bound) for r in results]).drop(
-        columns="policy").to_csv(out_dir / "attack_training.csv", index=False)
+    episodes = pd.concat([r.episodes.assign(bound=r.bound) for r in results])
+    training = pd.concat([r.train_curve.assign(bound=r.bound) for r in results])
+    for stem, frame in zip(OUTPUT_TABLES, (table, episodes.drop(columns="policy"),
+                                           training.drop(columns="policy"))):
+        frame.to_csv(out_dir / f"{stem}.csv", index=False)
     plots.save(plots.attack_bars(table, env, title=f"{env} / {label}: trained attacker"),
                out_dir / "attack")
     metrics = {}

@@ -38,7 +38,6 @@ mates, and so its numbers, stay the same however the pieces are run.
 from __future__ import annotations
 
 import itertools
-import math
 import subprocess
 import sys
 import threading
@@ -55,10 +54,11 @@ from omegaconf import OmegaConf
 from .checkpoint import resolve_checkpoint
 from .config import PROJECT_ROOT, StudyConfig, tracking_uri
 from .errors import ConfigError, bad_value
+from .evaluation import PROTOCOLS
 from .tracking import ensure_experiment, retry
 
 RECIPES = PROJECT_ROOT / "recipes"
-PAPER_PROTOCOLS = ("disturbance", "mismatch")
+PAPER_PROTOCOLS = PROTOCOLS  # the paper's two; "attack" is the optional third
 #: the run tag that says at which settings a run was attacked, and with which results
 ATTACK_TAG = "eval_attack"
 
@@ -141,10 +141,7 @@ def validate_study(cfg) -> None:
     if attacking(cfg):
         from .run_evaluation import attack_settings
 
-        bounds, _ = attack_settings(attack_node(cfg), 0)  # one line for a bad setting
-        if bounds is not None and any(not math.isfinite(b) or b <= 0 for b in bounds):
-            raise bad_value("attack.bounds", bounds, "null (the task's defaults) or a list "
-                            "of finite newtons > 0 per force axis")
+        attack_settings(attack_node(cfg), 0)  # one line for a bad setting
 
 
 def wanted_protocols(cfg) -> tuple[str, ...]:
@@ -313,7 +310,7 @@ def _full_eval(tags: dict, cfg) -> bool:
     """Both protocols, with the episode count this study asks for."""
     wanted = str(cfg.eval_episodes or "paper")
     done = set((tags.get("eval_protocols") or "").split(","))
-    return {"disturbance", "mismatch"} <= done and tags.get("eval_episodes") == wanted
+    return set(PAPER_PROTOCOLS) <= done and tags.get("eval_episodes") == wanted
 
 
 def attack_overrides(cfg) -> list[str]:

@@ -52,6 +52,9 @@ from .rollout import discounted_cost
 from .sampling import check_seed, episode_draws, episode_rng
 
 CONDITIONS = ("nominal", "random", "attacker")
+#: The tables the attack protocol writes per evaluated policy (``<stem>.csv``, read back by
+#: the report and the bundle): per bound and condition, per episode, the attackers' training.
+OUTPUT_TABLES = ("attack", "attack_episodes", "attack_training")
 
 #: Default bounds per task, newtons per force axis (docs/attack.md): the training bound
 #: (SPEC §2), and one matching the largest force of the Gaussian grid (Reacher: the largest
@@ -196,7 +199,7 @@ def _check_users(users, env: str, obs_dim: int, act_dim: int) -> list[torch.nn.M
     return nets
 
 
-def _check_bound(bound) -> float:
+def check_bound(bound) -> float:
     if (isinstance(bound, bool) or not isinstance(bound, (int, float))
             or not math.isfinite(bound) or bound <= 0):
         raise bad_value("bound", bound, "a finite number of newtons > 0 (per force axis)")
@@ -217,7 +220,7 @@ def attack(env: str, users, *, bound: float, settings: AttackSettings | None = N
     task = task_spec(env)
     if body is not None:
         task = replace(task, body=body)  # checked against the MuJoCo model just below
-    bound = _check_bound(bound)
+    bound = check_bound(bound)
     s = settings or AttackSettings()
     s.check()
     probe = make_gym_env(task)  # also checks the body against the MuJoCo model

@@ -20,6 +20,7 @@ from mlflow.tracking import MlflowClient
 from ..config import tracking_uri as default_tracking_uri
 from ..errors import ConfigError, bad_value
 from ..evaluation import PROTOCOLS, across_seeds, config_columns, protocol_grid
+from ..evaluation.attack import CONDITIONS, OUTPUT_TABLES
 from .common import ALGO_ORDER, CURVE_METRIC, DEFAULT_EXPERIMENT, ENV_ORDER, _ordered, config_label
 
 
@@ -110,9 +111,9 @@ class Study:
 
 #: The attack protocol's files in a run's ``eval/`` (``run_evaluation.run_attack``), and
 #: the columns of ``attack.csv`` (one row per bound and condition).
-ATTACK_FILES = ("attack", "attack_episodes", "attack_training")
+ATTACK_FILES = OUTPUT_TABLES
 ATTACK_COLUMNS = ["bound", "condition", "mean", "std", "std_attacker_seeds", "rise"]
-ATTACK_CONDITIONS = ("nominal", "random", "attacker")
+ATTACK_CONDITIONS = CONDITIONS
 ATTACK_RUN_COLUMNS = ["env", "algo", "seed", "run_id", *ATTACK_COLUMNS]
 
 

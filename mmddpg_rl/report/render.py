@@ -14,7 +14,7 @@ from .. import plots
 from ..config import tracking_uri as default_tracking_uri
 from ..evaluation import across_seeds
 from .common import ALGO_ORDER, DEFAULT_EXPERIMENT, _ordered, algo_label, config_label
-from .loading import Study, search_runs
+from .loading import ATTACK_CONDITIONS, Study, search_runs
 from .statistics import Tables, compute_tables
 
 
@@ -29,7 +29,7 @@ def attack_figure(tables: Tables, env: str):
     for _, r in t.iterrows():
         group = f"{algo_label(r['algo'])}\n{r['bound']:g} N"
         rows += [{"group": group, "condition": c, "mean": r[f"{c}_cost"],
-                  "std": r[f"{c}_cost_std"]} for c in ("nominal", "random", "attacker")]
+                  "std": r[f"{c}_cost_std"]} for c in ATTACK_CONDITIONS]
     seeds = "/".join(map(str, sorted({int(s) for s in t["seeds"]})))
     fig = plots.attack_bars(pd.DataFrame(rows), env, group="group",
                             title=f"{env}: trained attacker vs random force — mean ± 1 std "
