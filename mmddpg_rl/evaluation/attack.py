@@ -45,7 +45,8 @@ from ..config import AlgoConfig
 from ..envs import ADVERSARY_ACTION, make_gym_env, task_spec
 from ..errors import bad_value
 from ..exploration import PlayerOUNoise
-from ..models import make_actor, make_critic
+from ..models import functional_forward, linear_weight_keys, make_actor, make_critic
+from ..seed_batch import network_view, seed_stack
 from .grids import GAMMA
 from .physics import BatchedMujoco
 from .rollout import discounted_cost
@@ -133,29 +134,47 @@ class AttackResult:
 
 # --------------------------------------------------------------------------- stacked nets
 class _Stack:
-    """``n`` networks of one architecture as one stacked parameter set, run under vmap."""
+    """``n`` networks of one architecture as one stacked parameter set, run under vmap.
+
+    Laid out as the training's seed batch lays its seeds out (:mod:`mmddpg_rl.seed_batch`):
+    every linear weight stored as the contiguous stack of ``W^T``, so each layer is one
+    ``bmm`` on contiguous memory forwards and backwards, and run through the networks' own
+    operations (:func:`mmddpg_rl.models.functional_forward`) rather than by swapping the
+    parameters into a module at every call.
+    """
 
     def __init__(self, modules: Sequence[torch.nn.Module], *, trainable: bool):
         self.base = modules[0]
-        stacked = TensorDict.from_modules(*modules, as_module=False).detach().clone()
-        if trainable:  # the weights learn; buffers (an actor's output bounds) stay fixed
-            weights = {name for name, _ in self.base.named_parameters()}
-            for key in list(stacked.keys(True, True)):
-                if ".".join(key if isinstance(key, tuple) else (key,)) in weights:
-                    stacked.set(key, torch.nn.Parameter(stacked.get(key)))
-            self.params = TensorDictParams(stacked, no_convert=True)
-        else:
-            self.params = stacked.lock_()
+        self._forward = functional_forward(self.base)
+        self._transposed = (frozenset(linear_weight_keys(self.base))
+                            if self._forward is not None else frozenset())
+        weights = {tuple(name.split(".")) for name, _ in self.base.named_parameters()}
+
+        def stack(key, *leaves):
+            data = seed_stack([v.detach() for v in leaves], transposed=key in self._transposed)
+            # the weights learn; buffers (an actor's output bounds) stay fixed
+            return torch.nn.Parameter(data) if trainable and key in weights else data
+
+        sets = [TensorDict.from_module(m, as_module=False) for m in modules]
+        stacked = sets[0].named_apply(stack, *sets[1:], nested_keys=True,
+                                      batch_size=[len(modules)], filter_empty=False)
+        self.params = (TensorDictParams(stacked, no_convert=True) if trainable
+                       else stacked.lock_())
 
     def weights(self) -> list[torch.nn.Parameter]:
         return [p for p in self.params.values(True, True) if p.requires_grad]
 
     def __call__(self, params, *inputs: torch.Tensor) -> torch.Tensor:
-        """``inputs`` ``[n, B, ...]`` -> ``[n, B, out]`` with the stacked ``params``."""
-        def one(p, *x):
+        """``inputs`` ``[n, B, ...]`` -> ``[n, B, out]`` with the stacked ``params`` (this
+        stack's own, its ``.data`` or a clone of it: a target)."""
+        view = network_view(params, self._transposed)
+        if self._forward is not None:
+            return torch.vmap(self._forward, randomness="error")(view, *inputs)
+
+        def one(p, *x):  # a network functional_forward does not know
             with p.to_module(self.base):
                 return self.base(*x)
-        return torch.vmap(one, randomness="error")(params, *inputs)
+        return torch.vmap(one, randomness="error")(view, *inputs)
 
 
 def _actor_net(module) -> torch.nn.Module:
@@ -249,8 +268,8 @@ def _attack(task, user_nets, obs_dim: int, bound: float, s: AttackSettings, prog
         hidden=a.critic_hidden, hidden_activation=a.critic_activation).module,
         [x + 7 for x in seeds]), trainable=True)
     targets = {"actor": actor.params.data.clone(), "critic": critic.params.data.clone()}
-    opt_actor = torch.optim.Adam(actor.weights(), lr=a.adversary_lr)
-    opt_critic = torch.optim.Adam(critic.weights(), lr=a.critic_lr)
+    opt_actor = torch.optim.Adam(actor.weights(), lr=a.adversary_lr, fused=True)
+    opt_critic = torch.optim.Adam(critic.weights(), lr=a.critic_lr, fused=True)
     ex = a.exploration
     noise = PlayerOUNoise("adversary", Bounded(low.expand(n, d), high.expand(n, d), (n, d)),
                           sigma=ex.sigma, theta=ex.theta, dt=ex.dt)
