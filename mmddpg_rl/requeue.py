@@ -13,7 +13,10 @@ attempt died without ending its run: SIGKILL after Slurm's grace time, submitit'
 exit, a lost node; a restarted job's earlier attempt is gone, so nothing else writes to it),
 from the newest checkpoint every seed of the run set holds intact. FAILED is not: the code
 ended it on an error (diverged, an exception) that a rerun of the same state would meet
-again. An explicit ``resume=`` wins; nothing found trains anew, said in one line.
+again. When this job's newest run of every seed is FINISHED (the job was requeued after its
+training ended, e.g. while it evaluated or exited), there is nothing left to train: the
+attempt says so and ends (:class:`AlreadyFinished`) rather than train a duplicate. An
+explicit ``resume=`` wins; nothing found trains anew, said in one line.
 """
 
 from __future__ import annotations
@@ -32,6 +35,14 @@ from .tracking import open_store, retry
 
 TAG = "slurm_job"
 RESUMABLE = ("KILLED", "RUNNING")
+
+
+class AlreadyFinished(Exception):
+    """A requeued job whose runs all finished: nothing to train (``run_ids``, one per seed)."""
+
+    def __init__(self, message: str, run_ids: list[str]):
+        super().__init__(message)
+        self.run_ids = run_ids
 
 
 def slurm_job(environ: Mapping[str, str] = os.environ) -> str | None:
@@ -69,7 +80,13 @@ def requeued(cfg: DictConfig, explicit: list[str], environ: Mapping[str, str] = 
     if restart == 0 or cfg.get("resume"):
         return cfg, explicit
     where = f"requeued Slurm job {job} (restart {restart})"
-    found = _resumable(cfg, job)
+    runs, seeds = _job_runs(cfg, job), list(cfg.seeds or [cfg.seed])
+    newest = _newest(runs, seeds)
+    if newest and all(r.info.status == "FINISHED" for r in newest):
+        ids = [r.info.run_id for r in newest]
+        raise AlreadyFinished(f"{where}: run {', '.join(ids)} already FINISHED; nothing to "
+                              f"train", ids)
+    found = _resumable(runs, seeds)
     if found is None:
         print(f"{where}: no KILLED or RUNNING run of it with an intact checkpoint in "
               f"experiment {cfg.mlflow.experiment!r}; training anew", file=sys.stderr)
@@ -83,28 +100,40 @@ def requeued(cfg: DictConfig, explicit: list[str], environ: Mapping[str, str] = 
     return cfg, [k for k in explicit if k.lstrip("+~") != "seeds"]
 
 
-def _resumable(cfg: DictConfig, job: str) -> tuple[list[str], list[str]] | None:
-    """``(run ids, checkpoint dirs)``: per seed this job's newest resumable run, at the
-    newest step every one of them holds intact (a kill between the seeds' writes leaves
-    the last step to some only)."""
+def _job_runs(cfg: DictConfig, job: str) -> list:
+    """This job's runs of the config's env and algo, newest first."""
     client = open_store(tracking_uri(cfg.mlflow.tracking_uri))
     exp = retry(client.get_experiment_by_name, cfg.mlflow.experiment)
     if exp is None:
-        return None
+        return []
     query = (f"tags.{TAG} = '{job}' and tags.env = '{cfg.env.name}' and "
              f"tags.algo = '{cfg.algo.name}'")
     if "sweep_job" in cfg.mlflow.tags:  # a multirun inside one Slurm job: its jobs share it
         query += f" and tags.sweep_job = '{cfg.mlflow.tags.sweep_job}'"
-    runs = retry(client.search_runs, [exp.experiment_id], query,
+    return retry(client.search_runs, [exp.experiment_id], query,
                  order_by=["attributes.start_time DESC"])
+
+
+def _newest(runs: list, seeds: list[int], ok=lambda run: True) -> list | None:
+    """Per seed, the newest of ``runs`` that is ``ok``; None when a seed has none."""
     chosen = []
-    for seed in cfg.seeds or [cfg.seed]:
-        run = next((r for r in runs if r.data.tags.get("seed") == str(seed)
-                    and r.info.status in RESUMABLE and r.data.tags.get("checkpoint_dir")
-                    and checkpoint_steps(r.data.tags["checkpoint_dir"])), None)
+    for seed in seeds:
+        run = next((r for r in runs if r.data.tags.get("seed") == str(seed) and ok(r)), None)
         if run is None:
             return None
         chosen.append(run)
+    return chosen
+
+
+def _resumable(runs: list, seeds: list[int]) -> tuple[list[str], list[str]] | None:
+    """``(run ids, checkpoint dirs)``: per seed the newest resumable run of ``runs``, at the
+    newest step every one of them holds intact (a kill between the seeds' writes leaves
+    the last step to some only)."""
+    chosen = _newest(runs, seeds, lambda r: r.info.status in RESUMABLE
+                     and r.data.tags.get("checkpoint_dir")
+                     and checkpoint_steps(r.data.tags["checkpoint_dir"]))
+    if chosen is None:
+        return None
     roots = [Path(r.data.tags["checkpoint_dir"]) for r in chosen]
     steps = set.intersection(*({p.name for p in checkpoint_steps(root)} for root in roots))
     for step in sorted(steps, reverse=True):

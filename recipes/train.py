@@ -13,7 +13,7 @@ from omegaconf import DictConfig, open_dict
 
 from mmddpg_rl.config import register_configs
 from mmddpg_rl.errors import ConfigError, RunFailed, Terminated
-from mmddpg_rl.requeue import requeued
+from mmddpg_rl.requeue import AlreadyFinished, requeued
 from mmddpg_rl.sweeps import job_tags
 from mmddpg_rl.trainer import train
 
@@ -30,6 +30,9 @@ def main(cfg: DictConfig) -> None:
         # environment of a job is read by its entry point
         cfg, explicit = requeued(cfg, explicit)
         run_id = train(cfg, explicit)
+    except AlreadyFinished as done:  # a requeue after the job's training had ended
+        print(f"{done}", file=sys.stderr)
+        run_id = ", ".join(done.run_ids)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)

@@ -17,7 +17,7 @@ from mlflow.tracking import MlflowClient
 from conftest import compose, only_run, run_recipe, signal_train, tiny_overrides
 from mmddpg_rl.checkpoint import load_checkpoint
 from mmddpg_rl.errors import ConfigError
-from mmddpg_rl.requeue import requeued, slurm_job
+from mmddpg_rl.requeue import AlreadyFinished, requeued, slurm_job
 
 TOTAL = 400  # checkpoints every 100 steps, episodes of 50 steps
 
@@ -84,6 +84,13 @@ def test_requeued_job_continues_its_killed_run(tmp_path, store, monkeypatch):
     assert run.info.status == "FINISHED" and run.data.tags["slurm_job"] == "4242"
     assert _episode_steps(client, run_id) == list(range(50, TOTAL + 1, 50))  # none twice
 
+    # requeued once more after it finished: nothing is trained, no duplicate run
+    monkeypatch.setenv("SLURM_RESTART_COUNT", "2")
+    late = run_recipe("train.py", args, cwd=tmp_path, timeout=1800)
+    assert f"run {run_id} already FINISHED; nothing to train" in late.stderr
+    assert late.stdout.strip().endswith(f"mlflow run id: {run_id}")
+    assert len(_runs(store)[1]) == 2
+
 
 def test_requeued_seeds_together_resume_together_after_sigkill(tmp_path, store, monkeypatch):
     """SIGKILL (Slurm's after its grace time) leaves the runs RUNNING: they resume from
@@ -127,3 +134,30 @@ def test_explicit_resume_and_first_attempts_look_nothing_up(tmp_path, capsys):
     assert out.resume == str(tmp_path) and capsys.readouterr().err == ""
     with pytest.raises(ConfigError, match=r"^SLURM_RESTART_COUNT='x' is not allowed"):
         requeued(cfg, [], {"SLURM_JOB_ID": "5", "SLURM_RESTART_COUNT": "x"})
+
+
+def test_a_requeue_after_the_runs_finished_trains_nothing(tmp_path, store):
+    """Slurm may requeue a job after its training ended (while it evaluated or exited): the
+    job's newest run of every seed FINISHED means nothing is left to train, not a duplicate;
+    one seed unfinished means the usual lookup."""
+    cfg = compose(tiny_overrides(tmp_path, store) + ["algo=ddpg", "seeds=[0,1]"])
+    client = MlflowClient(tracking_uri=store)
+    exp = client.create_experiment(cfg.mlflow.experiment)
+
+    def run(seed, status):
+        r = client.create_run(exp, tags={"slurm_job": "9", "env": cfg.env.name,
+                                         "algo": cfg.algo.name, "seed": str(seed)})
+        client.set_terminated(r.info.run_id, status)
+        return r.info.run_id
+
+    environ = {"SLURM_JOB_ID": "9", "SLURM_RESTART_COUNT": "1"}
+    run(0, "KILLED")  # older attempts do not count: the newest run of each seed does
+    done = [run(0, "FINISHED"), run(1, "FINISHED")]
+    with pytest.raises(AlreadyFinished, match=r"^requeued Slurm job 9 \(restart 1\): run "
+                       rf"{done[0]}, {done[1]} already FINISHED; nothing to train$") as err:
+        requeued(cfg, ["seeds"], environ)
+    assert err.value.run_ids == done
+
+    run(1, "FAILED")  # seed 1's newest did not finish: train (no checkpoint to resume)
+    out, _ = requeued(cfg, ["seeds"], environ)
+    assert out.resume is None and list(out.seeds) == [0, 1]
