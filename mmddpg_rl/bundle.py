@@ -464,8 +464,9 @@ def attack_bundle(bundle: str | Path, *, attack: dict | None = None,
     study would be exported. Returns ``{"attacked": [...], "current": [...]}`` of
     ``env/algo/seedN`` names.
     """
-    from .run_evaluation import attack_settings, run_attack
-    from .study import ATTACK_TAG, attack_current, attack_tag, bundled_attack_metrics
+    from .run_evaluation import attack_results, attack_settings, write_attack
+    from .study import (ATTACK_TAG, ATTACKED_TOGETHER_TAG, attack_current, attack_tag,
+                        bundled_attack_metrics)
 
     root = Path(bundle)
     study = read_manifest(root)["study"]
@@ -480,45 +481,54 @@ def attack_bundle(bundle: str | Path, *, attack: dict | None = None,
                         f"algos={algos} seeds={seeds} (it has {len(every)} runs)")
     head, dirty = git_commit()
     out = {"attacked": [], "current": []}
-    for r in runs:
-        env, algo, seed = r["env"], r["algo"], r["seed"]
-        name = f"{env}/{algo}/seed{seed}"
-        if attack_current(r["tags"], bundled_attack_metrics(r), attack, env):
-            out["current"].append(name)
-            continue
-        actor, info = load_user_actor(root, env, algo, seed)
-        dst = run_dir(root, env, algo, seed)
-        tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
-        shutil.rmtree(tmp, ignore_errors=True)
-        shutil.copytree(dst, tmp)
-        with tempfile.TemporaryDirectory() as ev:
-            _, metrics = run_attack(actor, env, bounds, settings, out_dir=Path(ev),
-                                    label=f"{algo} seed {seed}", progress=progress)
-            for stem in report.ATTACK_FILES:  # through CSV, as a store run's files are
-                report.read_table(Path(ev) / f"{stem}.csv").to_parquet(
-                    tmp / f"{stem}.parquet", **PARQUET)
-        metrics = report.attack_metrics(metrics)
-        now = int(time.time() * 1000)
-        step = int(info["counters"]["step"])
-        m = pd.read_parquet(tmp / METRICS)
-        m = pd.concat([m, pd.DataFrame({"key": list(metrics), "step": step, "timestamp": now,
-                                        "value": list(metrics.values())})], ignore_index=True)
-        m = m.sort_values(["key", "step", "timestamp"], kind="stable").reset_index(drop=True)
-        m.to_parquet(tmp / METRICS, **METRIC_PARQUET)
-        tags = info["tags"]
-        tags["eval_protocols"] = ",".join(sorted(_paper_protocols(tags) | {"attack"}))
-        tags["evaluated"] = "true"
-        tags[ATTACK_TAG] = attack_tag(attack, env, metrics)
-        info["eval_summary"] = {**(info.get("eval_summary") or {}), "attack": metrics}
-        info["attacked_in_bundle"] = {
-            "at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "commit": head or "unknown", "dirty": bool(dirty)}
-        (tmp / RUN_FILE).write_text(json.dumps(info, indent=1, sort_keys=True) + "\n")
-        old = dst.with_name(f".{dst.name}.{os.getpid()}.old")
-        os.replace(dst, old)
-        os.replace(tmp, dst)
-        shutil.rmtree(old, ignore_errors=True)
-        out["attacked"].append(name)
+    pending: dict[tuple[str, str], list[dict]] = {}
+    for r in sorted(runs, key=lambda r: (r["env"], r["algo"], r["seed"])):
+        if attack_current(r["tags"], bundled_attack_metrics(r), attack, r["env"]):
+            out["current"].append(f"{r['env']}/{r['algo']}/seed{r['seed']}")
+        else:
+            pending.setdefault((r["env"], r["algo"]), []).append(r)
+    for (env, algo), group in pending.items():
+        # an (env, algo)'s seeds attacked as one batch, in seed order (issue 16's speed)
+        loaded = [load_user_actor(root, env, algo, r["seed"]) for r in group]
+        results = attack_results([actor for actor, _ in loaded], env, bounds, settings,
+                                 progress=progress)
+        together = ",".join(str(r["seed"]) for r in group)
+        for k, (r, (_, info)) in enumerate(zip(group, loaded)):
+            seed = r["seed"]
+            dst = run_dir(root, env, algo, seed)
+            tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
+            shutil.rmtree(tmp, ignore_errors=True)
+            shutil.copytree(dst, tmp)
+            with tempfile.TemporaryDirectory() as ev:
+                _, metrics = write_attack(results, k, env, out_dir=Path(ev),
+                                          label=f"{algo} seed {seed}")
+                for stem in report.ATTACK_FILES:  # through CSV, as a store run's files are
+                    report.read_table(Path(ev) / f"{stem}.csv").to_parquet(
+                        tmp / f"{stem}.parquet", **PARQUET)
+            metrics = report.attack_metrics(metrics)
+            now = int(time.time() * 1000)
+            step = int(info["counters"]["step"])
+            m = pd.read_parquet(tmp / METRICS)
+            m = pd.concat([m, pd.DataFrame({"key": list(metrics), "step": step,
+                                            "timestamp": now, "value": list(metrics.values())})],
+                          ignore_index=True)
+            m = m.sort_values(["key", "step", "timestamp"], kind="stable").reset_index(drop=True)
+            m.to_parquet(tmp / METRICS, **METRIC_PARQUET)
+            tags = info["tags"]
+            tags["eval_protocols"] = ",".join(sorted(_paper_protocols(tags) | {"attack"}))
+            tags["evaluated"] = "true"
+            tags[ATTACK_TAG] = attack_tag(attack, env, metrics)
+            tags[ATTACKED_TOGETHER_TAG] = together
+            info["eval_summary"] = {**(info.get("eval_summary") or {}), "attack": metrics}
+            info["attacked_in_bundle"] = {
+                "at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                "commit": head or "unknown", "dirty": bool(dirty)}
+            (tmp / RUN_FILE).write_text(json.dumps(info, indent=1, sort_keys=True) + "\n")
+            old = dst.with_name(f".{dst.name}.{os.getpid()}.old")
+            os.replace(dst, old)
+            os.replace(tmp, dst)
+            shutil.rmtree(old, ignore_errors=True)
+            out["attacked"].append(f"{env}/{algo}/seed{seed}")
     write_manifest(root, study)
     return out
 

@@ -138,26 +138,38 @@ def attack_settings(attack: Mapping | None, seed: int) -> tuple[list[float] | No
     return bounds, settings
 
 
-def run_attack(actor, env: str, bounds: list[float] | None, settings, *, out_dir: Path,
-               label: str, progress: bool) -> tuple[pd.DataFrame, dict[str, float]]:
-    """The attack protocol (``bounds, settings`` from ``attack_settings``): ``attack.csv``
-    (per bound and condition), ``attack_episodes.csv``, ``attack_training.csv``, a figure,
-    and ``eval/attack/b<bound>/...`` metrics."""
-    from .evaluation.attack import DEFAULT_BOUNDS, OUTPUT_TABLES, attack as run, attack_table
+def attack_results(actors, env: str, bounds: list[float] | None, settings, *,
+                   progress: bool) -> list:
+    """The attack protocol's attacks (``bounds, settings`` from ``attack_settings``) of
+    ``actors``, one user actor or several attacked together (one batch): an
+    ``AttackResult`` per bound."""
+    from .evaluation.attack import DEFAULT_BOUNDS, attack
 
     results = []
     for bound in bounds or DEFAULT_BOUNDS[env]:
         def report(step, cost, bound=bound):
             print(f"attack {env} bound {bound:g} N: step {step}/{settings.steps} "
                   f"train cost {cost:.3f}", flush=True)
-        results.append(run(env, actor, bound=bound, settings=settings,
-                           progress=report if progress else None))
-    table = attack_table(results).drop(columns="policy")
-    table = table.rename(columns={"std_episodes": "std"})
-    episodes = pd.concat([r.episodes.assign(bound=r.bound) for r in results])
-    training = pd.concat([r.train_curve.assign(bound=r.bound) for r in results])
-    for stem, frame in zip(OUTPUT_TABLES, (table, episodes.drop(columns="policy"),
-                                           training.drop(columns="policy"))):
+        results.append(attack(env, actors, bound=bound, settings=settings,
+                              progress=report if progress else None))
+    return results
+
+
+def write_attack(results: list, policy: int, env: str, *, out_dir: Path, label: str
+                 ) -> tuple[pd.DataFrame, dict[str, float]]:
+    """Policy ``policy``'s part of ``results`` (``attack_results``): ``attack.csv`` (per
+    bound and condition), ``attack_episodes.csv``, ``attack_training.csv``, a figure, and
+    its ``eval/attack/b<bound>/...`` metrics."""
+    from .evaluation.attack import OUTPUT_TABLES, attack_table
+
+    def own(frame: pd.DataFrame) -> pd.DataFrame:
+        return frame[frame.policy == policy].drop(columns="policy")
+
+    table = own(attack_table(results)).rename(columns={"std_episodes": "std"})
+    table = table.reset_index(drop=True)
+    episodes = pd.concat([own(r.episodes).assign(bound=r.bound) for r in results])
+    training = pd.concat([own(r.train_curve).assign(bound=r.bound) for r in results])
+    for stem, frame in zip(OUTPUT_TABLES, (table, episodes, training)):
         frame.to_csv(out_dir / f"{stem}.csv", index=False)
     plots.save(plots.attack_bars(table, env, title=f"{env} / {label}: trained attacker"),
                out_dir / "attack")
@@ -168,6 +180,13 @@ def run_attack(actor, env: str, bounds: list[float] | None, settings, *, out_dir
         if row.condition != "nominal":
             metrics[f"{key}/{row.condition}_rise"] = float(row["rise"])
     return table, metrics
+
+
+def run_attack(actor, env: str, bounds: list[float] | None, settings, *, out_dir: Path,
+               label: str, progress: bool) -> tuple[pd.DataFrame, dict[str, float]]:
+    """The attack protocol on one user actor (``attack_results`` + ``write_attack``)."""
+    results = attack_results(actor, env, bounds, settings, progress=progress)
+    return write_attack(results, 0, env, out_dir=out_dir, label=label)
 
 
 def evaluate_policy(actor, env: str, *, protocols: Sequence[str] = PROTOCOLS,

@@ -61,6 +61,9 @@ RECIPES = PROJECT_ROOT / "recipes"
 PAPER_PROTOCOLS = PROTOCOLS  # the paper's two; "attack" is the optional third
 #: the run tag that says at which settings a run was attacked, and with which results
 ATTACK_TAG = "eval_attack"
+#: The seeds of an (env, algo) whose policies were attacked as one batch (an attack
+#: instance's randomness depends on its batch, as a seed's training does on its batch mates).
+ATTACKED_TOGETHER_TAG = "attacked_together"
 
 
 @dataclass
@@ -452,9 +455,11 @@ def run_study(cfg, log_dir: Path) -> list[Job]:
 
 
 def _tag_attack(client: MlflowClient, run_id: str, cfg, env: str) -> None:
-    """Say at which settings the study attacked the run, with which results."""
-    metrics = retry(client.get_run, run_id).data.metrics
-    retry(client.set_tag, run_id, ATTACK_TAG, attack_tag(attack_node(cfg), env, metrics))
+    """Say at which settings the study attacked the run, with which results (alone: the
+    evaluate recipe attacks one policy, a batch of one)."""
+    data = retry(client.get_run, run_id).data
+    retry(client.set_tag, run_id, ATTACK_TAG, attack_tag(attack_node(cfg), env, data.metrics))
+    retry(client.set_tag, run_id, ATTACKED_TOGETHER_TAG, data.tags.get("seed", ""))
 
 
 def _exporter(bundle: Path | None, cfg, uri: str, client: MlflowClient, exp_id: str,

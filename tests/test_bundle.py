@@ -230,6 +230,7 @@ def test_attack_study_attacks_only_what_is_missing(attacked):
         tags = r.data.tags
         assert tags["eval_protocols"] == "attack,disturbance,mismatch"
         assert tags["eval_episodes"] == "2" and tags["eval_attack"].startswith(ATTACK_SETTINGS)
+        assert tags["attacked_together"] == tags["seed"]  # the study attacks each run alone
         assert r.data.metrics["eval/attack/b1/attacker_cost"] > 0
         # the paper's protocols were not evaluated again
         assert len(client.get_metric_history(r.info.run_id, "eval/mismatch/mean_cost")) == 1
@@ -285,6 +286,24 @@ def test_bundled_runs_without_their_attack_are_attacked_in_the_bundle(attacked, 
     assert len(m[m["key"] == "eval/attack/b1/attacker_cost"]) == 2  # the store's, then this
     with pytest.raises(ConfigError, match="attack.steps=0"):
         bd.attack_bundle(copy, attack={"steps": 0})
+
+    # an (env, algo)'s pending seeds are attacked as one batch, each run given its own part
+    res = bd.attack_bundle(copy, attack=attack, algos=["mmddpg"])
+    assert res == {"attacked": ["reacher/mmddpg/seed0", "reacher/mmddpg/seed1"], "current": []}
+    assert [j.action for j in dry_plan(tmp_path, fresh, str(copy), *other)] == [
+        "done", "evaluate", "done", "done"]
+    runs = {(r["algo"], r["seed"]): r for r in bd.read_runs(copy)}
+    assert runs["mmddpg", 1]["tags"]["attacked_together"] == "0,1"
+    assert runs["ddpg", 0]["tags"]["attacked_together"] == "0"
+    from mmddpg_rl.evaluation.attack import attack as attack_fn
+    from mmddpg_rl.run_evaluation import attack_settings
+    bounds, settings = attack_settings(attack, 0)
+    alone = attack_fn("reacher", bd.load_user_actor(copy, "reacher", "mmddpg", 1)[0],
+                      bound=bounds[0], settings=settings).summary()
+    table = pd.read_parquet(bd.run_dir(copy, "reacher", "mmddpg", 1) / "attack.parquet")
+    for condition in ("nominal", "random"):  # these do not depend on the attacker
+        assert table.set_index("condition").loc[condition, "mean"] == pytest.approx(
+            alone.set_index("condition").loc[condition, "mean"], rel=1e-6)
 
 
 def test_report_and_claims_with_the_attack_from_bundle_store_and_import(attacked, tmp_path,
