@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import copy
 import signal
+import sys
 import threading
 import time
 from collections import deque
@@ -269,6 +270,9 @@ def _train(runs: LoneRun | SeedBatch, hook: LoopHook | None = None) -> list[str]
 
         _drive(cfg, env, learner, members, counters, checkpoint, first, stop,
                member_actor=lambda i: runs.member_actor(algo, loss, i), hook=hook)
+    except Terminated as exc:
+        stop.outcome = str(exc)  # said before a handed-on signal's handler exits
+        raise
     finally:
         stop.uninstall()
     return [m.tracker.run_id for m in members]
@@ -372,32 +376,61 @@ def _drive(cfg, env, learner: Learner, members: list[Member], counters: Counters
         env.close(raise_if_closed=False)
 
 
+#: Slurm's advance warning (``sbatch --signal=USR2@<seconds>``), submitit's preemption signal.
+PREEMPT_SIGNAL = getattr(signal, "SIGUSR2", None)
+
+
 class _StopRequest:
-    """SIGTERM during training: finish the episode, checkpoint, stop (KILLED). Outside the
-    loop (setup, final checkpoint, evaluation) it stops at once."""
+    """SIGTERM or SIGUSR2 during training: finish the episode, checkpoint, stop (KILLED).
+    Outside the loop (setup, final checkpoint, evaluation) it stops at once.
+
+    SIGUSR2 is how Slurm warns a job before preemption or its time limit, and the submitit
+    launcher's own handler for it requeues the job and exits at once, with no checkpoint of
+    ours. So the trainer takes SIGUSR2 first; once the runs are checkpointed and ended it
+    hands the signal to the Python handler it replaced (submitit's: the requeue), whose exit
+    wins. A SIGUSR2 that was ignored stays ignored."""
 
     def __init__(self):
-        self.signum: int | None = None
+        self.signum: int | None = None  # the loop stops at the next episode boundary
+        self.received: int | None = None
+        self.outcome = "stopped"
         self.in_loop = False
         self._before = None
 
     def _handle(self, signum, frame):
         if signum == signal.SIGINT:  # Ctrl-C: at once, as Python's own handler, but shielded
             stop_now(KeyboardInterrupt())
-        elif self.in_loop and self.signum is None:
-            self.signum = signum  # the loop stops at the next episode boundary
+            return
+        self.received = self.received or signum
+        if self.in_loop and self.signum is None:
+            self.signum = signum
         else:
-            stop_now(Terminated(f"stopped by signal {signal.Signals(signum).name}"))
+            stop_now(terminated(signum, f"stopped by signal {signal.Signals(signum).name}"))
 
     def install(self) -> None:
         if threading.current_thread() is threading.main_thread():
             self._before = {s: signal.signal(s, self._handle)
                             for s in (signal.SIGTERM, signal.SIGINT)}
+            if PREEMPT_SIGNAL is not None and \
+                    signal.getsignal(PREEMPT_SIGNAL) is not signal.SIG_IGN:
+                self._before[PREEMPT_SIGNAL] = signal.signal(PREEMPT_SIGNAL, self._handle)
 
     def uninstall(self) -> None:
-        for s, before in (self._before or {}).items():
-            signal.signal(s, before)
+        before = self._before or {}
+        for s, handler in before.items():
+            signal.signal(s, handler)
         self._before = None
+        owner = before.get(PREEMPT_SIGNAL)
+        if self.received == PREEMPT_SIGNAL and callable(owner):
+            print(f"{self.outcome}; {signal.Signals(PREEMPT_SIGNAL).name} handed on to the "
+                  f"handler it interrupted", file=sys.stderr, flush=True)
+            signal.raise_signal(PREEMPT_SIGNAL)
+
+
+def terminated(signum: int, message: str) -> Terminated:
+    exc = Terminated(message)
+    exc.exit_code = 128 + signum
+    return exc
 
 
 class FiniteGuard:
@@ -635,7 +668,8 @@ def _loop(cfg, learner: Learner, collector, members: list[Member], counters: Cou
             paths = checkpoint()
             pending_checkpoint = False
             if stop.signum is not None:
-                raise Terminated(f"stopped by {signal.Signals(stop.signum).name} at env step "
-                                 f"{counters.step}; resume with resume={paths[0].parent}")
+                raise terminated(stop.signum, f"stopped by {signal.Signals(stop.signum).name} "
+                                 f"at env step {counters.step}; resume with "
+                                 f"resume={paths[0].parent}")
     if logs:  # the last interval's updates, before the final checkpoint
         checked()

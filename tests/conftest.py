@@ -79,13 +79,14 @@ def run_recipe(script: str, args: list[str], cwd: Path, timeout: float = 600, ch
     return proc
 
 
-def signal_train(tmp_path, args: list[str], ready, sig: int = signal.SIGTERM) -> str:
-    """Start ``recipes/train.py args``, send it a real ``sig`` once ``ready()`` holds, and
-    check it stopped as it should (SIGTERM: exit 143, one line, no traceback; SIGKILL: killed
-    by it); its stderr."""
+def signal_train(tmp_path, args: list[str], ready, sig: int = signal.SIGTERM, *,
+                 script: Path | None = None, returncode: int | None = None) -> str:
+    """Start ``recipes/train.py args`` (or ``script args``), send it a real ``sig`` once
+    ``ready()`` holds, and check it stopped as it should (SIGTERM: exit 143, one line, no
+    traceback; SIGKILL: killed by it; else exit ``returncode``); its stderr."""
     env = {**os.environ, "RL_WARNINGS": "0", "HYDRA_FULL_ERROR": "0"}
-    proc = subprocess.Popen([sys.executable, str(ROOT / "recipes" / "train.py"), *args],
-                            cwd=tmp_path, env=env, stdout=subprocess.DEVNULL,
+    proc = subprocess.Popen([sys.executable, str(script or ROOT / "recipes" / "train.py"),
+                             *args], cwd=tmp_path, env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.time() + 900  # a loaded machine: a signal before ready() is no test
@@ -101,8 +102,8 @@ def signal_train(tmp_path, args: list[str], ready, sig: int = signal.SIGTERM) ->
     if sig == signal.SIGKILL:
         assert proc.returncode == -signal.SIGKILL, stderr[-2000:]
         return stderr
-    assert proc.returncode == 143, stderr[-2000:]
-    assert "Traceback" not in stderr and "SIGTERM" in stderr
+    assert proc.returncode == (143 if returncode is None else returncode), stderr[-2000:]
+    assert "Traceback" not in stderr and signal.Signals(sig).name in stderr
     return stderr
 
 

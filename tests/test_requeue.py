@@ -161,3 +161,48 @@ def test_a_requeue_after_the_runs_finished_trains_nothing(tmp_path, store):
     run(1, "FAILED")  # seed 1's newest did not finish: train (no checkpoint to resume)
     out, _ = requeued(cfg, ["seeds"], environ)
     assert out.resume is None and list(out.seeds) == [0, 1]
+
+
+SUBMITIT_LIKE = '''"""recipes/train.py under a preemption handler like submitit's: on SIGUSR2 it requeues the
+job (here: writes a marker) and exits at once (submitit: sys.exit(-1))."""
+import runpy, signal, sys
+TRAIN = {train!r}
+
+def requeue(signum, frame):
+    open("requeued", "w").write("by the handler")
+    sys.exit(-1)
+
+signal.signal(signal.SIGUSR2, requeue)
+sys.argv = [TRAIN, *sys.argv[1:]]
+runpy.run_path(TRAIN, run_name="__main__")
+'''
+
+
+def test_preemption_signal_checkpoints_then_reaches_the_launchers_handler(tmp_path, store,
+                                                                          monkeypatch):
+    """Slurm warns with SIGUSR2 and the submitit launcher's handler requeues the job and
+    exits at once: the trainer takes the signal first (checkpoint at the episode boundary,
+    run KILLED), then hands it on; the requeued attempt continues from that checkpoint."""
+    from conftest import ROOT
+
+    script = tmp_path / "submitit_like.py"
+    script.write_text(SUBMITIT_LIKE.format(train=str(ROOT / "recipes" / "train.py")))
+    args = _args(tmp_path, store)
+    monkeypatch.setenv("SLURM_JOB_ID", "5151")
+    stderr = signal_train(tmp_path, args, ready=_checkpointed(tmp_path), sig=signal.SIGUSR2,
+                          script=script, returncode=255)
+    assert (tmp_path / "requeued").read_text() == "by the handler"
+    assert re.search(r"stopped by SIGUSR2 at env step \d+; resume with resume=.*; SIGUSR2 "
+                     r"handed on to the handler it interrupted", stderr), stderr[-2000:]
+    client, run = only_run(store)
+    assert run.info.status == "KILLED"
+    stopped = _stopped_step(tmp_path, run.info.run_id)
+    assert stopped >= 200 and stopped % 50 == 0  # an episode boundary
+
+    monkeypatch.setenv("SLURM_RESTART_COUNT", "1")
+    again = run_recipe("train.py", args, cwd=tmp_path, timeout=1800)
+    assert f"resuming run {run.info.run_id}" in again.stderr
+    assert _first_progress_step(again.stdout) > stopped
+    run = client.get_run(run.info.run_id)
+    assert run.info.status == "FINISHED"
+    assert _episode_steps(client, run.info.run_id) == list(range(50, TOTAL + 1, 50))
