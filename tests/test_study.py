@@ -161,7 +161,7 @@ def test_study_evaluates_what_a_run_lacks():
     paper_only = OmegaConf.merge(cfg, {"protocols": ["disturbance", "mismatch"]})
     assert missing_protocols(paper, {}, paper_only, "reacher") == ()
     # the task's default bounds are written out in the tag
-    assert attack_tag({}, "pusher", {}).startswith("bounds=0.5,2 steps=20000 ")
+    assert attack_tag({}, "pusher", {}).startswith("bounds=0.5,1,2 steps=20000 ")
 
 
 def test_study_runs_a_piece(tmp_path, store):

@@ -57,10 +57,12 @@ CONDITIONS = ("nominal", "random", "attacker")
 #: the report and the bundle): per bound and condition, per episode, the attackers' training.
 OUTPUT_TABLES = ("attack", "attack_episodes", "attack_training")
 
-#: Default bounds per task, newtons per force axis (docs/attack.md): the training bound
-#: (SPEC §2), and one matching the largest force of the Gaussian grid (Reacher: the largest
-#: mean magnitude, 5 N; Pusher: the largest per-axis std, 2 N).
-DEFAULT_BOUNDS = {"reacher": (1.0, 5.0), "pusher": (0.5, 2.0)}
+#: Default bounds per task, newtons per force axis, in increasing order (docs/attack.md): the
+#: training bound (SPEC §2), one matching the largest force of the Gaussian grid (Reacher:
+#: the largest mean magnitude, 5 N; Pusher: the largest per-axis std, 2 N), and the measured
+#: one, the smallest bound of the scan at which the trained attacker raised the published
+#: DDPG seed-0 policy's cost by 20 % (results/attack_scan: Reacher 100 N, Pusher 1 N).
+DEFAULT_BOUNDS = {"reacher": (1.0, 5.0, 100.0), "pusher": (0.5, 1.0, 2.0)}
 
 
 def attack_table(results: Sequence["AttackResult"]) -> pd.DataFrame:
