@@ -116,6 +116,40 @@ def test_requeued_seeds_together_resume_together_after_sigkill(tmp_path, store, 
         assert _episode_steps(client, r.info.run_id) == list(range(50, TOTAL + 1, 50))
 
 
+def _stopped_second_job(tmp_path) -> bool:
+    """Two sweep jobs have checkpoints, the second (not finished) at step 200 or later."""
+    roots = [d for d in (tmp_path / "ck").glob("*") if d.is_dir()]
+    return len(roots) == 2 and any(
+        (d / "step_000000200" / "meta.json").exists()
+        and not (d / f"step_{TOTAL:09d}").exists() for d in roots)
+
+
+def test_a_requeued_multirun_resumes_each_job_its_own_run(tmp_path, store, monkeypatch):
+    """A Hydra multirun inside one Slurm job, whose jobs share env, algo and seed (they
+    differ in tau): the requeued attempt matches each job's runs by its number in the sweep
+    (tag ``sweep_job``; the sweep's own directory is new), so the finished job trains
+    nothing and the stopped one resumes its own run, not the newest of the Slurm job."""
+    args = ["-m", "algo.tau=0.005,0.01", *_args(tmp_path, store)]
+    monkeypatch.setenv("SLURM_JOB_ID", "6060")
+    signal_train(tmp_path, args, ready=lambda: _stopped_second_job(tmp_path))
+    client, runs = _runs(store)
+    jobs = {r.data.tags["sweep_job"]: r for r in runs if "sweep_job" in r.data.tags}
+    assert sorted(jobs) == ["0", "1"]
+    assert [jobs[j].info.status for j in "01"] == ["FINISHED", "KILLED"]
+    assert [jobs[j].data.params["algo.tau"] for j in "01"] == ["0.005", "0.01"]
+    first, second = (jobs[j].info.run_id for j in "01")
+
+    monkeypatch.setenv("SLURM_RESTART_COUNT", "1")
+    again = run_recipe("train.py", args, cwd=tmp_path, timeout=1800)
+    assert f"run {first} already FINISHED; nothing to train" in again.stderr
+    assert f"resuming run {second} from {tmp_path / 'ck' / second}" in again.stderr
+    client, runs = _runs(store)
+    trained = [r for r in runs if "sweep_job" in r.data.tags]
+    assert sorted(r.info.run_id for r in trained) == sorted([first, second])  # no new run
+    assert client.get_run(second).info.status == "FINISHED"
+    assert _episode_steps(client, second) == list(range(50, TOTAL + 1, 50))
+
+
 # ------------------------------------------------------------------ without training
 def test_job_identity():
     assert slurm_job({}) is None
