@@ -44,6 +44,32 @@ def timed_updates(learner, updates: int, warmup: int = 20) -> tuple[float, list]
     return (time.perf_counter() - t) / updates, logs
 
 
+def learner_for(overrides: list[str], seeds: int = 1, rows: int = 1000):
+    """``(learner, cfg, env)``: the trainer's own ``Learner`` for ``overrides`` (one run, or
+    ``seeds`` seeds trained together), built through the run set as training builds it, its
+    replay buffer (10k rows) holding ``rows`` random env steps per seed."""
+    import torch
+
+    from mmddpg_rl.algorithms import get_algorithm
+    from mmddpg_rl.run_set import buffer_keys, run_set
+    from mmddpg_rl.trainer import Learner, _learning
+
+    cfg = compose(["buffer_size=10000", *overrides,
+                   *([f"seeds={list(range(seeds))}"] if seeds > 1 else [])])
+    runs, device = run_set(cfg), torch.device("cpu")
+    env, parts = runs.build(get_algorithm(cfg.algo.name), device)
+    loss, optimizer, updater = _learning(parts, cfg)
+    buffer = runs.make_buffer(device)
+    runs.restore(loss, optimizer, buffer, env)
+    keys = buffer_keys(env)
+    data = env.rollout(rows, break_when_any_done=False).select(*keys).reshape(seeds, rows)
+    for t in range(rows):
+        runs.store(buffer, data[:, t])
+    learner = Learner(runs, runs.learning_parts(parts), optimizer, updater, buffer, keys,
+                      device=device)
+    return learner, cfg, env
+
+
 # --------------------------------------------------------------------------- our trainer
 class Stores:
     """Fresh SQLite MLflow stores: migrate one template once, copy it per run."""

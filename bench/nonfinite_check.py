@@ -22,17 +22,9 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import torch
-from hydra import compose, initialize_config_dir
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
-from _timing import best, timed_updates
-from mmddpg_rl.algorithms import get_algorithm
-from mmddpg_rl.config import register_configs
-from mmddpg_rl.envs import make_env
-from mmddpg_rl.run_set import buffer_keys as _buffer_keys
-from mmddpg_rl.trainer import Counters, FiniteGuard, Learner, _learning
-
-ROOT = Path(__file__).resolve().parent.parent
+from _timing import best, learner_for, timed_updates
+from mmddpg_rl.trainer import Counters, FiniteGuard
 
 
 def main() -> None:
@@ -43,19 +35,7 @@ def main() -> None:
     ap.add_argument("--checkpoint-every", type=int, default=5000)
     args = ap.parse_args()
     torch.set_num_threads(1)
-    register_configs()
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose("train", overrides=[f"algo={args.algo}", f"env={args.env}"])
-    algo = get_algorithm(cfg.algo.name)
-    torch.manual_seed(0)
-    env = make_env(cfg.env.name, adversary_force=algo.uses_force, seed=0)
-    parts = algo.build(cfg, env)
-    loss, optimizer, updater = _learning(parts, cfg)
-    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(10_000), batch_size=cfg.batch_size)
-    keys = _buffer_keys(env)
-    buffer.extend(env.rollout(2000, break_when_any_done=False).select(*keys))
-    learner = Learner(parts, optimizer, updater, buffer, keys, seeds=1,
-                      device=torch.device("cpu"))
+    learner, cfg, env = learner_for([f"algo={args.algo}", f"env={args.env}"], rows=2000)
     member = SimpleNamespace(cfg=cfg, ckpt_root=Path("."))
     guard = FiniteGuard(learner, [member], cfg)
 

@@ -2,7 +2,7 @@
 (env, algo) trained together (:mod:`mmddpg_rl.seed_batch`).
 
 A run set says what differs between the two, and nothing else: how the env and the networks
-are built, how the replay buffer is laid out, how a checkpoint is restored, what each
+are built, how the replay buffer is laid out, stored into and sampled, how a checkpoint is restored, what each
 member's checkpoint holds, and the loss the update runs. :func:`mmddpg_rl.trainer.train`
 drives either through the same steps and the same loop.
 """
@@ -15,6 +15,7 @@ from functools import cached_property
 
 import torch
 from omegaconf import DictConfig, ListConfig
+from tensordict import TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from .algorithms import Algorithm, Parts
@@ -24,7 +25,7 @@ from .envs import make_env
 from .errors import bad_value
 from .resume import merge_batch_resume, merge_resume_config, one_seed
 from .runtime import rng_state
-from .seed_batch import SeedBatchLoss, SeedLayout, make_buffer, stack_parts
+from .seed_batch import SeedBatchLoss, SeedLayout, make_buffer, sample, stack_parts
 
 
 def run_set(cfg: DictConfig, explicit=()) -> "LoneRun | SeedBatch":
@@ -76,6 +77,15 @@ class LoneRun:
         return TensorDictReplayBuffer(
             storage=LazyTensorStorage(self.cfg.buffer_size, device=device),
             batch_size=self.cfg.batch_size)
+
+    @staticmethod
+    def store(buffer: TensorDictReplayBuffer, rows: TensorDictBase) -> None:
+        """``rows``: one env step, batch ``[1]``."""
+        buffer.extend(rows)
+
+    @staticmethod
+    def sample(buffer: TensorDictReplayBuffer) -> TensorDictBase:
+        return buffer.sample()
 
     def restore(self, loss, optimizer, buffer, env) -> tuple[dict | None, dict | None]:
         """Load the resumed checkpoint, if any: ``(its counters, its state)``."""
@@ -156,6 +166,16 @@ class SeedBatch:
 
     def make_buffer(self, device: torch.device) -> TensorDictReplayBuffer:
         return make_buffer(self.cfg.buffer_size, self.cfg.batch_size, self.size, device=device)
+
+    @staticmethod
+    def store(buffer: TensorDictReplayBuffer, rows: TensorDictBase) -> None:
+        """``rows``: one env step of every seed, batch ``[K]``: one buffer row, a column per
+        seed."""
+        buffer.extend(rows.unsqueeze(0))
+
+    def sample(self, buffer: TensorDictReplayBuffer) -> TensorDictBase:
+        """A minibatch per seed from its own column: ``[K, batch_size]``."""
+        return sample(buffer, self.size)
 
     def restore(self, loss, optimizer, buffer, env) -> tuple[dict | None, dict | None]:
         """Seed the batch's shared stream; load the resumed checkpoints, if any."""

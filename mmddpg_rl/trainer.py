@@ -4,7 +4,8 @@ make env → build the algorithm's parts (registry) → replay buffer, optimiser
 collector → for each env step: store, update, log, checkpoint. What differs between
 algorithms lives in their loss and in :mod:`mmddpg_rl.algorithms`; what differs between a
 lone run and seeds trained together in :mod:`mmddpg_rl.run_set`; which config a resumed run
-takes in :mod:`mmddpg_rl.resume`; never here.
+takes in :mod:`mmddpg_rl.resume`; each seed's MLflow run and its checkpoints in
+:mod:`mmddpg_rl.tracked_run`; never here.
 """
 
 from __future__ import annotations
@@ -14,31 +15,28 @@ import signal
 import sys
 import threading
 import time
-from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import Collector
 from torchrl.objectives.utils import ValueEstimators
 
 from .algorithms import Parts, get_algorithm
-from .checkpoint import ARTIFACT_FILES, load_checkpoint, non_finite, save_checkpoint
-from .config import PROJECT_ROOT, validate
-from .errors import ConfigError, Terminated, TrainingDiverged
+from .checkpoint import non_finite
+from .config import validate
+from .errors import Terminated, TrainingDiverged
 from .interrupts import shielded, stop_now
 from .objectives import FusedSoftUpdate
 from .progress import Progress
-from .provenance import commit_tags
 from .resume import RESUME_OVERRIDABLE  # noqa: F401  (what a resume may change; documented here)
 from .run_set import LoneRun, SeedBatch, buffer_keys, run_set
 from .runtime import matmul_precision, resolve_device, set_rng_state, use_device
-from .seed_batch import sample
-from .tracking import RunTracker
+from .tracked_run import Member, ended, finish, open_run, write_checkpoint
 
 
 @dataclass
@@ -48,156 +46,10 @@ class Counters:
     episodes: int = 0
 
 
-class EpisodeStats:
-    """Running sums of the current episode; finished episodes go to ``recent``."""
-
-    def __init__(self, gamma: float):
-        self.gamma = gamma
-        self.recent: deque[float] = deque(maxlen=20)
-        self._zero()
-
-    def _zero(self):
-        self.action_gap = 0.0
-        self.cost = 0.0
-        self.discounted = 0.0
-        self.force_norm = 0.0
-        self.length = 0
-
-    def add(self, cost: float, disturbance_cost: float, action_gap: float = 0.0) -> None:
-        self.action_gap += action_gap
-        self.cost += cost
-        self.discounted += self.gamma ** self.length * cost
-        self.force_norm += disturbance_cost ** 0.5
-        self.length += 1
-
-    def finish(self) -> dict[str, float]:
-        out = {
-            "train/episode_cost": self.cost,
-            "train/episode_discounted_cost": self.discounted,
-            "train/episode_force_norm": self.force_norm / max(self.length, 1),
-            # action-robust baselines: how far the executed action is from the user's own
-            "train/episode_action_perturbation": self.action_gap / max(self.length, 1),
-        }
-        self.recent.append(self.discounted)
-        self._zero()
-        return out
-
-
 def make_optimizer(parts: Parts) -> torch.optim.Optimizer:
     groups = [{"params": p, "lr": lr, "name": g} for g, (p, lr) in parts.groups.items()]
     # fused Adam: one kernel per group instead of a loop over tensors
     return torch.optim.Adam(groups, fused=True)
-
-
-@dataclass
-class Member:
-    """One seed's run: its config, MLflow run, episode statistics and checkpoint root."""
-
-    cfg: DictConfig
-    tracker: RunTracker
-    stats: EpisodeStats
-    ckpt_root: Path
-
-
-def _open_run(cfg: DictConfig, resume_meta: dict | None = None, tags: dict | None = None
-              ) -> Member:
-    tracker = RunTracker(
-        cfg.mlflow.tracking_uri, cfg.mlflow.experiment,
-        run_id=resume_meta["run_id"] if resume_meta else None,
-        run_name=cfg.mlflow.run_name or f"{cfg.env.name}-{cfg.algo.name}-s{cfg.seed}",
-        tags={"env": cfg.env.name, "algo": cfg.algo.name, "seed": str(cfg.seed),
-              **dict(cfg.mlflow.tags), **(tags or {}),
-              **({"mlflow.parentRunId": cfg.mlflow.parent_run_id}
-                 if cfg.mlflow.get("parent_run_id") else {})},
-    )
-    try:  # the run exists from here on: a signal or failure while it opens ends it
-        ckpt_root = Path(cfg.checkpoint_dir or PROJECT_ROOT / "checkpoints") / tracker.run_id
-        code = commit_tags()  # the bundle publishes it with the run's results
-        if not tracker.resumed:
-            tracker.log_params(OmegaConf.to_container(cfg, resolve=True))
-            tracker.log_text(OmegaConf.to_yaml(cfg), "config.yaml")
-        else:  # a resume may run other code: the first commit stays, the latest is added
-            code = {f"{k}_resumed": v for k, v in code.items()}
-        tracker.set_tags({"checkpoint_dir": str(ckpt_root), **code})
-        member = Member(cfg, tracker, EpisodeStats(cfg.algo.gamma), ckpt_root)
-        if tracker.resumed:
-            _repair_artifact_checkpoints(member)
-        return member
-    except BaseException as exc:
-        tracker.finish(_ended(exc))
-        raise
-
-
-def _ended(exc: BaseException) -> str:
-    """The MLflow status of runs stopped by ``exc``: a signal or Ctrl-C is KILLED
-    (resumable), anything else FAILED."""
-    return "KILLED" if isinstance(exc, KeyboardInterrupt) else "FAILED"
-
-
-def _write_checkpoint(member: Member, step: int, state: dict, meta: dict, buffer,
-                      final: bool) -> Path:
-    member.tracker.flush()
-    meta = {"run_id": member.tracker.run_id, **meta,
-            "config": OmegaConf.to_container(member.cfg, resolve=True), "final": final}
-    path = save_checkpoint(member.ckpt_root, step, state, meta, buffer,
-                           member.cfg.keep_checkpoints)
-    _upload_checkpoint(member, path, "final" if final else path.name)
-    _prune_artifact_checkpoints(member)
-    return path
-
-
-def _upload_checkpoint(member: Member, path: Path, name: str) -> None:
-    # the manifest goes last: a copy that has it is complete
-    for f in ARTIFACT_FILES:
-        if (path / f).exists():
-            member.tracker.log_artifact(path / f, f"checkpoints/{name}")
-
-
-def artifact_checkpoints(tracker: RunTracker) -> dict[str, bool]:
-    """The run's checkpoint copies in MLflow: name -> complete (state and meta present;
-    MLflow publishes each file whole, so a kill mid-upload leaves files missing)."""
-    out = {}
-    for entry in tracker.list_artifacts("checkpoints"):
-        if entry.is_dir:
-            names = {Path(f.path).name for f in tracker.list_artifacts(entry.path)}
-            out[Path(entry.path).name] = {"state.pt", "meta.json"} <= names
-    return out
-
-
-def _intact(path: Path) -> bool:
-    try:
-        load_checkpoint(path, buffer=False)
-    except ConfigError:
-        return False
-    return True
-
-
-def _prune_artifact_checkpoints(member: Member) -> None:
-    """At most ``keep_artifact_checkpoints`` periodic copies (null: ``keep_checkpoints``)
-    besides ``final``."""
-    keep = member.cfg.get("keep_artifact_checkpoints")
-    keep = member.cfg.keep_checkpoints if keep is None else int(keep)
-    steps = sorted(n for n in artifact_checkpoints(member.tracker) if n.startswith("step_"))
-    for name in steps[:len(steps) - keep]:
-        member.tracker.delete_artifacts(f"checkpoints/{name}")
-
-
-def _repair_artifact_checkpoints(member: Member) -> None:
-    """A resumed run: upload again each incomplete copy whose local checkpoint is intact,
-    drop the others, then bound the copies."""
-    for name, complete in artifact_checkpoints(member.tracker).items():
-        if complete:
-            continue
-        local = member.ckpt_root / name
-        member.tracker.delete_artifacts(f"checkpoints/{name}")
-        if name.startswith("step_") and _intact(local):
-            _upload_checkpoint(member, local, name)
-    _prune_artifact_checkpoints(member)
-
-
-def _finish(members: list[Member], status: str) -> None:
-    for m in members:
-        m.tracker.finish(status)
 
 
 class LoopHook:
@@ -252,18 +104,17 @@ def _train(runs: LoneRun | SeedBatch, hook: LoopHook | None = None) -> list[str]
         try:
             for i, one in enumerate(runs.member_cfgs):
                 with shielded():  # a stop raised here finds the new run among ``members``
-                    members.append(_open_run(one, runs.resumed[i][1] if runs.resumed else None,
+                    members.append(open_run(one, runs.resumed[i][1] if runs.resumed else None,
                                              tags=runs.tags))
-            learner = Learner(runs.learning_parts(parts), optimizer, updater, buffer,
-                              buffer_keys(env), seeds=runs.size, device=device,
-                              precision=cfg.matmul_precision)
+            learner = Learner(runs, runs.learning_parts(parts), optimizer, updater, buffer,
+                              buffer_keys(env), device=device, precision=cfg.matmul_precision)
         except BaseException as exc:
-            _finish(members, _ended(exc))
+            finish(members, ended(exc))
             env.close(raise_if_closed=False)
             raise
 
         def checkpoint(final: bool = False) -> list[Path]:
-            return [_write_checkpoint(m, counters.step, state,
+            return [write_checkpoint(m, counters.step, state,
                                       {"counters": vars(counters), **meta}, rows, final)
                     for m, (state, meta, rows) in zip(
                         members, runs.checkpoints(loss, optimizer, env, buffer, device))]
@@ -293,20 +144,21 @@ def _learning(parts: Parts, cfg):
 
 
 class Learner:
-    """The replay buffer and the update of one run, or of K seeds stacked (``seeds=K``)."""
+    """The replay buffer and the update of a run set: one run, or K seeds stacked. How rows
+    are stored and minibatches drawn is the run set's (``runs.store``, ``runs.sample``)."""
 
-    def __init__(self, parts: Parts, optimizer, updater, buffer, keys, *, seeds: int,
-                 device: torch.device, precision: str = "highest"):
-        self.parts, self.optimizer, self.updater, self.buffer = parts, optimizer, updater, buffer
-        self.keys, self.seeds, self.device, self.precision = keys, seeds, device, precision
+    def __init__(self, runs: LoneRun | SeedBatch, parts: Parts, optimizer, updater, buffer,
+                 keys, *, device: torch.device, precision: str = "highest"):
+        self.runs, self.parts, self.optimizer, self.updater = runs, parts, optimizer, updater
+        self.buffer, self.keys, self.device, self.precision = buffer, keys, device, precision
+        self.seeds = runs.size
 
     def store(self, step: TensorDictBase) -> None:
         """``step``: one env step of every seed, batch ``[K]``."""
-        data = step.select(*self.keys)
-        self.buffer.extend(data if self.seeds == 1 else data.unsqueeze(0))
+        self.runs.store(self.buffer, step.select(*self.keys))
 
     def update(self, index: int) -> TensorDict:
-        batch = self.buffer.sample() if self.seeds == 1 else sample(self.buffer, self.seeds)
+        batch = self.runs.sample(self.buffer)
         # the update's matmuls only: acting is one row per seed, which bfloat16 slows down
         with matmul_precision(self.precision):
             return update(self.parts, self.optimizer, self.updater, batch, index,
@@ -359,9 +211,9 @@ def _drive(cfg, env, learner: Learner, members: list[Member], counters: Counters
                 if device.type != "cpu":  # evaluate on the CPU, as a re-evaluation from the
                     actor = copy.deepcopy(actor).to("cpu")  # checkpoint does: same numbers
                 _evaluate_at_end(m.cfg, actor, final, m.tracker)
-        _finish(members, "FINISHED")
+        finish(members, "FINISHED")
     except KeyboardInterrupt:
-        _finish(members, "KILLED")
+        finish(members, "KILLED")
         raise
     except TrainingDiverged as err:
         for i, m in enumerate(members):  # the other seeds stopped at their last checkpoint
@@ -369,7 +221,7 @@ def _drive(cfg, env, learner: Learner, members: list[Member], counters: Counters
             m.tracker.finish("FAILED" if i in err.seeds else "KILLED")
         raise
     except Exception:
-        _finish(members, "FAILED")
+        finish(members, "FAILED")
         raise
     finally:
         progress.close()

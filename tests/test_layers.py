@@ -15,7 +15,7 @@ LAYERS = [
     {"config", "provenance", "tracking"},
     {"objectives"},
     {"algorithms"},
-    {"seed_batch", "checkpoint", "resume", "run_set"},
+    {"seed_batch", "checkpoint", "resume", "run_set", "tracked_run"},
     {"trainer"},
     {"evaluation", "run_evaluation", "plots"},
     {"report", "bundle", "claims", "study", "ablation", "ablation_results", "sweeps", "requeue"},
