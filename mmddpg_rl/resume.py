@@ -19,14 +19,19 @@ from .errors import ConfigError, bad_value
 RESUME_OVERRIDABLE = ("total_steps", "progress", "torch_threads", "log_every",
                       "checkpoint_every", "keep_checkpoints", "keep_artifact_checkpoints",
                       "evaluate_at_end", "eval_episodes")
-# Keys added after checkpoints were first written, with what runs without them did
-# (keep_artifact_checkpoints: such runs kept every copy; resumed, they keep keep_checkpoints).
-ADDED_KEYS = {"seeds": None, "matmul_precision": "highest", "keep_artifact_checkpoints": None}
 
 
 def merge_resume_config(cfg: DictConfig, stored: dict, explicit: Iterable[str]) -> DictConfig:
-    """The checkpoint's config, with the settings the user set explicitly for this attempt."""
-    merged = OmegaConf.create({**ADDED_KEYS, **stored})
+    """The checkpoint's config, with the settings the user set explicitly for this attempt.
+
+    A checkpoint whose config lacks a key this version has was written by an older version:
+    refused in one line naming the keys (no defaults are guessed for it)."""
+    missing = _missing_keys(cfg, stored)
+    if missing:
+        raise bad_value("resume", cfg.resume,
+                        f"a checkpoint of this version of mmddpg_rl: its config lacks "
+                        f"{missing}, so an older version wrote it (resume it with that code)")
+    merged = OmegaConf.create(stored)
     merged.resume = cfg.resume
     for key in explicit:
         key = key.lstrip("+~")
@@ -41,6 +46,17 @@ def merge_resume_config(cfg: DictConfig, stored: dict, explicit: Iterable[str]) 
             continue
         merged[key] = cfg[key]
     return merged
+
+
+def _missing_keys(cfg: DictConfig, stored: dict) -> list[str]:
+    """This version's config keys that ``stored`` lacks: top-level ones, and those of the
+    ``env`` and ``algo`` groups when they are the checkpoint's env and algo."""
+    missing = [k for k in cfg if k not in stored]
+    for group in ("env", "algo"):
+        have = stored.get(group)
+        if isinstance(have, dict) and have.get("name") == cfg[group].get("name"):
+            missing += [f"{group}.{k}" for k in cfg[group] if k not in have]
+    return missing
 
 
 def merge_batch_resume(cfg: DictConfig, metas: list[dict], explicit) -> DictConfig:

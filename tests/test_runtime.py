@@ -61,19 +61,22 @@ def test_matmul_precision_cannot_change_on_resume(tmp_path, store):
         train(cfg, explicit=["resume", "matmul_precision", "total_steps"])
 
 
-def test_checkpoint_from_before_the_runtime_keys_resumes(tmp_path, store):
-    """Checkpoints written before ``matmul_precision`` existed resume as float32 runs."""
+def test_checkpoint_of_an_older_version_is_refused_in_one_line(tmp_path, store):
+    """A checkpoint whose config lacks a key of this version (an older version wrote it) is
+    refused before anything starts, naming the keys; no default is guessed for them."""
     first = train(compose(["algo=ddpg", *tiny_overrides(tmp_path, store, total_steps=200)]))
     ckpt = next((tmp_path / "ck" / first).glob("step_*"))
     meta = json.loads((ckpt / "meta.json").read_text())
-    del meta["config"]["matmul_precision"]
+    del meta["config"]["matmul_precision"], meta["config"]["algo"]["tau"]
     (ckpt / "meta.json").write_text(json.dumps(meta))
-    (ckpt / "manifest.json").unlink()  # such checkpoints also predate the manifest
+    (ckpt / "manifest.json").unlink()
     cfg = compose(["algo=ddpg", f"resume={ckpt}", *tiny_overrides(tmp_path, store,
                                                                     total_steps=300)])
-    assert train(cfg, explicit=["resume", "total_steps"]) == first
+    with pytest.raises(ConfigError, match=r"^resume=.* is not allowed.*lacks "
+                       r"\['matmul_precision', 'algo.tau'\], so an older version wrote it"):
+        train(cfg, explicit=["resume", "total_steps"])
     _, meta, _ = load_checkpoint(tmp_path / "ck" / first)
-    assert meta["counters"]["step"] == 300 and meta["config"]["matmul_precision"] == "highest"
+    assert meta["counters"]["step"] == 200  # nothing was trained
 
 
 def _params_after(tmp_path, store, overrides):
