@@ -8,7 +8,6 @@ is one module there and one YAML under ``conf/algo``.
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,7 +16,7 @@ from typing import Any, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import ListConfig, MISSING
 
-from .errors import ConfigError, bad_value
+from .errors import ConfigError, bad_value, check_number
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
 
@@ -237,21 +236,8 @@ def register_configs() -> None:
 
 # --------------------------------------------------------------------------- validation
 def _positive(key: str, value: Any, *, integer: bool = False) -> None:
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    if integer:
-        ok = ok and float(value).is_integer()
-    if not ok or value <= 0:
-        kind = "an integer" if integer else "a finite number"
-        raise bad_value(key, value, f"{kind} > 0")
-
-
-def check_number(key: str, value: Any, expected: str, ok, *, integer: bool = False) -> None:
-    """``value`` must be a finite number (an integer with ``integer``) for which ``ok`` holds;
-    else ``ConfigError`` saying ``key`` must be ``expected``."""
-    good = (isinstance(value, (int, float)) and not isinstance(value, bool)
-            and math.isfinite(value) and (not integer or float(value).is_integer()))
-    if not good or not ok(value):
-        raise bad_value(key, value, expected)
+    kind = "an integer" if integer else "a finite number"
+    check_number(key, value, f"{kind} > 0", lambda v: v > 0, integer=integer)
 
 
 def validate(cfg) -> None:

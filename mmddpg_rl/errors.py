@@ -4,6 +4,13 @@ The recipes catch it and print its message alone (no traceback), so every messag
 the offending key, its value and what is allowed.
 """
 
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
 
 class ConfigError(ValueError):
     """A configuration or argument value that cannot work."""
@@ -11,6 +18,36 @@ class ConfigError(ValueError):
 
 def bad_value(key: str, value, allowed: str) -> ConfigError:
     return ConfigError(f"{key}={value!r} is not allowed: {allowed}")
+
+
+def check_number(key: str, value: Any, expected: str, ok: Callable[[Any], bool], *,
+                 integer: bool = False) -> None:
+    """``value`` must be a finite number (an integer with ``integer``) for which ``ok`` holds;
+    else ``ConfigError`` saying ``key`` must be ``expected``."""
+    good = (isinstance(value, (int, float)) and not isinstance(value, bool)
+            and math.isfinite(value) and (not integer or float(value).is_integer()))
+    if not good or not ok(value):
+        raise bad_value(key, value, expected)
+
+
+@dataclass(frozen=True)
+class Rule:
+    """What a number argument may be: ``allowed`` says it (in the error), ``ok`` tests it.
+
+    A loss declares the rules of its arguments once (``ARGS``) and checks them in its
+    constructor; the algorithm's config checks its keys against the same rules, so a
+    value is refused by the same rule, in the same words, either way in."""
+
+    allowed: str
+    ok: Callable[[Any], bool]
+    integer: bool = False
+
+
+def check_args(rules: Mapping[str, Rule], values: Mapping[str, Any], prefix: str = "") -> None:
+    """Each of ``values`` against its rule; the error names ``prefix + name``."""
+    for name, value in values.items():
+        rule = rules[name]
+        check_number(prefix + name, value, rule.allowed, rule.ok, integer=rule.integer)
 
 
 class RunFailed(RuntimeError):

@@ -92,3 +92,32 @@ def test_the_bench_floor_computes_each_algorithms_losses(algo):
     assert algo in _floor.ALGOS
     critic, actor = _floor.check_against_ours(algo, "reacher")
     assert critic < 1e-5 and actor < 1e-5
+
+
+@pytest.mark.parametrize("algo,key,value,loss", [
+    ("mmddpg", "eps", 0.0, "FractionalMinimaxLoss"), ("mmddpg", "floor", -1.0,
+                                                     "FractionalMinimaxLoss"),
+    ("td3", "noise_clip", -0.5, "TD3CostLoss"), ("nr_ddpg", "alpha", 1.5, "ActionRobustLoss")])
+def test_a_config_key_and_its_loss_argument_are_refused_by_one_rule(algo, key, value, loss):
+    """Each rule is declared once, by the loss (``ARGS``): the config refuses ``algo.<key>``
+    and the loss's constructor refuses ``<key>`` in the same words."""
+    from mmddpg_rl import objectives
+    from mmddpg_rl.config import validate
+    from mmddpg_rl.errors import ConfigError
+
+    rules = getattr(objectives, loss).ARGS
+    with pytest.raises(ConfigError) as err:
+        validate(compose([f"algo={algo}", f"algo.{key}={value}"]))
+    assert str(err.value) == f"algo.{key}={value!r} is not allowed: {rules[key].allowed}"
+    parts = get_algorithm(algo).build(compose([f"algo={algo}"]),
+                                      make_env("reacher", adversary_force=get_algorithm(
+                                          algo).uses_force, init_tracker=False))
+    net = {"FractionalMinimaxLoss": lambda m: (m.user_actor, m.adversary_actor, m.cost_critic,
+                                               m.disturbance_critic),
+           "TD3CostLoss": lambda m: (m.user_actor, m.critic1, m.critic2),
+           "ActionRobustLoss": lambda m: (m.user_actor, m.adversary_actor, m.critic)}[loss]
+    extra = {"TD3CostLoss": dict(action_low=-torch.ones(2), action_high=torch.ones(2)),
+             "ActionRobustLoss": dict(mode="nr")}.get(loss, {})
+    with pytest.raises(ConfigError) as err:
+        getattr(objectives, loss)(*net(parts.loss), **extra, **{key: value})
+    assert str(err.value) == f"{key}={value!r} is not allowed: {rules[key].allowed}"

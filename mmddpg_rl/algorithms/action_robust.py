@@ -6,15 +6,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import partial
 
-from omegaconf import MISSING
-
-from ..config import AlgoConfig, check_number
-from ..envs import ADVERSARY_ACTION, USER_ACTION
 import torch
+from omegaconf import MISSING
 from tensordict.nn import TensorDictSequential
 
+from ..config import AlgoConfig
+from ..envs import ADVERSARY_ACTION, USER_ACTION
+from ..errors import check_args, check_number
 from ..objectives import ActionRobustLoss, ActionRobustMixing
-from ..objectives.action_robust import USER_POLICY_ACTION
+from ..objectives.action_robust import ARGS, USER_POLICY_ACTION
 from ..objectives.common import half_mse
 from .base import (Algorithm, Floor, Parts, action_spec, adversary_actor_for, critic_for,
                    every_nth, ou, player_parts, register, user_actor_for)
@@ -31,7 +31,7 @@ class ActionRobustConfig(AlgoConfig):
     @classmethod
     def check(cls, a) -> None:
         super().check(a)
-        check_number("algo.alpha", a.alpha, "a number in [0, 1]", lambda v: 0 <= v <= 1)
+        check_args(ARGS, {"alpha": a.alpha}, "algo.")
         check_number("algo.user_steps_per_adversary_step", a.user_steps_per_adversary_step,
                      "an integer > 0", lambda v: v > 0, integer=True)
 

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..config import AlgoConfig
-from ..envs import USER_ACTION
 import torch
 
+from ..config import AlgoConfig
+from ..envs import USER_ACTION
 from ..objectives import DDPGCostLoss
 from ..objectives.common import half_mse
 from .base import (Algorithm, Floor, Parts, critic_for, player_parts, register, user_actor_for,

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import torch
 from omegaconf import MISSING
 
-from ..config import AlgoConfig, check_number
+from ..config import AlgoConfig
 from ..envs import ADVERSARY_ACTION, USER_ACTION
-import torch
-
+from ..errors import check_args
 from ..objectives import FractionalMinimaxLoss
 from ..objectives.common import half_mse
 from .base import Algorithm, Floor, Parts, critic_for, force_players, player_parts, register
@@ -26,8 +26,7 @@ class MMDDPGConfig(AlgoConfig):
     @classmethod
     def check(cls, a) -> None:
         super().check(a)
-        check_number("algo.eps", a.eps, "a finite number > 0", lambda v: v > 0)
-        check_number("algo.floor", a.floor, "a number >= 0 (0 = no floor)", lambda v: v >= 0)
+        check_args(FractionalMinimaxLoss.ARGS, {"eps": a.eps, "floor": a.floor}, "algo.")
 
 
 def build(cfg, env) -> Parts:

@@ -6,12 +6,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import partial
 
+import torch
 from omegaconf import MISSING
 
-from ..config import AlgoConfig, check_number
+from ..config import AlgoConfig
 from ..envs import ADVERSARY_ACTION, USER_ACTION
-import torch
-
+from ..errors import check_number
 from ..objectives import RARLLoss
 from ..objectives.common import half_mse
 from .base import (Algorithm, Floor, Parts, alternating, critic_for, force_players, player_parts,

@@ -10,8 +10,9 @@ from functools import partial
 import torch
 from omegaconf import MISSING
 
-from ..config import AlgoConfig, check_number
+from ..config import AlgoConfig
 from ..envs import USER_ACTION
+from ..errors import check_args, check_number
 from ..objectives import TD3CostLoss
 from ..objectives.common import half_mse
 from .base import (Algorithm, Floor, Parts, action_spec, critic_for, player_parts, register,
@@ -30,8 +31,8 @@ class TD3Config(AlgoConfig):
     @classmethod
     def check(cls, a) -> None:
         super().check(a)
-        check_number("algo.policy_noise", a.policy_noise, "a number >= 0", lambda v: v >= 0)
-        check_number("algo.noise_clip", a.noise_clip, "a number >= 0", lambda v: v >= 0)
+        check_args(TD3CostLoss.ARGS, {"policy_noise": a.policy_noise,
+                                      "noise_clip": a.noise_clip}, "algo.")
         check_number("algo.policy_delay", a.policy_delay, "an integer > 0", lambda v: v > 0,
                      integer=True)
 

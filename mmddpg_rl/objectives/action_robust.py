@@ -26,6 +26,7 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from tensordict.utils import NestedKey
 
 from ..envs import ADVERSARY_ACTION, USER_ACTION
+from ..errors import Rule, bad_value, check_args
 from .common import TwoPlayerLoss, half_mse
 
 MODES = ("pr", "nr")
@@ -33,11 +34,14 @@ MODES = ("pr", "nr")
 USER_POLICY_ACTION = ("user", "policy_action")
 
 
+#: what the mixing weight may be (the config checks ``algo.alpha`` so)
+ARGS = {"alpha": Rule("a number in [0, 1]", lambda v: 0 <= v <= 1)}
+
+
 def _check(mode: str, alpha: float) -> None:
     if mode not in MODES:
-        raise ValueError(f"mode={mode!r} is not allowed: it must be one of {MODES}")
-    if not 0 <= alpha <= 1:
-        raise ValueError(f"alpha={alpha!r} is not allowed: it must be in [0, 1]")
+        raise bad_value("mode", mode, f"one of {MODES}")
+    check_args(ARGS, {"alpha": alpha})
 
 
 class ActionRobustLoss(TwoPlayerLoss):
@@ -49,6 +53,7 @@ class ActionRobustLoss(TwoPlayerLoss):
     ``adversary_norm``, ``adversary_saturation``.
     """
 
+    ARGS = ARGS  # the mixing weight's rule, shared with ActionRobustMixing
     out_keys = ["loss_critic", "loss_user", "loss_adversary"]
     critic: TensorDictModule
     critic_params: TensorDictParams

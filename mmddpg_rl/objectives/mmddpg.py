@@ -22,6 +22,7 @@ from tensordict import TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule
 
 from ..envs import ADVERSARY_ACTION, USER_ACTION
+from ..errors import Rule, check_args
 from .common import TwoPlayerLoss, half_mse
 
 
@@ -35,6 +36,9 @@ class FractionalMinimaxLoss(TwoPlayerLoss):
     floor), ``objective``, ``adversary_norm``, ``adversary_saturation``.
     """
 
+    #: what ``eps`` and ``floor`` may be (the config checks ``algo.eps``, ``algo.floor`` so)
+    ARGS = {"eps": Rule("a finite number > 0", lambda v: v > 0),
+            "floor": Rule("a number >= 0 (0 = no floor)", lambda v: v >= 0)}
     out_keys = ["loss_cost_critic", "loss_disturbance_critic", "loss_user", "loss_adversary"]
     cost_streams = ("cost", "disturbance_cost")
     cost_critic: TensorDictModule
@@ -56,10 +60,7 @@ class FractionalMinimaxLoss(TwoPlayerLoss):
         gamma: float = 0.99,
         adversary_bound: float | None = None,
     ):
-        if not eps > 0:
-            raise ValueError(f"eps={eps!r} is not allowed: it must be > 0")
-        if not floor >= 0:
-            raise ValueError(f"floor={floor!r} is not allowed: it must be >= 0 (0 = off)")
+        check_args(self.ARGS, {"eps": eps, "floor": floor})
         super().__init__(user_actor, adversary_actor, gamma=gamma,
                          adversary_bound=adversary_bound)
         self._add_network(cost_critic, "cost_critic")

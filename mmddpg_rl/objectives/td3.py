@@ -21,6 +21,7 @@ import torch
 from tensordict import TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule
 
+from ..errors import Rule, check_args
 from .common import CostLoss, half_mse
 
 
@@ -33,6 +34,9 @@ class TD3CostLoss(CostLoss):
     smoothed target action (the user's action space).
     """
 
+    #: what the smoothing's σ and clip may be (in units of the action bound)
+    ARGS = {"policy_noise": Rule("a number >= 0", lambda v: v >= 0),
+            "noise_clip": Rule("a number >= 0", lambda v: v >= 0)}
     out_keys = ["loss_critic1", "loss_critic2", "loss_user"]
     user_actor: TensorDictModule
     user_actor_params: TensorDictParams
@@ -48,10 +52,7 @@ class TD3CostLoss(CostLoss):
                  critic2: TensorDictModule, *, action_low: torch.Tensor,
                  action_high: torch.Tensor, policy_noise: float = 0.2, noise_clip: float = 0.5,
                  gamma: float = 0.99):
-        if not policy_noise >= 0:
-            raise ValueError(f"policy_noise={policy_noise!r} is not allowed: it must be >= 0")
-        if not noise_clip >= 0:
-            raise ValueError(f"noise_clip={noise_clip!r} is not allowed: it must be >= 0")
+        check_args(self.ARGS, {"policy_noise": policy_noise, "noise_clip": noise_clip})
         super().__init__(gamma=gamma)
         self._add_network(actor, "user_actor")
         self._add_network(critic1, "critic1")
