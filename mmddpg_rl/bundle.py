@@ -562,6 +562,14 @@ def register_bundle_config() -> None:
     ConfigStore.instance().store(name="bundle_schema", node=BundleConfig)
 
 
+def _given_bundle(cfg, action: str) -> Path:
+    """The bundle ``recipes/bundle.py <action>`` works on: ``bundle=``, or ``study=<name>``'s."""
+    if cfg.bundle is None and not cfg.study:
+        raise bad_value("bundle", None, f"the bundle directory to {action} (or study=<name> "
+                        "for results/<name>)")
+    return Path(cfg.bundle) if cfg.bundle else default_bundle_dir(cfg.study)
+
+
 def run_bundle_command(cfg) -> str:
     """What ``recipes/bundle.py`` does; returns the line to print."""
     if cfg.action == "export":
@@ -574,10 +582,7 @@ def run_bundle_command(cfg) -> str:
         return (f"bundle {res.bundle}: {len(res.exported)} runs exported, "
                 f"{len(res.unchanged)} unchanged, {len(read_runs(res.bundle))} in all{notes}")
     if cfg.action == "import":
-        if cfg.bundle is None and not cfg.study:
-            raise bad_value("bundle", None, "the bundle directory to import (or study=<name> "
-                            "for results/<name>)")
-        root = Path(cfg.bundle) if cfg.bundle else default_bundle_dir(cfg.study)
+        root = _given_bundle(cfg, "import")
         res = import_bundle(root, tracking_uri=cfg.mlflow.tracking_uri,
                             experiment=cfg.mlflow.experiment)
         return (f"bundle {root}: {len(res['imported'])} runs imported into "
@@ -586,10 +591,7 @@ def run_bundle_command(cfg) -> str:
     if cfg.action == "attack":
         from omegaconf import OmegaConf
 
-        if cfg.bundle is None and not cfg.study:
-            raise bad_value("bundle", None, "the bundle directory to attack (or study=<name> "
-                            "for results/<name>)")
-        root = Path(cfg.bundle) if cfg.bundle else default_bundle_dir(cfg.study)
+        root = _given_bundle(cfg, "attack")
         res = attack_bundle(root, attack=OmegaConf.to_container(cfg.attack), envs=cfg.envs,
                             algos=cfg.algos, seeds=cfg.get("seeds"), progress=True)
         return (f"bundle {root}: {len(res['attacked'])} runs attacked, "
