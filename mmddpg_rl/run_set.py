@@ -2,8 +2,8 @@
 (env, algo) trained together (:mod:`mmddpg_rl.seed_batch`).
 
 A run set says what differs between the two, and nothing else: how the env and the networks
-are built, how the replay buffer is laid out, stored into and sampled, how a checkpoint is restored, what each
-member's checkpoint holds, and the loss the update runs. :func:`mmddpg_rl.trainer.train`
+are built, how the replay buffer is laid out, filled and sampled, how a checkpoint is
+restored, what each member's checkpoint holds, and the loss the update runs. :func:`mmddpg_rl.trainer.train`
 drives either through the same steps and the same loop.
 """
 
