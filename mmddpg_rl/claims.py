@@ -14,6 +14,8 @@ rule is fixed here, before any full-study number was seen:
   across-seed standard deviations (A / B) lies below 1, is contradicted when it lies above
   1, else is not resolved; other "lower than" statistics (worst cell, spread, sensitivity)
   use the CI of their difference the same way;
+- a statement with fewer than ``MIN_SEEDS`` training seeds on either side is **not
+  resolved**, whatever its CI: a bootstrap over one or two seeds has (almost) no spread;
 - the attack claim (ours, issue 16) compares each seed's *rise* under the trained attacker
   (its mean cost against the attacker ÷ its nominal mean cost − 1), the attack bounds taken
   as the configurations, by the comparison rule; a bundle without attack results leaves it
@@ -23,6 +25,12 @@ rule is fixed here, before any full-study number was seen:
 - a protocol whose every algorithm's across-seed mean cost moves less than ``FLAT_TOL``
   over the whole grid cannot separate robustness at all: its claim gets no verdict, and
   CLAIMS.md says so with the number.
+
+Sensitivity (how far a protocol moves a policy's cost from its nominal cost) is *paired*:
+each configuration's episode is compared with the nominal episode of the same reset seed
+(common random numbers: the first episodes of every configuration and protocol share reset
+seeds), so the spread of costs between episodes (Reacher's target position) cancels instead
+of showing up as a shift between a 500-episode and a 100-episode mean.
 """
 
 from __future__ import annotations
@@ -37,7 +45,7 @@ import pandas as pd
 
 from . import report
 from .bundle import load_bundle, read_runs, run_dir
-from .errors import bad_value
+from .errors import ConfigError, bad_value
 from .evaluation import protocol_grid
 
 HOLDS, CONTRADICTED, UNRESOLVED, NO_VERDICT = ("holds", "contradicted", "not resolved",
@@ -46,6 +54,8 @@ NOT_EVALUATED = "not evaluated"
 #: a grid whose across-seed mean costs move less than this (discounted cost) for every
 #: algorithm does not separate anything: "identical to the third decimal"
 FLAT_TOL = 1e-3
+#: fewer training seeds than this on either side of a statement: not resolved
+MIN_SEEDS = 3
 #: training phase read for the adversary's end state: the last fifth of logged steps
 FINAL_PHASE = 0.2
 #: saturation (fraction of outputs within 1 % of the bound) above which it ran away
@@ -101,17 +111,6 @@ def worst_cell(m):
 def cell_spread(m):
     """Mean over seeds of each seed's std across configurations (how uneven the grid is)."""
     return m.std(axis=-1).mean(axis=-1)
-
-
-def sensitivity(m):
-    """Mean over seeds of (grid mean − nominal cost); the nominal cost is the last column
-    (``augmented``)."""
-    return (m[..., :-1].mean(axis=-1) - m[..., -1]).mean(axis=-1)
-
-
-def worst_shift(m):
-    """Mean over seeds of (worst configuration − nominal cost)."""
-    return (m[..., :-1].max(axis=-1) - m[..., -1]).mean(axis=-1)
 
 
 @dataclass
@@ -174,6 +173,11 @@ def below(stat: Stat, threshold: float) -> str:
     return UNRESOLVED
 
 
+def enough_seeds(verdict: str, *matrices: np.ndarray) -> str:
+    """``verdict``, or not resolved when a side has fewer than ``MIN_SEEDS`` seeds."""
+    return verdict if min(len(m) for m in matrices) >= MIN_SEEDS else UNRESOLVED
+
+
 def combine(verdicts: Sequence[str]) -> str:
     if not verdicts:
         return UNRESOLVED
@@ -208,7 +212,8 @@ class Claim:
         if self.flat:
             return NO_VERDICT
         v = combine([s.verdict for s in self.statements])
-        return f"not resolved at {self.seeds} seeds" if v == UNRESOLVED else v
+        seeds = f"{self.seeds} seed" + ("" if self.seeds == 1 else "s")
+        return f"not resolved at {seeds}" if v == UNRESOLVED else v
 
 
 # =========================================================================== the data
@@ -217,6 +222,7 @@ class Evidence:
 
     def __init__(self, study: report.Study, boot: Bootstrap):
         self.study, self.boot = study, boot
+        self._episodes: dict[tuple[str, str], pd.DataFrame] = {}
 
     def has(self, env: str, protocol: str, algo: str) -> bool:
         t = self.study.tables.get((env, protocol))
@@ -237,15 +243,44 @@ class Evidence:
         m = a.pivot_table(index="seed", columns="bound", values="rise")
         return m[list(bounds)].to_numpy(np.float64)
 
-    def nominal(self, env: str, algo: str) -> np.ndarray:
-        """Per-seed nominal cost: the mismatch grid's gear = damping = 1 cell."""
+    @staticmethod
+    def nominal_cell(env: str) -> int:
+        """The mismatch grid's gear = damping = 1 cell: no force, nominal physics."""
         grid = pd.DataFrame(protocol_grid(env, "mismatch"))
-        cell = int(np.flatnonzero((grid["gear_scale"] == 1) & (grid["damping_scale"] == 1))[0])
-        return self.matrix(env, "mismatch", algo)[:, cell]
+        return int(np.flatnonzero((grid["gear_scale"] == 1) & (grid["damping_scale"] == 1))[0])
 
-    def augmented(self, env: str, protocol: str, algo: str) -> np.ndarray:
-        """The matrix with the nominal cost appended as a last column (resampled with it)."""
-        return np.column_stack([self.matrix(env, protocol, algo), self.nominal(env, algo)])
+    def nominal(self, env: str, algo: str) -> np.ndarray:
+        """Per-seed nominal cost (mean over the nominal cell's episodes)."""
+        return self.matrix(env, "mismatch", algo)[:, self.nominal_cell(env)]
+
+    def episodes(self, env: str, protocol: str, algo: str) -> pd.DataFrame:
+        key = (env, protocol)
+        if key not in self._episodes:
+            self._episodes[key] = self.study.episodes(env, protocol)
+        e = self._episodes[key]
+        return e[e["algo"] == algo] if len(e) else e
+
+    def shifts(self, env: str, protocol: str, algo: str) -> np.ndarray:
+        """Per-seed mean change of cost from nominal ``[seeds, configurations]``, paired by
+        episode: each configuration's episodes minus the nominal cell's episodes of the same
+        reset seed (so only the episodes both evaluated count)."""
+        ep = self.episodes(env, protocol, algo)
+        nom = self.episodes(env, "mismatch", algo)
+        seeds = sorted(self.study.tables[(env, protocol)].query("algo == @algo")["seed"].unique())
+        if len(nom):
+            nom = nom.loc[nom["config"] == self.nominal_cell(env),
+                          ["seed", "reset_seed", "discounted_cost"]]
+        pairs = (ep.merge(nom, on=["seed", "reset_seed"], suffixes=("", "_nominal"))
+                 if len(ep) and len(nom) else pd.DataFrame(columns=["seed"]))
+        lacking = sorted(int(x) for x in set(seeds) - set(pairs["seed"]))
+        if lacking:
+            raise ConfigError(f"{self.study.source or self.study.tracking_uri} lacks the "
+                              f"per-episode costs of {env} {protocol} or of its nominal "
+                              f"mismatch cell for {report.algo_label(algo)} seeds {lacking}: "
+                              "the sensitivity pairs episodes by reset seed")
+        pairs["shift"] = pairs["discounted_cost"] - pairs["discounted_cost_nominal"]
+        m = pairs.pivot_table(index="seed", columns="config", values="shift", aggfunc="mean")
+        return m.loc[seeds].to_numpy(np.float64)
 
     def flatness(self, env: str, protocol: str) -> tuple[float, str | None]:
         """Largest move of any algorithm's across-seed mean cost over the grid, and the
@@ -276,8 +311,9 @@ def _lower(ev: Evidence, ma, mb, env, protocol, a, b) -> tuple[Stat, Stat, str]:
 
 def lower_cost(ev: Evidence, env, protocol, a, b) -> Statement:
     """A's mean cost over the grid is lower than B's (difference of means and P(better))."""
-    d, p, verdict = _lower(ev, ev.matrix(env, protocol, a), ev.matrix(env, protocol, b), env,
-                           protocol, a, b)
+    ma, mb = ev.matrix(env, protocol, a), ev.matrix(env, protocol, b)
+    d, p, verdict = _lower(ev, ma, mb, env, protocol, a, b)
+    verdict = enough_seeds(verdict, ma, mb)
     la, lb = report.algo_label(a), report.algo_label(b)
     return Statement(f"{la} has a lower mean cost than {lb} ({env}, {protocol})",
                      "difference of grid means; P(cost lower)",
@@ -285,9 +321,10 @@ def lower_cost(ev: Evidence, env, protocol, a, b) -> Statement:
 
 
 def smaller(ev: Evidence, fn, what: str, env, protocol, a, b, *, ratio=False,
-            augmented=False) -> Statement:
-    """A's ``fn`` statistic is smaller than B's (CI of the ratio vs 1, or difference vs 0)."""
-    get = ev.augmented if augmented else ev.matrix
+            paired=False) -> Statement:
+    """A's ``fn`` statistic is smaller than B's (CI of the ratio vs 1, or difference vs 0);
+    ``paired``: of the episode-paired shifts from nominal instead of the costs."""
+    get = ev.shifts if paired else ev.matrix
     ma, mb = get(env, protocol, a), get(env, protocol, b)
     la, lb = report.algo_label(a), report.algo_label(b)
     if ratio:
@@ -297,7 +334,8 @@ def smaller(ev: Evidence, fn, what: str, env, protocol, a, b, *, ratio=False,
         s = ev.boot.diff(fn, ma, mb, what, env, protocol, a, b)
         name, verdict = f"{what} {la} − {lb}", below(s, 0.0)
     return Statement(f"{la} has a smaller {what} than {lb} ({env}, {protocol})",
-                     ("ratio" if ratio else "difference") + f" of {what}", [(name, s)], verdict)
+                     ("ratio" if ratio else "difference") + f" of {what}", [(name, s)],
+                     enough_seeds(verdict, ma, mb))
 
 
 # =========================================================================== the claims
@@ -336,8 +374,8 @@ def claim_c1(ev: Evidence) -> Claim:
                   lambda a, b: [lower_cost(ev, env, protocol, a, b),
                                 smaller(ev, error_bar, "error bar", env, protocol, a, b,
                                         ratio=True),
-                                smaller(ev, sensitivity, "sensitivity", env, protocol, a, b,
-                                        augmented=True)])
+                                smaller(ev, grid_mean, "sensitivity", env, protocol, a, b,
+                                        paired=True)])
 
 
 def claim_c2(ev: Evidence) -> Claim:
@@ -422,13 +460,15 @@ def claim_c4(ev: Evidence, bundle: Path) -> Claim:
             claim.statements.append(Statement(
                 f"{label}'s adversary does not run away ({env}): final saturation below "
                 f"{RUNAWAY_SATURATION:g}", "mean over seeds, last "
-                f"{FINAL_PHASE:.0%} of training", stats[:1], below(s, RUNAWAY_SATURATION)))
+                f"{FINAL_PHASE:.0%} of training", stats[:1],
+                enough_seeds(below(s, RUNAWAY_SATURATION), sat)))
             collapsed = below(n, COLLAPSE_NORM)
             claim.statements.append(Statement(
                 f"{label}'s adversary does not collapse ({env}): final force norm above "
                 f"{COLLAPSE_NORM:g} of its largest value", "mean over seeds, last "
                 f"{FINAL_PHASE:.0%} of training", stats[1:],
-                {HOLDS: CONTRADICTED, CONTRADICTED: HOLDS}.get(collapsed, UNRESOLVED)))
+                enough_seeds({HOLDS: CONTRADICTED, CONTRADICTED: HOLDS}.get(collapsed,
+                                                                            UNRESOLVED), norm)))
             claim.seeds = len(end) if not claim.seeds else min(claim.seeds, len(end))
         if (env, "mmddpg") in ends and (env, "rarl") in ends:
             d = ev.boot.diff(grid_mean, ends[(env, "mmddpg")][["saturation"]].to_numpy(),
@@ -439,8 +479,9 @@ def claim_c4(ev: Evidence, bundle: Path) -> Claim:
 
 def lower_rise(ev: Evidence, env: str, a: str, b: str, bounds: Sequence[float]) -> Statement:
     """A's cost rises less than B's under the trained attacker, over ``bounds``."""
-    d, p, verdict = _lower(ev, ev.attack_rise(env, a, bounds), ev.attack_rise(env, b, bounds),
-                           env, "attack", a, b)
+    ra, rb = ev.attack_rise(env, a, bounds), ev.attack_rise(env, b, bounds)
+    d, p, verdict = _lower(ev, ra, rb, env, "attack", a, b)
+    verdict = enough_seeds(verdict, ra, rb)
     la, lb = report.algo_label(a), report.algo_label(b)
     at = ", ".join(f"{x:g} N" for x in bounds)
     return Statement(f"{la}'s cost rises less than {lb}'s under a trained attacker ({env}, "
@@ -493,7 +534,11 @@ def claim_attack(ev: Evidence) -> list[Claim]:
 
 def nominal_rows(ev: Evidence) -> list[dict]:
     """Every algorithm's nominal cost (no force, nominal parameters) with its CI, and for
-    DDPG whether it is within seed noise of SB3 DDPG (SPEC §6)."""
+    DDPG whether it is no worse than SB3 DDPG (SPEC §6) beyond seed noise.
+
+    One-sided because the budgets differ: the reference is SB3 after 50k steps, the study
+    trains longer, and more training may lower the cost; only a cost higher than the
+    reference's by more than the two seed noises says our DDPG is broken."""
     rows = []
     for env in ev.study.envs:
         for algo in ev.study.algos(env):
@@ -507,8 +552,10 @@ def nominal_rows(ev: Evidence) -> list[dict]:
                 mean, std, n = SB3_DDPG_50K[env]
                 half = 1.96 * std / np.sqrt(n)  # the reference's own 95 % interval
                 d = Stat(s.value - mean, s.low - mean - half, s.high - mean + half)
-                row["reference"] = (mean, std, n, d,
-                                    HOLDS if d.low <= 0 <= d.high else CONTRADICTED)
+                relation = ("higher (worse)" if d.low > 0 else "lower (better)" if d.high < 0
+                            else "within seed noise")
+                row["reference"] = (mean, std, n, d, CONTRADICTED if d.low > 0 else HOLDS,
+                                    relation)
             rows.append(row)
     return rows
 
@@ -521,14 +568,15 @@ def sensitivity_rows(ev: Evidence) -> list[dict]:
             for algo in ev.study.algos(env):
                 if not (ev.has(env, protocol, algo) and ev.has(env, "mismatch", algo)):
                     continue
-                m = ev.augmented(env, protocol, algo)
+                m = ev.shifts(env, protocol, algo)
                 rows.append({"env": env, "protocol": protocol, "algo": algo,
-                             "nominal": float(m[:, -1].mean()),
-                             "sensitivity": ev.boot.one(sensitivity, m, "sens", env, protocol,
+                             "nominal": float(ev.nominal(env, algo).mean()),
+                             "sensitivity": ev.boot.one(grid_mean, m, "sens", env, protocol,
                                                         algo),
-                             "worst": ev.boot.one(worst_shift, m, "worst", env, protocol,
+                             "worst": ev.boot.one(worst_cell, m, "worst", env, protocol,
                                                   algo),
-                             "range": float(np.ptp(m[:, :-1].mean(axis=0))),
+                             "range": float(np.ptp(ev.matrix(env, protocol, algo)
+                                                   .mean(axis=0))),
                              "flat": flat is not None})
     return rows
 
@@ -581,13 +629,14 @@ def markdown(res: ClaimsResult) -> str:
              f"({res.boot.reps} replicates, seed {res.boot.seed}; seeds resampled jointly "
              "across configurations, each algorithm's independently). Error bar: mean over "
              "configurations of the across-seed std of per-seed mean costs (the paper's "
-             "error bars). Sensitivity: grid mean minus the nominal cost (no force, nominal "
-             "gear and damping), per seed.", "", "## Verdict rule", "", RULE, "",
+             "error bars). Sensitivity: the mean change of cost from the nominal cost (no force, "
+             "nominal gear and damping), each episode paired with the nominal episode of the "
+             "same reset seed, per seed.", "", "## Verdict rule", "", RULE, "",
              "## Summary", ""]
     lines += md(["claim", "what", "verdict"],
                 [[c.key, c.title, f"**{c.verdict}**"] for c in res.claims]
-                + [[f"nominal {r['env']}", "our DDPG's nominal cost within seed noise of "
-                    "SB3 DDPG (SPEC §6)", f"**{r['reference'][4]}**"]
+                + [[f"nominal {r['env']}", "our DDPG's nominal cost no worse than SB3 "
+                    "DDPG's (SPEC §6) beyond seed noise", f"**{r['reference'][4]}**"]
                    for r in res.nominal if r.get("reference")])
     for c in res.claims:
         lines += [f"## {c.key}: {c.title}", "", f"> {c.quote}", "",
@@ -604,11 +653,13 @@ def markdown(res: ClaimsResult) -> str:
                         [[s.text, s.statistic, "; ".join(f"{n} = {v.text()}" for n, v in s.stats),
                           s.verdict] for s in c.statements])
     lines += ["## Sensitivity per protocol", "",
-              "How far each protocol moves each algorithm's cost from its nominal cost "
-              "(mean over seeds of grid mean − nominal, and of worst configuration − nominal); "
-              "range: max − min over configurations of the across-seed mean cost.", ""]
-    lines += md(["env", "protocol", "algorithm", "nominal", f"grid mean − nominal [{conf} CI]",
-                 f"worst − nominal [{conf} CI]", "range over grid", "separates?"],
+              "How far each protocol moves each algorithm's cost from its nominal cost, "
+              "paired by episode (mean over seeds of the grid's mean shift, and of the worst "
+              "configuration's shift; only the episodes whose reset seeds the nominal cell also "
+              "played count: its first 100); range: max − min over configurations of the "
+              "across-seed mean cost.", ""]
+    lines += md(["env", "protocol", "algorithm", "nominal", f"mean shift from nominal [{conf} CI]",
+                 f"worst configuration's shift [{conf} CI]", "range over grid", "separates?"],
                 [[r["env"], r["protocol"], report.algo_label(r["algo"]), report._num(r["nominal"], 3),
                   r["sensitivity"].text(), r["worst"].text(), f"{r['range']:.3g}",
                   f"no (range < {FLAT_TOL:g})" if r["flat"] else "yes"]
@@ -616,17 +667,18 @@ def markdown(res: ClaimsResult) -> str:
     lines += ["## Nominal performance vs SB3 DDPG (SPEC §6)", "", f"> {QUOTES['nominal']}",
               "", "Nominal cost: the mismatch grid's gear = damping = 1 cell (no force). SB3 "
               "DDPG reference: 50k steps, 5 seeds, 50 episodes (SPEC §6); ours: the study's "
-              "budget. DDPG is *within seed noise* (holds) when the CI of our mean minus the "
-              "reference, widened by the reference's own 95 % half-width, contains 0.", ""]
+              "budget, so the check is one-sided: more training may lower the cost. Our DDPG "
+              "holds when the CI of our mean minus the reference, widened by the reference's "
+              "own 95 % half-width, does not lie above 0 (higher, worse, is contradicted).", ""]
     rows = []
     for r in res.nominal:
         ref = r.get("reference")
         rows.append([r["env"], report.algo_label(r["algo"]), r["seeds"], r["stat"].text(),
                      report._num(r["std"], 3),
                      f"{ref[0]} ± {ref[1]} (n={ref[2]}); diff {ref[3].text()}" if ref else "",
-                     ref[4] if ref else ""])
+                     f"{ref[4]}: {ref[5]}" if ref else ""])
     lines += md(["env", "algorithm", "seeds", f"nominal cost [{conf} CI]", "std over seeds",
-                 "SB3 DDPG 50k", "within seed noise"], rows)
+                 "SB3 DDPG 50k", "no worse"], rows)
     return "\n".join(lines)
 
 

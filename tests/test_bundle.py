@@ -351,6 +351,6 @@ def test_report_and_claims_with_the_attack_from_bundle_store_and_import(attacked
     (claim,) = [c for c in res.claims if c.key == "A reacher"]
     assert [s.text for s in claim.statements] == [
         "MMDDPG's cost rises less than DDPG's under a trained attacker (reacher, bounds 1 N)"]
-    assert claim.verdict in ("holds", "contradicted", "not resolved at 2 seeds")
+    assert claim.verdict == "not resolved at 2 seeds"  # fewer than claims.MIN_SEEDS
     assert "## A reacher: reacher, trained attacker: MMDDPG's cost rises least" \
         in claims.markdown(res)

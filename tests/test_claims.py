@@ -20,26 +20,36 @@ SEEDS = 8
 REPS = 200
 
 
-def write_bundle(root, cost, adversary=(0.1, 0.3), seeds=SEEDS, rise=None):
+def write_bundle(root, cost, adversary=(0.1, 0.3), seeds=SEEDS, rise=None,
+                 episodes=(("disturbance", 2), ("mismatch", 2)), spread=0.0):
     """A bundle in the real layout. ``cost(env, algo, seed, load, rng) -> mean cost`` where
     ``load`` in [0, 1] is how hard the configuration is; ``adversary`` is MMDDPG's final
     (saturation, force norm as a fraction of its largest); ``rise(env, algo, seed, bound,
     rng)``, when given, the attacker's rise over the nominal cost in an ``attack.parquet``
-    (Reacher only, so Pusher's attack claim has no data)."""
+    (Reacher only, so Pusher's attack claim has no data); ``seeds``: a number, or one per
+    algorithm. Episode ``e`` of every configuration and protocol has reset seed ``100 + e``
+    (common random numbers, as the evaluation draws them) and costs ``spread * e`` more than
+    the configuration's cost, as an episode's target position moves a Reacher cost."""
     rng = np.random.default_rng(0)
     for env in ("reacher", "pusher"):
         for algo in ALGOS:
-            for seed in range(seeds):
+            for seed in range(seeds[algo] if isinstance(seeds, dict) else seeds):
                 d = bd.run_dir(root, env, algo, seed)
                 d.mkdir(parents=True)
-                for protocol in ("disturbance", "mismatch"):
+                for protocol, n in episodes:
                     grid = pd.DataFrame(protocol_grid(env, protocol))
                     load = np.linspace(0, 1, len(grid))
                     if protocol == "mismatch":  # the nominal cell is the easiest
                         nominal = (grid["gear_scale"] == 1) & (grid["damping_scale"] == 1)
                         load = np.where(nominal, 0.0, np.maximum(load, 0.05))
-                    grid["mean_cost"] = [cost(env, algo, seed, x, rng) for x in load]
-                    grid["std_cost"], grid["episodes"] = 1.0, 2
+                    ep = pd.concat([grid.assign(config=np.arange(len(grid)), episode=e,
+                                                reset_seed=100 + e) for e in range(n)])
+                    ep["discounted_cost"] = (np.tile([cost(env, algo, seed, x, rng)
+                                                      for x in load], n)
+                                             + spread * ep["episode"])
+                    ep.to_parquet(d / f"{protocol}_episodes.parquet", index=False)
+                    grid["mean_cost"] = ep.groupby("config")["discounted_cost"].mean().to_numpy()
+                    grid["std_cost"], grid["episodes"] = 1.0, n
                     grid.to_parquet(d / f"{protocol}.parquet", index=False)
                 steps = np.arange(1, 101) * 1000
                 sat, norm = adversary if algo == "mmddpg" else (0.9, 0.8)
@@ -90,6 +100,46 @@ def test_clearly_better_holds(tmp_path):
     sens = {(r["env"], r["protocol"], r["algo"]): r for r in res.sensitivity}
     r = sens[("reacher", "disturbance", "ddpg")]
     assert r["sensitivity"].low > 1 and not r["flat"]  # 8 × mean load ≈ 4 above nominal
+    # SB3 DDPG's 50k cost (SPEC §6) is 5.12 on Reacher, 28.8 on Pusher; this DDPG costs ~20
+    ref = {r["env"]: r["reference"][4:] for r in res.nominal if r.get("reference")}
+    assert ref == {"reacher": ("contradicted", "higher (worse)"),
+                   "pusher": ("holds", "lower (better)")}, ref
+
+
+def test_sensitivity_pairs_each_episode_with_the_nominal_one(tmp_path):
+    """500 force episodes against 100 nominal ones, whose costs differ by episode: only a
+    paired shift recovers what the force did (an unpaired one adds the episodes' spread)."""
+    def cost(env, algo, seed, load, rng):
+        return 10 + seed + (2 * load if algo == "mmddpg" else 0.0)
+
+    root = write_bundle(tmp_path / "b", cost, spread=5.0,
+                        episodes=(("disturbance", 4), ("mismatch", 2)))
+    res = claims.check_claims(root, reps=REPS)
+    sens = {(r["env"], r["protocol"], r["algo"]): r for r in res.sensitivity}
+    for env in ("reacher", "pusher"):
+        ddpg, mmddpg = sens[(env, "disturbance", "ddpg")], sens[(env, "disturbance", "mmddpg")]
+        assert ddpg["sensitivity"].value == ddpg["worst"].value == 0  # not +5: unmoved
+        assert ddpg["sensitivity"].low == ddpg["sensitivity"].high == 0
+        assert mmddpg["sensitivity"].value == pytest.approx(1.0)  # 2 × the mean load ½
+        assert mmddpg["worst"].value == pytest.approx(2.0)
+    (c1,) = [c for c in res.claims if c.key == "C1"]
+    (s,) = [s for s in c1.statements if s.text.startswith("MMDDPG has a smaller sensitivity "
+                                                          "than DDPG")]
+    assert s.stats[0][1].value == pytest.approx(1.0) and s.verdict == "contradicted"
+
+
+def test_a_side_with_too_few_seeds_is_not_resolved(tmp_path):
+    """One or two seeds give a bootstrap with no spread: no verdict is read from them."""
+    def cost(env, algo, seed, load, rng):
+        return (10 if algo in ("mmddpg", "rarl") else 20) + load + rng.normal(0, 0.05)
+
+    got, res = verdicts(write_bundle(tmp_path / "b", cost, seeds={
+        **dict.fromkeys(ALGOS, SEEDS), "rarl": claims.MIN_SEEDS - 1}))
+    (c1,) = [c for c in res.claims if c.key == "C1"]
+    by = {s.text: s.verdict for s in c1.statements}
+    assert by["MMDDPG has a lower mean cost than DDPG (reacher, disturbance)"] == "holds"
+    assert by["RARL has a lower mean cost than DDPG (reacher, disturbance)"] == "not resolved"
+    assert got["C1"] == f"not resolved at {claims.MIN_SEEDS - 1} seeds", got
 
 
 def test_clearly_worse_is_contradicted(tmp_path):
@@ -158,3 +208,8 @@ def test_bad_input_is_a_clear_error(tmp_path):
         claims.check_claims(tmp_path)
     with pytest.raises(ConfigError, match="bootstrap_reps=0"):
         claims.check_claims(tmp_path, reps=0)
+    root = write_bundle(tmp_path / "b", lambda *a: 10.0, seeds=3)
+    (bd.run_dir(root, "pusher", "ddpg", 1) / "disturbance_episodes.parquet").unlink()
+    with pytest.raises(ConfigError, match=r"lacks the per-episode costs of pusher disturbance "
+                       r"or of its nominal mismatch cell for DDPG seeds \[1\]"):
+        claims.check_claims(root, reps=REPS)
