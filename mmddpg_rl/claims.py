@@ -300,6 +300,21 @@ class Evidence:
                      + "): this protocol cannot separate robustness, so no verdict is read "
                      "into it")
 
+    def scale(self, env: str, protocol: str) -> str | None:
+        """How far the grid moves each algorithm's across-seed mean cost, next to its nominal
+        cost and that cost's spread over seeds: whether a difference between algorithms is
+        one of robustness or of nominal performance."""
+        parts = []
+        for a in self.study.algos(env):
+            if self.has(env, protocol, a) and self.has(env, "mismatch", a):
+                move = float(np.ptp(self.matrix(env, protocol, a).mean(axis=0)))
+                nom = self.nominal(env, a)
+                spread = f" ± {nom.std(ddof=1):.2g} over seeds" if len(nom) > 1 else ""
+                parts.append(f"{report.algo_label(a)} {move:.3g} ({100 * move / nom.mean():.2g} "
+                             f"% of its nominal cost {nom.mean():.3g}{spread})")
+        return (f"the {env} {protocol} grid moves the across-seed mean cost by (max − min over "
+                "configurations): " + ", ".join(parts)) if parts else None
+
 
 def _lower(ev: Evidence, ma, mb, env, protocol, a, b) -> tuple[Stat, Stat, str]:
     """The comparison rule on score matrices: difference of means, P(lower), verdict."""
@@ -352,6 +367,8 @@ def _claim(ev: Evidence, key: str, title: str, pairs, env: str, protocol: str,
     """A claim made of ``statements(a, b)`` for each pair whose algorithms are bundled."""
     claim = Claim(key, title, QUOTES[key.split()[0]])
     _, claim.flat = ev.flatness(env, protocol)
+    if not claim.flat and (scale := ev.scale(env, protocol)):
+        claim.notes.append(scale)
     wanted = _ordered_union(pairs)
     missing = [x for x in wanted if not ev.has(env, protocol, x)]
     if missing:

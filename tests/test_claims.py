@@ -97,6 +97,10 @@ def test_clearly_better_holds(tmp_path):
                    "C4": "holds", "A": "not evaluated"}, got
     md = claims.markdown(res)
     assert claims.QUOTES["C2"] in md and "## Verdict rule" in md
+    (c1,) = [c for c in res.claims if c.key == "C1"]  # the scale of the grid's effect
+    (scale,) = [n for n in c1.notes if n.startswith("the reacher disturbance grid moves")]
+    assert re.search(r"MMDDPG 0\.[3-7]\d* \(\d\.?\d* % of its nominal cost 10\.?\d* ± 0\.\d+ "
+                     r"over seeds\), DDPG \d", scale), scale
     sens = {(r["env"], r["protocol"], r["algo"]): r for r in res.sensitivity}
     r = sens[("reacher", "disturbance", "ddpg")]
     assert r["sensitivity"].low > 1 and not r["flat"]  # 8 × mean load ≈ 4 above nominal
