@@ -282,12 +282,15 @@ class Evidence:
         m = pairs.pivot_table(index="seed", columns="config", values="shift", aggfunc="mean")
         return m.loc[seeds].to_numpy(np.float64)
 
+    def grid_move(self, env: str, protocol: str, algo: str) -> float:
+        """Max − min over configurations of the across-seed mean cost."""
+        return float(np.ptp(self.matrix(env, protocol, algo).mean(axis=0)))
+
     def flatness(self, env: str, protocol: str) -> tuple[float, str | None]:
         """Largest move of any algorithm's across-seed mean cost over the grid, and the
         sentence saying the protocol separates nothing (``None`` when it does)."""
         algos = self.study.algos(env)
-        ranges = {a: float(np.ptp(self.matrix(env, protocol, a).mean(axis=0)))
-                  for a in algos if self.has(env, protocol, a)}
+        ranges = {a: self.grid_move(env, protocol, a) for a in algos if self.has(env, protocol, a)}
         if not ranges:
             return np.nan, None
         top = max(ranges.values())
@@ -307,7 +310,7 @@ class Evidence:
         parts = []
         for a in self.study.algos(env):
             if self.has(env, protocol, a) and self.has(env, "mismatch", a):
-                move = float(np.ptp(self.matrix(env, protocol, a).mean(axis=0)))
+                move = self.grid_move(env, protocol, a)
                 nom = self.nominal(env, a)
                 spread = f" ± {nom.std(ddof=1):.2g} over seeds" if len(nom) > 1 else ""
                 parts.append(f"{report.algo_label(a)} {move:.3g} ({100 * move / nom.mean():.2g} "
@@ -321,14 +324,13 @@ def _lower(ev: Evidence, ma, mb, env, protocol, a, b) -> tuple[Stat, Stat, str]:
     d = ev.boot.diff(grid_mean, ma, mb, "mean", env, protocol, a, b)
     p = ev.boot.improvement(ma, mb, env, protocol, a, b)
     va, vp = below(d, 0.0), below(Stat(-p.value, -p.high, -p.low), -0.5)  # P above ½
-    return d, p, (va if va == vp else UNRESOLVED)  # both must agree
+    return d, p, enough_seeds(va if va == vp else UNRESOLVED, ma, mb)  # both must agree
 
 
 def lower_cost(ev: Evidence, env, protocol, a, b) -> Statement:
     """A's mean cost over the grid is lower than B's (difference of means and P(better))."""
-    ma, mb = ev.matrix(env, protocol, a), ev.matrix(env, protocol, b)
-    d, p, verdict = _lower(ev, ma, mb, env, protocol, a, b)
-    verdict = enough_seeds(verdict, ma, mb)
+    d, p, verdict = _lower(ev, ev.matrix(env, protocol, a), ev.matrix(env, protocol, b), env,
+                           protocol, a, b)
     la, lb = report.algo_label(a), report.algo_label(b)
     return Statement(f"{la} has a lower mean cost than {lb} ({env}, {protocol})",
                      "difference of grid means; P(cost lower)",
@@ -496,9 +498,8 @@ def claim_c4(ev: Evidence, bundle: Path) -> Claim:
 
 def lower_rise(ev: Evidence, env: str, a: str, b: str, bounds: Sequence[float]) -> Statement:
     """A's cost rises less than B's under the trained attacker, over ``bounds``."""
-    ra, rb = ev.attack_rise(env, a, bounds), ev.attack_rise(env, b, bounds)
-    d, p, verdict = _lower(ev, ra, rb, env, "attack", a, b)
-    verdict = enough_seeds(verdict, ra, rb)
+    d, p, verdict = _lower(ev, ev.attack_rise(env, a, bounds), ev.attack_rise(env, b, bounds),
+                           env, "attack", a, b)
     la, lb = report.algo_label(a), report.algo_label(b)
     at = ", ".join(f"{x:g} N" for x in bounds)
     return Statement(f"{la}'s cost rises less than {lb}'s under a trained attacker ({env}, "
@@ -592,8 +593,7 @@ def sensitivity_rows(ev: Evidence) -> list[dict]:
                                                         algo),
                              "worst": ev.boot.one(worst_cell, m, "worst", env, protocol,
                                                   algo),
-                             "range": float(np.ptp(ev.matrix(env, protocol, algo)
-                                                   .mean(axis=0))),
+                             "range": ev.grid_move(env, protocol, algo),
                              "flat": flat is not None})
     return rows
 
