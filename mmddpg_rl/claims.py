@@ -674,9 +674,10 @@ def markdown(res: ClaimsResult) -> str:
               "paired by episode (mean over seeds of the grid's mean shift, and of the worst "
               "configuration's shift; only the episodes whose reset seeds the nominal cell also "
               "played count: its first 100); range: max − min over configurations of the "
-              "across-seed mean cost.", ""]
+              "across-seed mean cost. The last column is the protocol's, not the row's: it "
+              f"separates when any algorithm's range reaches {FLAT_TOL:g}.", ""]
     lines += md(["env", "protocol", "algorithm", "nominal", f"mean shift from nominal [{conf} CI]",
-                 f"worst configuration's shift [{conf} CI]", "range over grid", "separates?"],
+                 f"worst configuration's shift [{conf} CI]", "range over grid", "protocol separates?"],
                 [[r["env"], r["protocol"], report.algo_label(r["algo"]), report._num(r["nominal"], 3),
                   r["sensitivity"].text(), r["worst"].text(), f"{r['range']:.3g}",
                   f"no (range < {FLAT_TOL:g})" if r["flat"] else "yes"]
