@@ -677,7 +677,8 @@ def markdown(res: ClaimsResult) -> str:
               "across-seed mean cost. The last column is the protocol's, not the row's: it "
               f"separates when any algorithm's range reaches {FLAT_TOL:g}.", ""]
     lines += md(["env", "protocol", "algorithm", "nominal", f"mean shift from nominal [{conf} CI]",
-                 f"worst configuration's shift [{conf} CI]", "range over grid", "protocol separates?"],
+                 f"worst configuration's shift [{conf} CI]", "range over grid",
+                 "protocol separates?"],
                 [[r["env"], r["protocol"], report.algo_label(r["algo"]), report._num(r["nominal"], 3),
                   r["sensitivity"].text(), r["worst"].text(), f"{r['range']:.3g}",
                   f"no (range < {FLAT_TOL:g})" if r["flat"] else "yes"]
