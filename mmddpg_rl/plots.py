@@ -125,6 +125,9 @@ def save(fig, path_stem) -> list[str]:
     """Write ``<stem>.png`` and ``<stem>.svg``; returns the paths."""
     paths = [f"{path_stem}.png", f"{path_stem}.svg"]
     fig.savefig(paths[0], dpi=130, bbox_inches="tight")
-    fig.savefig(paths[1], bbox_inches="tight")
+    # no date and fixed element ids: the same tables give byte-identical SVGs, so a
+    # regenerated figure in a results bundle shows in git only when its content changed
+    with matplotlib.rc_context({"svg.hashsalt": "mmddpg_rl"}):
+        fig.savefig(paths[1], bbox_inches="tight", metadata={"Date": None})
     plt.close(fig)
     return paths

@@ -346,3 +346,20 @@ def test_report_cache_is_per_user_and_checked_against_the_store(tiny_study, tmp_
     again = report.load_study(uri, study="tiny").tables[("reacher", "mismatch")]
     assert f.read_bytes() == good
     pd.testing.assert_frame_equal(t, again)
+
+
+def test_a_regenerated_figure_is_byte_identical(tmp_path):
+    """plots.save writes no date and fixed SVG ids, so regenerating a bundle's figures from
+    the same tables changes no file (checked on the elements that carried them: clip paths
+    of filled areas, and the metadata)."""
+    from mmddpg_rl import plots
+
+    def figure():
+        fig, ax = plots.plt.subplots()
+        ax.fill_between([0, 1, 2], [0, 1, 0], [1, 2, 1], alpha=0.2)
+        ax.plot([0, 1, 2], [1, 0, 1])
+        return fig
+
+    first, second = plots.save(figure(), tmp_path / "a"), plots.save(figure(), tmp_path / "b")
+    for a, b in zip(first, second):
+        assert Path(a).read_bytes() == Path(b).read_bytes(), b
