@@ -18,6 +18,7 @@ attack:                # the attack protocol's defaults (conf/evaluate.yaml)
   steps: 20000
   learning_starts: 5000
   batch_size: 128
+  hidden: [128, 128]
   attacker_seeds: [0, 1]
   episodes: 100
 

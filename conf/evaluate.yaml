@@ -17,6 +17,7 @@ attack:               # protocols=[attack]: a DDPG force attacker trained agains
   steps: 20000        # attacker training steps per bound and attacker seed
   learning_starts: 5000   # of which uniform random forces, no updates
   batch_size: 128
+  hidden: [128, 128]    # the attacker's actor and critic hidden sizes (docs/attack.md, "Width")
   attacker_seeds: [0, 1]
   episodes: 100       # evaluation episodes per condition (nominal, random, attacker)
 mlflow:

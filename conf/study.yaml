@@ -22,6 +22,7 @@ attack:                 # with protocols=[...,attack]: recipes/evaluate.py's att
   steps: 20000          # attacker training steps per bound and attacker seed
   learning_starts: 5000 # of which uniform random forces, no updates
   batch_size: 128
+  hidden: [128, 128]     # the attacker's networks (docs/attack.md, "Width")
   attacker_seeds: [0, 1]
   episodes: 100         # evaluation episodes per condition (nominal, random, attacker)
 jobs: 1                 # parallel runs; 2 on a 2-core machine with torch_threads=1

@@ -135,6 +135,7 @@ class AttackProtocolConfig:
     steps: int = 20_000  # attacker training steps per bound and seed
     learning_starts: int = 5_000  # of which uniform random forces, no updates
     batch_size: int = 128
+    hidden: list[int] = field(default_factory=lambda: [128, 128])  # the attacker's networks
     attacker_seeds: list[int] = field(default_factory=lambda: [0, 1])
     episodes: int = 100  # evaluation episodes per condition
 

@@ -127,8 +127,9 @@ def attack_settings(attack: Mapping | None, seed: int) -> tuple[list[float] | No
         raise ConfigError(f"attack.bounds: {err}") from None
     except (TypeError, ValueError):
         raise bad_value("attack.bounds", bounds, allowed) from None
-    if "attacker_seeds" in a:
-        a["attacker_seeds"] = tuple(a["attacker_seeds"])
+    for key in ("attacker_seeds", "hidden"):
+        if key in a:
+            a[key] = tuple(a[key])
     known = set(AttackSettings.__dataclass_fields__) - {"algo", "seed"}
     unknown = sorted(set(a) - known)
     if unknown:

@@ -177,6 +177,7 @@ def attack_tag(attack: Mapping, env: str, metrics: Mapping) -> str:
     bounds = bounds or DEFAULT_BOUNDS[env]
     return (f"bounds={','.join(f'{b:g}' for b in bounds)} steps={s.steps} "
             f"learning_starts={s.learning_starts} batch_size={s.batch_size} "
+            f"hidden={','.join(map(str, s.hidden))} "
             f"attacker_seeds={','.join(map(str, s.attacker_seeds))} episodes={s.episodes}; "
             f"results {attack_stamp(metrics)}")
 

@@ -57,6 +57,8 @@ def test_attack_never_changes_the_user_and_repeats_exactly():
     (dict(bound=1.0, body="no_such_body"), "body='no_such_body'"),
     (dict(bound=1.0, settings=AttackSettings(steps=10, learning_starts=10)),
      "attack.learning_starts=10"),
+    (dict(bound=1.0, settings=AttackSettings(hidden=())), "attack.hidden=[]"),
+    (dict(bound=1.0, settings=AttackSettings(hidden=(64, 0))), "attack.hidden=[64, 0]"),
 ])
 def test_attack_refuses_bad_input_in_one_line(kwargs, needle):
     with pytest.raises(ConfigError) as err:

@@ -192,8 +192,8 @@ def test_study_resumed_from_a_bundle_skips_exactly_the_bundled_runs(published, t
 ATTACK = ["protocols=[disturbance,mismatch,attack]", "attack.bounds=[1.0]", "attack.steps=150",
           "attack.learning_starts=100", "attack.batch_size=16", "attack.episodes=3",
           "attack.attacker_seeds=[0]"]
-ATTACK_SETTINGS = ("bounds=1 steps=150 learning_starts=100 batch_size=16 attacker_seeds=0 "
-                   "episodes=3; results ")
+ATTACK_SETTINGS = ("bounds=1 steps=150 learning_starts=100 batch_size=16 hidden=128,128 "
+                   "attacker_seeds=0 episodes=3; results ")
 ATTACK_FILES = {"attack.parquet", "attack_episodes.parquet", "attack_training.parquet"}
 
 

@@ -87,6 +87,9 @@ class AttackSettings:
     steps: int = 20_000
     learning_starts: int = 5_000
     batch_size: int = 128
+    # the attacker's actor and critic hidden sizes: narrower than the paper's [256, 256] for
+    # speed, measured as strong against the published policies (docs/attack.md, "Width")
+    hidden: tuple[int, ...] = (128, 128)
     attacker_seeds: tuple[int, ...] = (0, 1)
     episodes: int = 100
     seed: int = 0  # the evaluation episodes' seed (the protocols' scheme)
@@ -101,6 +104,10 @@ class AttackSettings:
                 or not 0 <= self.learning_starts < self.steps):
             raise bad_value("attack.learning_starts", self.learning_starts,
                             f"an integer in [0, steps={self.steps})")
+        hidden = list(self.hidden)
+        if not hidden or any(isinstance(h, bool) or not isinstance(h, int) or h < 1
+                             for h in hidden):
+            raise bad_value("attack.hidden", hidden, "a non-empty list of integers >= 1")
         seeds = list(self.attacker_seeds)
         if not seeds or len(set(seeds)) != len(seeds):
             raise bad_value("attack.attacker_seeds", seeds, "a non-empty list of distinct seeds")
@@ -263,11 +270,11 @@ def _attack(task, user_nets, obs_dim: int, bound: float, s: AttackSettings, prog
     low, high = -bound * torch.ones(d), bound * torch.ones(d)
     seeds = [s.attacker_seeds[i % S] * 100_003 + i // S for i in range(n)]
     actor = _Stack(_instance_init(lambda: _actor_net(make_actor(
-        obs_dim, low, high, out_key=ADVERSARY_ACTION, hidden=a.actor_hidden,
+        obs_dim, low, high, out_key=ADVERSARY_ACTION, hidden=s.hidden,
         hidden_activation=a.actor_activation)), seeds), trainable=True)
     critic = _Stack(_instance_init(lambda: make_critic(
         ["observation", ADVERSARY_ACTION], obs_dim + d, out_key="attack_value",
-        hidden=a.critic_hidden, hidden_activation=a.critic_activation).module,
+        hidden=s.hidden, hidden_activation=a.critic_activation).module,
         [x + 7 for x in seeds]), trainable=True)
     targets = {"actor": actor.params.data.clone(), "critic": critic.params.data.clone()}
     opt_actor = torch.optim.Adam(actor.weights(), lr=a.adversary_lr, fused=True)
