@@ -56,6 +56,9 @@ NOT_EVALUATED = "not evaluated"
 FLAT_TOL = 1e-3
 #: fewer training seeds than this on either side of a statement: not resolved
 MIN_SEEDS = 3
+#: a grid that moves every algorithm's cost by less than this share of its nominal cost's
+#: std over seeds is said (not judged) to measure the seeds' spread, not the grid's effect
+SPREAD_SHARE = 0.1
 #: training phase read for the adversary's end state: the last fifth of logged steps
 FINAL_PHASE = 0.2
 #: saturation (fraction of outputs within 1 % of the bound) above which it ran away
@@ -307,7 +310,7 @@ class Evidence:
         """How far the grid moves each algorithm's across-seed mean cost, next to its nominal
         cost and that cost's spread over seeds: whether a difference between algorithms is
         one of robustness or of nominal performance."""
-        parts = []
+        parts, small = [], []
         for a in self.study.algos(env):
             if self.has(env, protocol, a) and self.has(env, "mismatch", a):
                 move = self.grid_move(env, protocol, a)
@@ -315,8 +318,17 @@ class Evidence:
                 spread = f" ± {nom.std(ddof=1):.2g} over seeds" if len(nom) > 1 else ""
                 parts.append(f"{report.algo_label(a)} {move:.3g} ({100 * move / nom.mean():.2g} "
                              f"% of its nominal cost {nom.mean():.3g}{spread})")
-        return (f"the {env} {protocol} grid moves the across-seed mean cost by (max − min over "
-                "configurations): " + ", ".join(parts)) if parts else None
+                small.append(len(nom) > 1 and move < SPREAD_SHARE * nom.std(ddof=1))
+        if not parts:
+            return None
+        note = (f"the {env} {protocol} grid moves the across-seed mean cost by (max − min over "
+                "configurations): " + ", ".join(parts))
+        if all(small):  # a verdict here still stands; the reader should know what it is about
+            note += (f". Every move is under {SPREAD_SHARE:g} of that algorithm's nominal "
+                     "cost's std over seeds, so this grid's error bars and differences of "
+                     "means are differences between the seeds' nominal performance, not "
+                     "sensitivity to the grid")
+        return note
 
 
 def _lower(ev: Evidence, ma, mb, env, protocol, a, b) -> tuple[Stat, Stat, str]:

@@ -101,6 +101,7 @@ def test_clearly_better_holds(tmp_path):
     (scale,) = [n for n in c1.notes if n.startswith("the reacher disturbance grid moves")]
     assert re.search(r"MMDDPG 0\.[3-7]\d* \(\d\.?\d* % of its nominal cost 10\.?\d* ± 0\.\d+ "
                      r"over seeds\), DDPG \d", scale), scale
+    assert "nominal performance, not sensitivity" not in scale  # the grid moves costs
     sens = {(r["env"], r["protocol"], r["algo"]): r for r in res.sensitivity}
     r = sens[("reacher", "disturbance", "ddpg")]
     assert r["sensitivity"].low > 1 and not r["flat"]  # 8 × mean load ≈ 4 above nominal
@@ -179,6 +180,20 @@ def test_a_flat_grid_gets_no_verdict_but_its_number(tmp_path):
     assert "reacher disturbance: across all 20 configurations no algorithm's mean cost " \
            "moves by more than 1e-05" in md
     assert "| reacher | disturbance | MMDDPG |" in md and "no (range < 0.001)" in md
+
+
+def test_a_grid_that_moves_costs_less_than_the_seeds_differ_says_so(tmp_path):
+    """Above FLAT_TOL the verdicts stand, but a grid whose effect is far below the seeds'
+    spread of nominal cost is named as measuring that spread (Reacher's force grid)."""
+    def cost(env, algo, seed, load, rng):
+        return (10 if algo == "mmddpg" else 20) + 0.01 * load + seed
+
+    _, res = verdicts(write_bundle(tmp_path / "b", cost))
+    (c1,) = [c for c in res.claims if c.key == "C1"]
+    (scale,) = [n for n in c1.notes if n.startswith("the reacher disturbance grid moves")]
+    assert "MMDDPG 0.01 (" in scale and scale.endswith(
+        "differences between the seeds' nominal performance, not sensitivity to the grid"), scale
+    assert c1.verdict != claims.NO_VERDICT  # a note, not a change of the rule
 
 
 def test_attack_claim_from_the_rises(tmp_path):
