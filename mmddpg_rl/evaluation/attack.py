@@ -13,8 +13,8 @@ time limit keeps bootstrapping, as in training), ½·MSE; the actor ascends ``Q(
 through the frozen critic; OU exploration in units of the bound; soft targets. Rates, τ, γ,
 activations and the OU settings are the paper's (``AlgoConfig``, Table II): critic 1e-3,
 attacker 1e-4 (the paper's adversary rate), τ = 0.005, γ = 0.99. The networks are [128,
-128] (``AttackSettings.hidden``), not the paper's [256, 256]: measured as strong against
-the published policies at a third of the update's cost (docs/attack.md, "Width").
+128] (``AttackSettings.hidden``), not the paper's [256, 256]: within a few points of its
+rise wherever an attack hurts, at a third of the update's cost (docs/attack.md, "Width").
 
 Every (policy, attacker seed) pair is one *instance*; all instances train together in one
 process: their networks are stacked (``TensorDict.from_modules``) and run under
@@ -91,7 +91,7 @@ class AttackSettings:
     learning_starts: int = 5_000
     batch_size: int = 128
     # the attacker's actor and critic hidden sizes: narrower than the paper's [256, 256] for
-    # speed, measured as strong against the published policies (docs/attack.md, "Width")
+    # speed, measured nearly as strong where an attack hurts (docs/attack.md, "Width")
     hidden: tuple[int, ...] = (128, 128)
     attacker_seeds: tuple[int, ...] = (0, 1)
     episodes: int = 100
