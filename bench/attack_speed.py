@@ -1,7 +1,8 @@
 """How long the attack protocol takes: P policies attacked together at one bound.
 
 ``python bench/attack_speed.py [--env reacher] [--policies 10] [--steps 2000]
-[--learning-starts 500] [--episodes 20] [--bundle results/paper --algo ddpg]``
+[--learning-starts 500] [--episodes 20] [--bundle results/paper --algo ddpg]
+[--width 256]``
 
 Times ``evaluation.attack`` with P policies x 2 attacker seeds in one process (the default
 protocol's layout), in three parts: the random phase (env steps only), the learning phase
@@ -9,7 +10,8 @@ protocol's layout), in three parts: the random phase (env steps only), the learn
 rate and extrapolates to the default budget (20k steps, 5k random, 100 episodes), the
 issue's target being all 10 policies of an (env, algo) attacked at one bound in under 15
 minutes on 2 cores. Policies come from a results bundle when one is given (``--bundle``),
-else freshly initialised actors (the same arithmetic).
+else freshly initialised actors (the same arithmetic). ``--width`` sets both attacker
+hidden layers (default: the protocol's, ``AttackSettings.hidden``).
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ def main() -> None:
     p.add_argument("--bundle", default=None)
     p.add_argument("--algo", default="ddpg")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--width", type=int, default=None, help="attacker hidden size")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     users = policies(args.env, args.policies, args.bundle, args.algo)
@@ -56,7 +59,8 @@ def main() -> None:
         marks.append((step, time.perf_counter()))
 
     def timed(steps, starts, episodes):
-        s = AttackSettings(steps=steps, learning_starts=starts, episodes=episodes)
+        s = AttackSettings(steps=steps, learning_starts=starts, episodes=episodes,
+                           hidden=(args.width,) * 2 if args.width else AttackSettings.hidden)
         t0 = time.perf_counter()
         attack(args.env, users, bound=args.bound, settings=s, progress=progress)
         return time.perf_counter() - t0
@@ -71,7 +75,7 @@ def main() -> None:
     full = 5000 * random_step + 15000 * learn_step + eval_s * 100 / args.episodes
     n = args.policies * 2
     print(f"{args.env}: {args.policies} policies x 2 attacker seeds = {n} instances, "
-          f"{args.threads} thread(s)")
+          f"{args.threads} thread(s), attacker width {args.width or AttackSettings.hidden[0]}")
     print(f"  random-phase step (all instances): {1e3 * random_step:.1f} ms")
     print(f"  learning step (env + update):      {1e3 * learn_step:.1f} ms")
     print(f"  evaluation, {args.episodes} episodes x 3 conditions: {eval_s:.1f} s")
