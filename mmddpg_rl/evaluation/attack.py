@@ -91,7 +91,8 @@ class AttackSettings:
     learning_starts: int = 5_000
     batch_size: int = 128
     # the attacker's actor and critic hidden sizes: narrower than the paper's [256, 256] for
-    # speed, measured nearly as strong where an attack hurts (docs/attack.md, "Width")
+    # speed, measured nearly as strong where an attack hurts (docs/attack.md, "Width").
+    # The only width read: ``algo``'s actor_hidden / critic_hidden (training's) are not
     hidden: tuple[int, ...] = (128, 128)
     attacker_seeds: tuple[int, ...] = (0, 1)
     episodes: int = 100
