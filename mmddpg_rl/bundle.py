@@ -464,7 +464,8 @@ def attack_bundle(bundle: str | Path, *, attack: dict | None = None,
     study would be exported. Returns ``{"attacked": [...], "current": [...]}`` of
     ``env/algo/seedN`` names.
     """
-    from .run_evaluation import attack_results, attack_settings, write_attack
+    from .run_evaluation import (attack_results, attack_settings, forget_attack_results,
+                                 write_attack)
     from .study import (ATTACK_TAG, ATTACKED_TOGETHER_TAG, attack_current, attack_tag,
                         bundled_attack_metrics)
 
@@ -529,6 +530,7 @@ def attack_bundle(bundle: str | Path, *, attack: dict | None = None,
             os.replace(tmp, dst)
             shutil.rmtree(old, ignore_errors=True)
             out["attacked"].append(f"{env}/{algo}/seed{seed}")
+        forget_attack_results([actor for actor, _ in loaded], env, bounds, settings)
     write_manifest(root, study)
     return out
 

@@ -7,6 +7,7 @@ episode), a figure (PNG + SVG), and ``eval/<protocol>/...`` metrics in the train
 
 from __future__ import annotations
 
+import os
 import tempfile
 import time
 from collections.abc import Mapping, Sequence
@@ -19,7 +20,7 @@ from mlflow.tracking import MlflowClient
 
 from . import plots
 from .checkpoint import META, STATE, load_user_policy
-from .config import check_tracking_uri, tracking_uri
+from .config import PROJECT_ROOT, check_tracking_uri, tracking_uri
 from .errors import ConfigError, bad_value
 from .evaluation import PROTOCOLS, episode_frame, evaluate, worst_case
 from .tracking import open_store
@@ -139,21 +140,66 @@ def attack_settings(attack: Mapping | None, seed: int) -> tuple[list[float] | No
     return bounds, settings
 
 
+#: Where ``attack_results`` keeps each finished bound until its caller has stored them all,
+#: so a batch killed at its last bound reruns that bound only (each result sits under a key
+#: of its policies, bound and settings, so batches never mix): ``$MMDDPG_ATTACK_PARTIAL``,
+#: else ``<project>/checkpoints/attack_partial``.
+ATTACK_PARTIAL_ENV = "MMDDPG_ATTACK_PARTIAL"
+
+
+def attack_partial_dir() -> Path:
+    return Path(os.environ.get(ATTACK_PARTIAL_ENV)
+                or PROJECT_ROOT / "checkpoints" / "attack_partial")
+
+
 def attack_results(actors, env: str, bounds: list[float] | None, settings, *,
-                   progress: bool) -> list:
+                   progress: bool, resume_dir: Path | None | str = "default") -> list:
     """The attack protocol's attacks (``bounds, settings`` from ``attack_settings``) of
     ``actors``, one user actor or several attacked together (one batch): an
-    ``AttackResult`` per bound."""
-    from .evaluation.attack import DEFAULT_BOUNDS, attack
+    ``AttackResult`` per bound.
 
+    Each bound's result is saved under ``resume_dir`` as soon as it is done and read back
+    by a rerun with the same policies and settings instead of attacking again (the same
+    numbers: ``attack`` is deterministic); ``forget_attack_results`` removes them once the
+    caller has stored the results. ``resume_dir``: ``"default"`` for
+    ``attack_partial_dir()``, ``None`` to save nothing."""
+    from .evaluation.attack import DEFAULT_BOUNDS, AttackResult, attack, attack_key
+
+    resume_dir = attack_partial_dir() if resume_dir == "default" else resume_dir
     results = []
     for bound in bounds or DEFAULT_BOUNDS[env]:
+        saved = (None if resume_dir is None
+                 else Path(resume_dir) / attack_key(env, actors, bound, settings))
+        if saved is not None and (saved / "result.json").exists():
+            if progress:
+                print(f"attack {env} bound {bound:g} N: done before, read from {saved}",
+                      flush=True)
+            results.append(AttackResult.load(saved))
+            continue
+
         def report(step, cost, bound=bound):
             print(f"attack {env} bound {bound:g} N: step {step}/{settings.steps} "
                   f"train cost {cost:.3f}", flush=True)
         results.append(attack(env, actors, bound=bound, settings=settings,
                               progress=report if progress else None))
+        if saved is not None:
+            results[-1].save(saved)
     return results
+
+
+def forget_attack_results(actors, env: str, bounds: list[float] | None, settings, *,
+                          resume_dir: Path | None | str = "default") -> None:
+    """Remove what ``attack_results`` saved for these attacks (once they are stored)."""
+    import shutil
+
+    from .evaluation.attack import DEFAULT_BOUNDS, attack_key
+
+    resume_dir = attack_partial_dir() if resume_dir == "default" else resume_dir
+    if resume_dir is None:
+        return
+    for bound in bounds or DEFAULT_BOUNDS[env]:
+        shutil.rmtree(Path(resume_dir) / attack_key(env, actors, bound, settings),
+                      ignore_errors=True)
 
 
 def write_attack(results: list, policy: int, env: str, *, out_dir: Path, label: str
@@ -184,19 +230,26 @@ def write_attack(results: list, policy: int, env: str, *, out_dir: Path, label: 
 
 
 def run_attack(actor, env: str, bounds: list[float] | None, settings, *, out_dir: Path,
-               label: str, progress: bool) -> tuple[pd.DataFrame, dict[str, float]]:
-    """The attack protocol on one user actor (``attack_results`` + ``write_attack``)."""
+               label: str, progress: bool, forget: bool = True
+               ) -> tuple[pd.DataFrame, dict[str, float]]:
+    """The attack protocol on one user actor (``attack_results`` + ``write_attack``);
+    ``forget=False`` keeps the saved bounds for a caller that stores the files elsewhere
+    (it calls ``forget_attack_results`` once they are there)."""
     results = attack_results(actor, env, bounds, settings, progress=progress)
-    return write_attack(results, 0, env, out_dir=out_dir, label=label)
+    out = write_attack(results, 0, env, out_dir=out_dir, label=label)
+    if forget:
+        forget_attack_results(actor, env, bounds, settings)
+    return out
 
 
 def evaluate_policy(actor, env: str, *, protocols: Sequence[str] = PROTOCOLS,
                     episodes: int | None = None, seed: int = 0, num_envs: int | None = None,
                     out_dir: str | Path, progress: bool = True, label: str = "policy",
-                    attack: Mapping | None = None):
+                    attack: Mapping | None = None, forget_attack: bool = True):
     """Run ``protocols``, write tables and figures into ``out_dir``; return (results, metrics).
 
-    ``attack``: the attack protocol's settings (``conf/evaluate.yaml``'s ``attack`` node)."""
+    ``attack``: the attack protocol's settings (``conf/evaluate.yaml``'s ``attack`` node);
+    ``forget_attack``: see ``run_attack``'s ``forget``."""
     for p in protocols:
         if p not in RUN_PROTOCOLS:
             raise bad_value("protocols", list(protocols),
@@ -209,7 +262,8 @@ def evaluate_policy(actor, env: str, *, protocols: Sequence[str] = PROTOCOLS,
     for protocol in protocols:
         if protocol == "attack":
             results[protocol], m = run_attack(actor, env, *parsed, out_dir=out_dir,
-                                              label=label, progress=progress)
+                                              label=label, progress=progress,
+                                              forget=forget_attack)
             metrics.update(m)
             continue
         result = evaluate(actor, env, protocol, episodes=episodes, seed=seed,
@@ -234,13 +288,20 @@ def evaluate_tracked_run(actor, meta: dict, *, uri: str | None, out_dir: str | P
 
     cfg = meta["config"]
     label = f"{cfg['algo']['name']} seed {cfg['seed']}"
-    results, metrics = evaluate_policy(actor, cfg["env"]["name"], out_dir=out_dir,
-                                       label=label, **kwargs)
+    env = cfg["env"]["name"]
+    results, metrics = evaluate_policy(actor, env, out_dir=out_dir, label=label,
+                                       forget_attack=False, **kwargs)
+
+    def forget_attack():  # the attack's saved bounds, once its files are where they stay
+        if "attack" in results:
+            forget_attack_results(actor, env, *attack_settings(kwargs.get("attack"),
+                                                               kwargs.get("seed", 0)))
     client = open_store(tracking_uri(uri))
     run_id = meta["run_id"]
     try:
         client.get_run(run_id)
     except Exception:
+        forget_attack()
         return results, metrics, None  # not in this store: local outputs only
     now = int(time.time() * 1000)
     step = int(meta["counters"]["step"])
@@ -248,6 +309,7 @@ def evaluate_tracked_run(actor, meta: dict, *, uri: str | None, out_dir: str | P
     for i in range(0, len(batch), 1000):
         retry(client.log_batch, run_id, metrics=batch[i:i + 1000])
     retry(client.log_artifacts, run_id, str(out_dir), "eval")
+    forget_attack()
     # what was evaluated, so a study can tell a full paper evaluation from a quick look; an
     # attack alone adds to the protocols already evaluated and leaves their episode count
     before = retry(client.get_run, run_id).data.tags.get("eval_protocols")

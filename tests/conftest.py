@@ -16,6 +16,13 @@ ROOT = Path(__file__).resolve().parent.parent
 os.environ.setdefault("RL_WARNINGS", "0")
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _attack_partial_dir(tmp_path_factory):
+    """Finished attack bounds kept for a resume (run_evaluation.attack_results) go to a
+    temporary directory, not the checkout's checkpoints/ (subprocesses inherit it)."""
+    os.environ["MMDDPG_ATTACK_PARTIAL"] = str(tmp_path_factory.mktemp("attack_partial"))
+
+
 @pytest.fixture(scope="session")
 def _template_store(tmp_path_factory) -> Path:
     """An empty, fully migrated MLflow SQLite store, made once per session.

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pandas as pd
 import pytest
 import torch
 
@@ -59,6 +60,9 @@ def test_attack_never_changes_the_user_and_repeats_exactly():
      "attack.learning_starts=10"),
     (dict(bound=1.0, settings=AttackSettings(hidden=())), "attack.hidden=[]"),
     (dict(bound=1.0, settings=AttackSettings(hidden=(64, 0))), "attack.hidden=[64, 0]"),
+    (dict(bound=1.0, settings=AttackSettings(algo=AlgoConfig(name="attack",
+                                                             actor_hidden=[64, 64]))),
+     "attack.algo.actor_hidden=[64, 64]"),  # not read: the width is attack.hidden
 ])
 def test_attack_refuses_bad_input_in_one_line(kwargs, needle):
     with pytest.raises(ConfigError) as err:
@@ -69,6 +73,52 @@ def test_attack_refuses_bad_input_in_one_line(kwargs, needle):
 def test_attack_refuses_a_policy_of_the_other_task():
     with pytest.raises(ConfigError, match="users\\[0\\]"):
         attack("reacher", actors("pusher"), bound=1.0, settings=TINY)
+
+
+class Killed(Exception):
+    pass
+
+
+def test_a_killed_batch_reruns_only_the_bound_it_was_on(tmp_path, monkeypatch):
+    from dataclasses import replace
+
+    from mmddpg_rl import run_evaluation as rev
+    from mmddpg_rl.evaluation import attack as attack_module
+    from mmddpg_rl.evaluation.attack import attack_key
+
+    users, bounds = actors("reacher", 2), [1.0, 2.0]
+    fresh = rev.attack_results(users, "reacher", bounds, TINY, progress=False, resume_dir=None)
+    real, calls = attack_module.attack, []
+
+    def attack_until(kill_at):
+        def run(env, u, *, bound, **kw):
+            calls.append(bound)
+            if bound == kill_at:
+                raise Killed
+            return real(env, u, bound=bound, **kw)
+        return run
+
+    monkeypatch.setattr(attack_module, "attack", attack_until(2.0))
+    with pytest.raises(Killed):  # killed while attacking at the second bound
+        rev.attack_results(users, "reacher", bounds, TINY, progress=False, resume_dir=tmp_path)
+    calls.clear()
+    monkeypatch.setattr(attack_module, "attack", attack_until(None))
+    again = rev.attack_results(users, "reacher", bounds, TINY, progress=False,
+                               resume_dir=tmp_path)
+    assert calls == [2.0]  # the first bound is read back, not attacked again
+    for a, b in zip(fresh, again, strict=True):  # and the numbers are those of one run
+        assert a.bound == b.bound
+        pd.testing.assert_frame_equal(a.episodes, b.episodes)
+        pd.testing.assert_frame_equal(a.train_curve, b.train_curve)
+    # other policies or other settings are other attacks
+    key = attack_key("reacher", users, 1.0, TINY)
+    assert key == attack_key("reacher", actors("reacher", 2), 1.0, TINY)
+    assert len({key, attack_key("reacher", users[:1], 1.0, TINY),
+                attack_key("reacher", actors("reacher", 2, seed=1), 1.0, TINY),
+                attack_key("reacher", users, 2.0, TINY),
+                attack_key("reacher", users, 1.0, replace(TINY, episodes=4))}) == 5
+    rev.forget_attack_results(users, "reacher", bounds, TINY, resume_dir=tmp_path)
+    assert list(tmp_path.iterdir()) == []
 
 
 # The published DDPG policies (results/paper, seed 0) at a bound where forces can hurt

@@ -92,14 +92,17 @@ ATTACK_TINY = ["protocols=[attack]", "attack.bounds=[1.0]", "attack.steps=150",
                "attack.attacker_seeds=[0]", "progress=false"]
 
 
-def test_evaluate_recipe_attack_protocol(trained, tmp_path):
+def test_evaluate_recipe_attack_protocol(trained, tmp_path, monkeypatch):
     tmp, uri, run_id = trained
     _, run = only_run(uri)
     before = run.data.tags.get("eval_protocols"), run.data.tags.get("eval_episodes")
+    partial = tmp_path / "partial"  # where finished bounds wait until the run holds them
+    monkeypatch.setenv("MMDDPG_ATTACK_PARTIAL", str(partial))
     proc = run_recipe("evaluate.py", [f"run_id={run_id}", *ATTACK_TINY,
                                       f"mlflow.tracking_uri={uri}", f"output_dir={tmp_path}"],
                       cwd=tmp_path)
     assert "eval/attack/b1/attacker_cost" in proc.stdout
+    assert partial.is_dir() and list(partial.iterdir()) == []  # saved, then forgotten
     _, run = only_run(uri)
     assert run.data.metrics["eval/attack/b1/attacker_cost"] > 0
     # the attack adds to what was evaluated; the paper protocols' episode count stays

@@ -33,9 +33,14 @@ attacker (deterministic). The costs are the protocols' discounted episode costs 
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
+import os
+import shutil
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -92,7 +97,7 @@ class AttackSettings:
     batch_size: int = 128
     # the attacker's actor and critic hidden sizes: narrower than the paper's [256, 256] for
     # speed, measured nearly as strong where an attack hurts (docs/attack.md, "Width").
-    # The only width read: ``algo``'s actor_hidden / critic_hidden (training's) are not
+    # The only width read: ``algo``'s actor_hidden / critic_hidden are refused if changed
     hidden: tuple[int, ...] = (128, 128)
     attacker_seeds: tuple[int, ...] = (0, 1)
     episodes: int = 100
@@ -108,6 +113,12 @@ class AttackSettings:
                 or not 0 <= self.learning_starts < self.steps):
             raise bad_value("attack.learning_starts", self.learning_starts,
                             f"an integer in [0, steps={self.steps})")
+        default = AlgoConfig(name="attack")
+        for key in ("actor_hidden", "critic_hidden"):  # not read: a silent no-op otherwise
+            if list(getattr(self.algo, key)) != list(getattr(default, key)):
+                raise bad_value(f"attack.algo.{key}", list(getattr(self.algo, key)),
+                                f"its default {list(getattr(default, key))}: the attacker's "
+                                "width is attack.hidden")
         hidden = list(self.hidden)
         if not hidden or any(isinstance(h, bool) or not isinstance(h, int) or h < 1
                              for h in hidden):
@@ -131,6 +142,29 @@ class AttackResult:
     bound: float
     episodes: pd.DataFrame
     train_curve: pd.DataFrame  # per instance: mean training-episode discounted cost by step
+
+    def save(self, path: Path) -> None:
+        """Into the directory ``path`` (two parquet files and the bound; written to a
+        sibling and renamed, so a kill leaves either the whole result or none of it)."""
+        path = Path(path)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        self.episodes.to_parquet(tmp / "episodes.parquet", index=False)
+        self.train_curve.to_parquet(tmp / "train_curve.parquet", index=False)
+        (tmp / "result.json").write_text(json.dumps({"env": self.env, "bound": self.bound}))
+        shutil.rmtree(path, ignore_errors=True)
+        try:
+            os.replace(tmp, path)
+        except OSError:  # another process saved this same result first (the same numbers)
+            shutil.rmtree(tmp, ignore_errors=True)
+
+    @classmethod
+    def load(cls, path: Path) -> "AttackResult":
+        path = Path(path)
+        head = json.loads((path / "result.json").read_text())
+        return cls(head["env"], float(head["bound"]), pd.read_parquet(path / "episodes.parquet"),
+                   pd.read_parquet(path / "train_curve.parquet"))
 
     def summary(self) -> pd.DataFrame:
         rows = []
@@ -236,6 +270,21 @@ def check_bound(bound) -> float:
             or not math.isfinite(bound) or bound <= 0):
         raise bad_value("bound", bound, "a finite number of newtons > 0 (per force axis)")
     return float(bound)
+
+
+def attack_key(env: str, users, bound: float, settings: "AttackSettings",
+               body: str | None = None) -> str:
+    """What one ``attack`` call's result depends on, as a hex digest: the task, the bound,
+    the settings and every user's parameters bit for bit (``attack`` is deterministic in
+    them, so a result saved under this key is the one a rerun would compute)."""
+    h = hashlib.sha256(json.dumps({"env": env, "body": body, "bound": float(bound),
+                                   "settings": asdict(settings)}, sort_keys=True,
+                                  default=str).encode())
+    for u in (users if isinstance(users, (list, tuple)) else [users]):
+        for k, v in _actor_net(u).state_dict().items():
+            h.update(k.encode())
+            h.update(v.detach().contiguous().cpu().numpy().tobytes())
+    return h.hexdigest()
 
 
 # --------------------------------------------------------------------------- attack
