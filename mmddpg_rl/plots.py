@@ -99,24 +99,33 @@ def learning_curves(curves: Mapping[str, pd.DataFrame], env: str, *, metric: str
 
 
 def attack_bars(table: pd.DataFrame, env: str, *, group: str = "bound",
-                title: str | None = None):
+                panel: str | None = None, title: str | None = None):
     """Bars of the attack protocol: one group per value of ``group`` (a bound, or an
     algorithm), one bar per condition (nominal / random force / trained attacker), ``mean``
-    with ``std`` error bars."""
+    with ``std`` error bars; with ``panel``, one panel per value of that column (a bound),
+    on a shared cost axis, so five algorithms at three bounds stay readable."""
     conditions = ["nominal", "random", "attacker"]
+    panels = list(dict.fromkeys(table[panel])) if panel else [None]
     names = list(dict.fromkeys(table[group]))
     x = np.arange(len(names))
     width = 0.8 / len(conditions)
-    fig, ax = plt.subplots(figsize=(min(max(4.5, 1.3 * len(names)), MAX_BAR_WIDTH) + 1.6, 3.8))
-    for i, condition in enumerate(conditions):
-        t = table[table.condition == condition].set_index(group).reindex(names)
-        ax.bar(x + (i - 1) * width, t["mean"], width, yerr=t["std"].fillna(0), capsize=2,
-               label={"random": "random force", "attacker": "trained attacker"}.get(
-                   condition, condition))
-    ax.set_xticks(x, [f"{n:g} N" if isinstance(n, float) else str(n) for n in names])
-    ax.set_ylabel("discounted cost")
-    ax.set_title(title or f"{env}: trained attacker vs random force")
-    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.005, 1.0))
+    per_panel = max(4.5, 1.3 * len(names)) if panel is None else max(3.0, 0.9 * len(names))
+    fig, axes = plt.subplots(1, len(panels), squeeze=False, sharey=True,
+                             figsize=(min(per_panel * len(panels), MAX_BAR_WIDTH) + 1.6, 3.8))
+    for ax, value in zip(axes[0], panels):
+        sub = table if panel is None else table[table[panel] == value]
+        for i, condition in enumerate(conditions):
+            t = sub[sub.condition == condition].set_index(group).reindex(names)
+            ax.bar(x + (i - 1) * width, t["mean"], width, yerr=t["std"].fillna(0), capsize=2,
+                   label={"random": "random force", "attacker": "trained attacker"}.get(
+                       condition, condition))
+        ax.set_xticks(x, [f"{n:g} N" if isinstance(n, float) else str(n) for n in names])
+        if panel is not None:
+            ax.set_title(f"{value:g} N" if isinstance(value, float) else str(value),
+                         fontsize=10)
+    axes[0][0].set_ylabel("discounted cost")
+    fig.suptitle(title or f"{env}: trained attacker vs random force")
+    axes[0][-1].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.005, 1.0))
     fig.tight_layout()
     return fig
 

@@ -363,3 +363,36 @@ def test_a_regenerated_figure_is_byte_identical(tmp_path):
     first, second = plots.save(figure(), tmp_path / "a"), plots.save(figure(), tmp_path / "b")
     for a, b in zip(first, second):
         assert Path(a).read_bytes() == Path(b).read_bytes(), b
+
+
+def test_attack_figure_has_one_panel_per_bound_on_a_shared_cost_axis():
+    """Five algorithms at three bounds in one row of 15 groups were unreadable: the report's
+    attack figure puts each bound in its own panel, algorithms as groups, bars per condition,
+    every panel on the same cost scale (and a bound an algorithm lacks stays empty)."""
+    from types import SimpleNamespace
+
+    from mmddpg_rl.plots import plt
+    from mmddpg_rl.report.render import attack_figure
+
+    rows = []
+    for bound in (1.0, 5.0, 200.0):
+        for k, algo in enumerate(("mmddpg", "ddpg")):
+            if bound == 200.0 and algo == "ddpg":
+                continue
+            rows.append({"env": "reacher", "algo": algo, "bound": bound, "seeds": 10,
+                         **{f"{c}_cost": 5.0 + k + (bound == 200.0) * (c == "attacker")
+                            for c in ("nominal", "random", "attacker")},
+                         **{f"{c}_cost_std": 0.1 for c in ("nominal", "random", "attacker")}})
+    fig = attack_figure(SimpleNamespace(attack=pd.DataFrame(rows)), "reacher")
+    axes = fig.axes
+    assert [ax.get_title() for ax in axes] == ["1 N", "5 N", "200 N"]
+    assert all([t.get_text() for t in ax.get_xticklabels()] == ["MMDDPG", "DDPG"]
+               for ax in axes)
+    assert len({ax.get_ylim() for ax in axes}) == 1  # shared cost axis
+    heights = [[p.get_height() for p in ax.patches] for ax in axes]
+    assert heights[0] == [5.0, 6.0, 5.0, 6.0, 5.0, 6.0]  # nominal, random, attacker bars
+    assert heights[2][2] == 5.0 and np.isnan(heights[2][1])  # DDPG has no 200 N row
+    assert heights[2][4] == 6.0  # MMDDPG's attacker bar at 200 N
+    assert axes[0].get_ylabel() == "discounted cost (lower is better)"
+    assert attack_figure(SimpleNamespace(attack=pd.DataFrame(rows)), "pusher") is None
+    plt.close(fig)

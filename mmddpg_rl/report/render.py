@@ -19,19 +19,19 @@ from .statistics import Tables, compute_tables
 
 
 def attack_figure(tables: Tables, env: str):
-    """The env's attack bars: one group per (bound, algorithm), one bar per condition
-    (nominal / random force / trained attacker), mean ± 1 std over seeds; ``None`` when no
-    run of the env was attacked."""
+    """The env's attack bars: one panel per bound, one group per algorithm, one bar per
+    condition (nominal / random force / trained attacker), mean ± 1 std over seeds;
+    ``None`` when no run of the env was attacked."""
     t = tables.attack[tables.attack["env"] == env]
     if t.empty:
         return None
     rows = []
     for _, r in t.iterrows():
-        group = f"{algo_label(r['algo'])}\n{r['bound']:g} N"
-        rows += [{"group": group, "condition": c, "mean": r[f"{c}_cost"],
+        rows += [{"group": algo_label(r["algo"]), "bound": float(r["bound"]),
+                  "condition": c, "mean": r[f"{c}_cost"],
                   "std": r[f"{c}_cost_std"]} for c in ATTACK_CONDITIONS]
     seeds = "/".join(map(str, sorted({int(s) for s in t["seeds"]})))
-    fig = plots.attack_bars(pd.DataFrame(rows), env, group="group",
+    fig = plots.attack_bars(pd.DataFrame(rows), env, group="group", panel="bound",
                             title=f"{env}: trained attacker vs random force — mean ± 1 std "
                                   f"over {seeds} seeds")
     fig.axes[0].set_ylabel("discounted cost (lower is better)")
