@@ -152,6 +152,18 @@ def attack_partial_dir() -> Path:
                 or PROJECT_ROOT / "checkpoints" / "attack_partial")
 
 
+def _saved_bounds(actors, env: str, bounds: list[float] | None, settings,
+                  resume_dir: Path | None | str) -> list[tuple[float, Path | None]]:
+    """Each bound of these attacks with the directory its result is saved in (``None``
+    when ``resume_dir`` is ``None``; ``"default"``: ``attack_partial_dir()``)."""
+    from .evaluation.attack import DEFAULT_BOUNDS, attack_key
+
+    resume_dir = attack_partial_dir() if resume_dir == "default" else resume_dir
+    return [(bound, None if resume_dir is None
+             else Path(resume_dir) / attack_key(env, actors, bound, settings))
+            for bound in bounds or DEFAULT_BOUNDS[env]]
+
+
 def attack_results(actors, env: str, bounds: list[float] | None, settings, *,
                    progress: bool, resume_dir: Path | None | str = "default") -> list:
     """The attack protocol's attacks (``bounds, settings`` from ``attack_settings``) of
@@ -163,13 +175,10 @@ def attack_results(actors, env: str, bounds: list[float] | None, settings, *,
     numbers: ``attack`` is deterministic); ``forget_attack_results`` removes them once the
     caller has stored the results. ``resume_dir``: ``"default"`` for
     ``attack_partial_dir()``, ``None`` to save nothing."""
-    from .evaluation.attack import DEFAULT_BOUNDS, AttackResult, attack, attack_key
+    from .evaluation.attack import AttackResult, attack
 
-    resume_dir = attack_partial_dir() if resume_dir == "default" else resume_dir
     results = []
-    for bound in bounds or DEFAULT_BOUNDS[env]:
-        saved = (None if resume_dir is None
-                 else Path(resume_dir) / attack_key(env, actors, bound, settings))
+    for bound, saved in _saved_bounds(actors, env, bounds, settings, resume_dir):
         if saved is not None and (saved / "result.json").exists():
             if progress:
                 print(f"attack {env} bound {bound:g} N: done before, read from {saved}",
@@ -192,14 +201,9 @@ def forget_attack_results(actors, env: str, bounds: list[float] | None, settings
     """Remove what ``attack_results`` saved for these attacks (once they are stored)."""
     import shutil
 
-    from .evaluation.attack import DEFAULT_BOUNDS, attack_key
-
-    resume_dir = attack_partial_dir() if resume_dir == "default" else resume_dir
-    if resume_dir is None:
-        return
-    for bound in bounds or DEFAULT_BOUNDS[env]:
-        shutil.rmtree(Path(resume_dir) / attack_key(env, actors, bound, settings),
-                      ignore_errors=True)
+    for _, saved in _saved_bounds(actors, env, bounds, settings, resume_dir):
+        if saved is not None:
+            shutil.rmtree(saved, ignore_errors=True)
 
 
 def write_attack(results: list, policy: int, env: str, *, out_dir: Path, label: str
