@@ -195,6 +195,7 @@ class Statement:
     statistic: str
     stats: list[tuple[str, Stat]]  # (name, value with CI)
     verdict: str
+    lean: Optional[str] = None  # see ``lean``: where an unresolved comparison points
 
 
 @dataclass
@@ -217,6 +218,15 @@ class Claim:
         v = combine([s.verdict for s in self.statements])
         seeds = f"{self.seeds} seed" + ("" if self.seeds == 1 else "s")
         return f"not resolved at {seeds}" if v == UNRESOLVED else v
+
+    def tally(self) -> str:
+        """How many statements hold / are contradicted / are not resolved, and how many of
+        the unresolved ones lean (``lean``), for the summary table."""
+        n = {v: sum(s.verdict == v for s in self.statements)
+             for v in (HOLDS, CONTRADICTED, UNRESOLVED)}
+        leans = [s.lean.split(":")[0] for s in self.statements if s.lean]
+        text = f"{n[HOLDS]} / {n[CONTRADICTED]} / {n[UNRESOLVED]}"
+        return text + "".join(f"; {leans.count(x)} {x}" for x in dict.fromkeys(leans))
 
 
 # =========================================================================== the data
@@ -331,22 +341,37 @@ class Evidence:
         return note
 
 
-def _lower(ev: Evidence, ma, mb, env, protocol, a, b) -> tuple[Stat, Stat, str]:
-    """The comparison rule on score matrices: difference of means, P(lower), verdict."""
+def lean(by_difference: str, by_p: str) -> Optional[str]:
+    """Which way a comparison that the rule leaves unresolved points, when only one of its
+    two CIs is past its threshold; ``None`` when both agree. Descriptive: no verdict uses it
+    (it was added after the full study's numbers were seen)."""
+    if by_difference == by_p:
+        return None
+    if UNRESOLVED not in (by_difference, by_p):
+        return "the two CIs point opposite ways"
+    side, which = ((by_difference, "the difference") if by_p == UNRESOLVED
+                   else (by_p, "P(lower)"))
+    return f"leans {side}: only the CI of {which} is past its threshold"
+
+
+def _lower(ev: Evidence, ma, mb, env, protocol, a, b) -> tuple[Stat, Stat, str, Optional[str]]:
+    """The comparison rule on score matrices: difference of means, P(lower), verdict, lean."""
     d = ev.boot.diff(grid_mean, ma, mb, "mean", env, protocol, a, b)
     p = ev.boot.improvement(ma, mb, env, protocol, a, b)
     va, vp = below(d, 0.0), below(Stat(-p.value, -p.high, -p.low), -0.5)  # P above ½
-    return d, p, enough_seeds(va if va == vp else UNRESOLVED, ma, mb)  # both must agree
+    if min(len(ma), len(mb)) < MIN_SEEDS:  # too few seeds: no verdict and no lean
+        return d, p, UNRESOLVED, None
+    return d, p, va if va == vp else UNRESOLVED, lean(va, vp)  # both must agree
 
 
 def lower_cost(ev: Evidence, env, protocol, a, b) -> Statement:
     """A's mean cost over the grid is lower than B's (difference of means and P(better))."""
-    d, p, verdict = _lower(ev, ev.matrix(env, protocol, a), ev.matrix(env, protocol, b), env,
-                           protocol, a, b)
+    d, p, verdict, leaning = _lower(ev, ev.matrix(env, protocol, a),
+                                    ev.matrix(env, protocol, b), env, protocol, a, b)
     la, lb = report.algo_label(a), report.algo_label(b)
     return Statement(f"{la} has a lower mean cost than {lb} ({env}, {protocol})",
                      "difference of grid means; P(cost lower)",
-                     [(f"mean {la} − mean {lb}", d), (f"P({la} < {lb})", p)], verdict)
+                     [(f"mean {la} − mean {lb}", d), (f"P({la} < {lb})", p)], verdict, leaning)
 
 
 def smaller(ev: Evidence, fn, what: str, env, protocol, a, b, *, ratio=False,
@@ -510,13 +535,14 @@ def claim_c4(ev: Evidence, bundle: Path) -> Claim:
 
 def lower_rise(ev: Evidence, env: str, a: str, b: str, bounds: Sequence[float]) -> Statement:
     """A's cost rises less than B's under the trained attacker, over ``bounds``."""
-    d, p, verdict = _lower(ev, ev.attack_rise(env, a, bounds), ev.attack_rise(env, b, bounds),
-                           env, "attack", a, b)
+    d, p, verdict, leaning = _lower(ev, ev.attack_rise(env, a, bounds),
+                                    ev.attack_rise(env, b, bounds), env, "attack", a, b)
     la, lb = report.algo_label(a), report.algo_label(b)
     at = ", ".join(f"{x:g} N" for x in bounds)
     return Statement(f"{la}'s cost rises less than {lb}'s under a trained attacker ({env}, "
                      f"bounds {at})", "difference of mean rises over the bounds; P(rise lower)",
-                     [(f"rise {la} − rise {lb}", d), (f"P({la} < {lb})", p)], verdict)
+                     [(f"rise {la} − rise {lb}", d), (f"P({la} < {lb})", p)], verdict,
+                     leaning)
 
 
 ATTACK_TITLE = ("trained attacker: MMDDPG's cost rises least (rise: the mean cost against "
@@ -648,6 +674,13 @@ RULE = ("Fixed in `mmddpg_rl/claims.py` before the full study's numbers were see
                                                                    f"{FLAT_TOL:g}"))
 
 
+LEANING = ("**Leaning** (added after the full study's numbers were seen, so it decides "
+           "nothing): a comparison left not resolved because only one of its two CIs, the "
+           "difference's or P(lower)'s, is past its threshold is marked *leans holds* or "
+           "*leans contradicted* in its table and counted in the summary. It shows where more "
+           "seeds may decide; no verdict above or below uses it.")
+
+
 def markdown(res: ClaimsResult) -> str:
     conf = f"{100 * res.boot.confidence:g}%"
     md = report._md_table
@@ -660,12 +693,13 @@ def markdown(res: ClaimsResult) -> str:
              "configurations of the across-seed std of per-seed mean costs (the paper's "
              "error bars). Sensitivity: the mean change of cost from the nominal cost (no force, "
              "nominal gear and damping), each episode paired with the nominal episode of the "
-             "same reset seed, per seed.", "", "## Verdict rule", "", RULE, "",
+             "same reset seed, per seed.", "", "## Verdict rule", "", RULE, "", LEANING, "",
              "## Summary", ""]
-    lines += md(["claim", "what", "verdict"],
-                [[c.key, c.title, f"**{c.verdict}**"] for c in res.claims]
+    lines += md(["claim", "what", "verdict", "statements: held / contradicted / not resolved"],
+                [[c.key, c.title, f"**{c.verdict}**", c.tally() if c.statements else ""]
+                 for c in res.claims]
                 + [[f"nominal {r['env']}", "our DDPG's nominal cost no worse than SB3 "
-                    "DDPG's (SPEC §6) beyond seed noise", f"**{r['reference'][4]}**"]
+                    "DDPG's (SPEC §6) beyond seed noise", f"**{r['reference'][4]}**", ""]
                    for r in res.nominal if r.get("reference")])
     for c in res.claims:
         lines += [f"## {c.key}: {c.title}", "", f"> {c.quote}", "",
@@ -680,7 +714,8 @@ def markdown(res: ClaimsResult) -> str:
         if c.statements:
             lines += md(["statement", "statistic", f"value [{conf} CI]", "verdict"],
                         [[s.text, s.statistic, "; ".join(f"{n} = {v.text()}" for n, v in s.stats),
-                          s.verdict] for s in c.statements])
+                          s.verdict + (f" ({s.lean})" if s.lean else "")]
+                         for s in c.statements])
     lines += ["## Sensitivity per protocol", "",
               "How far each protocol moves each algorithm's cost from its nominal cost, "
               "paired by episode (mean over seeds of the grid's mean shift, and of the worst "

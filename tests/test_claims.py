@@ -222,6 +222,31 @@ def test_attack_claim_from_the_rises(tmp_path):
     assert got["A reacher"] == "contradicted", got
 
 
+def test_an_unresolved_comparison_says_which_way_it_leans(tmp_path):
+    """MMDDPG rises less than every baseline on 7 of 8 seeds but one seed rises 50 times as
+    much: P(lower)'s CI lies above ½, the difference's spans 0. The rule leaves it not
+    resolved; the table says it leans holds, and the summary counts it."""
+    def cost(env, algo, seed, load, rng):
+        return 10 + load + rng.normal(0, 0.1)
+
+    def rise(env, algo, seed, bound, rng):
+        if algo == "mmddpg":
+            return 1.0 if seed == SEEDS - 1 else 0.01 * bound
+        return 0.03 * bound + rng.normal(0, 0.002)
+
+    got, res = verdicts(write_bundle(tmp_path / "b", cost, rise=rise))
+    assert got["A reacher"] == f"not resolved at {SEEDS} seeds", got
+    (a,) = [c for c in res.claims if c.key == "A reacher"]
+    assert {s.verdict for s in a.statements} == {claims.UNRESOLVED}
+    assert {s.lean for s in a.statements} == {
+        "leans holds: only the CI of P(lower) is past its threshold"}, a.statements
+    md = claims.markdown(res)
+    assert "| not resolved (leans holds: only the CI of P(lower) is past its threshold) |" in md
+    assert "| 0 / 0 / 4; 4 leans holds |" in md and "**Leaning**" in md
+    assert claims.lean(claims.HOLDS, claims.HOLDS) is None
+    assert claims.lean(claims.HOLDS, claims.CONTRADICTED) == "the two CIs point opposite ways"
+
+
 def test_bad_input_is_a_clear_error(tmp_path):
     with pytest.raises(ConfigError, match="bundle="):
         claims.check_claims(tmp_path)
