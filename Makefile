@@ -4,7 +4,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 PYTEST_ARGS ?= --durations=25
 
-.PHONY: setup train test bench ui clean
+.PHONY: setup train test bench notebook ui clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -32,6 +32,11 @@ bench: $(STAMP)
 	$(PY) -m pip install -q -e ".[bench]"
 	$(PY) bench/train_speed.py
 	$(PY) bench/seeds_speed.py
+
+# The study notebook (notebooks/study_report.ipynb) in JupyterLab, loopback only.
+notebook: $(STAMP)
+	$(PY) -m pip install -q -e ".[notebook]"
+	$(VENV)/bin/jupyter lab --ip=127.0.0.1 --notebook-dir=notebooks
 
 # MLflow UI on the project's store, loopback only.
 ui: $(STAMP)

@@ -43,6 +43,7 @@ MANIFEST = "manifest.json"
 RUN_FILE = "run.json"
 METRICS = "metrics.parquet"
 ACTOR = "user_actor.pt"
+CALIBRATION = "calibration_episodes.parquet"
 #: parquet, zstd: float64 kept exactly, about half the size of gzipped CSV
 PARQUET = {"compression": "zstd", "index": False}
 #: metric histories: steps and timestamps delta-encoded (a third smaller than plain)
@@ -64,6 +65,10 @@ LAYOUT = {
         "every metric history of the run: key, step, timestamp (ms), value"),
     "runs/<env>/<algo>/seed<seed>/" + ACTOR: (
         "the final user actor's state dict (tensors only; torch.load(weights_only=True))"),
+    "runs/<env>/<algo>/seed<seed>/" + CALIBRATION: (
+        "the final user actor on SPEC §6's reference episodes (nominal, no force, reset "
+        "seeds 10000 + i, the episodes of SB3 DDPG's numbers): episode, reset_seed, "
+        "discounted_cost"),
     "runs/<env>/<algo>/seed<seed>/attack.parquet": (
         "only for a run evaluated on the attack protocol: its eval/attack.csv, one row per "
         "bound and condition (nominal, random, attacker): mean, std, std_attacker_seeds, rise"),
@@ -130,6 +135,8 @@ def _manifest_entry(bundle: Path, r: dict) -> dict:
              if (d / f"{stem}.parquet").exists()]
     if files:  # only then: a bundle without attack results keeps its manifest
         entry["attack"] = {"files": files, "settings": r["tags"].get(ATTACK_TAG)}
+    if (d / CALIBRATION).exists():
+        entry["calibration"] = CALIBRATION
     return entry
 
 
@@ -315,6 +322,7 @@ def _export_run(client: MlflowClient, run, found: report.Study, row, dst: Path) 
         "exported_from": found.tracking_uri,
     }
     (tmp / RUN_FILE).write_text(json.dumps(info, indent=1, sort_keys=True) + "\n")
+    write_calibration(tmp)
     old = dst.with_name(f".{dst.name}.{os.getpid()}.old")
     if dst.exists():
         os.replace(dst, old)
@@ -365,15 +373,20 @@ def load_bundle(bundle: str | Path, *, envs: Sequence[str] | None = None,
 def load_user_actor(bundle: str | Path, env: str, algo: str, seed: int):
     """``(user_actor, run_info)``: a published policy rebuilt from its stored config and
     filled from tensors only, ready for ``mmddpg_rl.evaluation.evaluate``."""
+    d = run_dir(Path(bundle), env, algo, seed)
+    if not (d / ACTOR).exists():
+        have = [f"{r['env']}/{r['algo']}/seed{r['seed']}" for r in read_runs(bundle)]
+        raise bad_value("run", f"{env}/{algo}/seed{seed}", f"a run of bundle {bundle}: {have}")
+    return _actor_in(d)
+
+
+def _actor_in(d: Path):
+    """``(user_actor, run_info)`` of the run directory ``d``."""
     from omegaconf import OmegaConf
 
     from .algorithms import get_algorithm, user_actor_for
     from .envs import make_env
 
-    d = run_dir(Path(bundle), env, algo, seed)
-    if not (d / ACTOR).exists():
-        have = [f"{r['env']}/{r['algo']}/seed{r['seed']}" for r in read_runs(bundle)]
-        raise bad_value("run", f"{env}/{algo}/seed{seed}", f"a run of bundle {bundle}: {have}")
     info = json.loads((d / RUN_FILE).read_text())
     cfg = OmegaConf.create(info["config"])
     spec_env = make_env(cfg.env.name, adversary_force=get_algorithm(cfg.algo.name).uses_force,
@@ -384,6 +397,50 @@ def load_user_actor(bundle: str | Path, env: str, algo: str, seed: int):
     actor.load_state_dict(torch.load(d / ACTOR, map_location="cpu", weights_only=True))
     actor.eval()
     return actor, info
+
+
+def write_calibration(d: Path) -> pd.DataFrame:
+    """The run directory ``d``'s user actor on SPEC §6's reference episodes, written to
+    ``d/calibration_episodes.parquet`` (a fraction of a second per run)."""
+    from .evaluation import calibration_costs
+
+    actor, info = _actor_in(d)
+    costs = calibration_costs(actor, info["env"], physics_threads=1)
+    _atomic_parquet(costs, d / CALIBRATION)
+    return costs
+
+
+def _atomic_parquet(frame: pd.DataFrame, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    frame.to_parquet(tmp, **PARQUET)
+    os.replace(tmp, path)
+
+
+def calibrate_bundle(bundle: str | Path, *, envs: Sequence[str] | None = None,
+                     algos: Sequence[str] | None = None,
+                     seeds: Sequence[int] | None = None) -> list[str]:
+    """SPEC §6's reference episodes for the selected runs of ``bundle`` (``write_calibration``
+    each), for a bundle exported before export wrote them; returns the runs' names."""
+    root = Path(bundle)
+    study = read_manifest(root)["study"]
+    runs = _selected(root, envs, algos, seeds)
+    for r in runs:
+        write_calibration(run_dir(root, r["env"], r["algo"], r["seed"]))
+    write_manifest(root, study)
+    return [f"{r['env']}/{r['algo']}/seed{r['seed']}" for r in runs]
+
+
+def _selected(root: Path, envs, algos, seeds) -> list[dict]:
+    """The bundle's runs of ``envs`` × ``algos`` × ``seeds`` (``None``: all); a clear error
+    when none is."""
+    every = read_runs(root)
+    runs = [r for r in every if (envs is None or r["env"] in envs)
+            and (algos is None or r["algo"] in algos)
+            and (seeds is None or r["seed"] in seeds)]
+    if not runs:
+        raise bad_value("bundle", str(root), f"a bundle with runs of envs={envs} "
+                        f"algos={algos} seeds={seeds} (it has {len(every)} runs)")
+    return runs
 
 
 # =========================================================================== import
@@ -473,13 +530,7 @@ def attack_bundle(bundle: str | Path, *, attack: dict | None = None,
     study = read_manifest(root)["study"]
     attack = dict(attack or {})
     bounds, settings = attack_settings(attack, 0)  # a bad setting fails before any work
-    every = read_runs(root)
-    runs = [r for r in every if (envs is None or r["env"] in envs)
-            and (algos is None or r["algo"] in algos)
-            and (seeds is None or r["seed"] in seeds)]
-    if not runs:
-        raise bad_value("bundle", str(bundle), f"a bundle with runs of envs={envs} "
-                        f"algos={algos} seeds={seeds} (it has {len(every)} runs)")
+    runs = _selected(root, envs, algos, seeds)
     head, dirty = git_commit()
     out = {"attacked": [], "current": []}
     pending: dict[tuple[str, str], list[dict]] = {}
@@ -545,13 +596,14 @@ class BundleMlflowConfig:
 @dataclass
 class BundleConfig:
     # export (store -> bundle) | import (bundle -> store) | attack (the attack protocol on
-    # bundled policies, written into the bundle)
+    # bundled policies, written into the bundle) | calibrate (SPEC §6's reference episodes
+    # of bundled policies, for a bundle exported before export wrote them)
     action: str = "export"
     study: Optional[str] = None  # export: the runs' study tag (required)
     bundle: Optional[str] = None  # None: results/<study> under the project root
     envs: Optional[list[str]] = None  # export only these envs (None: all)
     algos: Optional[list[str]] = None  # export only these algorithms (None: all)
-    seeds: Optional[list[int]] = None  # attack only these seeds (None: all)
+    seeds: Optional[list[int]] = None  # attack / calibrate only these seeds (None: all)
     # attack: recipes/evaluate.py's attack node (docs/attack.md)
     attack: AttackProtocolConfig = field(default_factory=AttackProtocolConfig)
     cache_dir: Optional[str] = None  # downloaded eval CSVs (None: the report's user cache)
@@ -598,9 +650,15 @@ def run_bundle_command(cfg) -> str:
                             algos=cfg.algos, seeds=cfg.get("seeds"), progress=True)
         return (f"bundle {root}: {len(res['attacked'])} runs attacked, "
                 f"{len(res['current'])} already attacked at these settings")
-    raise bad_value("action", cfg.action, "export, import or attack")
+    if cfg.action == "calibrate":
+        root = _given_bundle(cfg, "calibrate")
+        done = calibrate_bundle(root, envs=cfg.envs, algos=cfg.algos, seeds=cfg.get("seeds"))
+        return (f"bundle {root}: {len(done)} runs played on SPEC §6's reference episodes "
+                f"({CALIBRATION})")
+    raise bad_value("action", cfg.action, "export, import, attack or calibrate")
 
 
-__all__ = ["BundleConfig", "ExportResult", "attack_bundle", "default_bundle_dir", "export_study",
-           "import_bundle", "load_bundle", "load_user_actor", "read_manifest", "read_runs",
-           "register_bundle_config", "run_bundle_command", "write_manifest"]
+__all__ = ["BundleConfig", "ExportResult", "attack_bundle", "calibrate_bundle",
+           "default_bundle_dir", "export_study", "import_bundle", "load_bundle",
+           "load_user_actor", "read_manifest", "read_runs", "register_bundle_config",
+           "run_bundle_command", "write_calibration", "write_manifest"]

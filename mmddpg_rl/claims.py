@@ -44,9 +44,9 @@ import numpy as np
 import pandas as pd
 
 from . import report
-from .bundle import load_bundle, read_runs, run_dir
+from .bundle import CALIBRATION, load_bundle, read_runs, run_dir
 from .errors import ConfigError, bad_value
-from .evaluation import protocol_grid
+from .evaluation import CALIBRATION_RESET_SEED, protocol_grid
 
 HOLDS, CONTRADICTED, UNRESOLVED, NO_VERDICT = ("holds", "contradicted", "not resolved",
                                                 "no verdict")
@@ -233,8 +233,8 @@ class Claim:
 class Evidence:
     """Score matrices of a study: per-seed mean costs ``[seeds, configurations]``."""
 
-    def __init__(self, study: report.Study, boot: Bootstrap):
-        self.study, self.boot = study, boot
+    def __init__(self, study: report.Study, boot: Bootstrap, bundle: Path | None = None):
+        self.study, self.boot, self.bundle = study, boot, bundle
         self._episodes: dict[tuple[str, str], pd.DataFrame] = {}
 
     def has(self, env: str, protocol: str, algo: str) -> bool:
@@ -265,6 +265,18 @@ class Evidence:
     def nominal(self, env: str, algo: str) -> np.ndarray:
         """Per-seed nominal cost (mean over the nominal cell's episodes)."""
         return self.matrix(env, "mismatch", algo)[:, self.nominal_cell(env)]
+
+    def calibration(self, env: str, algo: str) -> np.ndarray | None:
+        """Per-seed mean cost ``[seeds, 1]`` on SPEC §6's reference episodes (the bundle's
+        ``calibration_episodes.parquet``, seed order), or ``None`` unless every seed has it."""
+        if self.bundle is None:
+            return None
+        runs = self.study.runs
+        seeds = sorted(runs.loc[(runs["env"] == env) & (runs["algo"] == algo), "seed"])
+        paths = [run_dir(self.bundle, env, algo, int(x)) / CALIBRATION for x in seeds]
+        if not paths or not all(p.exists() for p in paths):
+            return None
+        return np.array([[pd.read_parquet(p)["discounted_cost"].mean()] for p in paths])
 
     def episodes(self, env: str, protocol: str, algo: str) -> pd.DataFrame:
         key = (env, protocol)
@@ -588,6 +600,19 @@ def claim_attack(ev: Evidence) -> list[Claim]:
     return out
 
 
+@dataclass
+class Reference:
+    """Our DDPG's nominal cost against SB3 DDPG's (SPEC §6)."""
+    mean: float  # SB3's mean over its seeds
+    std: float  # ... and std
+    seeds: int  # ... and how many
+    ours: Stat  # our mean over seeds, on ``on``
+    on: str  # which episodes ours is measured on
+    diff: Stat  # ours − SB3's, its CI widened by SB3's own 95 % half-width
+    verdict: str  # HOLDS or CONTRADICTED
+    relation: str  # higher (worse) | lower (better) | within seed noise
+
+
 def nominal_rows(ev: Evidence) -> list[dict]:
     """Every algorithm's nominal cost (no force, nominal parameters) with its CI, and for
     DDPG whether it is no worse than SB3 DDPG (SPEC §6) beyond seed noise.
@@ -607,11 +632,15 @@ def nominal_rows(ev: Evidence) -> list[dict]:
             if algo == "ddpg" and env in SB3_DDPG_50K:
                 mean, std, n = SB3_DDPG_50K[env]
                 half = 1.96 * std / np.sqrt(n)  # the reference's own 95 % interval
-                d = Stat(s.value - mean, s.low - mean - half, s.high - mean + half)
+                same = ev.calibration(env, algo)  # SB3's own episodes, when the bundle has them
+                r = s if same is None else ev.boot.one(grid_mean, same, "calibration", env, algo)
+                d = Stat(r.value - mean, r.low - mean - half, r.high - mean + half)
                 relation = ("higher (worse)" if d.low > 0 else "lower (better)" if d.high < 0
                             else "within seed noise")
-                row["reference"] = (mean, std, n, d, CONTRADICTED if d.low > 0 else HOLDS,
-                                    relation)
+                on = ("SB3's episodes" if same is not None
+                      else "the nominal cell's episodes, not SB3's")
+                row["reference"] = Reference(mean, std, n, r, on, d,
+                                             CONTRADICTED if d.low > 0 else HOLDS, relation)
             rows.append(row)
     return rows
 
@@ -655,7 +684,7 @@ def check_claims(bundle: str | Path, *, reps: int = 2000, seed: int = 0,
         raise bad_value("confidence", confidence, "a number in (0, 1)")
     root = Path(bundle)
     study = load_bundle(root)
-    ev = Evidence(study, Bootstrap(reps, seed, confidence))
+    ev = Evidence(study, Bootstrap(reps, seed, confidence), root)
     claims = []
     if ev.has("reacher", "disturbance", "mmddpg"):
         claims.append(claim_c1(ev))
@@ -699,7 +728,7 @@ def markdown(res: ClaimsResult) -> str:
                 [[c.key, c.title, f"**{c.verdict}**", c.tally() if c.statements else ""]
                  for c in res.claims]
                 + [[f"nominal {r['env']}", "our DDPG's nominal cost no worse than SB3 "
-                    "DDPG's (SPEC §6) beyond seed noise", f"**{r['reference'][4]}**", ""]
+                    "DDPG's (SPEC §6) beyond seed noise", f"**{r['reference'].verdict}**", ""]
                    for r in res.nominal if r.get("reference")])
     for c in res.claims:
         lines += [f"## {c.key}: {c.title}", "", f"> {c.quote}", "",
@@ -734,15 +763,20 @@ def markdown(res: ClaimsResult) -> str:
               "", "Nominal cost: the mismatch grid's gear = damping = 1 cell (no force). SB3 "
               "DDPG reference: 50k steps, 5 seeds, 50 episodes (SPEC §6); ours: the study's "
               "budget, so the check is one-sided: more training may lower the cost. Our DDPG "
-              "holds when the CI of our mean minus the reference, widened by the reference's "
-              "own 95 % half-width, does not lie above 0 (higher, worse, is contradicted).", ""]
+              "is compared on the same episodes as SB3's (nominal, no force, reset seeds "
+              f"{CALIBRATION_RESET_SEED} + i: each run's `{CALIBRATION}`, `recipes/bundle.py calibrate`) where "
+              "the bundle has them, else on the nominal cell's (other reset seeds; the table "
+              "says which). It holds when the CI of our mean minus the reference, widened by "
+              "the reference's own 95 % half-width, does not lie above 0 (higher, worse, is "
+              "contradicted).", ""]
     rows = []
     for r in res.nominal:
         ref = r.get("reference")
         rows.append([r["env"], report.algo_label(r["algo"]), r["seeds"], r["stat"].text(),
                      report._num(r["std"], 3),
-                     f"{ref[0]} ± {ref[1]} (n={ref[2]}); diff {ref[3].text()}" if ref else "",
-                     f"{ref[4]}: {ref[5]}" if ref else ""])
+                     f"{ref.mean} ± {ref.std} (n={ref.seeds}); ours on {ref.on} "
+                     f"{ref.ours.text()}; diff {ref.diff.text()}" if ref else "",
+                     f"{ref.verdict}: {ref.relation}" if ref else ""])
     lines += md(["env", "algorithm", "seeds", f"nominal cost [{conf} CI]", "std over seeds",
                  "SB3 DDPG 50k", "no worse"], rows)
     return "\n".join(lines)

@@ -1,7 +1,8 @@
 """Results bundles: `python recipes/bundle.py export study=<name> [envs=[..] algos=[..]]`
 writes the study's finished, evaluated runs from the MLflow store into results/<name>/;
-`python recipes/bundle.py import bundle=results/<name>` creates them in a store (`make ui`).
-See docs/bundle.md.
+`python recipes/bundle.py import bundle=results/<name>` creates them in a store (`make ui`);
+`attack bundle=...` runs the attack protocol on bundled policies (docs/attack.md), and
+`calibrate bundle=...` plays them on SPEC §6's reference episodes. See docs/bundle.md.
 """
 
 import sys

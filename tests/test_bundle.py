@@ -50,7 +50,8 @@ def test_study_exports_each_finished_batch(published):
         d = bd.run_dir(root, r["env"], r["algo"], r["seed"])
         assert {p.name for p in d.iterdir()} == {
             "run.json", "metrics.parquet", "user_actor.pt", "disturbance.parquet",
-            "disturbance_episodes.parquet", "mismatch.parquet", "mismatch_episodes.parquet"}
+            "disturbance_episodes.parquet", "mismatch.parquet", "mismatch_episodes.parquet",
+            bd.CALIBRATION}
         # the run recorded the code that trained it (tag git_commit), not the exporter's
         assert len(r["commit"]) == 40 and r["commit_source"] == "tag git_commit"
         assert r["tags"]["evaluated"] == "true" and r["params"]["total_steps"] == "150"
@@ -147,6 +148,38 @@ def test_published_actor_reproduces_its_evaluation(published):
     with pytest.raises(ConfigError,
                        match="reacher/rarl/seed0"):
         bd.load_user_actor(root, "reacher", "rarl", 0)
+
+
+def test_export_plays_spec6s_calibration_episodes_and_calibrate_replays_them(published,
+                                                                           tmp_path):
+    """Each exported run holds its actor's costs on SB3 DDPG's episodes (SPEC §6);
+    ``bundle.py calibrate`` writes them for a bundle exported without: the same numbers."""
+    from mmddpg_rl.evaluation import calibration_costs
+
+    _, _, root, _ = published
+    manifest = bd.read_manifest(root)
+    assert all(e["calibration"] == bd.CALIBRATION for e in manifest["runs"])
+    actor, _ = bd.load_user_actor(root, "reacher", "ddpg", 1)
+    stored = pd.read_parquet(bd.run_dir(root, "reacher", "ddpg", 1) / bd.CALIBRATION)
+    pd.testing.assert_frame_equal(stored, calibration_costs(actor, "reacher"))
+    assert stored["reset_seed"].tolist() == list(range(10_000, 10_050))
+
+    copy = tmp_path / "bundle"
+    shutil.copytree(root, copy)
+    for r in bd.read_runs(copy):
+        (bd.run_dir(copy, r["env"], r["algo"], r["seed"]) / bd.CALIBRATION).unlink()
+    bd.write_manifest(copy, manifest["study"])
+    assert "calibration" not in bd.read_manifest(copy)["runs"][0]
+    out = run_recipe("bundle.py", ["calibrate", f"bundle={copy}", "algos=[ddpg]"],
+                     cwd=tmp_path).stdout
+    assert "2 runs played on SPEC §6's reference episodes" in out, out
+    pd.testing.assert_frame_equal(
+        pd.read_parquet(bd.run_dir(copy, "reacher", "ddpg", 1) / bd.CALIBRATION), stored)
+    assert [("calibration" in e) for e in bd.read_manifest(copy)["runs"]] == [
+        True, True, False, False]  # ddpg seeds 0, 1; mmddpg untouched
+    bad = run_recipe("bundle.py", ["calibrate", f"bundle={copy}", "algos=[td4]"],
+                     cwd=tmp_path, check=False)
+    assert bad.returncode == 2 and "algos=['td4']" in bad.stderr, bad.stderr
 
 
 def study_config(args):

@@ -106,7 +106,8 @@ def test_clearly_better_holds(tmp_path):
     r = sens[("reacher", "disturbance", "ddpg")]
     assert r["sensitivity"].low > 1 and not r["flat"]  # 8 × mean load ≈ 4 above nominal
     # SB3 DDPG's 50k cost (SPEC §6) is 5.12 on Reacher, 28.8 on Pusher; this DDPG costs ~20
-    ref = {r["env"]: r["reference"][4:] for r in res.nominal if r.get("reference")}
+    ref = {r["env"]: (r["reference"].verdict, r["reference"].relation)
+           for r in res.nominal if r.get("reference")}
     assert ref == {"reacher": ("contradicted", "higher (worse)"),
                    "pusher": ("holds", "lower (better)")}, ref
 
@@ -245,6 +246,62 @@ def test_an_unresolved_comparison_says_which_way_it_leans(tmp_path):
     assert "| 0 / 0 / 4; 4 leans holds |" in md and "**Leaning**" in md
     assert claims.lean(claims.HOLDS, claims.HOLDS) is None
     assert claims.lean(claims.HOLDS, claims.CONTRADICTED) == "the two CIs point opposite ways"
+
+
+def test_ddpg_meets_sb3_on_its_own_episodes_when_the_bundle_has_them(tmp_path):
+    """With every DDPG seed's calibration episodes (SPEC §6's), the SB3 comparison uses
+    them instead of the nominal cell; with one seed's missing it falls back, and says so."""
+    def cost(env, algo, seed, load, rng):
+        return 20 + load + rng.normal(0, 0.1)  # far above SB3's 5.12 on Reacher
+
+    root = write_bundle(tmp_path / "b", cost)
+
+    def ddpg_reference(env):
+        (row,) = [r["reference"] for r in claims.check_claims(root, reps=REPS).nominal
+                  if r["env"] == env and r.get("reference")]
+        return row
+
+    assert ddpg_reference("reacher").verdict == claims.CONTRADICTED
+    for seed in range(SEEDS):  # on SB3's episodes this DDPG costs what SB3's does
+        pd.DataFrame({"episode": range(50), "reset_seed": range(10_000, 10_050),
+                      "discounted_cost": 5.0 + 0.01 * seed}).to_parquet(
+            bd.run_dir(root, "reacher", "ddpg", seed) / bd.CALIBRATION, index=False)
+    ref = ddpg_reference("reacher")
+    assert (ref.verdict, ref.on) == (claims.HOLDS, "SB3's episodes")
+    assert ref.ours.value == pytest.approx(5.0 + 0.01 * (SEEDS - 1) / 2)
+    assert ddpg_reference("pusher").on == "the nominal cell's episodes, not SB3's"
+    assert "ours on SB3's episodes 5.03" in claims.markdown(claims.check_claims(root, reps=REPS))
+    (bd.run_dir(root, "reacher", "ddpg", 0) / bd.CALIBRATION).unlink()
+    assert ddpg_reference("reacher").verdict == claims.CONTRADICTED
+
+
+def test_notebook_opens_a_bundle_with_its_claims(tmp_path, monkeypatch):
+    """``MMDDPG_BUNDLE`` points the study notebook at a bundle: its report, figures and the
+    claims check, with no MLflow store."""
+    import nbformat
+    from nbclient import NotebookClient
+
+    from conftest import ROOT
+
+    root = write_bundle(tmp_path / "b", lambda env, algo, seed, load, rng:
+                        10 + load + rng.normal(0, 0.1))
+    for name in ("MMDDPG_TRACKING_URI", "MMDDPG_STUDY"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("MMDDPG_BUNDLE", str(root))
+    monkeypatch.setenv("MMDDPG_BOOTSTRAP_REPS", str(REPS))
+    monkeypatch.setenv("MMDDPG_REPORT_DIR", str(tmp_path / "nb"))
+    monkeypatch.setenv("RL_WARNINGS", "0")
+    nb = nbformat.read(ROOT / "notebooks" / "study_report.ipynb", as_version=4)
+    NotebookClient(nb, kernel_name="python3", timeout=300,
+                   resources={"metadata": {"path": str(tmp_path)}}).execute()
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs]
+    assert not [o for o in outputs if o.output_type == "error"]
+    printed = "".join(o.get("text", "") for o in outputs if o.output_type == "stream")
+    assert f"bundle {root}," in printed, printed
+    text = "".join(str(o.get("data", {}).get("text/markdown", "")) for o in outputs)
+    assert "# The paper's claims, checked: study `syn`" in text and "| C4 |" in text
+    assert any("image/png" in o.get("data", {}) for o in outputs)
+    assert (tmp_path / "nb" / "results.md").exists()
 
 
 def test_bad_input_is_a_clear_error(tmp_path):

@@ -9,6 +9,7 @@ applied forces and model parameters are recorded by wrapping ``BatchedMujoco.ste
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pandas as pd
@@ -19,9 +20,12 @@ from tensordict.nn import InteractionType, TensorDictModule, interaction_type
 from mmddpg_rl.envs import USER_ACTION, make_gym_env, task_spec
 from mmddpg_rl.errors import ConfigError
 from mmddpg_rl.evaluation import (
+    CALIBRATION_EPISODES,
+    CALIBRATION_RESET_SEED,
     PAPER_EPISODES,
     LockstepRunner,
     across_seeds,
+    calibration_costs,
     config_columns,
     discounted_cost,
     episode_draws,
@@ -384,6 +388,28 @@ def test_pusher_matches_gymnasium_loop_with_the_same_forward(policies, protocol)
             env=gym_env, block_forward=True,
         )
         assert row.discounted_cost == discounted_cost(costs)
+
+
+@pytest.mark.parametrize("env", ["reacher", "pusher"])
+def test_calibration_episodes_are_spec_section_6s(policies, env):
+    """SB3 DDPG's reference episodes (SPEC §6): nominal, no force, reset seeds 10000 + i;
+    each equals the plain Gymnasium episode of that seed."""
+    assert (CALIBRATION_EPISODES, CALIBRATION_RESET_SEED) == (50, 10_000)
+    got = calibration_costs(policies[env], env, episodes=3)
+    assert got["reset_seed"].tolist() == [10_000, 10_001, 10_002]
+    assert got["episode"].tolist() == [0, 1, 2] and got.attrs["first_reset_seed"] == 10_000
+    gym_env = make_gym_env(task_spec(env))
+    for row in got.itertuples():
+        costs = run_reference_episode(policies[env], task_spec(env), row.reset_seed,
+                                      env=gym_env, block_forward=True)
+        assert row.discounted_cost == discounted_cost(costs)
+    policy = _Recorder(2)
+    for kwargs, key in ((dict(episodes=0), "episodes=0"),
+                        (dict(first_reset_seed=-1), "first_reset_seed=-1"),
+                        (dict(gamma=0.0), "gamma=0.0")):
+        with pytest.raises(ConfigError, match=re.escape(key)):
+            calibration_costs(policy, "reacher", **kwargs)
+    assert policy.calls == 0
 
 
 def test_independent_of_lockstep_chunks(policies):

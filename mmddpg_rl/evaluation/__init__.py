@@ -10,12 +10,15 @@ See ``docs/evaluation.md`` for the seeding scheme and the measured speed.
 from .api import (
     DEFAULT_NUM_ENVS,
     across_seeds,
+    calibration_costs,
     episode_frame,
     evaluate,
     plan_episodes,
     worst_case,
 )
 from .grids import (
+    CALIBRATION_EPISODES,
+    CALIBRATION_RESET_SEED,
     GAMMA,
     MISMATCH_DAMPING_SCALES,
     MISMATCH_GEAR_SCALES,
@@ -31,6 +34,8 @@ from .rollout import LockstepRunner, discounted_cost, run_reference_episode
 from .sampling import episode_draws, forces_from_draws, sample_forces
 
 __all__ = [
+    "CALIBRATION_EPISODES",
+    "CALIBRATION_RESET_SEED",
     "DEFAULT_NUM_ENVS",
     "GAMMA",
     "LockstepRunner",
@@ -42,6 +47,7 @@ __all__ = [
     "REACHER_FORCE_MEANS",
     "REACHER_FORCE_STDS",
     "across_seeds",
+    "calibration_costs",
     "config_columns",
     "discounted_cost",
     "episode_draws",

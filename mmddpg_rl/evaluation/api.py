@@ -10,7 +10,8 @@ from tqdm.auto import tqdm
 
 from ..envs import USER_ACTION, task_spec
 from ..errors import bad_value
-from .grids import GAMMA, PAPER_EPISODES, check_protocol, config_columns, protocol_grid
+from .grids import (GAMMA, PAPER_EPISODES, CALIBRATION_EPISODES, CALIBRATION_RESET_SEED,
+                    check_protocol, config_columns, protocol_grid)
 from .rollout import LockstepRunner, discounted_cost, policy_mode
 from .sampling import check_seed, episode_draws, forces_from_draws
 
@@ -205,6 +206,49 @@ def evaluate(
         "episode_costs": per_config.tolist(),
     }
     return result
+
+
+def calibration_costs(
+    policy,
+    env: str,
+    *,
+    episodes: int = CALIBRATION_EPISODES,
+    first_reset_seed: int = CALIBRATION_RESET_SEED,
+    gamma: float = GAMMA,
+    torch_threads: int | None = 1,
+    physics_threads: int | None = None,
+) -> pd.DataFrame:
+    """The deterministic user ``policy`` on SPEC §6's reference episodes: nominal physics,
+    no force, episode ``i`` reset with Gymnasium seed ``first_reset_seed + i``, the
+    episodes SB3 DDPG's reference numbers were measured on, so a policy's cost compares
+    with them episode for episode.
+
+    Returns one row per episode: ``episode``, ``reset_seed``, ``discounted_cost``; ``attrs``
+    holds ``env``, ``gamma``, ``episodes`` and ``first_reset_seed``.
+    """
+    _check_policy(policy)
+    task = task_spec(env)
+    episodes = _check_count("episodes", episodes, allow_none=False)
+    if isinstance(first_reset_seed, bool) or not isinstance(first_reset_seed, (int, np.integer)) \
+            or first_reset_seed < 0:
+        raise bad_value("first_reset_seed", first_reset_seed, "an integer >= 0")
+    torch_threads = _check_count("torch_threads", torch_threads, allow_none=True)
+    physics_threads = _check_count("physics_threads", physics_threads, allow_none=True)
+    gamma = _check_gamma(gamma)
+    seeds = first_reset_seed + np.arange(episodes, dtype=np.int64)
+    scores = np.empty(episodes, np.float64)
+    width = min(episodes, DEFAULT_NUM_ENVS)
+    with LockstepRunner(task, width, adversary_force=False,
+                        physics_threads=physics_threads) as runner, \
+            policy_mode(policy, torch_threads):
+        for start in range(0, episodes, width):
+            sl = slice(start, min(start + width, episodes))
+            scores[sl] = discounted_cost(runner.run(policy, seeds[sl]), gamma)
+    out = pd.DataFrame({"episode": np.arange(episodes, dtype=np.int64), "reset_seed": seeds,
+                        "discounted_cost": scores})
+    out.attrs = {"env": task.name, "gamma": gamma, "episodes": episodes,
+                 "first_reset_seed": first_reset_seed}
+    return out
 
 
 def episode_frame(result: pd.DataFrame) -> pd.DataFrame:

@@ -30,6 +30,11 @@ MISMATCH_GEAR_SCALES = (0.5, 0.8, 1.0, 1.2, 1.5)
 #: The paper's episode counts per configuration.
 PAPER_EPISODES = {"disturbance": 500, "mismatch": 100}
 
+#: SPEC §6's reference episodes (SB3 DDPG's numbers): nominal env, no force, episode ``i``
+#: reset with Gymnasium seed ``CALIBRATION_RESET_SEED + i``.
+CALIBRATION_EPISODES = 50
+CALIBRATION_RESET_SEED = 10_000
+
 
 def check_protocol(protocol) -> str:
     if not isinstance(protocol, str) or protocol not in PROTOCOLS:
