@@ -1,15 +1,20 @@
 # A study's results bundle (docs/bundle.md).
 # `python recipes/bundle.py export study=<name> [envs=[..]] [algos=[..]]`: store -> results/<name>/
 # `python recipes/bundle.py import bundle=results/<name>`: bundle -> the MLflow store (`make ui`)
+# `python recipes/bundle.py attack bundle=results/<name> [envs=[..]] [algos=[..]] [seeds=[..]]
+#   [attack.*=...]`: the attack protocol on bundled policies, written into the bundle
+#   (docs/attack.md; `seeds` and `attack.*` come from the schema, BundleConfig)
+# `python recipes/bundle.py calibrate bundle=results/<name> [envs=[..]] [algos=[..]] [seeds=[..]]`:
+#   bundled policies on SPEC §6's reference episodes (export writes them itself)
 defaults:
   - bundle_schema
   - _self_
 
-action: export         # export | import (also given as the first argument)
-study: null            # export: the runs' `study` tag (required); import: names results/<study>
+action: export         # export | import | attack | calibrate (also given as the first argument)
+study: null            # export: the runs' `study` tag (required); import, attack, calibrate: names results/<study>
 bundle: null           # null: results/<study> under the project root
-envs: null             # export only these envs; null: every env of the study
-algos: null            # export only these algorithms; null: all
+envs: null             # export / attack / calibrate only these envs; null: every env of the study
+algos: null            # export / attack / calibrate only these algorithms; null: all
 cache_dir: null        # downloaded eval/*.csv; null: the report's per-user cache
 mlflow:
   tracking_uri: null   # null: $MLFLOW_TRACKING_URI, else the project's SQLite store
