@@ -36,7 +36,8 @@ bench: $(STAMP)
 # The study notebook (notebooks/study_report.ipynb) in JupyterLab, loopback only.
 notebook: $(STAMP)
 	$(PY) -m pip install -q -e ".[notebook]"
-	$(VENV)/bin/jupyter lab --ip=127.0.0.1 --notebook-dir=notebooks
+	$(VENV)/bin/jupyter lab --ip=127.0.0.1 --notebook-dir=notebooks \
+		$(if $(filter 0,$(shell id -u)),--allow-root)  # containers often run as root
 
 # MLflow UI on the project's store, loopback only.
 ui: $(STAMP)
