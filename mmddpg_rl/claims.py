@@ -45,6 +45,7 @@ import pandas as pd
 
 from . import report
 from .bundle import CALIBRATION, load_bundle, read_runs, run_dir
+from .calibration import SB3_DDPG, SB3_SEEDS
 from .errors import ConfigError, bad_value
 from .evaluation import CALIBRATION_RESET_SEED, protocol_grid
 
@@ -65,8 +66,8 @@ FINAL_PHASE = 0.2
 RUNAWAY_SATURATION = 0.5
 #: mean force norm, as a fraction of its largest possible value, below which it collapsed
 COLLAPSE_NORM = 0.01
-#: SPEC §6: SB3 DDPG at the paper's settings after 50k steps, nominal env, 5 seeds
-SB3_DDPG_50K = {"reacher": (5.12, 0.48, 5), "pusher": (28.8, 4.3, 5)}
+#: SPEC §6: SB3 DDPG at the paper's settings after 50k steps, nominal env: mean, std, seeds
+SB3_DDPG_50K = {env: (*by_budget[50_000], SB3_SEEDS) for env, by_budget in SB3_DDPG.items()}
 BASELINES = ("ddpg", "rarl", "pr_ddpg", "nr_ddpg")
 
 QUOTES = {
