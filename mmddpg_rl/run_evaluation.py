@@ -8,6 +8,7 @@ episode), a figure (PNG + SVG), and ``eval/<protocol>/...`` metrics in the train
 from __future__ import annotations
 
 import os
+import sys
 import tempfile
 import time
 from collections.abc import Mapping, Sequence
@@ -285,6 +286,24 @@ def evaluate_policy(actor, env: str, *, protocols: Sequence[str] = PROTOCOLS,
     return results, metrics
 
 
+def protocol_body_notes(env_cfg: Mapping) -> list[str]:
+    """What differs between a run's training env and the protocols (SPEC §4: the task's own
+    disturbed body and arm joints, whatever the run trained against)."""
+    from .envs import task_spec
+
+    task = task_spec(env_cfg["name"])
+    notes = []
+    body = env_cfg.get("body")
+    if body is not None and body != task.body:
+        notes.append(f"trained with env.body={body!r}; the protocols push {task.body!r} "
+                     "(SPEC §4)")
+    joints = env_cfg.get("arm_joints")
+    if joints is not None and tuple(joints) != task.arm_joints:
+        notes.append(f"trained with env.arm_joints={list(joints)}; the mismatch protocol "
+                     f"scales the damping of {list(task.arm_joints)} (SPEC §4)")
+    return notes
+
+
 def evaluate_tracked_run(actor, meta: dict, *, uri: str | None, out_dir: str | Path,
                          **kwargs):
     """Evaluate and log tables, figures and ``eval/...`` metrics into the training run."""
@@ -293,6 +312,8 @@ def evaluate_tracked_run(actor, meta: dict, *, uri: str | None, out_dir: str | P
     cfg = meta["config"]
     label = f"{cfg['algo']['name']} seed {cfg['seed']}"
     env = cfg["env"]["name"]
+    for note in protocol_body_notes(cfg["env"]):
+        print(f"note: {label}: {note}", file=sys.stderr)
     results, metrics = evaluate_policy(actor, env, out_dir=out_dir, label=label,
                                        forget_attack=False, **kwargs)
 

@@ -145,3 +145,15 @@ def test_evaluate_refuses_bad_attack_settings_and_a_checkpoint_without_user(trai
                       check=False)
     assert proc.returncode == 2 and "holds no user actor" in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_a_run_trained_on_another_body_is_told_the_protocols_push_the_tasks():
+    from mmddpg_rl.run_evaluation import protocol_body_notes
+
+    assert protocol_body_notes({"name": "reacher", "body": None, "arm_joints": None}) == []
+    assert protocol_body_notes({"name": "pusher", "body": "r_wrist_roll_link"}) == []
+    (body, joints) = protocol_body_notes({"name": "reacher", "body": "body1",
+                                          "arm_joints": ["joint0"]})
+    assert body == "trained with env.body='body1'; the protocols push 'fingertip' (SPEC §4)"
+    assert joints.startswith("trained with env.arm_joints=['joint0']; the mismatch protocol "
+                             "scales the damping of ['joint0', 'joint1']")
