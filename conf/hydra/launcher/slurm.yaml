@@ -1,7 +1,7 @@
 # Slurm through submitit: `hydra/launcher=slurm hydra.launcher.partition=<yours>`.
 # One (env, algo, seed) per task; a 100k-step run needs about 2 cores for 10–20 minutes.
-# Needs `pip install -e ".[cluster]"` and a shared filesystem for the sweep directory and
-# the tracking store (or set mlflow.tracking_uri to a tracking server).
+# `make setup` installs the plugin (the test extra). Needs a shared filesystem for the
+# sweep directory and the tracking store (or set mlflow.tracking_uri to a tracking server).
 defaults:
   - submitit_slurm
 
