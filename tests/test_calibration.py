@@ -4,14 +4,18 @@ again from the CSV."""
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pandas as pd
 import pytest
+from omegaconf import OmegaConf
 from scipy import stats
 
 from conftest import run_recipe
 from mmddpg_rl import calibration as cal
 from mmddpg_rl.checkpoint import load_user_policy
+from mmddpg_rl.errors import ConfigError
 from mmddpg_rl.evaluation import calibration_costs
 
 
@@ -58,11 +62,20 @@ def test_calibration_trains_plays_each_budget_and_reports(tmp_path, store):
 @pytest.mark.parametrize("extra, key", [("budgets=[100,0]", "budgets=[100, 0]"),
                                         ("seeds=1", "seeds=1"),
                                         ("steps=[plot]", "steps=['plot']"),
-                                        ("envs=[ant]", "env='ant'")])
-def test_bad_input_is_one_clear_line_before_any_work(tmp_path, store, extra, key):
-    bad = run_recipe("calibration.py", tiny_args(tmp_path, store, extra), cwd=tmp_path,
-                     check=False)
-    assert bad.returncode == 2 and key in bad.stderr, bad.stderr
+                                        ("envs=[ant]", "env='ant'"),
+                                        ("from_csv=x.csv", "from_csv='x.csv'")])
+def test_bad_input_is_named(extra, key):
+    cfg = OmegaConf.merge(OmegaConf.structured(cal.CalibrationConfig),
+                          OmegaConf.from_dotlist([extra]))
+    with pytest.raises(ConfigError, match=re.escape(key)):
+        cal.check_config(cfg)
+
+
+def test_bad_input_is_one_clear_line_before_any_work(tmp_path, store):
+    bad = run_recipe("calibration.py", tiny_args(tmp_path, store, "budgets=[100,0]"),
+                     cwd=tmp_path, check=False)
+    assert bad.returncode == 2 and bad.stderr.strip().splitlines() == [
+        "error: budgets=[100, 0] is not allowed: a list of env step counts > 0"], bad.stderr
     assert not (tmp_path / "ck").exists() and not (tmp_path / "out").exists()
 
 
