@@ -134,8 +134,12 @@ def welch(mean_a, std_a, n_a, mean_b, std_b, n_b, confidence=0.95) -> tuple[floa
 def compare(table: pd.DataFrame) -> pd.DataFrame:
     """Per (env, budget): our mean, std and seeds, SB3's, the difference's interval, the
     relation (``WITHIN``, ``LOWER``, ``HIGHER``; empty where SB3 has no number)."""
+    from .report import ENV_ORDER, _ordered
+
     rows = []
-    for (env, budget), g in table.groupby(["env", "budget"], sort=True):
+    order = {env: i for i, env in enumerate(_ordered(table["env"].unique(), ENV_ORDER))}
+    groups = table.groupby(["env", "budget"], sort=True)
+    for (env, budget), g in sorted(groups, key=lambda kv: (order[kv[0][0]], kv[0][1])):
         x = g["discounted_cost"].to_numpy()
         row = {"env": env, "budget": int(budget), "seeds": len(x), "mean": x.mean(),
                "std": x.std(ddof=1) if len(x) > 1 else np.nan}
@@ -207,7 +211,9 @@ def write_calibration_report(table: pd.DataFrame, out: str | Path, study: str) -
     files = [out / "calibration.md", out / "calibration.csv"]
     files[0].write_text(markdown(table, study))
     table.to_csv(files[1], index=False, float_format="%.17g")
-    for env in sorted(table["env"].unique()):
+    from .report import ENV_ORDER, _ordered
+
+    for env in _ordered(table["env"].unique(), ENV_ORDER):
         files += [Path(p) for p in save(figure(table, env), out / f"calibration_{env}")]
     return files
 
