@@ -81,6 +81,7 @@ def calibrate_study(tracking_uri: str, experiment: str, study: str,
     episodes from its checkpoint there; ``{"played": [...], "done": [...]}`` of
     ``env/seedN@budget`` names."""
     from .evaluation import calibration_costs
+    from .tracking import retry
 
     client = MlflowClient(tracking_uri=tracking_uri)
     runs = study_runs(client, experiment, study)
@@ -99,7 +100,7 @@ def calibrate_study(tracking_uri: str, experiment: str, study: str,
             path = checkpoint_at(Path(run.data.tags["checkpoint_dir"]), budget)
             actor, _ = load_user_policy(path, key="budgets", label=f"{name}: {path}")
             cost = float(calibration_costs(actor, env)["discounted_cost"].mean())
-            client.log_metric(run.info.run_id, METRIC, cost, step=budget)
+            retry(client.log_metric, run.info.run_id, METRIC, cost, step=budget)
             out["played"].append(name)
     return out
 

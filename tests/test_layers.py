@@ -18,7 +18,8 @@ LAYERS = [
     {"seed_batch", "checkpoint", "resume", "run_set", "tracked_run"},
     {"trainer"},
     {"evaluation", "run_evaluation", "plots"},
-    {"report", "bundle", "claims", "study", "ablation", "ablation_results", "sweeps", "requeue"},
+    {"report", "bundle", "claims", "calibration", "study", "ablation", "ablation_results",
+     "sweeps", "requeue"},
 ]
 #: Imports the table allows across layers, each with its reason.
 ALLOWED = {
