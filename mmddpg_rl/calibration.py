@@ -35,7 +35,7 @@ import numpy as np
 import pandas as pd
 from mlflow.tracking import MlflowClient
 
-from .checkpoint import META, load_user_policy
+from .checkpoint import META, checkpoint_steps, load_user_policy
 from .errors import ConfigError, bad_value
 
 #: SPEC §6: SB3 DDPG's discounted cost, mean and std over its training seeds, per budget
@@ -53,7 +53,7 @@ def checkpoint_at(root: Path, budget: int) -> Path:
     """The checkpoint of run directory ``root`` taken at exactly ``budget`` env steps."""
     path = Path(root) / f"step_{budget:09d}"
     if not (path / META).exists():
-        have = sorted(int(p.name[5:]) for p in Path(root).glob("step_*") if p.is_dir())
+        have = sorted(int(p.name[5:]) for p in checkpoint_steps(root))
         raise bad_value("budgets", budget, f"steps at which {root} holds a checkpoint: {have} "
                         "(train with checkpoint_every dividing every budget and "
                         "keep_checkpoints covering them: recipes/calibration.py does)")

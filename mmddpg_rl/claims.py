@@ -177,9 +177,13 @@ def below(stat: Stat, threshold: float) -> str:
     return UNRESOLVED
 
 
+def has_enough_seeds(*matrices: np.ndarray) -> bool:
+    return min(len(m) for m in matrices) >= MIN_SEEDS
+
+
 def enough_seeds(verdict: str, *matrices: np.ndarray) -> str:
     """``verdict``, or not resolved when a side has fewer than ``MIN_SEEDS`` seeds."""
-    return verdict if min(len(m) for m in matrices) >= MIN_SEEDS else UNRESOLVED
+    return verdict if has_enough_seeds(*matrices) else UNRESOLVED
 
 
 def combine(verdicts: Sequence[str]) -> str:
@@ -372,7 +376,7 @@ def _lower(ev: Evidence, ma, mb, env, protocol, a, b) -> tuple[Stat, Stat, str, 
     d = ev.boot.diff(grid_mean, ma, mb, "mean", env, protocol, a, b)
     p = ev.boot.improvement(ma, mb, env, protocol, a, b)
     va, vp = below(d, 0.0), below(Stat(-p.value, -p.high, -p.low), -0.5)  # P above ½
-    if min(len(ma), len(mb)) < MIN_SEEDS:  # too few seeds: no verdict and no lean
+    if not has_enough_seeds(ma, mb):  # too few seeds: no verdict and no lean
         return d, p, UNRESOLVED, None
     return d, p, va if va == vp else UNRESOLVED, lean(va, vp)  # both must agree
 

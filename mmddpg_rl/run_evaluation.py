@@ -81,13 +81,10 @@ def resolve_policy(*, run_id: str | None = None, checkpoint: str | None = None,
 def nominal_cost(actor, env: str, *, episodes: int = 50, seed: int = 0) -> np.ndarray:
     """Discounted cost of ``episodes`` deterministic episodes on the nominal task, no force."""
     from .envs import task_spec
-    from .evaluation.rollout import LockstepRunner, discounted_cost, policy_mode
+    from .evaluation.api import nominal_costs
     from .evaluation.sampling import episode_draws
 
-    reset_seeds = episode_draws(seed, episodes)[0]
-    with LockstepRunner(task_spec(env), episodes, adversary_force=False) as runner:
-        with policy_mode(actor, 1):
-            return discounted_cost(runner.run(actor, reset_seeds))
+    return nominal_costs(actor, task_spec(env), episode_draws(seed, episodes)[0])
 
 
 def summary_metrics(result: pd.DataFrame, env: str, protocol: str) -> dict[str, float]:

@@ -208,6 +208,23 @@ def evaluate(
     return result
 
 
+def nominal_costs(policy, task, reset_seeds: np.ndarray, *, gamma: float = GAMMA,
+                  torch_threads: int | None = 1,
+                  physics_threads: int | None = None) -> np.ndarray:
+    """Discounted cost of the deterministic ``policy`` on nominal ``task`` (no force), one
+    episode per Gymnasium reset seed, in lockstep chunks of at most ``DEFAULT_NUM_ENVS``."""
+    n = len(reset_seeds)
+    scores = np.empty(n, np.float64)
+    width = min(n, DEFAULT_NUM_ENVS)
+    with LockstepRunner(task, width, adversary_force=False,
+                        physics_threads=physics_threads) as runner, \
+            policy_mode(policy, torch_threads):
+        for start in range(0, n, width):
+            sl = slice(start, min(start + width, n))
+            scores[sl] = discounted_cost(runner.run(policy, reset_seeds[sl]), gamma)
+    return scores
+
+
 def calibration_costs(
     policy,
     env: str,
@@ -236,14 +253,8 @@ def calibration_costs(
     physics_threads = _check_count("physics_threads", physics_threads, allow_none=True)
     gamma = _check_gamma(gamma)
     seeds = first_reset_seed + np.arange(episodes, dtype=np.int64)
-    scores = np.empty(episodes, np.float64)
-    width = min(episodes, DEFAULT_NUM_ENVS)
-    with LockstepRunner(task, width, adversary_force=False,
-                        physics_threads=physics_threads) as runner, \
-            policy_mode(policy, torch_threads):
-        for start in range(0, episodes, width):
-            sl = slice(start, min(start + width, episodes))
-            scores[sl] = discounted_cost(runner.run(policy, seeds[sl]), gamma)
+    scores = nominal_costs(policy, task, seeds, gamma=gamma, torch_threads=torch_threads,
+                           physics_threads=physics_threads)
     out = pd.DataFrame({"episode": np.arange(episodes, dtype=np.int64), "reset_seed": seeds,
                         "discounted_cost": scores})
     out.attrs = {"env": task.name, "gamma": gamma, "episodes": episodes,
