@@ -2,20 +2,31 @@
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
+# the exact versions every install uses (requirements/lock.txt says how to refresh it)
+LOCK   := requirements/lock.txt
 PYTEST_ARGS ?= --durations=25
 
-.PHONY: setup train test bench notebook ui clean
+.PHONY: setup lock train test bench notebook ui clean
 
-$(STAMP): pyproject.toml
+# re-installs when pyproject.toml or the lock changes
+$(STAMP): pyproject.toml $(LOCK)
 	test -x $(PY) || python3 -m venv $(VENV)
-	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -c $(LOCK) --upgrade pip
 	# torch first, pinned to the machines' local CPU build, so no multi-GB CUDA wheel is pulled
-	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e ".[test]"
+	$(PY) -m pip install -q -c $(LOCK) torch==2.13.0
+	$(PY) -m pip install -q -c $(LOCK) -e ".[test]"
 	# the Ray launcher plugin without its pins (it asks for cloudpickle<3; MLflow has 3.x,
 	# which works): ray itself comes with the test extra, and the tests launch through it
-	$(PY) -m pip install -q --no-deps "hydra-ray-launcher==1.2.2"
+	$(PY) -m pip install -q -c $(LOCK) --no-deps "hydra-ray-launcher==1.2.2"
 	touch $(STAMP)
+
+# Rewrites the lock from what .venv has now (its header comments kept); torch loses its
+# local tag (+cpu) so the line matches the CPU build and the PyPI wheel alike.
+lock: $(STAMP)
+	{ sed -n '/^#/p;/^[^#]/q' $(LOCK); \
+	  $(VENV)/bin/pip freeze --all --exclude-editable | sed -E 's/^(torch==[^+]*)\+.*/\1/'; \
+	} > $(LOCK).new && mv $(LOCK).new $(LOCK)
+	touch $(STAMP)  # .venv is what the lock now says
 
 setup: $(STAMP)
 
@@ -29,7 +40,7 @@ test: $(STAMP)
 # speed benches (docs/evaluation.md, docs/speed.md); the training bench compares with SB3
 bench: $(STAMP)
 	$(PY) bench/evaluate_speed.py
-	$(PY) -m pip install -q -e ".[bench]"
+	$(PY) -m pip install -q -c $(LOCK) -e ".[bench]"
 	$(PY) bench/train_speed.py
 	$(PY) bench/seeds_speed.py
 
