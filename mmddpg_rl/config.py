@@ -23,11 +23,30 @@ PROJECT_ROOT = Path(__file__).resolve().parent.parent
 
 @dataclass
 class EnvConfig:
-    name: str = MISSING
+    """A task's definition (``conf/env/<name>.yaml``; :mod:`mmddpg_rl.envs.specs`) and the
+    run's own mismatch. Definition keys left null take the named task's values."""
+
+    name: Optional[str] = MISSING
+    id: Optional[str] = None  # the Gymnasium MuJoCo id
+    label: Optional[str] = None
+    max_episode_steps: Optional[int] = None  # null: Gymnasium's registered time limit
+    bodies: Optional[list[str]] = None  # the bodies the force adversary pushes
+    force_axes: Optional[list[str]] = None  # world axes per body ("xz"), or one for all
+    force_bound: Optional[float] = None  # training bound, N per axis
+    arm_joints: Optional[list[str]] = None  # damping mismatch joints; null: every actuated
+    terminates: Optional[bool] = None
+    disturbance: Optional[Any] = None  # the force protocol's grid (docs/evaluation.md)
+    gear_scales: Optional[list[float]] = None
+    damping_scales: Optional[list[float]] = None
+    mass_scales: Optional[list[float]] = None
+    friction_scales: Optional[list[float]] = None
+    attack_bounds: Optional[list[float]] = None
+    scan_bounds: Optional[list[float]] = None
     gear_scale: float = 1.0
     damping_scale: float = 1.0
-    body: Optional[str] = None  # null: the task's own (SPEC §2)
-    arm_joints: Optional[list[str]] = None  # null: the task's arm joints
+    mass_scale: float = 1.0
+    friction_scale: float = 1.0
+    body: Optional[str] = None  # one body replacing the task's (SPEC §2)
 
 
 @dataclass
@@ -244,11 +263,10 @@ def _positive(key: str, value: Any, *, integer: bool = False) -> None:
 def validate(cfg) -> None:
     """Raise ``ConfigError`` for any value that cannot work, before anything is built."""
     from .algorithms import get_algorithm
-    from .envs import TASKS
+    from .envs import check_env_config
     from .runtime import check_matmul_precision, resolve_device
 
-    if cfg.env.name not in TASKS:
-        raise bad_value("env", cfg.env.name, f"one of {sorted(TASKS)}")
+    check_env_config(cfg.env)
     algo = get_algorithm(cfg.algo.name)
     for key in ("total_steps", "batch_size", "buffer_size", "checkpoint_every", "log_every",
                 "updates_per_step", "keep_checkpoints"):
@@ -281,8 +299,8 @@ def validate(cfg) -> None:
     check_matmul_precision(cfg.matmul_precision)
     check_tracking_uri(tracking_uri(cfg.mlflow.tracking_uri))
     algo.config.check(cfg.algo)
-    for key in ("gear_scale", "damping_scale"):
-        _positive(f"env.{key}", cfg.env[key])
+    for key in ("gear_scale", "damping_scale", "mass_scale", "friction_scale"):
+        _positive(f"env.{key}", cfg.env.get(key, 1.0))
     if cfg.eval_episodes is not None:
         _positive("eval_episodes", cfg.eval_episodes, integer=True)
     resume = cfg.resume

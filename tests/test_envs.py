@@ -469,9 +469,9 @@ def test_bad_joint_name_is_config_error():
 
 def test_unknown_env_name_is_config_error():
     with pytest.raises(ConfigError) as info:
-        make_env("hopper")
+        make_env("no_such_task")
     msg = str(info.value)
-    assert "hopper" in msg and "reacher" in msg and "pusher" in msg
+    assert "no_such_task" in msg and "reacher" in msg and "hopper" in msg and "env.id" in msg
 
 
 @pytest.mark.parametrize("n", [0, -1, 1.5])

@@ -1,11 +1,25 @@
-# Pusher-v5: obs 23, user action 7 in [-2, 2], 100 steps; the force adversary pushes
-# `r_wrist_roll_link` along x, y, z within ±0.5 N during training (SPEC §2).
+# Pusher-v5 (the paper's task; SPEC §2): obs 23, user action 7 in [-2, 2], 100 steps.
+# This file is the task's whole definition (see conf/env/reacher.yaml).
 defaults:
   - /env_schema@_here_
   - _self_
 
 name: pusher
+id: Pusher-v5
+label: Pusher
+max_episode_steps: 100
+bodies: [r_wrist_roll_link]  # [paper Table I]
+force_axes: [xyz]
+force_bound: 0.5             # [paper Table I] N per axis
+arm_joints: [r_shoulder_pan_joint, r_shoulder_lift_joint, r_upper_arm_roll_joint,
+             r_elbow_flex_joint, r_forearm_roll_joint, r_wrist_flex_joint, r_wrist_roll_joint]
+terminates: false
+# [paper §V / SPEC §4] zero-mean constant force, per-axis std (x, y, z) in N
+disturbance:
+  kind: axis_std
+  axis_stds: [[0.5, 0.5, 0.2], [1.0, 1.0, 0.5], [2.0, 2.0, 1.0]]
+attack_bounds: [0.5, 1.0, 2.0]     # [ours, docs/attack.md]
+scan_bounds: [0.1, 0.2, 0.5, 1.0, 2.0]
 gear_scale: 1.0
 damping_scale: 1.0
-body: null        # null: the task's disturbed body (SPEC §2)
-arm_joints: null  # null: the task's arm joints (damping mismatch)
+body: null

@@ -9,7 +9,7 @@ from torchrl.envs import EnvBase, InitTracker, TransformedEnv
 
 from ..errors import bad_value
 from .disturbance import ForceDisturbance, make_gym_env
-from .specs import TASKS, TaskSpec, task_spec
+from .specs import TASKS, ForceSite, TaskSpec, task_from_config, task_spec
 from .torchrl_env import ADVERSARY_ACTION, USER_ACTION, DisturbedMujocoEnv
 
 __all__ = [
@@ -18,19 +18,55 @@ __all__ = [
     "TASKS",
     "DisturbedMujocoEnv",
     "ForceDisturbance",
+    "ForceSite",
     "TaskSpec",
+    "check_env_config",
+    "task_from_config",
     "make_env",
     "make_gym_env",
     "task_spec",
 ]
 
 
+def check_env_config(env_cfg) -> TaskSpec:
+    """The task of a run's ``env`` config, every name in it checked against the MuJoCo
+    model; a bad value raises one ``ConfigError`` line before any work starts."""
+    from omegaconf import OmegaConf
+
+    from ..errors import ConfigError
+
+    if OmegaConf.is_config(env_cfg):
+        for key in ("name", "id", "bodies", "force_bound"):
+            if key in env_cfg and OmegaConf.is_missing(env_cfg, key):
+                raise ConfigError(f"env.{key} is required for env={env_cfg.get('name', '?')}"
+                                  f" (e.g. env.id=Ant-v5 env.bodies=[torso] env.force_bound=5)")
+        env_cfg = OmegaConf.to_container(env_cfg, resolve=True)
+    task = task_from_config(env_cfg)
+    check_task(task)
+    return task
+
+
+def check_task(task: TaskSpec) -> None:
+    """Build the task's model once: an unknown id, body or joint is one ``ConfigError``."""
+    import gymnasium as gym
+
+    from .specs import _unknown_id
+
+    try:
+        env = make_gym_env(task)
+    except gym.error.Error:
+        raise _unknown_id(task.gym_id) from None
+    env.close()
+
+
 def make_env(
-    name: str,
+    name: str | TaskSpec,
     *,
     seed: int | Sequence[int] | None = None,
     gear_scale: float = 1.0,
     damping_scale: float = 1.0,
+    mass_scale: float = 1.0,
+    friction_scale: float = 1.0,
     num_envs: int = 1,
     adversary_force: bool = True,
     init_tracker: bool = True,
@@ -38,7 +74,8 @@ def make_env(
     arm_joints: Sequence[str] | None = None,
     device: str = "cpu",
 ) -> EnvBase:
-    """The TorchRL env of task ``name`` ("reacher" or "pusher").
+    """The TorchRL env of task ``name`` (a name of :data:`TASKS`, or a :class:`TaskSpec`,
+    e.g. from :func:`task_from_config`).
 
     Keys: ``"observation"``, ``("user","action")``, ``("adversary","action")`` (a force in
     newtons, present unless ``adversary_force=False``), and per step ``("next","reward")``,
@@ -51,9 +88,9 @@ def make_env(
     seeded exactly as a lone run with seed ``seed[i]``). ``device``: where the env's specs
     and TensorDicts live (MuJoCo itself always runs on the CPU).
     """
-    task = task_spec(name)
+    task = name if isinstance(name, TaskSpec) else task_spec(name)
     if body is not None:
-        task = replace(task, body=body)
+        task = replace(task, forces=(ForceSite(body, task.forces[0].axes),))
     if arm_joints is not None:
         task = replace(task, arm_joints=tuple(arm_joints))
     if not isinstance(num_envs, int) or num_envs < 1:
@@ -63,6 +100,8 @@ def make_env(
         num_envs=num_envs,
         gear_scale=gear_scale,
         damping_scale=damping_scale,
+        mass_scale=mass_scale,
+        friction_scale=friction_scale,
         adversary_force=adversary_force,
         device=device,
     )

@@ -1,10 +1,63 @@
-"""Facts about the two MuJoCo tasks (SPEC §2), kept in one table."""
+"""A task's definition: what is keyed by task name (gym id, pushed bodies, force axes and
+bound, damping joints, termination, the protocols' grids, attack bounds, labels).
+
+Each task is one YAML file, ``conf/env/<name>.yaml`` (the Hydra ``env`` group, so the same
+file configures training): the registry :data:`TASKS` is read from those files, and
+:func:`task_from_config` builds a task from a run's own ``env`` config (a stored run config,
+or ``env=mujoco env.id=Ant-v5 env.bodies=[torso] ...`` for any Gymnasium MuJoCo id). Names
+in a definition are checked against the MuJoCo model by :func:`check_task`.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
 
-from ..errors import bad_value
+from ..errors import ConfigError, bad_value
+
+#: Where the task definitions live: the Hydra ``env`` group.
+TASK_DIR = Path(__file__).resolve().parents[2] / "conf" / "env"
+AXES = "xyz"
+#: The force protocol's shapes (docs/evaluation.md): ``magnitude`` draws a direction
+#: uniformly on the unit circle of a 2-D force, then ``w ~ N(m·u, σ²·I₂)``; ``axis_std``
+#: draws ``w ~ N(0, diag(σ²))`` with one σ per force axis (in newtons, or in units of the
+#: task's bound with ``relative: true``).
+DISTURBANCE_KINDS = ("magnitude", "axis_std")
+#: SPEC §4's mismatch grid (every task unless its definition says otherwise).
+GEAR_SCALES = (0.5, 0.8, 1.0, 1.2, 1.5)
+DAMPING_SCALES = (0.2, 0.5, 1.0, 2.0, 5.0)
+#: RARL's test conditions (Pinto et al. 2017, Fig. 4): body mass and ground friction scaled.
+MASS_SCALES = (0.5, 0.75, 1.0, 1.25, 1.5)
+FRICTION_SCALES = (0.5, 0.75, 1.0, 1.25, 1.5)
+
+
+@dataclass(frozen=True)
+class ForceSite:
+    """A body the adversary pushes, and the world axes of that push (a subset of ``xyz``)."""
+
+    body: str
+    axes: str = "xyz"
+
+    def __post_init__(self):
+        if (not isinstance(self.axes, str) or not self.axes
+                or any(a not in AXES for a in self.axes) or len(set(self.axes)) != len(self.axes)):
+            raise bad_value("env.force_axes", self.axes,
+                            "distinct letters of 'xyz', e.g. 'xz' (one string per body)")
+
+    @property
+    def axis_ids(self) -> tuple[int, ...]:
+        return tuple(AXES.index(a) for a in self.axes)
+
+
+@dataclass(frozen=True)
+class DisturbanceGrid:
+    kind: str = "axis_std"
+    means: tuple[float, ...] = ()  # magnitude: m (N)
+    stds: tuple[float, ...] = ()  # magnitude: σ (N)
+    axis_stds: tuple[tuple[float, ...], ...] = ()  # axis_std: one σ per force axis
+    relative: bool = False  # axis_std: σ in units of the task's force bound
 
 
 @dataclass(frozen=True)
@@ -12,45 +65,192 @@ class TaskSpec:
     name: str
     gym_id: str
     max_episode_steps: int
-    body: str  # the body the force adversary pushes
-    force_dim: int  # world axes x, y[, z]
+    forces: tuple[ForceSite, ...]
     force_bound: float  # training bound on each force axis, newtons
-    arm_joints: tuple[str, ...]  # joints whose damping the mismatch protocol scales
+    # joints whose damping the mismatch protocol scales (SPEC §2: the arm's, never a
+    # target's or object's slide joints); None: every joint an actuator drives
+    arm_joints: tuple[str, ...] | None
+    terminates: bool = False  # episodes may end before the time limit (unhealthy states)
+    label: str = ""
+    disturbance: DisturbanceGrid = field(default_factory=DisturbanceGrid)
+    gear_scales: tuple[float, ...] = GEAR_SCALES
+    damping_scales: tuple[float, ...] = DAMPING_SCALES
+    mass_scales: tuple[float, ...] = MASS_SCALES
+    friction_scales: tuple[float, ...] = FRICTION_SCALES
+    attack_bounds: tuple[float, ...] = ()  # N per force axis; () : 1, 2 and 4 × force_bound
+    scan_bounds: tuple[float, ...] = ()  # the attack scan's; () : 0.5 … 16 × force_bound
+
+    @property
+    def body(self) -> str:
+        """The first pushed body (the paper's tasks push one)."""
+        return self.forces[0].body
+
+    @property
+    def force_dim(self) -> int:
+        return sum(len(f.axes) for f in self.forces)
+
+    @property
+    def axis_names(self) -> tuple[str, ...]:
+        """One name per force component: ``x`` … for one body, ``<body>_x`` … for several."""
+        if len(self.forces) == 1:
+            return tuple(self.forces[0].axes)
+        return tuple(f"{f.body}_{a}" for f in self.forces for a in f.axes)
+
+    @property
+    def default_attack_bounds(self) -> tuple[float, ...]:
+        return self.attack_bounds or tuple(k * self.force_bound for k in (1.0, 2.0, 4.0))
+
+    @property
+    def default_scan_bounds(self) -> tuple[float, ...]:
+        return self.scan_bounds or tuple(
+            k * self.force_bound for k in (0.5, 1.0, 2.0, 4.0, 8.0, 16.0))
+
+    @property
+    def display(self) -> str:
+        return self.label or self.gym_id
 
 
-TASKS: dict[str, TaskSpec] = {
-    "reacher": TaskSpec(
-        name="reacher",
-        gym_id="Reacher-v5",
-        max_episode_steps=50,
-        # The paper's Table I says `tips_arm`, which Reacher-v5 does not have (SPEC §2).
-        body="fingertip",
-        force_dim=2,
-        force_bound=1.0,
-        arm_joints=("joint0", "joint1"),
-    ),
-    "pusher": TaskSpec(
-        name="pusher",
-        gym_id="Pusher-v5",
-        max_episode_steps=100,
-        body="r_wrist_roll_link",
-        force_dim=3,
-        force_bound=0.5,
-        arm_joints=(
-            "r_shoulder_pan_joint",
-            "r_shoulder_lift_joint",
-            "r_upper_arm_roll_joint",
-            "r_elbow_flex_joint",
-            "r_forearm_roll_joint",
-            "r_wrist_flex_joint",
-            "r_wrist_roll_joint",
-        ),
-    ),
-}
+# ------------------------------------------------------------------ building
+_DEFINITION_KEYS = ("id", "max_episode_steps", "bodies", "force_axes", "force_bound",
+                    "arm_joints", "terminates", "label", "disturbance", "gear_scales",
+                    "damping_scales", "mass_scales", "friction_scales", "attack_bounds",
+                    "scan_bounds")
+
+
+def _floats(key: str, value, *, positive: bool = False) -> tuple[float, ...]:
+    try:
+        out = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        raise bad_value(key, value, "a list of numbers") from None
+    if positive and (not out or any(not (v > 0 and v < float("inf")) for v in out)):
+        raise bad_value(key, list(value), "a non-empty list of finite numbers > 0")
+    return out
+
+
+def _grid(value: Mapping | None, force_dim: int) -> DisturbanceGrid:
+    if not value:
+        # any task: zero-mean forces of 0.5, 1 and 2 times the training bound on every axis
+        return DisturbanceGrid("axis_std", axis_stds=((0.5,), (1.0,), (2.0,)), relative=True)
+    kind = value.get("kind", "axis_std")
+    if kind not in DISTURBANCE_KINDS:
+        raise bad_value("env.disturbance.kind", kind, f"one of {list(DISTURBANCE_KINDS)}")
+    if kind == "magnitude":
+        if force_dim != 2:
+            raise bad_value("env.disturbance.kind", kind,
+                            f"'axis_std' for a force of {force_dim} axes (magnitude is 2-D)")
+        return DisturbanceGrid(kind, means=_floats("env.disturbance.means", value["means"]),
+                               stds=_floats("env.disturbance.stds", value["stds"]))
+    rows = tuple(_floats("env.disturbance.axis_stds", r) for r in value.get("axis_stds", ()))
+    if not rows or any(len(r) not in (1, force_dim) for r in rows):
+        raise bad_value("env.disturbance.axis_stds", [list(r) for r in rows],
+                        f"a non-empty list of rows of 1 or {force_dim} stds (one per axis)")
+    return DisturbanceGrid(kind, axis_stds=rows, relative=bool(value.get("relative", False)))
+
+
+def task_from_definition(name: str, d: Mapping[str, Any]) -> TaskSpec:
+    """A task from its definition's keys (those of ``conf/env/<name>.yaml``)."""
+    gym_id = d.get("id")
+    if not isinstance(gym_id, str) or not gym_id:
+        raise bad_value("env.id", gym_id, "a Gymnasium MuJoCo id, e.g. 'Hopper-v5'")
+    bodies = d.get("bodies")
+    if not bodies or isinstance(bodies, str):
+        raise bad_value("env.bodies", bodies, "a non-empty list of body names, e.g. [torso]")
+    axes = d.get("force_axes") or ["xyz"]
+    axes = [axes] if isinstance(axes, str) else list(axes)
+    if len(axes) == 1:
+        axes = axes * len(bodies)
+    if len(axes) != len(bodies):
+        raise bad_value("env.force_axes", axes, f"one string per body ({len(bodies)}) or one "
+                        "for all")
+    forces = tuple(ForceSite(str(b), str(a)) for b, a in zip(bodies, axes))
+    if len({f.body for f in forces}) != len(forces):
+        raise bad_value("env.bodies", list(bodies), "distinct body names")
+    bound = d.get("force_bound")
+    if isinstance(bound, bool) or not isinstance(bound, (int, float)) or not 0 < bound < float(
+            "inf"):
+        raise bad_value("env.force_bound", bound, "a finite number of newtons > 0")
+    steps = d.get("max_episode_steps")
+    if steps is None:
+        steps = _registered_steps(gym_id)
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+        raise bad_value("env.max_episode_steps", steps, "an integer >= 1")
+    joints = d.get("arm_joints")
+    force_dim = sum(len(a) for a in axes)
+    out = TaskSpec(
+        name=name, gym_id=gym_id, max_episode_steps=steps, forces=forces,
+        force_bound=float(bound),
+        arm_joints=None if joints is None else tuple(str(j) for j in joints),
+        terminates=bool(d.get("terminates", False)), label=str(d.get("label") or ""),
+        disturbance=_grid(d.get("disturbance"), force_dim),
+    )
+    grids = {k: _floats(f"env.{k}", d[k], positive=True) for k in
+             ("gear_scales", "damping_scales", "mass_scales", "friction_scales")
+             if d.get(k) is not None}
+    bounds = {k: _floats(f"env.{k}", d[k], positive=True) for k in
+              ("attack_bounds", "scan_bounds") if d.get(k)}
+    return replace(out, **grids, **bounds)
+
+
+def _registered_steps(gym_id: str) -> int:
+    import gymnasium as gym
+
+    try:
+        spec = gym.spec(gym_id)
+    except gym.error.Error:
+        raise _unknown_id(gym_id) from None
+    if spec.max_episode_steps is None:
+        raise bad_value("env.max_episode_steps", None, f"an integer >= 1 ({gym_id} sets none)")
+    return int(spec.max_episode_steps)
+
+
+def _unknown_id(gym_id: str) -> ConfigError:
+    import gymnasium as gym
+
+    mujoco_ids = sorted(k for k, s in gym.registry.items()
+                        if "mujoco" in str(s.entry_point) and k.endswith("-v5"))
+    return bad_value("env.id", gym_id, f"a Gymnasium MuJoCo id, e.g. one of {mujoco_ids}")
+
+
+def _load_definitions() -> dict[str, dict[str, Any]]:
+    from omegaconf import OmegaConf
+
+    out = {}
+    for path in sorted(TASK_DIR.glob("*.yaml")):
+        d = OmegaConf.to_container(OmegaConf.load(path), resolve=False)
+        if d.get("id") not in (None, "???"):  # the generic `mujoco` config: the user names it
+            out[d.get("name", path.stem)] = {k: d[k] for k in _DEFINITION_KEYS if k in d}
+    return out
+
+
+_DEFINITIONS = _load_definitions()
+#: Every named task, from ``conf/env/*.yaml``.
+TASKS: dict[str, TaskSpec] = {n: task_from_definition(n, d) for n, d in _DEFINITIONS.items()}
 
 
 def task_spec(name: str) -> TaskSpec:
     try:
         return TASKS[name]
     except KeyError:
-        raise bad_value("env", name, f"one of {sorted(TASKS)}") from None
+        raise bad_value("env", name, f"one of {sorted(TASKS)}, or env=mujoco env.id=<any "
+                        "Gymnasium MuJoCo id>") from None
+
+
+def task_from_config(env_cfg: Mapping[str, Any]) -> TaskSpec:
+    """The task a run's ``env`` config describes: its named task's definition with every
+    non-null definition key of the config on top. Old run configs hold only ``name``,
+    ``body``, ``arm_joints`` and the scales; new ones (and ``env=mujoco``) the definition."""
+    name = env_cfg.get("name")
+    d: dict[str, Any] = dict(_DEFINITIONS.get(name, {}))
+    if not d and not env_cfg.get("id"):
+        task_spec(name)  # raises: an unknown name, and no id to build a task from
+    d.update({k: env_cfg[k] for k in _DEFINITION_KEYS
+              if k in env_cfg and env_cfg[k] is not None})
+    if env_cfg.get("body"):  # the single-body override of the paper's tasks (`env.body=`)
+        axes = d.get("force_axes") or ["xyz"]
+        d["bodies"], d["force_axes"] = [env_cfg["body"]], [axes if isinstance(axes, str)
+                                                           else axes[0]]
+    return task_from_definition(name or _name_of(d["id"]), d)
+
+
+def _name_of(gym_id: str) -> str:
+    return gym_id.split("-")[0].lower()

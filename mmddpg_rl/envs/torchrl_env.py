@@ -37,6 +37,8 @@ class DisturbedMujocoEnv(EnvBase):
         num_envs: int = 1,
         gear_scale: float | Sequence[float] = 1.0,
         damping_scale: float | Sequence[float] = 1.0,
+        mass_scale: float | Sequence[float] = 1.0,
+        friction_scale: float | Sequence[float] = 1.0,
         adversary_force: bool = True,
         device: str | torch.device = "cpu",
     ):
@@ -46,7 +48,7 @@ class DisturbedMujocoEnv(EnvBase):
         self.num_envs = num_envs
         self.adversary_force = adversary_force
         self.gym_envs = [make_gym_env(task) for _ in range(num_envs)]
-        self.set_mismatch(gear_scale, damping_scale)
+        self.set_mismatch(gear_scale, damping_scale, mass_scale, friction_scale)
         self._elapsed = np.zeros(num_envs, dtype=np.int64)
         self._obs = np.zeros((num_envs, self.gym_envs[0].observation_space.shape[0]), np.float32)
         self._rng_before_reset: list[dict | None] = [None] * num_envs
@@ -95,14 +97,16 @@ class DisturbedMujocoEnv(EnvBase):
         )
 
     # ------------------------------------------------------------------ mismatch
-    def set_mismatch(self, gear_scale=1.0, damping_scale=1.0) -> None:
+    def set_mismatch(self, gear_scale=1.0, damping_scale=1.0, mass_scale=1.0,
+                     friction_scale=1.0) -> None:
         """Scalars apply to every instance; sequences give one value per instance.
 
         Every value is checked before any instance changes, so a bad call leaves the env as
         it was.
         """
         scales = {}
-        for key, value in (("gear_scale", gear_scale), ("damping_scale", damping_scale)):
+        for key, value in (("gear_scale", gear_scale), ("damping_scale", damping_scale),
+                           ("mass_scale", mass_scale), ("friction_scale", friction_scale)):
             arr = np.asarray(value, dtype=np.float64)
             if arr.ndim > 1 or (arr.ndim == 1 and arr.shape[0] != self.num_envs):
                 raise bad_value(
@@ -112,8 +116,14 @@ class DisturbedMujocoEnv(EnvBase):
             if not (np.isfinite(arr) & (arr > 0)).all():
                 raise bad_value(key, value, "finite numbers > 0")
             scales[key] = arr
-        for env, g, d in zip(self.gym_envs, scales["gear_scale"], scales["damping_scale"]):
-            env.set_mismatch(float(g), float(d))
+        model_scales = (scales["mass_scale"], scales["friction_scale"])
+        for i, env in enumerate(self.gym_envs):
+            g, d = float(scales["gear_scale"][i]), float(scales["damping_scale"][i])
+            m, f = float(model_scales[0][i]), float(model_scales[1][i])
+            if (m, f) == (1.0, 1.0) and not getattr(env, "mass_scale", None):
+                env.set_mismatch(g, d)  # the paper's two scales alone
+            else:
+                env.set_mismatch(g, d, mass_scale=m, friction_scale=f)
 
     # ------------------------------------------------------------------ dynamics
     def _shaped(self, array: np.ndarray, trailing: tuple[int, ...]) -> torch.Tensor:

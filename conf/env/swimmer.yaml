@@ -1,0 +1,25 @@
+# Swimmer-v5 for RARL's test (Pinto et al. 2017, "Robust Adversarial Reinforcement Learning").
+# Sources: [RARL §5] the paper's text (which bodies, which force dimension); [gym-adv] the
+# authors' environment code, lerrel/gym-adv gym/envs/adversarial/mujoco/swimmer.py (bound per axis);
+# [v5] Gymnasium's Swimmer-v5 model and time limit; [ours] our choice.
+defaults:
+  - /env_schema@_here_
+  - _self_
+
+name: swimmer
+id: Swimmer-v5
+label: Swimmer
+max_episode_steps: null  # [v5] null: Gymnasium's registered time limit (1000 steps)
+bodies: [torso]         # [RARL §5] a 3-D force on the swimmer's centre
+force_axes: [xyz]
+force_bound: 5.0      # [gym-adv] N per axis
+arm_joints: null     # [ours] damping mismatch on every actuated joint
+terminates: false
+# [ours] zero-mean constant force per episode, per-axis std 0.5, 1 and 2 times the bound
+disturbance: {kind: axis_std, axis_stds: [[0.5], [1.0], [2.0]], relative: true}
+
+gear_scale: 1.0
+damping_scale: 1.0
+mass_scale: 1.0
+friction_scale: 1.0
+body: null
