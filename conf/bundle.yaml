@@ -18,7 +18,7 @@ algos: null            # export / attack / calibrate only these algorithms; null
 cache_dir: null        # downloaded eval/*.csv; null: the report's per-user cache
 mlflow:
   tracking_uri: null   # null: $MLFLOW_TRACKING_URI, else the project's SQLite store
-  experiment: mmddpg_rl
+  experiment: null     # export: the study's experiment (null: mmddpg_rl); import: null = bundle-<study>, its own
 
 hydra:
   run:

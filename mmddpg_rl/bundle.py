@@ -10,17 +10,24 @@ attackers' training curves); ``attack_bundle`` attacks bundled runs in place.
 ``manifest.json`` lists the runs; it is rebuilt from the run directories after every export, so subsets
 exported separately (other envs, other algorithms, other machines) merge into one bundle.
 
-Nothing read from a bundle executes code: JSON, parquet, and ``torch.load(weights_only=True)``.
+Nothing read from a bundle executes code: JSON, parquet, and ``torch.load(weights_only=True)``;
+and nothing in it is trusted: every reader goes through :mod:`mmddpg_rl.bundle_format`
+(the layout decides env, algo and seed; no links followed; sizes, keys, columns, types and
+finite numbers checked). No machine's paths are published: a run's store, checkpoint
+directory and resume paths are left out of ``run.json`` (``public_info``).
 """
 
 from __future__ import annotations
 
+import io
 import json
 import os
+import re
 import shutil
 import tempfile
 import time
 from collections.abc import Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
@@ -31,19 +38,14 @@ from mlflow.entities import Metric, Param, RunTag
 from mlflow.tracking import MlflowClient
 
 from . import report
+from .bundle_format import (ACTOR, CALIBRATION, FORMAT, MANIFEST, METRICS, RUN_FILE, TEMP,
+                            VERSION, BadBundle, BundledRun, find_run, read_json, scan_runs)
+from .bundle_format import read_manifest as _read_manifest
 from .config import PROJECT_ROOT, AttackProtocolConfig
 from .config import tracking_uri as default_tracking_uri
-from .errors import bad_value
+from .errors import ConfigError, bad_value
 from .evaluation import PROTOCOLS
-from .provenance import git_commit
-
-FORMAT = "mmddpg_rl.bundle"
-VERSION = 1
-MANIFEST = "manifest.json"
-RUN_FILE = "run.json"
-METRICS = "metrics.parquet"
-ACTOR = "user_actor.pt"
-CALIBRATION = "calibration_episodes.parquet"
+from .provenance import environment, git_commit, public_command
 #: parquet, zstd: float64 kept exactly, about half the size of gzipped CSV
 PARQUET = {"compression": "zstd", "index": False}
 #: metric histories: steps and timestamps delta-encoded (a third smaller than plain)
@@ -89,63 +91,94 @@ def run_dir(bundle: Path, env: str, algo: str, seed: int) -> Path:
 
 # =========================================================================== manifest
 def read_runs(bundle: str | Path) -> list[dict]:
-    """Every bundled run's ``run.json`` (env, algo, seed order)."""
-    root = Path(bundle) / "runs"
-    runs = [json.loads(p.read_text()) for p in sorted(root.glob(f"*/*/seed*/{RUN_FILE}"))]
-    return sorted(runs, key=lambda r: (r["env"], r["algo"], r["seed"]))
+    """Every bundled run's ``run.json`` (env, algo, seed order), found by the layout and
+    checked (``bundle_format.scan_runs``)."""
+    return [r.info for r in scan_runs(bundle)]
 
 
 def read_manifest(bundle: str | Path) -> dict:
-    """``manifest.json`` of ``bundle``; a clear error if it is not a bundle of this format."""
-    path = Path(bundle) / MANIFEST
-    if not path.exists():
-        raise bad_value("bundle", str(bundle), f"a results bundle directory (no {MANIFEST} in it)")
-    manifest = json.loads(path.read_text())
-    if manifest.get("format") != FORMAT or manifest.get("version") != VERSION:
-        raise bad_value("bundle", str(bundle), f"a bundle of format {FORMAT!r} version {VERSION} "
-                        f"(its manifest says {manifest.get('format')!r} "
-                        f"{manifest.get('version')!r})")
-    return manifest
+    """``manifest.json`` of ``bundle``, checked; a clear error if it is not a bundle of this
+    format."""
+    return _read_manifest(bundle)
 
 
-def write_manifest(bundle: Path, study: str) -> dict:
-    """Rebuild ``manifest.json`` from the run directories (no timestamps: a re-export that
-    changes nothing leaves it byte-identical). Under a lock on the bundle directory (no
-    lock file to commit): two study processes exporting their batches at once must not
-    write back a stale list."""
+@contextmanager
+def bundle_lock(bundle: Path):
+    """An exclusive lock on the bundle directory (no lock file to commit): held while a
+    process rewrites the manifest or sweeps what a dead writer left."""
     import fcntl
 
-    fd = os.open(bundle, os.O_RDONLY)
+    fd = os.open(bundle, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
-        return _write_manifest(Path(bundle), study)
+        yield
     finally:
         os.close(fd)  # releases the lock
 
 
-def _manifest_entry(bundle: Path, r: dict) -> dict:
+def write_manifest(bundle: Path, study: str) -> dict:
+    """Rebuild ``manifest.json`` from the run directories (no timestamps: a re-export that
+    changes nothing leaves it byte-identical). Under ``bundle_lock``: two study processes
+    exporting their batches at once must not write back a stale list."""
+    with bundle_lock(Path(bundle)):
+        return _write_manifest(Path(bundle), study)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def sweep_temporaries(bundle: Path) -> list[Path]:
+    """Remove what export, attack or calibrate left mid-write (``.seedN.<pid>.tmp`` and
+    ``.old`` directories, ``.<file>.<pid>.tmp`` files) when the process that wrote it is gone
+    (an error, SIGKILL). Under ``bundle_lock``; returns what was removed."""
+    runs = Path(bundle) / "runs"
+    gone = []
+    if not runs.is_dir() or runs.is_symlink():
+        return gone
+    with bundle_lock(Path(bundle)):
+        for path in list(runs.glob("*/*/.*")) + list(runs.glob("*/*/seed*/.*")):
+            m = TEMP.fullmatch(path.name)
+            if m is None or _alive(int(m.group(3))) and int(m.group(3)) != os.getpid():
+                continue
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path, ignore_errors=True)
+            else:
+                path.unlink(missing_ok=True)
+            gone.append(path)
+    return gone
+
+
+def _manifest_entry(run: BundledRun) -> dict:
     from .study import ATTACK_TAG
 
+    r = run.info
     entry = {"env": r["env"], "algo": r["algo"], "seed": r["seed"], "run_id": r["run_id"],
              "path": run_dir(Path("."), r["env"], r["algo"], r["seed"]).as_posix(),
              "commit": r["commit"], "total_steps": r["params"].get("total_steps"),
              "eval_episodes": r["tags"].get("eval_episodes")}
-    d = run_dir(bundle, r["env"], r["algo"], r["seed"])
-    files = [f"{stem}.parquet" for stem in report.ATTACK_FILES
-             if (d / f"{stem}.parquet").exists()]
+    files = [f"{stem}.parquet" for stem in report.ATTACK_FILES if run.has(f"{stem}.parquet")]
     if files:  # only then: a bundle without attack results keeps its manifest
         entry["attack"] = {"files": files, "settings": r["tags"].get(ATTACK_TAG)}
-    if (d / CALIBRATION).exists():
+    if run.has(CALIBRATION):
         entry["calibration"] = CALIBRATION
     return entry
 
 
 def _write_manifest(bundle: Path, study: str) -> dict:
-    runs = read_runs(bundle)
     manifest = {
         "format": FORMAT, "version": VERSION, "study": study, "layout": LAYOUT,
         "lower_is_better": "every cost is a discounted cost (sum of 0.99^k c): lower is better",
-        "runs": [_manifest_entry(bundle, r) for r in runs],
+        # who wrote this manifest last (versions and CPU, no paths, no time: a rewrite by
+        # the same setup is byte-identical)
+        "written_with": environment(),
+        "runs": [_manifest_entry(r) for r in scan_runs(bundle)],
     }
     _atomic_write(bundle / MANIFEST, json.dumps(manifest, indent=1) + "\n")
     return manifest
@@ -153,12 +186,23 @@ def _write_manifest(bundle: Path, study: str) -> dict:
 
 def _atomic_write(path: Path, text: str) -> None:
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise _disk_error(exc, path, f"{path.name} is as it was") from None
+
+
+def _disk_error(exc: OSError, path: Path, kept: str) -> ConfigError:
+    """An ``OSError`` while writing ``path`` (disk full, read-only, permissions) in one line:
+    the path, the reason and what was kept."""
+    why = exc.strerror or str(exc) or type(exc).__name__
+    return ConfigError(f"cannot write {getattr(exc, 'filename', None) or path}: {why}; {kept}")
 
 
 def _check_study(bundle: Path, study: str) -> None:
-    if (bundle / MANIFEST).exists():
+    if os.path.lexists(bundle / MANIFEST):
         have = read_manifest(bundle)["study"]
         if have != study:
             raise bad_value("study", study, f"the study of bundle {bundle}, {have!r} "
@@ -208,12 +252,17 @@ def _is_current(path: Path, run) -> bool:
     the store's run does not have (attacked in the bundle, ``attack_bundle``) is kept."""
     from .study import ATTACK_TAG
 
-    if not (path / RUN_FILE).exists():
+    if not os.path.lexists(path / RUN_FILE):
         return False
-    have = json.loads((path / RUN_FILE).read_text())
+    try:
+        have = read_json(path / RUN_FILE)
+        if not isinstance(have, dict) or not isinstance(have.get("tags"), dict):
+            return False
+    except BadBundle:  # damaged or planted: exported again, replaced
+        return False
     tags = run.data.tags
     summary, old = _eval_summary(run), have.get("eval_summary") or {}
-    if not (have["run_id"] == run.info.run_id
+    if not (have.get("run_id") == run.info.run_id
             and _paper_protocols(have["tags"]) == _paper_protocols(tags)
             and have["tags"].get("eval_episodes") == tags.get("eval_episodes")
             and all(old.get(p) == summary.get(p) for p in PROTOCOLS)):
@@ -275,7 +324,11 @@ def export_study(bundle: str | Path | None = None, *, study: str,
         runs = runs[runs["run_id"].isin(list(run_ids))]
     client = MlflowClient(tracking_uri=found.tracking_uri)
     result = ExportResult(root, notes=list(found.notes))
-    root.mkdir(parents=True, exist_ok=True)
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise _disk_error(exc, root, "nothing was exported") from None
+    sweep_temporaries(root)
     for _, row in runs.iterrows():
         run = client.get_run(row["run_id"])
         dst = run_dir(root, row["env"], row["algo"], row["seed"])
@@ -289,9 +342,42 @@ def export_study(bundle: str | Path | None = None, *, study: str,
     return result
 
 
+#: what a run records of the machine it ran on: its store, its checkpoint directory, the
+#: checkpoints it resumed from (absolute paths, of no use elsewhere): never published
+PRIVATE_KEYS = ("checkpoint_dir", "mlflow.tracking_uri", "resume")
+_PRIVATE_TOP = ("exported_from",)
+
+
+def public_info(info: dict) -> dict:
+    """``info`` (a ``run.json``) without the machine's paths (``PRIVATE_KEYS`` in its tags,
+    params and config; where it was exported from). Numbers are untouched."""
+    out = {k: v for k, v in info.items() if k not in _PRIVATE_TOP}
+    for key in ("tags", "params"):
+        if isinstance(out.get(key), dict):
+            out[key] = {k: v for k, v in out[key].items() if k not in PRIVATE_KEYS}
+    cfg = out.get("config")
+    if isinstance(cfg, dict):
+        cfg = {k: v for k, v in cfg.items() if k not in PRIVATE_KEYS}
+        if isinstance(cfg.get("mlflow"), dict):
+            cfg["mlflow"] = {k: v for k, v in cfg["mlflow"].items() if k != "tracking_uri"}
+        out["config"] = cfg
+    return out
+
+
 def _export_run(client: MlflowClient, run, found: report.Study, row, dst: Path) -> None:
-    """Write one run's directory under a temporary name, then swap it in."""
+    """Write one run's directory under a temporary name, then swap it in; a write that fails
+    (disk full) removes the temporary directory and leaves the bundled copy as it was."""
     tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
+    try:
+        _write_run(client, run, found, row, dst, tmp)
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        kept = (f"{dst} is as it was" if dst.exists() else f"{dst} was not created")
+        raise _disk_error(exc, tmp, kept + "; runs exported before it are kept") from None
+
+
+def _write_run(client: MlflowClient, run, found: report.Study, row, dst: Path,
+               tmp: Path) -> None:
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     tags, params = dict(run.data.tags), dict(run.data.params)
@@ -319,9 +405,11 @@ def _export_run(client: MlflowClient, run, found: report.Study, row, dst: Path) 
         "commit": commit, "commit_source": source,
         "tags": tags, "params": params, "eval_summary": _eval_summary(run), **meta,
         "exported_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "exported_from": found.tracking_uri,
+        # versions and CPU of the exporting process (the training's own, where the run
+        # recorded them, are in its tags) and its command, without paths
+        "exported_with": {**environment(), "command": public_command()},
     }
-    (tmp / RUN_FILE).write_text(json.dumps(info, indent=1, sort_keys=True) + "\n")
+    (tmp / RUN_FILE).write_text(json.dumps(public_info(info), indent=1, sort_keys=True) + "\n")
     write_calibration(tmp)
     old = dst.with_name(f".{dst.name}.{os.getpid()}.old")
     if dst.exists():
@@ -335,37 +423,39 @@ def load_bundle(bundle: str | Path, *, envs: Sequence[str] | None = None,
                 algos: Sequence[str] | None = None,
                 metric: str = report.CURVE_METRIC) -> report.Study:
     """The bundle as a ``report.Study``: the same runs, tables and curves that
-    ``report.load_study`` reads from the store the bundle was exported from."""
+    ``report.load_study`` reads from the store the bundle was exported from. Every file is
+    read through ``bundle_format`` (checked before use)."""
     root = Path(bundle)
     manifest = read_manifest(root)
-    runs = [r for r in read_runs(root) if (envs is None or r["env"] in envs)
-            and (algos is None or r["algo"] in algos)]
+    every = scan_runs(root)
+    runs = [r for r in every if (envs is None or r.env in envs)
+            and (algos is None or r.algo in algos)]
     if not runs:
         raise bad_value("bundle", str(bundle), f"a bundle with runs of envs={envs} "
-                        f"algos={algos} (it has {len(read_runs(root))} runs)")
+                        f"algos={algos} (it has {len(every)} runs)")
     rows, tables, curves, episode_files, attack = [], {}, [], {}, []
-    for r in runs:
-        d = run_dir(root, r["env"], r["algo"], r["seed"])
+    for run in runs:
+        r, d = run.info, run.path
         run_id = r["run_id"]
-        if (d / "attack.parquet").exists():
-            attack.append(report.attack_run_table(pd.read_parquet(d / "attack.parquet"),
+        if run.has("attack.parquet"):
+            attack.append(report.attack_run_table(run.table("attack.parquet"),
                                                   r["env"], r["algo"], r["seed"], run_id))
         for protocol in PROTOCOLS:
-            if (d / f"{protocol}.parquet").exists():
-                raw = pd.read_parquet(d / f"{protocol}.parquet")
+            if run.has(f"{protocol}.parquet"):
+                raw = run.table(f"{protocol}.parquet")
                 tables.setdefault((r["env"], protocol), []).append(
                     report.run_table(r["env"], protocol, raw, run_id, r["algo"], r["seed"]))
-            if (d / f"{protocol}_episodes.parquet").exists():
+            if run.has(f"{protocol}_episodes.parquet"):  # read (and checked) when used
                 episode_files[(run_id, protocol)] = d / f"{protocol}_episodes.parquet"
         rows.append({"env": r["env"], "algo": r["algo"], "seed": r["seed"], "run_id": run_id,
                      "start_time": r["start_time"], "study": r["tags"].get("study"),
                      "source_run_id": run_id})
-        m = pd.read_parquet(d / METRICS)
+        m = run.table(METRICS)
         m = m[m["key"] == metric]
         curves.append(report.curve_frame(r["env"], r["algo"], r["seed"], run_id,
                                          m["step"].tolist(), m["value"].tolist()))
     return report.assemble_study(
-        name=manifest["study"], tracking_uri=f"bundle:{root}", experiment=runs[0]["experiment"],
+        name=manifest["study"], tracking_uri=f"bundle:{root}", experiment=runs[0].info["experiment"],
         rows=rows, tables=tables, curves=curves, metric=metric, cache_dir=root,
         episode_files=episode_files, source=f"bundle `{root}`", attack=attack)
 
@@ -373,47 +463,93 @@ def load_bundle(bundle: str | Path, *, envs: Sequence[str] | None = None,
 def load_user_actor(bundle: str | Path, env: str, algo: str, seed: int):
     """``(user_actor, run_info)``: a published policy rebuilt from its stored config and
     filled from tensors only, ready for ``mmddpg_rl.evaluation.evaluate``."""
-    d = run_dir(Path(bundle), env, algo, seed)
-    if not (d / ACTOR).exists():
-        have = [f"{r['env']}/{r['algo']}/seed{r['seed']}" for r in read_runs(bundle)]
-        raise bad_value("run", f"{env}/{algo}/seed{seed}", f"a run of bundle {bundle}: {have}")
-    return _actor_in(d)
+    return _actor_in(find_run(Path(bundle), env, algo, int(seed)))
 
 
-def _actor_in(d: Path):
-    """``(user_actor, run_info)`` of the run directory ``d``."""
+def run_table(bundle: str | Path, env: str, algo: str, seed: int, name: str) -> pd.DataFrame:
+    """One table (``metrics.parquet``, ``calibration_episodes.parquet``, ...) of one bundled
+    run, read and checked (``bundle_format``): for readers outside this module."""
+    return find_run(Path(bundle), env, algo, int(seed)).table(name)
+
+
+def checked_table(path: str | Path, env: str) -> pd.DataFrame:
+    """A bundled run's parquet table at ``path`` (a run directory ``scan_runs`` found),
+    read without following a link and checked (``bundle_format.read_table``)."""
+    from .bundle_format import read_table
+
+    return read_table(path, env)
+
+
+def _actor_in(run: BundledRun):
+    """``(user_actor, run_info)`` of the bundled run ``run``."""
     from omegaconf import OmegaConf
 
-    from .algorithms import get_algorithm, user_actor_for
+    from .algorithms import REGISTRY, get_algorithm, user_actor_for
     from .envs import make_env
 
-    info = json.loads((d / RUN_FILE).read_text())
-    cfg = OmegaConf.create(info["config"])
+    info = run.info
+    where = run.path / RUN_FILE
+    cfg = info["config"]
+    names = ((cfg.get("env") or {}).get("name"), (cfg.get("algo") or {}).get("name"))
+    if names != (run.env, run.algo):
+        raise BadBundle(f"{where} refused: its config trains env={names[0]!r} "
+                        f"algo={names[1]!r}, its directory runs/{run.name}")
+    if run.algo not in REGISTRY:
+        raise BadBundle(f"{where} refused: algo {run.algo!r} is not one of {sorted(REGISTRY)}")
+    data = run.actor_bytes()
+    cfg = OmegaConf.create(cfg)
+    try:
+        state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except Exception as exc:  # a damaged or non-tensor file
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise BadBundle(f"{run.path / ACTOR} refused: not a file of tensors ({first})") from None
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor)
+                                              for v in state.values()):
+        raise BadBundle(f"{run.path / ACTOR} refused: not a state dict of tensors")
     spec_env = make_env(cfg.env.name, adversary_force=get_algorithm(cfg.algo.name).uses_force,
                         init_tracker=False, body=cfg.env.get("body"),
                         arm_joints=cfg.env.get("arm_joints"))
     actor = user_actor_for(spec_env, cfg.algo)
     spec_env.close()
-    actor.load_state_dict(torch.load(d / ACTOR, map_location="cpu", weights_only=True))
+    try:
+        actor.load_state_dict(state)
+    except RuntimeError as exc:
+        raise BadBundle(f"{run.path / ACTOR} refused: not this run's user actor "
+                        f"({str(exc).strip().splitlines()[0]})") from None
     actor.eval()
     return actor, info
 
 
-def write_calibration(d: Path) -> pd.DataFrame:
-    """The run directory ``d``'s user actor on SPEC §6's reference episodes, written to
-    ``d/calibration_episodes.parquet`` (a fraction of a second per run)."""
+def write_calibration(run: BundledRun | Path) -> pd.DataFrame:
+    """The run's user actor on SPEC §6's reference episodes, written to its
+    ``calibration_episodes.parquet`` (a fraction of a second per run); ``run``: a bundled
+    run, or a run directory export is writing."""
     from .evaluation import calibration_costs
 
-    actor, info = _actor_in(d)
+    if isinstance(run, Path):
+        run = _written_run(run)
+    actor, info = _actor_in(run)
     costs = calibration_costs(actor, info["env"], physics_threads=1)
-    _atomic_parquet(costs, d / CALIBRATION)
+    _atomic_parquet(costs, run.path / CALIBRATION)
     return costs
 
 
-def _atomic_parquet(frame: pd.DataFrame, path: Path) -> None:
+def _written_run(d: Path) -> BundledRun:
+    """The run directory export is writing (under a temporary name), read back checked."""
+    from .bundle_format import _run
+
+    info = read_json(d / RUN_FILE)
+    return _run(d, info["env"], info["algo"], info["seed"])
+
+
+def _atomic_parquet(frame: pd.DataFrame, path: Path, options: dict = PARQUET) -> None:
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    frame.to_parquet(tmp, **PARQUET)
-    os.replace(tmp, path)
+    try:
+        frame.to_parquet(tmp, **options)
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise _disk_error(exc, path, f"{path.name} is as it was") from None
 
 
 def calibrate_bundle(bundle: str | Path, *, envs: Sequence[str] | None = None,
@@ -425,18 +561,18 @@ def calibrate_bundle(bundle: str | Path, *, envs: Sequence[str] | None = None,
     study = read_manifest(root)["study"]
     runs = _selected(root, envs, algos, seeds)
     for r in runs:
-        write_calibration(run_dir(root, r["env"], r["algo"], r["seed"]))
+        write_calibration(r)
     write_manifest(root, study)
-    return [f"{r['env']}/{r['algo']}/seed{r['seed']}" for r in runs]
+    return [r.name for r in runs]
 
 
-def _selected(root: Path, envs, algos, seeds) -> list[dict]:
+def _selected(root: Path, envs, algos, seeds) -> list[BundledRun]:
     """The bundle's runs of ``envs`` × ``algos`` × ``seeds`` (``None``: all); a clear error
     when none is."""
-    every = read_runs(root)
-    runs = [r for r in every if (envs is None or r["env"] in envs)
-            and (algos is None or r["algo"] in algos)
-            and (seeds is None or r["seed"] in seeds)]
+    every = scan_runs(root)
+    runs = [r for r in every if (envs is None or r.env in envs)
+            and (algos is None or r.algo in algos)
+            and (seeds is None or r.seed in seeds)]
     if not runs:
         raise bad_value("bundle", str(root), f"a bundle with runs of envs={envs} "
                         f"algos={algos} seeds={seeds} (it has {len(every)} runs)")
@@ -444,64 +580,170 @@ def _selected(root: Path, envs, algos, seeds) -> list[dict]:
 
 
 # =========================================================================== import
+def import_experiment(study: str) -> str:
+    """The experiment a bundle of ``study`` is imported into by default: its own, so the
+    runs of a bundle from elsewhere never mix with the store's own study."""
+    return f"bundle-{study}"
+
+
+#: MLflow's entities per ``log_batch`` call (its limits: 1000 in all, 100 params)
+_BATCH = 1000
+
+
+def _in_store(client: MlflowClient, ids: set[str]) -> tuple[set[str], list]:
+    """Of the bundle's run ids ``ids``: those the store holds already (as an imported run's
+    ``source_run_id``, in any experiment, or as the run itself: the store the bundle was
+    exported from), and the FAILED imports of them a new import replaces."""
+    exps = [e.experiment_id for e in retry_call(client.search_experiments)]
+    have, failed = set(), []
+    if not exps:
+        return have, failed
+    for r in report.search_runs(client, exps, "tags.source_run_id != ''"):
+        if r.data.tags["source_run_id"] not in ids:
+            continue
+        if r.info.status == "FAILED":
+            failed.append(r)
+        else:
+            have.add(r.data.tags["source_run_id"])
+    listed = sorted(ids - have)
+    for i in range(0, len(listed), 100):
+        quoted = ",".join(f"'{x}'" for x in listed[i:i + 100])  # ids checked: [A-Za-z0-9_-]
+        for r in report.search_runs(client, exps, f"attributes.run_id IN ({quoted})"):
+            have.add(r.info.run_id)
+    return have, failed
+
+
+def retry_call(fn, *args, **kwargs):
+    from .tracking import retry
+
+    return retry(fn, *args, **kwargs)
+
+
+@dataclass
+class _Prepared:
+    """One run's import, read and checked before anything is written to the store."""
+
+    run: BundledRun
+    metrics: list
+    tables: dict  # artifact name (eval/<stem>.csv) -> CSV text
+
+
+def _prepare(run: BundledRun) -> _Prepared:
+    run.actor_bytes()  # a plain file of bounded size (it is logged as an artifact)
+    m = run.table(METRICS)
+    metrics = [Metric(k, float(v), int(t), int(s))
+               for k, s, t, v in m[["key", "step", "timestamp", "value"]].itertuples(index=False)]
+    tables = {}
+    for name in sorted(run.files):
+        if name.endswith(".parquet") and name != METRICS:
+            tables[f"{name[:-len('.parquet')]}.csv"] = run.table(name).to_csv(index=False)
+    return _Prepared(run, metrics, tables)
+
+
 def import_bundle(bundle: str | Path, *, tracking_uri: str | None = None,
-                  experiment: str = report.DEFAULT_EXPERIMENT) -> dict[str, list[str]]:
-    """Create the bundle's runs in an MLflow store, nested under the study's parent run.
+                  experiment: str | None = None,
+                  progress: bool = False) -> dict[str, list[str]]:
+    """Create the bundle's runs in an MLflow store, in the experiment ``experiment`` (None:
+    ``import_experiment(study)``, the bundle's own), nested under a parent run of this
+    import (tags ``study``, ``bundle_import=true``), FINISHED at the end.
 
     Each run gets its params, tags (plus ``source_run_id``, the id it had where it was
     trained), every metric history, its status and times, and as artifacts the evaluation
     tables as the training run stored them (``eval/<protocol>.csv``,
     ``eval/<protocol>_episodes.csv``, and ``eval/attack*.csv`` for an attacked run),
-    ``bundle/run.json`` and ``bundle/user_actor.pt``. A
-    run already imported (same ``source_run_id`` in the experiment) is skipped, so importing
-    twice, or a grown bundle, adds only what is new. Returns ``{"imported": [...],
-    "skipped": [...]}`` of ``env/algo/seedN`` names.
+    ``bundle/run.json`` and ``bundle/user_actor.pt``.
+
+    Atomic per run: every file of a run is read and checked before its MLflow run is
+    created; a store write that fails marks the run FAILED with a ``failure`` tag, and a
+    later import replaces it. A run the store already holds (an imported run with its id as
+    ``source_run_id``, in any experiment, or the run itself: the store it was exported
+    from) is skipped, so importing twice, or a grown bundle, adds only what is new. Returns
+    ``{"imported": [...], "skipped": [...]}`` of ``env/algo/seedN`` names.
     """
-    from .study import study_parent
+    from .progress import Progress
     from .tracking import _PARAMS_PER_CALL, ensure_experiment, retry
 
     root = Path(bundle)
     manifest = read_manifest(root)
+    study = manifest["study"]
+    runs = scan_runs(root)
     uri = default_tracking_uri(tracking_uri)
+    experiment = experiment or import_experiment(study)
     exp_id = ensure_experiment(uri, experiment)
     client = MlflowClient(tracking_uri=uri)
-    parent = study_parent(client, exp_id, manifest["study"])
-    have = {r.data.tags.get("source_run_id")
-            for r in report.search_runs(client, exp_id, "tags.source_run_id != ''")}
+    have, failed = _in_store(client, {r.info["run_id"] for r in runs})
     out = {"imported": [], "skipped": []}
-    for r in read_runs(root):
-        name = f"{r['env']}/{r['algo']}/seed{r['seed']}"
-        if r["run_id"] in have:
-            out["skipped"].append(name)
-            continue
-        tags = {k: v for k, v in r["tags"].items() if k != "mlflow.parentRunId"}
-        tags.update({"mlflow.parentRunId": parent, "source_run_id": r["run_id"],
-                     "imported_from": str(root)})
-        run = retry(client.create_run, exp_id, start_time=r["start_time"],
-                     run_name=r.get("run_name"), tags=tags)
-        rid = run.info.run_id
+    todo = []
+    for run in runs:
+        (out["skipped"] if run.info["run_id"] in have else todo).append(run)
+    out["skipped"] = [r.name for r in out["skipped"]]
+    if not todo:
+        return out
+    for r in failed:  # a failed earlier import of a run about to be imported again
+        retry(client.delete_run, r.info.run_id)
+    parent = retry(client.create_run, exp_id, run_name=f"import {root.name}",
+                   tags={"study": study, "bundle_import": "true",
+                         "imported_from": str(root), "runs": str(len(todo))}).info.run_id
+    bar = Progress(len(todo), mode="auto" if progress else "none", desc="import")
+    try:
+        for i, run in enumerate(todo):
+            _import_run(client, exp_id, parent, root, _prepare(run), retry, _PARAMS_PER_CALL)
+            out["imported"].append(run.name)
+            bar.update(1)
+            bar.report(i + 1, {})
+    except BaseException as exc:
+        retry(client.set_tag, parent, "failure", _one_line(exc))
+        retry(client.set_terminated, parent, "FAILED")
+        raise
+    finally:
+        bar.close()
+    retry(client.set_terminated, parent, "FINISHED")
+    return out
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+
+
+def _import_run(client: MlflowClient, exp_id: str, parent: str, root: Path, prep: _Prepared,
+                retry, params_per_call: int) -> None:
+    r = prep.run.info
+    tags = {k: v for k, v in r["tags"].items() if k != "mlflow.parentRunId"}
+    tags.update({"mlflow.parentRunId": parent, "source_run_id": r["run_id"],
+                 "imported_from": str(root)})
+    run = retry(client.create_run, exp_id, start_time=r["start_time"],
+                run_name=r.get("run_name"), tags=tags)
+    rid = run.info.run_id
+    try:
         params = [Param(k, v) for k, v in r["params"].items()]
-        for i in range(0, len(params), _PARAMS_PER_CALL):
-            retry(client.log_batch, rid, params=params[i:i + _PARAMS_PER_CALL])
-        d = run_dir(root, r["env"], r["algo"], r["seed"])
-        m = pd.read_parquet(d / METRICS)
-        metrics = [Metric(k, float(v), int(t), int(s))
-                   for k, s, t, v in m[["key", "step", "timestamp", "value"]].itertuples(
-                       index=False)]
-        for i in range(0, len(metrics), 1000):
-            retry(client.log_batch, rid, metrics=metrics[i:i + 1000])
+        for i in range(0, len(params), params_per_call):
+            retry(client.log_batch, rid, params=params[i:i + params_per_call])
+        for i in range(0, len(prep.metrics), _BATCH):
+            retry(client.log_batch, rid, metrics=prep.metrics[i:i + _BATCH])
         with tempfile.TemporaryDirectory() as tmp:
             ev = Path(tmp) / "eval"
             ev.mkdir()
-            for f in sorted(d.glob("*.parquet")):
-                if f.name != METRICS:
-                    pd.read_parquet(f).to_csv(ev / f"{f.stem}.csv", index=False)
+            for name, text in prep.tables.items():
+                (ev / name).write_text(text)
+            files = Path(tmp) / "bundle"
+            files.mkdir()
+            # copies of the checked bytes, never the bundle's paths (no link followed)
+            (files / RUN_FILE).write_bytes(
+                json.dumps(r, indent=1, sort_keys=True).encode() + b"\n")
+            (files / ACTOR).write_bytes(prep.run.actor_bytes())
             retry(client.log_artifacts, rid, str(ev), "eval")
-            for f in (RUN_FILE, ACTOR):
-                retry(client.log_artifact, rid, str(d / f), "bundle")
+            retry(client.log_artifacts, rid, str(files), "bundle")
         retry(client.set_terminated, rid, r["status"], r.get("end_time"))
-        out["imported"].append(name)
-    return out
+    except BaseException as exc:
+        retry(client.set_tag, rid, "failure", f"import of {prep.run.name} failed: "
+              f"{_one_line(exc)}; a later import replaces this run")
+        retry(client.set_terminated, rid, "FAILED")
+        if isinstance(exc, OSError):
+            raise _disk_error(exc, Path(exc.filename or root), f"run {prep.run.name} is "
+                              "FAILED in the store (a later import replaces it); the runs "
+                              "imported before it are kept") from None
+        raise
 
 
 # =========================================================================== attack
@@ -533,24 +775,28 @@ def attack_bundle(bundle: str | Path, *, attack: dict | None = None,
     runs = _selected(root, envs, algos, seeds)
     head, dirty = git_commit()
     out = {"attacked": [], "current": []}
-    pending: dict[tuple[str, str], list[dict]] = {}
-    for r in sorted(runs, key=lambda r: (r["env"], r["algo"], r["seed"])):
+    pending: dict[tuple[str, str], list[BundledRun]] = {}
+    for run in runs:  # scan_runs: env, algo, seed order
+        r = run.info
         if attack_current(r["tags"], bundled_attack_metrics(r), attack, r["env"]):
-            out["current"].append(f"{r['env']}/{r['algo']}/seed{r['seed']}")
+            out["current"].append(run.name)
         else:
-            pending.setdefault((r["env"], r["algo"]), []).append(r)
+            pending.setdefault((run.env, run.algo), []).append(run)
+    sweep_temporaries(root)
     for (env, algo), group in pending.items():
         # an (env, algo)'s seeds attacked as one batch, in seed order (issue 16's speed)
-        loaded = [load_user_actor(root, env, algo, r["seed"]) for r in group]
+        for run in group:
+            run.table(METRICS)  # checked before the attack's minutes, not after
+        loaded = [_actor_in(run) for run in group]
         results = attack_results([actor for actor, _ in loaded], env, bounds, settings,
                                  progress=progress)
-        together = ",".join(str(r["seed"]) for r in group)
-        for k, (r, (_, info)) in enumerate(zip(group, loaded)):
-            seed = r["seed"]
-            dst = run_dir(root, env, algo, seed)
+        together = ",".join(str(r.seed) for r in group)
+        for k, (run, (_, info)) in enumerate(zip(group, loaded)):
+            seed = run.seed
+            dst = run.path  # from the layout: inside the bundle, no link on the way
             tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
             shutil.rmtree(tmp, ignore_errors=True)
-            shutil.copytree(dst, tmp)
+            shutil.copytree(dst, tmp, symlinks=True)
             with tempfile.TemporaryDirectory() as ev:
                 _, metrics = write_attack(results, k, env, out_dir=Path(ev),
                                           label=f"{algo} seed {seed}")
@@ -560,7 +806,7 @@ def attack_bundle(bundle: str | Path, *, attack: dict | None = None,
             metrics = report.attack_metrics(metrics)
             now = int(time.time() * 1000)
             step = int(info["counters"]["step"])
-            m = pd.read_parquet(tmp / METRICS)
+            m = run.table(METRICS)
             m = pd.concat([m, pd.DataFrame({"key": list(metrics), "step": step,
                                             "timestamp": now, "value": list(metrics.values())})],
                           ignore_index=True)
@@ -575,7 +821,8 @@ def attack_bundle(bundle: str | Path, *, attack: dict | None = None,
             info["attacked_in_bundle"] = {
                 "at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                 "commit": head or "unknown", "dirty": bool(dirty)}
-            (tmp / RUN_FILE).write_text(json.dumps(info, indent=1, sort_keys=True) + "\n")
+            (tmp / RUN_FILE).write_text(json.dumps(public_info(info), indent=1,
+                                                   sort_keys=True) + "\n")
             old = dst.with_name(f".{dst.name}.{os.getpid()}.old")
             os.replace(dst, old)
             os.replace(tmp, dst)
@@ -590,14 +837,17 @@ def attack_bundle(bundle: str | Path, *, attack: dict | None = None,
 @dataclass
 class BundleMlflowConfig:
     tracking_uri: Optional[str] = None  # None: $MLFLOW_TRACKING_URI, else the project store
-    experiment: str = report.DEFAULT_EXPERIMENT
+    # export: where the study's runs are (None: the project's experiment); import: where
+    # the bundle goes (None: its own, bundle-<study>)
+    experiment: Optional[str] = None
 
 
 @dataclass
 class BundleConfig:
     # export (store -> bundle) | import (bundle -> store) | attack (the attack protocol on
     # bundled policies, written into the bundle) | calibrate (SPEC §6's reference episodes
-    # of bundled policies, for a bundle exported before export wrote them)
+    # of bundled policies, for a bundle exported before export wrote them) | scrub (remove
+    # the machine paths older exports wrote into run.json; nothing else changes)
     action: str = "export"
     study: Optional[str] = None  # export: the runs' study tag (required)
     bundle: Optional[str] = None  # None: results/<study> under the project root
@@ -630,18 +880,20 @@ def run_bundle_command(cfg) -> str:
         if not cfg.study:
             raise bad_value("study", cfg.study, "the study to export (the runs' study tag)")
         res = export_study(cfg.bundle, study=cfg.study, tracking_uri=cfg.mlflow.tracking_uri,
-                           experiment=cfg.mlflow.experiment, envs=cfg.envs, algos=cfg.algos,
-                           cache_dir=cfg.cache_dir)
+                           experiment=cfg.mlflow.experiment or report.DEFAULT_EXPERIMENT,
+                           envs=cfg.envs, algos=cfg.algos, cache_dir=cfg.cache_dir)
         notes = "".join(f"\nnote: {n}" for n in res.notes)
         return (f"bundle {res.bundle}: {len(res.exported)} runs exported, "
                 f"{len(res.unchanged)} unchanged, {len(read_runs(res.bundle))} in all{notes}")
     if cfg.action == "import":
         root = _given_bundle(cfg, "import")
+        start = time.time()
         res = import_bundle(root, tracking_uri=cfg.mlflow.tracking_uri,
-                            experiment=cfg.mlflow.experiment)
-        return (f"bundle {root}: {len(res['imported'])} runs imported into "
-                f"{default_tracking_uri(cfg.mlflow.tracking_uri)}, "
-                f"{len(res['skipped'])} already there")
+                            experiment=cfg.mlflow.experiment, progress=True)
+        exp = cfg.mlflow.experiment or import_experiment(read_manifest(root)["study"])
+        return (f"bundle {root}: {len(res['imported'])} runs imported into experiment "
+                f"{exp!r} of {default_tracking_uri(cfg.mlflow.tracking_uri)} in "
+                f"{time.time() - start:.0f} s, {len(res['skipped'])} already there")
     if cfg.action == "attack":
         from omegaconf import OmegaConf
 
@@ -655,10 +907,36 @@ def run_bundle_command(cfg) -> str:
         done = calibrate_bundle(root, envs=cfg.envs, algos=cfg.algos, seeds=cfg.get("seeds"))
         return (f"bundle {root}: {len(done)} runs played on SPEC §6's reference episodes "
                 f"({CALIBRATION})")
-    raise bad_value("action", cfg.action, "export, import, attack or calibrate")
+    if cfg.action == "scrub":
+        root = _given_bundle(cfg, "scrub")
+        changed = scrub_bundle(root)
+        return (f"bundle {root}: machine paths removed from {len(changed)} run.json files "
+                f"({', '.join(PRIVATE_KEYS)}, exported_from)")
+    raise bad_value("action", cfg.action, "export, import, attack, calibrate or scrub")
 
 
-__all__ = ["BundleConfig", "ExportResult", "attack_bundle", "calibrate_bundle",
-           "default_bundle_dir", "export_study", "import_bundle", "load_bundle",
-           "load_user_actor", "read_manifest", "read_runs", "register_bundle_config",
-           "run_bundle_command", "write_calibration", "write_manifest"]
+def scrub_bundle(bundle: str | Path) -> list[str]:
+    """Rewrite each ``run.json`` of ``bundle`` without the machine paths older exports wrote
+    (``public_info``), under ``bundle_lock``; every other value, and so every number, is
+    kept (the JSON is written as export writes it). Versions an old run did not record are
+    not made up: they stay absent. Returns the runs rewritten."""
+    root = Path(bundle)
+    read_manifest(root)
+    changed = []
+    with bundle_lock(root):
+        for run in scan_runs(root):
+            path = run.path / RUN_FILE
+            old = read_json(path)
+            new = public_info(old)
+            if new != old:
+                _atomic_write(path, json.dumps(new, indent=1, sort_keys=True) + "\n")
+                changed.append(run.name)
+    return changed
+
+
+__all__ = ["BadBundle", "BundleConfig", "ExportResult", "attack_bundle", "bundle_lock",
+           "calibrate_bundle", "checked_table", "default_bundle_dir", "export_study", "import_bundle",
+           "import_experiment", "load_bundle", "load_user_actor", "public_info",
+           "read_manifest", "read_runs", "register_bundle_config", "run_bundle_command",
+           "run_table", "scrub_bundle", "sweep_temporaries", "write_calibration",
+           "write_manifest"]

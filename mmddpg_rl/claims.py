@@ -44,7 +44,7 @@ import numpy as np
 import pandas as pd
 
 from . import report
-from .bundle import CALIBRATION, load_bundle, read_runs, run_dir
+from .bundle import CALIBRATION, checked_table, load_bundle, read_runs, run_dir
 from .calibration import SB3_DDPG, SB3_SEEDS
 from .errors import ConfigError, bad_value
 from .evaluation import CALIBRATION_RESET_SEED, protocol_grid
@@ -281,7 +281,7 @@ class Evidence:
         paths = [run_dir(self.bundle, env, algo, int(x)) / CALIBRATION for x in seeds]
         if not paths or not all(p.exists() for p in paths):
             return None
-        return np.array([[pd.read_parquet(p)["discounted_cost"].mean()] for p in paths])
+        return np.array([[checked_table(p, env)["discounted_cost"].mean()] for p in paths])
 
     def episodes(self, env: str, protocol: str, algo: str) -> pd.DataFrame:
         key = (env, protocol)
@@ -493,7 +493,7 @@ def adversary_end_state(bundle: Path, env: str, algo: str) -> pd.DataFrame | Non
     for r in read_runs(bundle):
         if (r["env"], r["algo"]) != (env, algo):
             continue
-        m = pd.read_parquet(run_dir(bundle, env, algo, r["seed"]) / "metrics.parquet")
+        m = checked_table(run_dir(bundle, env, algo, r["seed"]) / "metrics.parquet", env)
         row = {"seed": r["seed"]}
         for key, col, scale in (("train/adversary_saturation", "saturation", 1.0),
                                 ("train/adversary_norm", "norm", largest)):

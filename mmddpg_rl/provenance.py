@@ -28,3 +28,62 @@ def commit_tags() -> dict[str, str]:
     """Run tags that name the code: ``git_commit`` and ``git_dirty`` (none outside git)."""
     head, dirty = git_commit()
     return {} if head is None else {"git_commit": head, "git_dirty": str(dirty).lower()}
+
+
+#: the packages whose versions decide a result's numbers (issue 32)
+PACKAGES = ("torch", "torchrl", "tensordict", "gymnasium", "mujoco", "numpy")
+
+
+@lru_cache(maxsize=1)
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo`` on Linux, else ``platform``), or ``unknown``."""
+    import platform
+
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.lower().startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown"
+
+
+@lru_cache(maxsize=1)
+def environment() -> dict[str, str]:
+    """What ran the code besides the code itself: Python's and each of ``PACKAGES``'
+    versions (``unknown`` for one not installed) and the CPU model. No paths: published
+    files carry it (``run.json``, a bundle's manifest)."""
+    import platform
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version()}
+    for name in PACKAGES:
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = "unknown"
+    out["cpu"] = cpu_model()
+    return out
+
+
+def public_command(argv: list[str] | None = None) -> str:
+    """The command line of this process as it may be published: the script relative to the
+    project, an absolute path in an argument replaced by its path relative to the project
+    (or ``<path>`` outside it), so no machine's directories travel with a result."""
+    import sys
+    from pathlib import Path
+
+    argv = list(sys.argv if argv is None else argv)
+
+    def public(text: str) -> str:
+        key, eq, value = text.rpartition("=") if "=" in text else ("", "", text)
+        if not value.startswith("/"):
+            return text
+        try:
+            rel = Path(value).resolve().relative_to(PROJECT_ROOT.resolve()).as_posix()
+        except ValueError:
+            rel = "<path>"
+        return f"{key}{eq}{rel}"
+
+    return " ".join(["python", *(public(a) for a in argv)])

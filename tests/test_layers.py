@@ -18,7 +18,7 @@ LAYERS = [
     {"seed_batch", "checkpoint", "resume", "run_set", "tracked_run"},
     {"trainer"},
     {"evaluation", "run_evaluation", "plots"},
-    {"report", "bundle", "claims", "calibration", "study", "ablation", "ablation_results",
+    {"report", "bundle", "bundle_format", "claims", "calibration", "study", "ablation", "ablation_results",
      "sweeps", "requeue"},
 ]
 #: Imports the table allows across layers, each with its reason.

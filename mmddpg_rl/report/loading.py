@@ -99,7 +99,12 @@ class Study:
                 (r["run_id"], protocol),
                 self.cache_dir / r["run_id"] / "eval" / f"{protocol}_episodes.csv")
             if path.exists():
-                f = read_table(path)
+                if path.suffix == ".parquet":  # a bundle's: read as a stranger's file
+                    from ..bundle_format import read_table as read_bundled
+
+                    f = read_bundled(path, env)
+                else:
+                    f = read_table(path)
                 f.insert(0, "run_id", r["run_id"])
                 f.insert(0, "seed", r["seed"])
                 f.insert(0, "algo", r["algo"])
@@ -226,11 +231,13 @@ def _fetch(client: MlflowClient, run_id: str, artifact, cache_dir: Path, stamp=N
     return dst
 
 
-def search_runs(client: MlflowClient, exp_id: str, filter_string: str) -> list:
-    """Every run matching ``filter_string``, newest first (all pages)."""
+def search_runs(client: MlflowClient, exp_id: str | list[str], filter_string: str) -> list:
+    """Every run matching ``filter_string`` in the experiment ``exp_id`` (or each of a list),
+    newest first (all pages)."""
     runs, token = [], None
+    ids = list(exp_id) if isinstance(exp_id, (list, tuple)) else [exp_id]
     while True:
-        page = client.search_runs([exp_id], filter_string, max_results=1000, page_token=token,
+        page = client.search_runs(ids, filter_string, max_results=1000, page_token=token,
                                   order_by=["attributes.start_time DESC"])
         runs.extend(page)
         token = page.token
