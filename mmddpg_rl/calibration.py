@@ -244,10 +244,10 @@ STEPS = ("train", "evaluate", "report")
 
 def check_config(cfg) -> None:
     """Every bad setting is named before any work."""
-    from .envs import task_spec
-
     for env in cfg.envs:
-        task_spec(env)
+        if env not in SB3_DDPG:
+            raise bad_value("env", env, f"a task with SB3 reference numbers (SPEC §6): one of "
+                            f"{sorted(SB3_DDPG)}")
     if not cfg.budgets or any(isinstance(b, bool) or not isinstance(b, int) or b <= 0
                               for b in cfg.budgets):
         raise bad_value("budgets", list(cfg.budgets), "a list of env step counts > 0")

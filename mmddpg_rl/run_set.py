@@ -21,7 +21,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from .algorithms import Algorithm, Parts
 from .checkpoint import BufferSnapshot, load_buffer, load_checkpoint
 from .config import validate
-from .envs import make_env
+from .envs import make_env, task_from_config
 from .errors import bad_value
 from .resume import merge_batch_resume, merge_resume_config, one_seed
 from .runtime import rng_state
@@ -247,15 +247,25 @@ def check_replay_memory(cfg, env, device: torch.device) -> None:
                         f" GiB, and this {device.type} has {total / 2**30:.3g} GiB")
 
 
+def run_task(cfg):
+    """The task of the run's ``env`` config (its definition, with the run's overrides)."""
+    from omegaconf import OmegaConf
+
+    env = cfg.env
+    return task_from_config(OmegaConf.to_container(env, resolve=True)
+                            if OmegaConf.is_config(env) else env)
+
+
 def spec_env(cfg, algo, device="cpu"):
     """An env of the run's task that only lends its specs (to build networks from)."""
-    return make_env(cfg.env.name, adversary_force=algo.uses_force, init_tracker=False,
-                    body=cfg.env.body, arm_joints=cfg.env.arm_joints, device=str(device))
+    return make_env(run_task(cfg), adversary_force=algo.uses_force, init_tracker=False,
+                    device=str(device))
 
 
 def train_env(cfg, algo, device, **instances):
     """The env the run trains in (``instances``: ``seed`` and, for a batch, ``num_envs``)."""
-    return make_env(cfg.env.name, gear_scale=cfg.env.gear_scale,
-                    damping_scale=cfg.env.damping_scale, adversary_force=algo.uses_force,
-                    body=cfg.env.body, arm_joints=cfg.env.arm_joints, device=str(device),
-                    **instances)
+    env = cfg.env
+    return make_env(run_task(cfg), gear_scale=env.gear_scale, damping_scale=env.damping_scale,
+                    mass_scale=env.get("mass_scale", 1.0),
+                    friction_scale=env.get("friction_scale", 1.0),
+                    adversary_force=algo.uses_force, device=str(device), **instances)

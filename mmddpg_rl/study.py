@@ -54,11 +54,11 @@ from omegaconf import OmegaConf
 from .checkpoint import resolve_checkpoint
 from .config import PROJECT_ROOT, StudyConfig, tracking_uri
 from .errors import ConfigError, bad_value
-from .evaluation import PROTOCOLS
+from .evaluation import PAPER_PROTOCOLS as _PAPER
 from .tracking import ensure_experiment, retry
 
 RECIPES = PROJECT_ROOT / "recipes"
-PAPER_PROTOCOLS = PROTOCOLS  # the paper's two; "attack" is the optional third
+PAPER_PROTOCOLS = _PAPER  # the paper's two; "attack" is the optional third
 #: the run tag that says at which settings a run was attacked, and with which results
 ATTACK_TAG = "eval_attack"
 #: The seeds of an (env, algo) whose policies were attacked as one batch (an attack

@@ -119,7 +119,7 @@ class _Recorder(TensorDictModule):
 @pytest.mark.parametrize(
     "kwargs, key",
     [
-        (dict(env="ant", protocol="disturbance"), "env='ant'"),
+        (dict(env="no_such_task", protocol="disturbance"), "env='no_such_task'"),
         (dict(env="reacher", protocol="wind"), "protocol='wind'"),
         (dict(env="reacher", protocol="mismatch", episodes=0), "episodes=0"),
         (dict(env="reacher", protocol="mismatch", episodes=2.5), "episodes=2.5"),
@@ -142,8 +142,8 @@ def test_clear_errors_before_any_work(kwargs, key):
 def test_unknown_names_list_what_is_allowed():
     with pytest.raises(ConfigError, match=r"protocol='wind'.*disturbance.*mismatch"):
         protocol_grid("reacher", "wind")
-    with pytest.raises(ConfigError, match=r"env='ant'.*pusher.*reacher"):
-        protocol_grid("ant", "mismatch")
+    with pytest.raises(ConfigError, match=r"env='no_such_task'.*pusher.*reacher"):
+        protocol_grid("no_such_task", "mismatch")
     with pytest.raises(ConfigError, match="protocol"):
         plan_episodes("pusher", "Disturbance")
     wrong = TensorDictModule(torch.nn.Identity(), in_keys=["observation"], out_keys=["action"])

@@ -8,11 +8,12 @@ import numpy as np
 import pandas as pd
 from tqdm.auto import tqdm
 
-from ..envs import USER_ACTION, task_spec
+from ..envs import USER_ACTION
 from ..errors import bad_value
-from .grids import (GAMMA, PAPER_EPISODES, CALIBRATION_EPISODES, CALIBRATION_RESET_SEED,
-                    check_protocol, config_columns, protocol_grid)
-from .rollout import LockstepRunner, discounted_cost, policy_mode
+from .grids import (GAMMA, MODEL_SCALES, DEFAULT_EPISODES, CALIBRATION_EPISODES,
+                    CALIBRATION_RESET_SEED, as_task, check_protocol, config_columns,
+                    force_columns, protocol_grid)
+from .rollout import discounted_cost, make_runner, policy_mode
 from .sampling import check_seed, episode_draws, forces_from_draws
 
 #: Default most episodes stepped in lockstep (one ``BatchedMujoco`` of this many
@@ -21,6 +22,7 @@ from .sampling import check_seed, episode_draws, forces_from_draws
 #: within the noise, from 256 to 1024; building the engine costs ~5 ms at any width.
 DEFAULT_NUM_ENVS = 256
 
+#: One body's force columns (a task's own: ``grids.force_columns``)
 FORCE_COLUMNS = ("force_x", "force_y", "force_z")
 
 
@@ -68,18 +70,18 @@ def plan_episodes(
     the whole episode; zero under mismatch), ``gear_scale`` and ``damping_scale``. A pure
     function of its arguments (see ``mmddpg_rl.evaluation.sampling`` for the scheme).
     """
-    task = task_spec(env)
+    task = as_task(env)
     check_protocol(protocol)
-    episodes = _check_count("episodes", episodes, allow_none=True) or PAPER_EPISODES[protocol]
+    episodes = _check_count("episodes", episodes, allow_none=True) or DEFAULT_EPISODES[protocol]
     seed = check_seed(seed)
-    grid = protocol_grid(env, protocol)
-    cols = config_columns(env, protocol)
-    reset_seeds, angles, normals = episode_draws(seed, episodes)
-    force_cols = list(FORCE_COLUMNS[: task.force_dim])
+    grid = protocol_grid(task, protocol)
+    cols = config_columns(task, protocol)
+    reset_seeds, angles, normals = episode_draws(seed, episodes, task.force_dim)
+    force_cols = force_columns(task)
     blocks = []
     for c, config in enumerate(grid):
         if protocol == "disturbance":
-            forces = forces_from_draws(env, config, angles, normals)
+            forces = forces_from_draws(task, config, angles, normals)
         else:
             forces = np.zeros((episodes, task.force_dim))
         block = {k: np.full(episodes, config[k], np.float64) for k in cols}
@@ -87,7 +89,7 @@ def plan_episodes(
         block["episode"] = np.arange(episodes, dtype=np.int64)
         block["reset_seed"] = reset_seeds
         block.update({name: forces[:, j] for j, name in enumerate(force_cols)})
-        for k in ("gear_scale", "damping_scale"):
+        for k in MODEL_SCALES[:2] if protocol != "mass_friction" else MODEL_SCALES:
             block.setdefault(k, np.ones(episodes))
         blocks.append(pd.DataFrame(block))
     return pd.concat(blocks, ignore_index=True)
@@ -144,9 +146,9 @@ def evaluate(
     """
     # -------- every check before any work
     _check_policy(policy)
-    task = task_spec(env)
+    task = as_task(env)
     check_protocol(protocol)
-    episodes = _check_count("episodes", episodes, allow_none=True) or PAPER_EPISODES[protocol]
+    episodes = _check_count("episodes", episodes, allow_none=True) or DEFAULT_EPISODES[protocol]
     seed = check_seed(seed)
     num_envs = _check_count("num_envs", num_envs, allow_none=True) or DEFAULT_NUM_ENVS
     torch_threads = _check_count("torch_threads", torch_threads, allow_none=True)
@@ -155,24 +157,22 @@ def evaluate(
     if not isinstance(progress, bool):
         raise bad_value("progress", progress, "True or False")
 
-    plan = plan_episodes(env, protocol, episodes=episodes, seed=seed)
-    grid = protocol_grid(env, protocol)
-    cols = config_columns(env, protocol)
+    plan = plan_episodes(task, protocol, episodes=episodes, seed=seed)
+    grid = protocol_grid(task, protocol)
+    cols = config_columns(task, protocol)
     total = len(plan)
     n_chunks = -(-total // num_envs)
     lockstep = -(-total // n_chunks)  # equal chunks: at most n_chunks - 1 padded instances
-    force_cols = list(FORCE_COLUMNS[: task.force_dim])
     disturbed = protocol == "disturbance"
     reset_seeds = plan["reset_seed"].to_numpy()
-    forces = plan[force_cols].to_numpy() if disturbed else None
-    gears = plan["gear_scale"].to_numpy()
-    damps = plan["damping_scale"].to_numpy()
+    forces = plan[force_columns(task)].to_numpy() if disturbed else None
+    scales = {k: plan[k].to_numpy() for k in MODEL_SCALES if k in plan}
 
     scores = np.empty(total, np.float64)
-    bar = tqdm(total=len(grid), desc=f"{env}/{protocol}", unit="config", disable=not progress)
-    runner = LockstepRunner(
-        task, lockstep, adversary_force=disturbed, physics_threads=physics_threads
-    )
+    bar = tqdm(total=len(grid), desc=f"{task.name}/{protocol}", unit="config",
+               disable=not progress)
+    runner = make_runner(task, lockstep, adversary_force=disturbed,
+                         physics_threads=physics_threads)
     try:
         with policy_mode(policy, torch_threads):
             for start in range(0, total, lockstep):
@@ -181,8 +181,7 @@ def evaluate(
                     policy,
                     reset_seeds[sl],
                     None if forces is None else forces[sl],
-                    gears[sl],
-                    damps[sl],
+                    **{f"{k}s": v[sl] for k, v in scales.items()},
                 )
                 scores[sl] = discounted_cost(costs, gamma)
                 done = sl.stop // episodes
@@ -205,6 +204,8 @@ def evaluate(
         "config_columns": cols,
         "episode_costs": per_config.tolist(),
     }
+    if task.name not in _named_tasks() or as_task(task.name) != task:
+        result.attrs["task"] = task  # a task no name resolves to: episode_frame needs it
     return result
 
 
@@ -216,8 +217,8 @@ def nominal_costs(policy, task, reset_seeds: np.ndarray, *, gamma: float = GAMMA
     n = len(reset_seeds)
     scores = np.empty(n, np.float64)
     width = min(n, DEFAULT_NUM_ENVS)
-    with LockstepRunner(task, width, adversary_force=False,
-                        physics_threads=physics_threads) as runner, \
+    with make_runner(task, width, adversary_force=False,
+                     physics_threads=physics_threads) as runner, \
             policy_mode(policy, torch_threads):
         for start in range(0, n, width):
             sl = slice(start, min(start + width, n))
@@ -244,7 +245,7 @@ def calibration_costs(
     holds ``env``, ``gamma``, ``episodes`` and ``first_reset_seed``.
     """
     _check_policy(policy)
-    task = task_spec(env)
+    task = as_task(env)
     episodes = _check_count("episodes", episodes, allow_none=False)
     if isinstance(first_reset_seed, bool) or not isinstance(first_reset_seed, (int, np.integer)) \
             or first_reset_seed < 0:
@@ -278,13 +279,20 @@ def episode_frame(result: pd.DataFrame) -> pd.DataFrame:
             "result", f"<frame without attrs {missing}>", "a frame returned by evaluate()"
         )
     plan = plan_episodes(
-        attrs["env"], attrs["protocol"], episodes=attrs["episodes"], seed=attrs["seed"]
+        attrs.get("task") or attrs["env"], attrs["protocol"], episodes=attrs["episodes"],
+        seed=attrs["seed"]
     )
     costs = np.asarray(attrs["episode_costs"], dtype=np.float64)
     if costs.shape != (plan["config"].nunique(), attrs["episodes"]):
         raise bad_value("result.attrs['episode_costs']", costs.shape, "one list per configuration")
     plan["discounted_cost"] = costs.reshape(-1)
     return plan
+
+
+def _named_tasks():
+    from ..envs import TASKS
+
+    return TASKS
 
 
 def across_seeds(results: Sequence[pd.DataFrame], *, ddof: int = 1) -> pd.DataFrame:

@@ -142,7 +142,8 @@ class BatchedMujoco:
 
     def __init__(self, task: TaskSpec, num_envs: int, *, nthread: int | None = None):
         if task.gym_id not in _TASK_KERNELS:
-            raise ValueError(f"no batched physics for {task.gym_id}")
+            raise ValueError(f"no batched physics for {task.gym_id} (evaluation.rollout."
+                             "make_runner falls back to plain Gymnasium)")
         self.task = task
         self.num_envs = num_envs
         self._cells: dict[tuple[float, float], object] = {}
@@ -167,12 +168,17 @@ class BatchedMujoco:
         self._ids: np.ndarray | None = None
         self._n = 0
 
-    def _cell(self, gear: float, damping: float):
+    def _cell(self, gear: float, damping: float, mass: float = 1.0, friction: float = 1.0):
         """The ``make_gym_env`` instance of one mismatch cell (made once, then reused)."""
-        key = (float(gear), float(damping))
+        key = (float(gear), float(damping), float(mass), float(friction))
         env = self._cells.get(key)
         if env is None:
-            env = self._cells[key] = make_gym_env(self.task, *key)
+            if key[2:] == (1.0, 1.0):
+                env = make_gym_env(self.task, *key[:2])
+            else:
+                env = make_gym_env(self.task, *key[:2], mass_scale=key[2],
+                                   friction_scale=key[3])
+            self._cells[key] = env
         return env
 
     def model(self, i: int) -> mujoco.MjModel:
@@ -195,6 +201,8 @@ class BatchedMujoco:
         forces: np.ndarray | None,
         gear_scales: np.ndarray,
         damping_scales: np.ndarray,
+        mass_scales: np.ndarray | None = None,
+        friction_scales: np.ndarray | None = None,
     ) -> np.ndarray:
         """Start ``n = len(reset_seeds)`` episodes in simulations ``0..n-1``; ``[n, obs]``."""
         n = len(reset_seeds)
@@ -203,7 +211,9 @@ class BatchedMujoco:
         obs = np.empty((n, self.obs_dim), np.float64)
         models = list(self._models)
         for i in range(n):
-            env = self._cell(gear_scales[i], damping_scales[i])
+            env = self._cell(gear_scales[i], damping_scales[i],
+                             1.0 if mass_scales is None else mass_scales[i],
+                             1.0 if friction_scales is None else friction_scales[i])
             g = env.unwrapped
             obs[i] = env.reset(seed=int(reset_seeds[i]))[0]
             mujoco.mj_getState(g.model, g.data, self._state[i], _INTEGRATION)

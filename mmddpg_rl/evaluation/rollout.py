@@ -136,6 +136,8 @@ class LockstepRunner:
         forces: np.ndarray | None = None,
         gear_scales: np.ndarray | float = 1.0,
         damping_scales: np.ndarray | float = 1.0,
+        mass_scales: np.ndarray | float = 1.0,
+        friction_scales: np.ndarray | float = 1.0,
     ) -> np.ndarray:
         """Per-step costs ``[n, max_episode_steps]`` of ``n <= num_envs`` episodes.
 
@@ -149,6 +151,11 @@ class LockstepRunner:
             raise ValueError(f"{n} episodes do not fit {self.num_envs} lockstep envs")
         gears = np.broadcast_to(np.asarray(gear_scales, np.float64), (n,))
         damps = np.broadcast_to(np.asarray(damping_scales, np.float64), (n,))
+        model = {"mass_scales": np.broadcast_to(np.asarray(mass_scales, np.float64), (n,)),
+                 "friction_scales": np.broadcast_to(np.asarray(friction_scales, np.float64),
+                                                    (n,))}
+        if all((v == 1.0).all() for v in model.values()):
+            model = {}  # the paper's protocols: the engine's two-scale cells
         force = None
         if self.adversary_force:
             force = np.zeros((n, self.task.force_dim)) if forces is None else forces
@@ -159,11 +166,88 @@ class LockstepRunner:
         steps = self.task.max_episode_steps
         costs = np.empty((n, steps), np.float64)
         physics = self.physics
-        obs = physics.reset(np.asarray(reset_seeds, np.int64), force, gears, damps)
+        obs = physics.reset(np.asarray(reset_seeds, np.int64), force, gears, damps, **model)
         for t in range(steps):
             action = _act(policy, torch.from_numpy(obs.astype(np.float32)), device)
             obs, costs[:, t] = physics.step(action)
         return costs
+
+
+class GymnasiumRunner:
+    """The plain-Gymnasium fallback for a task without a batched kernel (slower: one
+    ``make_gym_env`` instance per episode slot, stepped in a Python loop), with the same
+    ``run`` as ``LockstepRunner``. Episodes may end early (``terminated``): an ended
+    episode's later costs are zero, so the discounted sum stops where the episode did."""
+
+    def __init__(self, task: TaskSpec, num_envs: int, *, adversary_force: bool,
+                 physics_threads: int | None = None):
+        self.task = task
+        self.num_envs = num_envs
+        self.adversary_force = adversary_force
+        self.envs = [make_gym_env(task) for _ in range(num_envs)]
+        self.obs_dim = self.envs[0].observation_space.shape[0]
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+        self.envs = []
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def run(self, policy, reset_seeds, forces=None, gear_scales=1.0, damping_scales=1.0,
+            mass_scales=1.0, friction_scales=1.0) -> np.ndarray:
+        n, d, steps = len(reset_seeds), self.task.force_dim, self.task.max_episode_steps
+        if not 1 <= n <= self.num_envs:
+            raise ValueError(f"{n} episodes do not fit {self.num_envs} envs")
+        if not self.adversary_force and forces is not None and np.any(np.asarray(forces) != 0):
+            raise ValueError("this runner has no adversary channel: forces must be None")
+        scales = [np.broadcast_to(np.asarray(v, np.float64), (n,)) for v in
+                  (gear_scales, damping_scales, mass_scales, friction_scales)]
+        force = (np.zeros((n, d)) if forces is None or not self.adversary_force
+                 else np.asarray(forces, np.float64).reshape(n, d))
+        obs = np.empty((n, self.obs_dim), np.float64)
+        for i, env in enumerate(self.envs[:n]):
+            g, dm, m, f = (float(v[i]) for v in scales)
+            if (m, f) == (1.0, 1.0):
+                env.set_mismatch(g, dm)
+            else:
+                env.set_mismatch(g, dm, mass_scale=m, friction_scale=f)
+            obs[i] = env.reset(seed=int(reset_seeds[i]))[0]
+        device = _policy_device(policy)
+        costs = np.zeros((n, steps), np.float64)
+        alive = np.ones(n, bool)
+        for t in range(steps):
+            live = np.flatnonzero(alive)
+            if not len(live):
+                break
+            action = _act(policy, torch.from_numpy(obs[live].astype(np.float32)), device)
+            for j, i in enumerate(live):
+                o, reward, terminated, _, _ = self.envs[i].step(action[j], force[i])
+                obs[i], costs[i, t] = o, -reward
+                alive[i] = not terminated
+        return costs
+
+
+def has_kernel(task: TaskSpec) -> bool:
+    """Whether ``BatchedMujoco`` can play ``task``: a kernel for its model, one pushed body
+    whose axes start at x (the engine writes ``xfrc_applied[body, :d]``), no termination."""
+    from .physics import _TASK_KERNELS
+
+    site = task.forces[0]
+    return (task.gym_id in _TASK_KERNELS and len(task.forces) == 1 and not task.terminates
+            and "xyz".startswith(site.axes))
+
+
+def make_runner(task: TaskSpec, num_envs: int, *, adversary_force: bool,
+                physics_threads: int | None = None):
+    """The batched engine where the task has a kernel, else the plain-Gymnasium fallback."""
+    cls = LockstepRunner if has_kernel(task) else GymnasiumRunner
+    return cls(task, num_envs, adversary_force=adversary_force,
+               physics_threads=physics_threads)
 
 
 def run_reference_episode(

@@ -23,7 +23,6 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from ..envs import task_spec
 from ..errors import bad_value
 
 _MAX_RESET_SEED = 2**31
@@ -43,7 +42,7 @@ def episode_rng(seed: int, episode: int) -> np.random.Generator:
 
 
 def episode_draws(
-    seed: int, episodes: int | Sequence[int] | np.ndarray
+    seed: int, episodes: int | Sequence[int] | np.ndarray, noise_dim: int = _NOISE_DIM
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(reset_seeds [n] int64, angles [n], normals [n, 3])`` of the given episode indices.
 
@@ -52,12 +51,15 @@ def episode_draws(
     idx = np.arange(episodes) if np.ndim(episodes) == 0 else np.asarray(episodes, dtype=np.int64)
     reset_seeds = np.empty(len(idx), np.int64)
     angles = np.empty(len(idx), np.float64)
-    normals = np.empty((len(idx), _NOISE_DIM), np.float64)
+    # A force of more than 3 components draws more normals after the same first three
+    # (the generator fills them in order), so the paper's tasks' draws never change.
+    noise_dim = max(_NOISE_DIM, int(noise_dim))
+    normals = np.empty((len(idx), noise_dim), np.float64)
     for j, e in enumerate(idx):
         rng = episode_rng(seed, int(e))
         reset_seeds[j] = rng.integers(0, _MAX_RESET_SEED)
         angles[j] = rng.uniform(0.0, 2.0 * np.pi)
-        normals[j] = rng.standard_normal(_NOISE_DIM)
+        normals[j] = rng.standard_normal(noise_dim)
     return reset_seeds, angles, normals
 
 
@@ -65,12 +67,14 @@ def forces_from_draws(
     env: str, config: Mapping[str, float], angles: np.ndarray, normals: np.ndarray
 ) -> np.ndarray:
     """The constant force of each episode, ``[n, force_dim]`` newtons, for a disturbance config."""
-    task = task_spec(env)
-    if task.name == "reacher":
+    from .grids import as_task, config_columns
+
+    task = as_task(env)
+    if task.disturbance.kind == "magnitude":
         m, sigma = float(config["mean_magnitude"]), float(config["std"])
         u = np.stack([np.cos(angles), np.sin(angles)], axis=-1)
         return m * u + sigma * normals[:, :2]
-    std = np.array([config["std_x"], config["std_y"], config["std_z"]], dtype=np.float64)
+    std = np.array([config[c] for c in config_columns(task, "disturbance")], dtype=np.float64)
     return normals[:, : task.force_dim] * std
 
 
@@ -83,5 +87,7 @@ def sample_forces(
     """
     if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
         raise bad_value("episodes", episodes, "an integer >= 1")
-    _, angles, normals = episode_draws(seed, int(episodes))
+    from .grids import as_task
+
+    _, angles, normals = episode_draws(seed, int(episodes), as_task(env).force_dim)
     return forces_from_draws(env, config, angles, normals)
