@@ -25,6 +25,7 @@ from mmddpg_rl.envs import (
     USER_ACTION,
     DisturbedMujocoEnv,
     ForceDisturbance,
+    ForceSite,
     make_env,
     make_gym_env,
     task_spec,
@@ -457,14 +458,19 @@ def test_per_instance_mismatch_in_batched_env(name):
 # ---------------------------------------------------------------------------- errors
 def test_bad_body_name_is_config_error():
     base_env = gym.make("Reacher-v5", disable_env_checker=True).unwrapped
-    with pytest.raises(ConfigError, match="nope"):
-        ForceDisturbance(base_env, "nope", 2, ("joint0",))
+    with pytest.raises(ConfigError, match="nope") as info:
+        ForceDisturbance(base_env, [ForceSite("fingertip", "xy"), ForceSite("nope", "x")],
+                         ("joint0",))
+    msg = str(info.value)
+    assert "\n" not in msg and "fingertip" in msg and "body0" in msg  # what the model has
 
 
 def test_bad_joint_name_is_config_error():
     base_env = gym.make("Reacher-v5", disable_env_checker=True).unwrapped
-    with pytest.raises(ConfigError, match="no_such_joint"):
-        ForceDisturbance(base_env, "fingertip", 2, ("joint0", "no_such_joint"))
+    with pytest.raises(ConfigError, match="no_such_joint") as info:
+        ForceDisturbance(base_env, [ForceSite("fingertip", "xy")], ("joint0", "no_such_joint"))
+    msg = str(info.value)
+    assert "\n" not in msg and "joint1" in msg and "target_x" in msg
 
 
 def test_unknown_env_name_is_config_error():
