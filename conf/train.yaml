@@ -38,7 +38,8 @@ hydra:
     mlflow_sweep:  # multirun: one MLflow parent run per sweep, jobs nested under it
       _target_: mmddpg_rl.sweeps.SweepCallback
   run:
-    dir: outputs/${env.name}/${algo.name}/seed${seed}/${now:%Y-%m-%d_%H-%M-%S}
+    # a resumed run keeps its own name (recipes/train.py's run_dir reads its checkpoint)
+    dir: outputs/${train_run_dir:${env.name},${algo.name},${seed},${resume}}/${now:%Y-%m-%d_%H-%M-%S}
   sweep:
     dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${env.name}-${algo.name}-seed${seed}

@@ -20,6 +20,7 @@ from .config import PROJECT_ROOT
 from .errors import ConfigError
 from .provenance import commit_tags
 from .tracking import RunTracker
+from .ui import run_url
 
 
 class EpisodeStats:
@@ -94,6 +95,38 @@ def open_run(cfg: DictConfig, resume_meta: dict | None = None, tags: dict | None
     except BaseException as exc:
         tracker.finish(ended(exc))
         raise
+
+
+def announce(cfg: DictConfig, members: list[Member]) -> None:
+    """Say, before the first step, what runs where: a summary of the resolved config, the
+    store, and each run's id, checkpoint folder and page in the MLflow UI (a user should
+    not have to look in ``checkpoints/`` to find the run they just started)."""
+    a = cfg.algo
+    seeds = ",".join(str(m.cfg.seed) for m in members)
+    uri = members[0].tracker.uri
+    browse = "" if uri.startswith(("http://", "https://")) else "; browse with `make ui`"
+    lines = [
+        f"{cfg.env.name}/{a.name} seed{'s' if len(members) > 1 else ''} {seeds} "
+        f"({'resumed' if cfg.get('resume') else 'new'}): {cfg.total_steps} env steps, "
+        f"learning_starts={cfg.learning_starts}, batch_size={cfg.batch_size}, "
+        f"gamma={a.gamma}, tau={a.tau}, checkpoint_every={cfg.checkpoint_every}, "
+        f"device={cfg.device}",
+        f"store: {uri} (experiment {cfg.mlflow.experiment!r}{browse})",
+    ]
+    for m in members:
+        t = m.tracker
+        lines.append(f"run {t.run_id} (seed {m.cfg.seed}): checkpoints {_shown(m.ckpt_root)}, "
+                     f"{run_url(t.uri, t.experiment_id, t.run_id)}")
+    print("\n".join(lines), flush=True)
+
+
+def _shown(path: Path) -> str:
+    """``path`` relative to the working directory when it is inside it (shorter, and what
+    ``resume=`` takes from there)."""
+    try:
+        return str(path.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
 
 
 def ended(exc: BaseException) -> str:

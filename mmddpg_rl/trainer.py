@@ -36,7 +36,7 @@ from .progress import Progress
 from .resume import RESUME_OVERRIDABLE  # noqa: F401  (what a resume may change; documented here)
 from .run_set import LoneRun, SeedBatch, buffer_keys, run_set
 from .runtime import matmul_precision, resolve_device, set_rng_state, use_device
-from .tracked_run import Member, ended, finish, open_run, write_checkpoint
+from .tracked_run import Member, announce, ended, finish, open_run, write_checkpoint
 
 
 @dataclass
@@ -106,6 +106,8 @@ def _train(runs: LoneRun | SeedBatch, hook: LoopHook | None = None) -> list[str]
                 with shielded():  # a stop raised here finds the new run among ``members``
                     members.append(open_run(one, runs.resumed[i][1] if runs.resumed else None,
                                              tags=runs.tags))
+            stop.roots = [m.ckpt_root for m in members]
+            announce(cfg, members)
             learner = Learner(runs, runs.learning_parts(parts), optimizer, updater, buffer,
                               buffer_keys(env), device=device, precision=cfg.matmul_precision)
         except BaseException as exc:
@@ -233,8 +235,9 @@ PREEMPT_SIGNAL = getattr(signal, "SIGUSR2", None)
 
 
 class _StopRequest:
-    """SIGTERM or SIGUSR2 during training: finish the episode, checkpoint, stop (KILLED).
-    Outside the loop (setup, final checkpoint, evaluation) it stops at once.
+    """SIGTERM, SIGUSR2 or a first SIGINT (Ctrl-C) during training: finish the episode,
+    checkpoint, stop (KILLED). Outside the loop (setup, final checkpoint, evaluation), or a
+    second Ctrl-C, stops at once.
 
     SIGUSR2 is how Slurm warns a job before preemption or its time limit, and the submitit
     launcher's own handler for it requeues the job and exits at once, with no checkpoint of
@@ -247,15 +250,18 @@ class _StopRequest:
         self.received: int | None = None
         self.outcome = "stopped"
         self.in_loop = False
+        self.roots: list[Path] = []  # the runs' checkpoint roots, once they are open
         self._before = None
 
     def _handle(self, signum, frame):
-        if signum == signal.SIGINT:  # Ctrl-C: at once, as Python's own handler, but shielded
-            stop_now(KeyboardInterrupt())
-            return
         self.received = self.received or signum
         if self.in_loop and self.signum is None:
-            self.signum = signum
+            self.signum = signum  # a first Ctrl-C too: the work since the checkpoint is kept
+        elif signum == signal.SIGINT and self.signum is not None:  # Ctrl-C again: at once
+            # resumable from the last checkpoints, where every run has one already
+            roots = self.roots if all(any(r.glob("step_*")) for r in self.roots) else []
+            stop_now(terminated(signum, "stopped at once by a second SIGINT, before the "
+                                "checkpoint", resume=roots))
         else:
             stop_now(terminated(signum, f"stopped by signal {signal.Signals(signum).name}"))
 
@@ -279,9 +285,16 @@ class _StopRequest:
             signal.raise_signal(PREEMPT_SIGNAL)
 
 
-def terminated(signum: int, message: str) -> Terminated:
-    exc = Terminated(message)
+def terminated(signum: int, message: str, resume: list[Path] | None = None) -> Terminated:
+    """``resume``: what to resume from (checkpoints, or checkpoint roots), named in the
+    message and kept on the exception for the recipe's resume command."""
+    if resume:
+        arg = str(resume[0]) if len(resume) == 1 else f"'[{','.join(map(str, resume))}]'"
+        exc = Terminated(f"{message}; resume with resume={arg}")
+    else:
+        exc = Terminated(message)
     exc.exit_code = 128 + signum
+    exc.stopped, exc.resume = message, list(resume or [])
     return exc
 
 
@@ -521,7 +534,7 @@ def _loop(cfg, learner: Learner, collector, members: list[Member], counters: Cou
             pending_checkpoint = False
             if stop.signum is not None:
                 raise terminated(stop.signum, f"stopped by {signal.Signals(stop.signum).name} "
-                                 f"at env step {counters.step}; resume with "
-                                 f"resume={paths[0].parent}")
+                                 f"at env step {counters.step}",
+                                 resume=[p.parent for p in paths])
     if logs:  # the last interval's updates, before the final checkpoint
         checked()

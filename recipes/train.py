@@ -5,11 +5,15 @@ MLflow store given by `mlflow.tracking_uri` (default: the project's SQLite datab
 Slurm a requeued job resumes the run(s) it was training (mmddpg_rl.requeue).
 """
 
+import json
+import os
+import shlex
 import sys
+from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, open_dict
+from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 
 from mmddpg_rl.config import register_configs
 from mmddpg_rl.errors import ConfigError, RunFailed, Terminated
@@ -18,6 +22,27 @@ from mmddpg_rl.sweeps import job_tags
 from mmddpg_rl.trainer import train
 
 register_configs()
+
+
+def run_dir(env: str, algo: str, seed, resume) -> str:
+    """Hydra's output folder name, ``<env>/<algo>/seed<k>``: a resumed run's own, read from
+    its checkpoint's config (the command line of a resume names no env or algo, so the
+    defaults' names would be given). Only the name is read here; the checkpoint is checked
+    where it is loaded, and an unreadable one leaves the default name to that error."""
+    first = resume[0] if isinstance(resume, ListConfig) and len(resume) else resume
+    if first:
+        root = Path(str(first))
+        metas = [root / "meta.json"] if (root / "meta.json").is_file() else \
+            sorted(root.glob("step_*/meta.json"))
+        try:
+            stored = json.loads(metas[-1].read_text())["config"]
+            env, algo, seed = stored["env"]["name"], stored["algo"]["name"], stored["seed"]
+        except (IndexError, OSError, ValueError, KeyError, TypeError):
+            pass
+    return f"{env}/{algo}/seed{seed}"
+
+
+OmegaConf.register_new_resolver("train_run_dir", run_dir, replace=True)
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="train")
@@ -39,11 +64,41 @@ def main(cfg: DictConfig) -> None:
     except RunFailed as err:  # e.g. diverged: the MLflow run is FAILED
         print(f"error: {err}", file=sys.stderr)
         sys.exit(1)
-    except Terminated as err:  # SIGTERM: the MLflow run is KILLED, resumable
-        print(f"{err}", file=sys.stderr)
+    except Terminated as err:  # SIGTERM or Ctrl-C: the MLflow run is KILLED, resumable
+        print(stop_line(err), file=sys.stderr)
         sys.exit(err.exit_code)
+    except KeyboardInterrupt:  # Ctrl-C before the trainer took the signal (composing, imports)
+        print("interrupted (SIGINT) before training started: nothing to resume",
+              file=sys.stderr)
+        sys.exit(130)
     print(f"mlflow run id: {run_id}")
 
 
+def stop_line(err: Terminated) -> str:
+    """One line: what stopped the run and the command that resumes it, from here."""
+    resume = getattr(err, "resume", None)
+    if not resume:
+        return str(err)
+    paths = [shown(p) for p in resume]
+    arg = paths[0] if len(paths) == 1 else f"[{','.join(paths)}]"
+    return (f"{err.stopped}; resume with: {shown(Path(sys.executable))} "
+            f"{shown(Path(sys.argv[0]))} {shlex.quote(f'resume={arg}')}")
+
+
+def shown(path: Path) -> str:
+    """``path`` relative to the working directory where it is inside it, else absolute
+    (unresolved: a venv's python is a link that must stay the venv's)."""
+    path = Path(os.path.abspath(path))
+    try:
+        return str(path.relative_to(Path.cwd()))
+    except ValueError:
+        return str(path)
+
+
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except KeyboardInterrupt:  # Ctrl-C while Hydra composes or the libraries import
+        print("interrupted (SIGINT) before training started: nothing to resume",
+              file=sys.stderr)
+        sys.exit(130)
