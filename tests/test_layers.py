@@ -12,7 +12,7 @@ from conftest import ROOT
 LAYERS = [
     {"errors", "interrupts", "runtime", "progress"},
     {"envs", "models", "exploration"},
-    {"config", "provenance", "tracking"},
+    {"config", "provenance", "tracking", "ui"},
     {"objectives"},
     {"algorithms"},
     {"seed_batch", "checkpoint", "resume", "run_set", "tracked_run"},
