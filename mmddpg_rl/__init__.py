@@ -1,6 +1,6 @@
 """mmddpg_rl: disturbance-robust continuous control on TorchRL.
 
-Keys, signs and protocols follow ``SPEC.md``; see ``docs/design.md`` for the choices
+Keys, signs and protocols follow ``docs/spec.md`` (cited as SPEC §N); see ``docs/design.md`` for the choices
 made where the paper is silent.
 """
 
