@@ -33,7 +33,7 @@ def disturbance_bars(tables: Mapping[str, pd.DataFrame], env: str, *, title: str
     """
     labels = list(tables)
     first = next(iter(tables.values())).reset_index(drop=True)
-    names = [FORCE_LABELS[env](row) for _, row in first.iterrows()]
+    names = [force_label(row) for _, row in first.iterrows()]
     x = np.arange(len(names))
     width = 0.8 / max(len(labels), 1)
     wide = min(max(6, 0.7 * len(names) * max(1, len(labels) / 2)), MAX_BAR_WIDTH)
@@ -50,15 +50,35 @@ def disturbance_bars(tables: Mapping[str, pd.DataFrame], env: str, *, title: str
     return fig
 
 
+def force_label(row) -> str:
+    """A force configuration's tick label, from its columns (any task)."""
+    if "mean_magnitude" in row:
+        return FORCE_LABELS["reacher"](row)
+    stds = [f"{row[c]:g}" for c in row.index if str(c).startswith("std_")]
+    return f"σ=[{','.join(stds)}]"
+
+
+#: The two model scales of each heatmap protocol: (x: columns, y: rows)
+HEATMAP_AXES = {"gear_scale": ("gear_scale", "damping_scale"),
+                "mass_scale": ("mass_scale", "friction_scale")}
+
+
+def _heatmap_axes(table: pd.DataFrame) -> tuple[str, str]:
+    return HEATMAP_AXES["mass_scale" if "mass_scale" in table.columns
+                        and "gear_scale" not in table.columns else "gear_scale"]
+
+
 def mismatch_grid(table: pd.DataFrame) -> pd.DataFrame:
-    """``mean_cost`` pivoted: rows damping scale (ascending), columns gear scale."""
-    return table.pivot_table(index="damping_scale", columns="gear_scale", values="mean_cost")
+    """``mean_cost`` pivoted: rows damping (friction) scale ascending, columns gear (mass)."""
+    x, y = _heatmap_axes(table)
+    return table.pivot_table(index=y, columns=x, values="mean_cost")
 
 
 def mismatch_heatmaps(tables: Mapping[str, pd.DataFrame], env: str, *,
                       vmin: float | None = None, vmax: float | None = None):
     """One 5×5 heatmap per algorithm (x gear scale, y damping scale) on a shared colour scale."""
     grids = {k: mismatch_grid(v) for k, v in tables.items()}
+    xlabel, ylabel = (c.replace("_", " ") for c in _heatmap_axes(next(iter(tables.values()))))
     values = np.concatenate([g.to_numpy().ravel() for g in grids.values()])
     vmin = np.nanmin(values) if vmin is None else vmin
     vmax = np.nanmax(values) if vmax is None else vmax
@@ -69,9 +89,9 @@ def mismatch_heatmaps(tables: Mapping[str, pd.DataFrame], env: str, *,
         im = ax.imshow(grid.to_numpy(), origin="lower", cmap="viridis", vmin=vmin, vmax=vmax)
         ax.set_xticks(range(grid.shape[1]), [f"{g:g}" for g in grid.columns])
         ax.set_yticks(range(grid.shape[0]), [f"{d:g}" for d in grid.index])
-        ax.set_xlabel("gear scale")
+        ax.set_xlabel(xlabel)
         if ax is axes[0][0]:  # one y label: more would overlap the left neighbour
-            ax.set_ylabel("damping scale")
+            ax.set_ylabel(ylabel)
         ax.set_title(f"{env}: {label}", fontsize=9)
         for (i, j), v in np.ndenumerate(grid.to_numpy()):
             ax.text(j, i, f"{v:.1f}", ha="center", va="center", fontsize=6,

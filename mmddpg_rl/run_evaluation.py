@@ -26,11 +26,15 @@ from .errors import ConfigError, bad_value
 from .evaluation import PROTOCOLS, episode_frame, evaluate, worst_case
 from .tracking import open_store
 
-NOMINAL = {
-    ("reacher", "disturbance"): {"mean_magnitude": 0.0, "std": 0.0},
-    ("reacher", "mismatch"): {"gear_scale": 1.0, "damping_scale": 1.0},
-    ("pusher", "mismatch"): {"gear_scale": 1.0, "damping_scale": 1.0},
-}
+def nominal_config(env, protocol: str) -> dict[str, float] | None:
+    """The grid's nominal configuration (no force, nominal model), if the grid has one:
+    Pusher's force grid, and every ``axis_std`` one, has no zero-force cell."""
+    from .evaluation import protocol_grid
+
+    unit = {"mismatch": {"gear_scale": 1.0, "damping_scale": 1.0},
+            "mass_friction": {"mass_scale": 1.0, "friction_scale": 1.0},
+            "disturbance": {"mean_magnitude": 0.0, "std": 0.0}}[protocol]
+    return unit if unit in protocol_grid(env, protocol) else None
 
 
 def checkpoint_artifact(client: MlflowClient, run_id: str) -> str:
@@ -93,7 +97,7 @@ def summary_metrics(result: pd.DataFrame, env: str, protocol: str) -> dict[str, 
         f"eval/{protocol}/mean_cost": float(result["mean_cost"].mean()),
         f"eval/{protocol}/worst_cost": float(worst_case(result)["mean_cost"]),
     }
-    nominal = NOMINAL.get((env, protocol))
+    nominal = nominal_config(env, protocol)
     if nominal is not None:
         mask = pd.Series(True, index=result.index)
         for k, v in nominal.items():
@@ -220,7 +224,7 @@ def write_attack(results: list, policy: int, env: str, *, out_dir: Path, label: 
     training = pd.concat([own(r.train_curve).assign(bound=r.bound) for r in results])
     for stem, frame in zip(OUTPUT_TABLES, (table, episodes, training)):
         frame.to_csv(out_dir / f"{stem}.csv", index=False)
-    plots.save(plots.attack_bars(table, env, title=f"{env} / {label}: trained attacker"),
+    plots.save(plots.attack_bars(table, env, title=f"{getattr(env, 'name', env)} / {label}: trained attacker"),
                out_dir / "attack")
     metrics = {}
     for _, row in table.iterrows():
@@ -274,21 +278,33 @@ def evaluate_policy(actor, env: str, *, protocols: Sequence[str] = PROTOCOLS,
         result.to_csv(out_dir / f"{protocol}.csv", index=False)
         episode_frame(result).to_csv(out_dir / f"{protocol}_episodes.csv", index=False)
         if protocol == "disturbance":
-            fig = plots.disturbance_bars({label: result}, env,
-                                         title=f"{env} / {label}: constant force per episode")
+            name = getattr(env, "name", env)
+            fig = plots.disturbance_bars({label: result}, name,
+                                         title=f"{name} / {label}: constant force per episode")
         else:
-            fig = plots.mismatch_heatmaps({label: result}, env)
+            fig = plots.mismatch_heatmaps({label: result}, getattr(env, "name", env))
         plots.save(fig, out_dir / protocol)
         metrics.update(summary_metrics(result, env, protocol))
     return results, metrics
 
 
+def run_env(env_cfg: Mapping):
+    """The task a run's protocols play: its name where the name is a task of ``conf/env``,
+    else the task its stored config defines (``env=mujoco env.id=...``)."""
+    from .envs import TASKS, task_from_config
+
+    name = env_cfg["name"]
+    return name if name in TASKS else task_from_config(env_cfg)
+
+
 def protocol_body_notes(env_cfg: Mapping) -> list[str]:
     """What differs between a run's training env and the protocols (SPEC §4: the task's own
     disturbed body and arm joints, whatever the run trained against)."""
-    from .envs import task_spec
+    from .envs import TASKS
 
-    task = task_spec(env_cfg["name"])
+    if env_cfg["name"] not in TASKS:
+        return []  # the run's own definition is what the protocols play
+    task = TASKS[env_cfg["name"]]
     notes = []
     body = env_cfg.get("body")
     if body is not None and body != task.body:
@@ -308,7 +324,7 @@ def evaluate_tracked_run(actor, meta: dict, *, uri: str | None, out_dir: str | P
 
     cfg = meta["config"]
     label = f"{cfg['algo']['name']} seed {cfg['seed']}"
-    env = cfg["env"]["name"]
+    env = run_env(cfg["env"])
     for note in protocol_body_notes(cfg["env"]):
         print(f"note: {label}: {note}", file=sys.stderr)
     results, metrics = evaluate_policy(actor, env, out_dir=out_dir, label=label,

@@ -49,7 +49,8 @@ from tensordict import TensorDict, TensorDictParams
 from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
 
 from ..config import AlgoConfig
-from ..envs import ADVERSARY_ACTION, make_gym_env, task_spec
+from ..envs import ADVERSARY_ACTION, ForceSite, make_gym_env
+from .grids import as_task
 from ..errors import bad_value
 from ..exploration import PlayerOUNoise
 from ..models import functional_forward, linear_weight_keys, make_actor, make_critic
@@ -70,7 +71,34 @@ OUTPUT_TABLES = ("attack", "attack_episodes", "attack_training")
 #: one, the smallest bound of the scan at which the trained attacker raised the published
 #: DDPG seed-0 policy's cost by 20 % (results/attack_scan: Reacher 200 N, Pusher 1 N, with the
 #: default [128, 128] attacker; the paper-width one reached 20 % at 100 N).
-DEFAULT_BOUNDS = {"reacher": (1.0, 5.0, 200.0), "pusher": (0.5, 1.0, 2.0)}
+class _TaskBounds:
+    """``DEFAULT_BOUNDS[env]``: the attack bounds of the task's definition
+    (``attack_bounds`` in ``conf/env/<task>.yaml``; 1, 2 and 4 times its training bound
+    where it names none)."""
+
+    def __init__(self, attribute: str):
+        self.attribute = attribute
+
+    def __getitem__(self, env) -> tuple[float, ...]:
+        from .grids import as_task
+
+        return getattr(as_task(env), self.attribute)
+
+    def __contains__(self, env) -> bool:
+        from ..envs import TASKS, TaskSpec
+
+        return isinstance(env, TaskSpec) or env in TASKS
+
+    def keys(self):
+        from ..envs import TASKS
+
+        return TASKS.keys()
+
+    def __iter__(self):
+        return iter(self.keys())
+
+
+DEFAULT_BOUNDS = _TaskBounds("default_attack_bounds")
 
 
 def attack_table(results: Sequence["AttackResult"]) -> pd.DataFrame:
@@ -298,9 +326,9 @@ def attack(env: str, users, *, bound: float, settings: AttackSettings | None = N
     the attacker pushes (default: the task's disturbed body, SPEC §2). ``progress(step,
     mean_train_cost)`` is called every 1,000 steps. Same arguments, same numbers.
     """
-    task = task_spec(env)
-    if body is not None:
-        task = replace(task, body=body)  # checked against the MuJoCo model just below
+    task = as_task(env)
+    if body is not None:  # checked against the MuJoCo model just below
+        task = replace(task, forces=(ForceSite(body, task.forces[0].axes),))
     bound = check_bound(bound)
     s = settings or AttackSettings()
     s.check()

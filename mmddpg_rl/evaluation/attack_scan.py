@@ -16,13 +16,14 @@ from dataclasses import dataclass
 import pandas as pd
 
 from ..errors import bad_value
-from .attack import AttackSettings, attack, attack_table
+from .attack import AttackSettings, _TaskBounds, attack, attack_table
 
 #: Bounds scanned per task, N per force axis, in increasing order. Reacher starts at the
 #: Gaussian grid's largest force (the two lower default bounds are already in every attack
 #: run); Pusher, whose cost does move under its training bound, starts below it.
-SCAN_BOUNDS = {"reacher": (5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0),
-               "pusher": (0.1, 0.2, 0.5, 1.0, 2.0)}
+#: ``SCAN_BOUNDS[env]``: the scan's bounds from the task's definition (``scan_bounds``;
+#: 0.5 … 16 times the training bound where it names none)
+SCAN_BOUNDS = _TaskBounds("default_scan_bounds")
 
 
 @dataclass

@@ -31,9 +31,11 @@ def config_label(env: str, protocol: str, row) -> str:
     """Short human name of one configuration, e.g. ``m=1, σ=0.5`` or ``gear=0.8, damping=2``."""
     if protocol == "mismatch":
         return f"gear={row['gear_scale']:g}, damping={row['damping_scale']:g}"
-    if env == "reacher":
+    if protocol == "mass_friction":
+        return f"mass={row['mass_scale']:g}, friction={row['friction_scale']:g}"
+    if "mean_magnitude" in row:
         return f"m={row['mean_magnitude']:g}, σ={row['std']:g}"
-    return f"σ=[{row['std_x']:g},{row['std_y']:g},{row['std_z']:g}]"
+    return "σ=[" + ",".join(f"{row[c]:g}" for c in row.index if str(c).startswith("std_")) + "]"
 
 
 # =========================================================================== loading
