@@ -29,10 +29,12 @@ from .specs import ForceSite, _unknown_id
 _BODY = mujoco.mjtObj.mjOBJ_BODY
 _JOINT = mujoco.mjtObj.mjOBJ_JOINT
 #: dofs per joint type (mjtJoint: free, ball, slide, hinge)
-_JOINT_DOFS = {mujoco.mjtJoint.mjJNT_FREE: 6, mujoco.mjtJoint.mjJNT_BALL: 3,
-               mujoco.mjtJoint.mjJNT_SLIDE: 1, mujoco.mjtJoint.mjJNT_HINGE: 1}
+# (as ints: the model's arrays hold ints, which MuJoCo's enum objects do not compare equal to)
+_JOINT_DOFS = {int(mujoco.mjtJoint.mjJNT_FREE): 6, int(mujoco.mjtJoint.mjJNT_BALL): 3,
+               int(mujoco.mjtJoint.mjJNT_SLIDE): 1, int(mujoco.mjtJoint.mjJNT_HINGE): 1}
+_HINGE_SLIDE = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
 #: the actuator transmissions that drive one joint
-_JOINT_TRANSMISSIONS = (mujoco.mjtTrn.mjTRN_JOINT, mujoco.mjtTrn.mjTRN_JOINTINPARENT)
+_JOINT_TRANSMISSIONS = (int(mujoco.mjtTrn.mjTRN_JOINT), int(mujoco.mjtTrn.mjTRN_JOINTINPARENT))
 MISMATCH_KEYS = ("gear_scale", "damping_scale", "mass_scale", "friction_scale")
 
 
@@ -55,18 +57,17 @@ def name_id(model, kind, name: str, what: str) -> int:
 def actuated_joints(model) -> tuple[int, ...]:
     """The hinge and slide joints an actuator drives, in actuator order (each once)."""
     out: list[int] = []
-    for trn, (jid, _) in zip(model.actuator_trntype, model.actuator_trnid):
+    for trn, (jid, _) in zip(model.actuator_trntype.tolist(), model.actuator_trnid.tolist()):
         if (trn in _JOINT_TRANSMISSIONS and jid not in out
-                and model.jnt_type[jid] in (mujoco.mjtJoint.mjJNT_HINGE,
-                                            mujoco.mjtJoint.mjJNT_SLIDE)):
-            out.append(int(jid))
+                and int(model.jnt_type[jid]) in _HINGE_SLIDE):
+            out.append(jid)
     return tuple(out)
 
 
 def joint_dofs(model, joint_ids: Sequence[int]) -> np.ndarray:
     """The dof addresses (rows of ``model.dof_damping``) of ``joint_ids``."""
     dofs = [model.jnt_dofadr[j] + k for j in joint_ids
-            for k in range(_JOINT_DOFS[mujoco.mjtJoint(model.jnt_type[j])])]
+            for k in range(_JOINT_DOFS[int(model.jnt_type[j])])]
     return np.array(dofs, dtype=np.int64)
 
 
