@@ -706,6 +706,45 @@ def _one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
 
 
+def _log_history(client: MlflowClient, run_id: str, metrics: list) -> None:
+    """Every metric point of the new run ``run_id``, as ``log_batch`` would write them.
+
+    ``log_batch`` writes at most 1000 points per call through the ORM, about 0.3 s per
+    1000 on a shared 2-core machine: the paper's 742,100 points would take minutes. Into a
+    SQL store, the points go in one bulk insert into MLflow's own ``metrics`` and
+    ``latest_metrics`` tables (its table models, the latest point per key chosen by
+    MLflow's rule: the greatest (step, timestamp, value)), ten times faster; the histories
+    and latest values read back equal ``log_batch``'s (tests/test_hardening_bundle.py).
+    Other stores (a tracking server) get ``log_batch``."""
+    store = getattr(getattr(client, "_tracking_client", None), "store", None)
+    try:
+        from mlflow.store.tracking.dbmodels.models import SqlLatestMetric, SqlMetric
+        from mlflow.store.tracking.sqlalchemy_store import SqlAlchemyStore
+    except ImportError:  # another MLflow layout: the public call
+        store = None
+    if store is None or not isinstance(store, SqlAlchemyStore):
+        for i in range(0, len(metrics), _BATCH):
+            client.log_batch(run_id, metrics=metrics[i:i + _BATCH])
+        return
+    rows, latest, seen = [], {}, set()
+    for m in metrics:
+        point = (m.key, m.value, m.timestamp, m.step)
+        if point in seen:  # log_batch drops exact duplicates too
+            continue
+        seen.add(point)
+        row = {"key": m.key, "value": m.value, "timestamp": m.timestamp, "step": m.step,
+               "is_nan": False, "run_uuid": run_id}  # finite: checked by bundle_format
+        rows.append(row)
+        old = latest.get(m.key)
+        if old is None or (m.step, m.timestamp, m.value) > (old["step"], old["timestamp"],
+                                                             old["value"]):
+            latest[m.key] = row
+    with store.ManagedSessionMaker() as session:
+        if rows:
+            session.execute(SqlMetric.__table__.insert(), rows)
+            session.execute(SqlLatestMetric.__table__.insert(), list(latest.values()))
+
+
 def _import_run(client: MlflowClient, exp_id: str, parent: str, root: Path, prep: _Prepared,
                 retry, params_per_call: int) -> None:
     r = prep.run.info
@@ -719,8 +758,7 @@ def _import_run(client: MlflowClient, exp_id: str, parent: str, root: Path, prep
         params = [Param(k, v) for k, v in r["params"].items()]
         for i in range(0, len(params), params_per_call):
             retry(client.log_batch, rid, params=params[i:i + params_per_call])
-        for i in range(0, len(prep.metrics), _BATCH):
-            retry(client.log_batch, rid, metrics=prep.metrics[i:i + _BATCH])
+        retry(_log_history, client, rid, prep.metrics)
         with tempfile.TemporaryDirectory() as tmp:
             ev = Path(tmp) / "eval"
             ev.mkdir()
