@@ -51,8 +51,12 @@ notebook: $(STAMP)
 		$(if $(filter 0,$(shell id -u)),--allow-root)  # containers often run as root
 
 # MLflow UI on the project's store, loopback only.
+# Light on 2 cores: one uvicorn worker (MLflow's default is 4) and no job runner (its huey
+# consumers serve GenAI jobs this project never starts). The views of the runs are printed first.
 ui: $(STAMP)
-	$(VENV)/bin/mlflow ui --backend-store-uri sqlite:///$(CURDIR)/mlflow.db --host 127.0.0.1 --port 5000
+	-$(PY) -m mmddpg_rl.ui sqlite:///$(CURDIR)/mlflow.db
+	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false $(VENV)/bin/mlflow ui \
+		--backend-store-uri sqlite:///$(CURDIR)/mlflow.db --host 127.0.0.1 --port 5000 --workers 1
 
 clean:
 	rm -rf outputs multirun checkpoints mlartifacts mlflow.db

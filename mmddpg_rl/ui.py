@@ -51,3 +51,39 @@ def metric_url(uri: str | None, experiment_id: str, run_ids: Iterable[str],
             f"&experiments={quote(json.dumps([str(experiment_id)]))}&plot_metric_keys={keys}"
             f"&plot_layout={{}}&x_axis=step&y_axis_scale=linear&line_smoothness=1"
             f"&show_point=false&deselected_curves=[]&last_linear_y_axis_range=[]")
+
+
+def views(uri: str | None = None) -> list[str]:
+    """Ready-made views of the store's runs, one line each: per experiment and env, every
+    run's curves as charts, and the learning curves of all its runs on one chart; per
+    study, one run's learning curve."""
+    from .tracking import open_store, retry
+
+    client = open_store(tracking_uri(uri))
+    lines = []
+    for exp in retry(client.search_experiments):
+        runs = retry(client.search_runs, [exp.experiment_id], "tags.env LIKE '%'",
+                     max_results=5000)
+        envs: dict[str, list] = {}
+        for r in runs:
+            envs.setdefault(r.data.tags["env"], []).append(r)
+        for env, rs in sorted(envs.items()):
+            algos = sorted({r.data.tags.get("algo", "?") for r in rs})
+            lines.append(f"{exp.name}, {env} ({len(rs)} runs of {', '.join(algos)}):")
+            lines.append(f"  every metric, one curve per run: "
+                         f"{runs_chart_url(uri, exp.experiment_id, f'tags.env = {env!r}')}")
+            lines.append(f"  learning curves ({LEARNING_CURVE}): "
+                         f"{metric_url(uri, exp.experiment_id, [r.info.run_id for r in rs])}")
+            first = min(rs, key=lambda r: (r.data.tags.get("algo", ""),
+                                           int(r.data.tags.get("seed", 0) or 0)))
+            lines.append(f"  one run ({first.info.run_name}): "
+                         f"{metric_url(uri, exp.experiment_id, [first.info.run_id])}")
+    return lines
+
+
+if __name__ == "__main__":  # `make ui` prints these before it starts the server
+    import sys
+
+    found = views(sys.argv[1] if len(sys.argv) > 1 else None)
+    print("\n".join(found) if found else "no runs in the store yet: train one (make train) "
+          "or import the published study (recipes/bundle.py import bundle=results/paper)")
