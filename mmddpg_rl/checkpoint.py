@@ -13,8 +13,15 @@ A checkpoint is a directory:
 - ``manifest.json`` — every file's size and SHA-256, written last (checkpoints from before
   it existed load without it).
 
-Directories are written under a temporary name and renamed, so a crash mid-write leaves the
-previous checkpoint intact.
+Directories are written under a temporary name unique to the writing process
+(``.tmp_step_<step>.<pid>``) and renamed, so a crash mid-write leaves the previous checkpoint
+intact; a write that fails (disk full) is removed and said in one line naming the path and
+the checkpoints kept.
+
+One process owns a run: ``own_run`` takes an exclusive ``flock`` on ``<root>/.lock`` (the
+run's checkpoint root) for the life of the process, before the run is opened, so a second
+``resume=`` of the same run is refused in one line; under the lock, temporary directories a
+dead writer left are swept.
 
 Reading is tensors and JSON only, and never writes: the replay rows are read by this
 module's own reader of TensorDict's memmap layout (each leaf a plain tensor whose file size
@@ -27,9 +34,11 @@ its newest intact checkpoint and says so on stderr.
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import math
+import os
 import pickle
 import shutil
 import sys
@@ -58,23 +67,80 @@ class DamagedCheckpoint(ConfigError):
     """A checkpoint file that is truncated, corrupt, or not tensors and JSON."""
 
 
+LOCK = ".lock"
+_OWNED: dict[str, int] = {}  # checkpoint root -> the open, locked lock file (never closed)
+
+
+class RunInUse(ConfigError):
+    """Another process owns the run (holds its checkpoint root's lock)."""
+
+
+def own_run(root: Path) -> None:
+    """Own the run whose checkpoint root is ``root`` for the life of this process: an
+    exclusive ``flock`` on ``root/.lock`` (created if need be), released by the kernel when
+    the process ends however it ends (SIGKILL included). A second process is refused in one
+    line naming the owner's pid. Then the temporary directories no live writer can own any
+    more are swept. Idempotent within a process."""
+    root = Path(root)
+    key = str(root.resolve())
+    if key in _OWNED:
+        return
+    root.mkdir(parents=True, exist_ok=True)
+    fd = os.open(root / LOCK, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        owner = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+        os.close(fd)
+        raise RunInUse(f"run {root.name} is in use: process {owner} owns its checkpoint root "
+                       f"{root} (one process per run; wait for it to end, or stop it, then "
+                       "resume)") from None
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+    _OWNED[key] = fd
+    for tmp in root.glob(".tmp_step_*"):  # no other process writes here: all are stale
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 def save_checkpoint(root: Path, step: int, state: dict[str, Any], meta: dict[str, Any],
                     buffer=None, keep: int = 2) -> Path:
-    root.mkdir(parents=True, exist_ok=True)
+    own_run(root)
     final = root / f"step_{step:09d}"
-    tmp = root / f".tmp_step_{step:09d}"
+    tmp = root / f".tmp_step_{step:09d}.{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    torch.save(state, tmp / STATE)
-    (tmp / META).write_text(json.dumps(meta, indent=1, sort_keys=True))
-    if buffer is not None:
-        buffer.dump(tmp / BUFFER)
-    write_manifest(tmp)
+    try:
+        tmp.mkdir()
+        torch.save(state, tmp / STATE)
+        (tmp / META).write_text(json.dumps(meta, indent=1, sort_keys=True))
+        if buffer is not None:
+            buffer.dump(tmp / BUFFER)
+        write_manifest(tmp)
+    except (OSError, RuntimeError) as exc:  # torch.save reports a full disk as RuntimeError
+        full = _short_of_space(root)  # before the partial files are removed
+        shutil.rmtree(tmp, ignore_errors=True)
+        if isinstance(exc, RuntimeError) and not full:
+            raise
+        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else \
+            (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        kept = [p.name for p in checkpoint_steps(root)]
+        raise ConfigError(f"cannot write checkpoint {final}: {why}"
+                          f"{' (disk full)' if full else ''}; kept: "
+                          f"{', '.join(kept) if kept else 'no earlier checkpoint'} in "
+                          f"{root}") from None
     shutil.rmtree(final, ignore_errors=True)
     tmp.rename(final)
     for old in checkpoint_steps(root)[keep:]:
         shutil.rmtree(old, ignore_errors=True)
     return final
+
+
+def _short_of_space(path: Path, margin: int = 1 << 20) -> bool:
+    """Less than ``margin`` bytes free where ``path`` lives (a write failed for want of
+    room, whatever exception the writer raised)."""
+    try:
+        return shutil.disk_usage(path).free < margin
+    except OSError:
+        return False
 
 
 # --------------------------------------------------------------------------- integrity

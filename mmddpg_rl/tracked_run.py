@@ -15,7 +15,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from .checkpoint import ARTIFACT_FILES, load_checkpoint, save_checkpoint
+from .checkpoint import ARTIFACT_FILES, load_checkpoint, own_run, save_checkpoint
 from .config import PROJECT_ROOT
 from .errors import ConfigError
 from .provenance import commit_tags
@@ -70,6 +70,9 @@ class Member:
 
 def open_run(cfg: DictConfig, resume_meta: dict | None = None, tags: dict | None = None
               ) -> Member:
+    roots = Path(cfg.checkpoint_dir or PROJECT_ROOT / "checkpoints")
+    if resume_meta:  # before the run is reopened: a second process resuming it stops here
+        own_run(roots / resume_meta["run_id"])
     tracker = RunTracker(
         cfg.mlflow.tracking_uri, cfg.mlflow.experiment,
         run_id=resume_meta["run_id"] if resume_meta else None,
@@ -80,7 +83,8 @@ def open_run(cfg: DictConfig, resume_meta: dict | None = None, tags: dict | None
                  if cfg.mlflow.get("parent_run_id") else {})},
     )
     try:  # the run exists from here on: a signal or failure while it opens ends it
-        ckpt_root = Path(cfg.checkpoint_dir or PROJECT_ROOT / "checkpoints") / tracker.run_id
+        ckpt_root = roots / tracker.run_id
+        own_run(ckpt_root)  # for the life of this process (checkpoint.own_run)
         code = commit_tags()  # the bundle publishes it with the run's results
         if not tracker.resumed:
             tracker.log_params(OmegaConf.to_container(cfg, resolve=True))

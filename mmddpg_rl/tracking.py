@@ -24,6 +24,7 @@ from mlflow.entities import Metric, Param, RunTag
 from mlflow.tracking import MlflowClient
 
 from .config import PROJECT_ROOT, check_tracking_uri, tracking_uri
+from .errors import bad_value
 from .interrupts import shielded
 
 _PARAMS_PER_CALL = 100  # MLflow's limit per log_batch call
@@ -83,14 +84,33 @@ def _default_artifact_root(uri: str) -> str | None:
     return None
 
 
+#: The longest experiment name MLflow accepts (longer ones fail inside it, a traceback)
+MAX_EXPERIMENT_NAME = 500
+#: MLflow 3's UI opens an experiment in its GenAI view unless this tag says otherwise:
+#: ``custom_model_development`` is the classic one (runs, metrics, charts)
+EXPERIMENT_KIND = {"mlflow.experimentKind": "custom_model_development"}
+
+
+def check_experiment_name(name) -> str:
+    if not isinstance(name, str) or not name.strip() or len(name) > MAX_EXPERIMENT_NAME:
+        shown = name if not isinstance(name, str) or len(name) <= 60 else \
+            f"{name[:40]}... ({len(name)} characters)"
+        raise bad_value("mlflow.experiment", shown, "a non-empty experiment name of at most "
+                        f"{MAX_EXPERIMENT_NAME} characters")
+    return name
+
+
 def ensure_experiment(uri: str, name: str) -> str:
-    """Create the store and experiment if needed; return the experiment id."""
+    """Create the store and experiment if needed (in MLflow's classic view,
+    ``EXPERIMENT_KIND``); return the experiment id."""
+    check_experiment_name(name)
     client = open_store(uri)
     exp = retry(client.get_experiment_by_name, name)
     if exp is not None:
         return exp.experiment_id
     try:
-        return retry(client.create_experiment, name, artifact_location=_default_artifact_root(uri))
+        return retry(client.create_experiment, name, artifact_location=_default_artifact_root(uri),
+                     tags=EXPERIMENT_KIND)
     except Exception:
         exp = retry(client.get_experiment_by_name, name)  # created concurrently by another job
         if exp is None:
@@ -187,6 +207,16 @@ class RunTracker:
     def finish(self, status: str = "FINISHED") -> None:
         self.flush()
         retry(self.client.set_terminated, self.run_id, status)
+
+    def note_failure(self, exc: BaseException) -> None:
+        """Tag the run with why it failed (``failure``: the exception's first line), before
+        it is finished FAILED; a store that cannot take the tag does not hide ``exc``."""
+        lines = str(exc).strip().splitlines()
+        text = f"{type(exc).__name__}: {lines[0]}" if lines else type(exc).__name__
+        try:
+            retry(self.client.set_tag, self.run_id, "failure", text[:5000])
+        except Exception:  # the run is still finished FAILED by the caller
+            pass
 
 
 def download_run_file(uri: str | None, run_id: str, artifact_path: str, dst: str | Path) -> Path:
