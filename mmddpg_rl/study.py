@@ -116,6 +116,9 @@ def validate_study(cfg) -> None:
     from .algorithms import REGISTRY
     from .envs import TASKS
 
+    for key in ("envs", "algos"):
+        if not cfg[key]:
+            raise bad_value(key, list(cfg[key] or []), "a non-empty list of names")
     for env in cfg.envs:
         if env not in TASKS:
             raise bad_value("envs", list(cfg.envs), f"names from {sorted(TASKS)}")
@@ -133,8 +136,17 @@ def validate_study(cfg) -> None:
     if only is not None and (not len(only) or any(not 0 <= s < cfg.seeds for s in only)):
         raise bad_value("only_seeds", list(only), f"null or a non-empty list of seeds from "
                         f"0 to {cfg.seeds - 1} (seeds={cfg.seeds})")
-    if not cfg.name or "'" in cfg.name:
-        raise bad_value("name", cfg.name, "a non-empty name without quotes")
+    name = cfg.name
+    if not isinstance(name, str) or not name or "'" in name or '"' in name or "/" in name \
+            or "\\" in name or name in (".", "..") or name.startswith("."):
+        # it names results/<name> and a tag filter: one plain directory name, no quotes
+        raise bad_value("name", name, "a non-empty name without quotes, slashes or a "
+                        "leading dot (it becomes results/<name>)")
+    episodes = cfg.get("eval_episodes")
+    if episodes is not None and (isinstance(episodes, bool) or not isinstance(episodes, int)
+                                 or episodes < 1):
+        raise bad_value("eval_episodes", episodes, "null (the paper's counts) or an integer "
+                        ">= 1")
     protocols = list(cfg.get("protocols") or PAPER_PROTOCOLS)
     if len(set(protocols)) != len(protocols) or set(protocols) not in (
             set(PAPER_PROTOCOLS), {*PAPER_PROTOCOLS, "attack"}):
@@ -373,7 +385,6 @@ def run_study(cfg, log_dir: Path) -> list[Job]:
     uri = tracking_uri(cfg.mlflow.tracking_uri)
     exp_id = ensure_experiment(uri, cfg.mlflow.experiment)
     client = MlflowClient(tracking_uri=uri)
-    parent = study_parent(client, exp_id, cfg.name)
     bundle = resolve_bundle(cfg)
     jobs = plan(client, exp_id, cfg, bundled(bundle, cfg))
     todo = [j for j in jobs if j.action != "done"]
@@ -389,14 +400,32 @@ def run_study(cfg, log_dir: Path) -> list[Job]:
             what = (f" ({','.join(j.protocols)}{', in the bundle' if j.in_bundle else ''})"
                     if j.action == "evaluate" and j.protocols else "")
             print(f"  would {j.action}: {j.name}{what}")
-        return jobs
+        return jobs  # a dry run opens no parent run: nothing is left RUNNING
+    parent = study_parent(client, exp_id, cfg.name)
+    # RUNNING while this invocation works, FINISHED (or FAILED, with why) when it ends
+    retry(client.update_run, parent, status="RUNNING")
+    try:
+        _run_jobs(cfg, log_dir, jobs, todo, client, exp_id, uri, parent, bundle)
+    except BaseException as exc:
+        lines = str(exc).strip().splitlines()
+        retry(client.set_tag, parent, "failure",
+              f"{type(exc).__name__}: {lines[0]}" if lines else type(exc).__name__)
+        retry(client.set_terminated, parent, "KILLED" if isinstance(exc, KeyboardInterrupt)
+              else "FAILED")
+        raise
+    retry(client.set_terminated, parent, "FINISHED")
+    return jobs
+
+
+def _run_jobs(cfg, log_dir: Path, jobs: list[Job], todo: list[Job], client: MlflowClient,
+              exp_id: str, uri: str, parent: str, bundle: Path | None) -> None:
     store_lock = threading.Lock()  # one study-side store write or export at a time
     export = _exporter(bundle, cfg, uri, client, exp_id, store_lock)
     for env, algo in sorted({(j.env, j.algo) for j in jobs
                              if j.action == "done" and not j.in_bundle}):
         export(env, algo)  # finished before this bundle existed (or before bundles)
     if not todo:
-        return jobs
+        return
     log_dir.mkdir(parents=True, exist_ok=True)
     failures = []
 
@@ -451,8 +480,6 @@ def run_study(cfg, log_dir: Path) -> list[Job]:
     if failures:
         raise RuntimeError(f"{len(failures)} study jobs failed: "
                            + ", ".join(j.name for j in failures) + f"; logs in {log_dir}")
-    retry(client.set_terminated, parent, "FINISHED")
-    return jobs
 
 
 def _tag_attack(client: MlflowClient, run_id: str, cfg, env: str) -> None:
