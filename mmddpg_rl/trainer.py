@@ -222,7 +222,9 @@ def _drive(cfg, env, learner: Learner, members: list[Member], counters: Counters
             m.tracker.set_tags({"failure": str(err)} if i in err.seeds else {})
             m.tracker.finish("FAILED" if i in err.seeds else "KILLED")
         raise
-    except Exception:
+    except Exception as err:
+        for m in members:  # the FAILED run says why (a full disk, a store error, ...)
+            m.tracker.note_failure(err)
         finish(members, "FAILED")
         raise
     finally:
