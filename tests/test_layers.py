@@ -19,7 +19,7 @@ LAYERS = [
     {"trainer"},
     {"evaluation", "run_evaluation", "plots"},
     {"report", "bundle", "bundle_format", "claims", "calibration", "study", "ablation", "ablation_results",
-     "sweeps", "requeue"},
+     "sweeps", "requeue", "replay"},
 ]
 #: Imports the table allows across layers, each with its reason.
 ALLOWED = {
