@@ -105,7 +105,8 @@ class ForceWriter:
         if force is None:
             self._force[:] = 0.0
         else:
-            force = np.asarray(force)
+            if not isinstance(force, np.ndarray):
+                force = np.asarray(force)
             if force.shape != (self.force_dim,):
                 raise ValueError(f"force of shape {force.shape}: this task's is "
                                  f"({self.force_dim},)")

@@ -57,7 +57,9 @@ class TwoPlayerForce(Transform):
         self._scales = check_scales(gear_scale=gear_scale, damping_scale=damping_scale,
                                     mass_scale=mass_scale, friction_scale=friction_scale)
         self._sim = None  # (gym env, ForceWriter, ModelMismatch) of the base env, once found
-        self._dist = 0.0
+        # ||w||^2 of the force written for the coming step; a buffer, not an attribute set
+        # per step (nn.Module.__setattr__ costs more than the write itself)
+        self._dist = torch.zeros(1)
 
     # ------------------------------------------------------------------ the MuJoCo env
     def _mujoco(self):
@@ -122,7 +124,7 @@ class TwoPlayerForce(Transform):
                 raise KeyError(f"{ADVERSARY_ACTION!r} not found in tensordict {tensordict}")
             force = force.detach().cpu().numpy()
         gym_env, writer, _ = self._mujoco()
-        self._dist = writer.write(gym_env.data, force)
+        self._dist[0] = writer.write(gym_env.data, force)  # float64 -> float32, as make_env
         return tensordict
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase
@@ -130,7 +132,7 @@ class TwoPlayerForce(Transform):
         reward = next_tensordict.get("reward")
         # SPEC §1: the one place where reward becomes cost (as DisturbedMujocoEnv does).
         next_tensordict.set("cost", -reward)
-        next_tensordict.set("disturbance_cost", torch.full_like(reward, self._dist))
+        next_tensordict.set("disturbance_cost", self._dist.clone().reshape(reward.shape))
         return next_tensordict
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
@@ -164,6 +166,7 @@ class TwoPlayerForce(Transform):
     def clone(self):
         out = super().clone()
         out._sim = None  # a copy finds its own env
+        out._dist = torch.zeros(1)  # and has its own buffer
         return out
 
     def __getstate__(self):
