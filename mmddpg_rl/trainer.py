@@ -471,6 +471,12 @@ def _loop(cfg, learner: Learner, collector, members: list[Member], counters: Cou
     total_steps = int(cfg.total_steps)
     # how far the executed action is from the user's own (the algorithm says; 0 without)
     action_gap = learner.parts.action_gap
+    # A seed batch's episodes end together only on tasks that never terminate; elsewhere a
+    # due checkpoint truncates all of them at the next step (envs.DisturbedMujocoEnv)
+    base_env = getattr(collector.env, "base_env", collector.env)
+    align = getattr(base_env, "truncate_at_next_step", None) if k > 1 and getattr(
+        getattr(base_env, "task", None), "terminates", False) else None
+    align_asked = False
     stop.in_loop = True
     for data in collector:
         step = data.reshape(k)  # one env step of each seed: [1] alone, [K, 1] together
@@ -528,8 +534,12 @@ def _loop(cfg, learner: Learner, collector, members: list[Member], counters: Cou
         if counters.step % checkpoint_every == 0:
             pending_checkpoint = True
         # Checkpoints wait for an episode boundary so that resuming restarts the env exactly.
-        if (pending_checkpoint or stop.signum is not None) and done and \
-                counters.step < total_steps:
+        due = (pending_checkpoint or stop.signum is not None) and counters.step < total_steps
+        if due and not done and align is not None and not align_asked:
+            align()
+            align_asked = True
+        if due and done:
+            align_asked = False
             if logs:
                 checked()
             paths = checkpoint()

@@ -52,6 +52,7 @@ class DisturbedMujocoEnv(EnvBase):
         self._elapsed = np.zeros(num_envs, dtype=np.int64)
         self._obs = np.zeros((num_envs, self.gym_envs[0].observation_space.shape[0]), np.float32)
         self._rng_before_reset: list[dict | None] = [None] * num_envs
+        self._truncate_now = False
         self._make_specs()
 
     # ------------------------------------------------------------------ specs
@@ -165,6 +166,9 @@ class DisturbedMujocoEnv(EnvBase):
             term[i] = te
         self._elapsed += 1
         trunc = self._elapsed >= self.task.max_episode_steps
+        if self._truncate_now:
+            trunc[:] = True
+            self._truncate_now = False
         r = self._shaped(reward, (1,))
         terminated = self._shaped(term, (1,))
         truncated = self._shaped(trunc, (1,))
@@ -202,6 +206,13 @@ class DisturbedMujocoEnv(EnvBase):
         for i, (env, seed) in enumerate(zip(self.gym_envs, seeds)):
             env.reset(seed=int(seed))
             self._elapsed[i] = 0
+
+    def truncate_at_next_step(self) -> None:
+        """End every instance's episode at the next step as a time limit would (truncated:
+        the losses still bootstrap). A seed batch on a task whose episodes end early asks
+        for this when a checkpoint is due, so that all its episodes end on one step and the
+        checkpoint restarts every instance exactly (docs/design.md)."""
+        self._truncate_now = True
 
     # ------------------------------------------------------------------ resume
     def reset_rng_state(self) -> list[dict]:

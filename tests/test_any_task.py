@@ -1,0 +1,154 @@
+"""Any Gymnasium MuJoCo task (issue 30): tasks defined by their YAML, episodes that end
+early, and the protocols on a task without a batched kernel, through real MuJoCo, Hydra and
+MLflow at tiny budgets."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from mlflow.tracking import MlflowClient
+
+from conftest import compose, run_recipe, tiny_overrides
+from mmddpg_rl.checkpoint import checkpoint_steps, load_checkpoint
+from mmddpg_rl.envs import TASKS, make_gym_env, task_from_config
+from mmddpg_rl.errors import ConfigError
+from mmddpg_rl.evaluation import evaluate, protocol_grid
+from mmddpg_rl.evaluation.rollout import GymnasiumRunner, has_kernel, make_runner
+from mmddpg_rl.models import make_actor
+from mmddpg_rl.trainer import train, train_seeds
+
+
+def test_every_named_task_builds_and_its_names_are_in_the_model():
+    from mmddpg_rl.envs import check_task
+
+    for name, task in TASKS.items():
+        check_task(task)  # every body and joint resolves in the MuJoCo model
+        assert task.force_dim == sum(len(f.axes) for f in task.forces), name
+    # RARL's set-ups (conf/env/*.yaml, source-tagged there)
+    assert [f.body for f in TASKS["halfcheetah"].forces] == ["torso", "bfoot", "ffoot"]
+    assert TASKS["walker2d"].force_dim == 4 and TASKS["hopper"].terminates
+    assert TASKS["hopper"].max_episode_steps == 1000  # Gymnasium's own limit
+
+
+def test_the_paper_tasks_keep_their_grids():
+    assert len(protocol_grid("reacher", "disturbance")) == 20
+    assert protocol_grid("pusher", "disturbance")[0] == {"std_x": 0.5, "std_y": 0.5, "std_z": 0.2}
+    # any other task: 0.5, 1 and 2 times the training bound on every force component
+    cheetah = protocol_grid("halfcheetah", "disturbance")
+    assert [row["std_torso_x"] for row in cheetah] == [2.5, 5.0, 10.0]
+    assert len(cheetah[0]) == 6
+    assert len(protocol_grid("hopper", "mass_friction")) == 25
+
+
+def test_old_run_configs_resolve_to_the_named_task():
+    old = {"name": "pusher", "gear_scale": 1.0, "damping_scale": 1.0, "body": None,
+           "arm_joints": None}
+    assert task_from_config(old) == TASKS["pusher"]
+    one_body = task_from_config({**old, "body": "tips_arm"})
+    assert one_body.body == "tips_arm" and one_body.force_dim == 3
+
+
+@pytest.mark.parametrize("overrides, needle", [
+    (["env=mujoco", "env.id=Antt-v5", "env.bodies=[torso]", "env.force_bound=5"],
+     "env.id='Antt-v5'.*Ant-v5"),
+    (["env=mujoco", "env.id=Ant-v5", "env.bodies=[tors]", "env.force_bound=5"],
+     "body='tors'.*torso"),
+    (["env=hopper", "env.arm_joints=[knee]"], "joint='knee'.*thigh_joint"),
+    (["env=hopper", "env.force_axes=[xq]"], "env.force_axes='xq'"),
+    (["env=hopper", "env.force_bound=-1"], "env.force_bound=-1"),
+])
+def test_a_wrong_task_is_one_line(tmp_path, store, overrides, needle):
+    proc = run_recipe("train.py", [*overrides, "algo=ddpg", *tiny_overrides(tmp_path, store)],
+                      tmp_path, check=False)
+    assert proc.returncode != 0
+    lines = [ln for ln in proc.stderr.strip().splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    import re
+
+    assert re.search(needle, lines[0]), lines[0]
+
+
+def test_hopper_trains_through_early_ends(tmp_path, store):
+    """`env=hopper algo=mmddpg` trains; its random-action episodes end long before
+    Gymnasium's 1000-step limit, each logged as its own episode."""
+    run_id = train(compose(["env=hopper", "algo=mmddpg", *tiny_overrides(tmp_path, store)]))
+    client = MlflowClient(tracking_uri=store)
+    hist = client.get_metric_history(run_id, "train/episode_cost")
+    assert len(hist) >= 3  # 300 steps: several episodes ended early
+    assert client.get_run(run_id).info.status == "FINISHED"
+
+
+def test_any_gymnasium_id_trains_by_config_alone(tmp_path, store):
+    run_id = train(compose(["env=mujoco", "env.id=Ant-v5", "env.bodies=[torso]",
+                            "env.force_bound=5", "algo=rarl",
+                            *tiny_overrides(tmp_path, store, total_steps=120,
+                                            learning_starts=100)]))
+    run = MlflowClient(tracking_uri=store).get_run(run_id)
+    assert run.data.tags["env"] == "Ant-v5" and run.info.status == "FINISHED"
+
+
+def test_seed_batch_on_a_terminating_task_checkpoints_and_resumes_exactly(tmp_path, store,
+                                                                          new_store):
+    """Episodes of batch mates end on different steps; a due checkpoint truncates them all
+    at the next step, so the batch checkpoints, and resuming from such a checkpoint gives
+    the unbroken batch's parameters bit for bit."""
+    common = ["env=hopper", "algo=ddpg", "seeds=[0,1]"]
+    over = dict(total_steps=400, checkpoint_every=100, keep_checkpoints=10)
+    ref = train_seeds(compose([*common, *tiny_overrides(tmp_path, store, **over)]))
+    steps = sorted(int(p.name[5:]) for p in checkpoint_steps(tmp_path / "ck" / ref[0]))
+    assert len(steps) >= 3, steps  # periodic checkpoints happened despite the early ends
+    mid = steps[1]
+    resume = [str(tmp_path / "ck" / r / f"step_{mid:09d}") for r in ref]
+    uri = new_store(tmp_path / "again")
+    cfg = compose(["env=hopper", "algo=ddpg", f"resume=[{','.join(resume)}]",
+                   *tiny_overrides(tmp_path / "again", uri, **over)])
+    again = train(cfg, explicit=["resume"]).split(",")
+    for a, b in zip(ref, again):
+        want, _, _ = load_checkpoint(tmp_path / "ck" / a)
+        # the resumed run keeps the checkpoint folder of the run it continues
+        got, meta, _ = load_checkpoint(next(p for p in tmp_path.rglob(b) if p.is_dir()))
+        assert meta["counters"]["step"] == 400
+        for key, value in want["loss"].items():
+            assert torch.equal(value, got["loss"][key]), key
+
+
+def _hand_episode(actor, task, reset_seed: int, mass: float, friction: float) -> float:
+    env = make_gym_env(task, mass_scale=mass, friction_scale=friction)
+    obs, _ = env.reset(seed=reset_seed)
+    total, discount = 0.0, 1.0
+    for _ in range(task.max_episode_steps):
+        with torch.no_grad():
+            from tensordict import TensorDict
+
+            td = TensorDict({"observation": torch.as_tensor(obs, dtype=torch.float32)[None]},
+                            [1])
+            action = actor(td).get(("user", "action"))[0].numpy()
+        obs, reward, terminated, _, _ = env.step(action, None)
+        total += discount * -reward
+        discount *= 0.99
+        if terminated:
+            break
+    return total
+
+
+def test_tasks_without_a_kernel_evaluate_on_plain_gymnasium_and_stop_at_termination():
+    task = TASKS["hopper"]
+    assert not has_kernel(task) and has_kernel(TASKS["reacher"])
+    assert isinstance(make_runner(task, 2, adversary_force=False), GymnasiumRunner)
+    torch.manual_seed(0)
+    env = make_gym_env(task)
+    actor = make_actor(env.observation_space.shape[0], env.action_space.low,
+                       env.action_space.high, out_key=("user", "action"), hidden=(32, 32))
+    result = evaluate(actor, "hopper", "mass_friction", episodes=2, progress=False)
+    assert list(result.columns[:2]) == ["mass_scale", "friction_scale"] and len(result) == 25
+    costs = np.asarray(result.attrs["episode_costs"])
+    from mmddpg_rl.evaluation import plan_episodes
+
+    plan = plan_episodes("hopper", "mass_friction", episodes=2)
+    for row in (0, 7, 24):  # a few cells, each played by hand until it terminates
+        r = plan.iloc[row * 2]
+        want = _hand_episode(actor, task, int(r.reset_seed), r.mass_scale, r.friction_scale)
+        assert costs[row, 0] == pytest.approx(want, abs=1e-9)
+    with pytest.raises(ConfigError, match="protocol='wind'"):
+        evaluate(actor, "hopper", "wind")
