@@ -116,20 +116,22 @@ def test_seed_batch_on_a_terminating_task_checkpoints_and_resumes_exactly(tmp_pa
 def _hand_episode(actor, task, reset_seed: int, mass: float, friction: float) -> float:
     env = make_gym_env(task, mass_scale=mass, friction_scale=friction)
     obs, _ = env.reset(seed=reset_seed)
-    total, discount = 0.0, 1.0
-    for _ in range(task.max_episode_steps):
-        with torch.no_grad():
-            from tensordict import TensorDict
+    total, discount, steps = 0.0, 1.0, 0
+    from mmddpg_rl.evaluation.rollout import _act, policy_mode
 
-            td = TensorDict({"observation": torch.as_tensor(obs, dtype=torch.float32)[None]},
-                            [1])
-            action = actor(td).get(("user", "action"))[0].numpy()
+    for _ in range(task.max_episode_steps):
+        # the runner's own blocked forward: a plain one differs in the last bits, which
+        # contacts amplify (evaluation.rollout.run_reference_episode says the same)
+        with policy_mode(actor, 1):
+            action = _act(actor, torch.as_tensor(obs, dtype=torch.float32)[None],
+                          torch.device("cpu"))[0]
         obs, reward, terminated, _, _ = env.step(action, None)
         total += discount * -reward
         discount *= 0.99
+        steps += 1
         if terminated:
             break
-    return total
+    return total, steps
 
 
 def test_tasks_without_a_kernel_evaluate_on_plain_gymnasium_and_stop_at_termination():
@@ -146,9 +148,13 @@ def test_tasks_without_a_kernel_evaluate_on_plain_gymnasium_and_stop_at_terminat
     from mmddpg_rl.evaluation import plan_episodes
 
     plan = plan_episodes("hopper", "mass_friction", episodes=2)
+    lengths = []
     for row in (0, 7, 24):  # a few cells, each played by hand until it terminates
         r = plan.iloc[row * 2]
-        want = _hand_episode(actor, task, int(r.reset_seed), r.mass_scale, r.friction_scale)
+        want, steps = _hand_episode(actor, task, int(r.reset_seed), r.mass_scale,
+                                    r.friction_scale)
         assert costs[row, 0] == pytest.approx(want, abs=1e-9)
+        lengths.append(steps)
+    assert min(lengths) < task.max_episode_steps  # the runner stopped where they ended
     with pytest.raises(ConfigError, match="protocol='wind'"):
         evaluate(actor, "hopper", "wind")
