@@ -679,6 +679,9 @@ def import_bundle(bundle: str | Path, *, tracking_uri: str | None = None,
     out["skipped"] = [r.name for r in out["skipped"]]
     if not todo:
         return out
+    for run in todo:  # every file of every run checked before anything is written
+        run.check_tables()
+        run.actor_bytes()
     for r in failed:  # a failed earlier import of a run about to be imported again
         retry(client.delete_run, r.info.run_id)
     parent = retry(client.create_run, exp_id, run_name=f"import {root.name}",
