@@ -301,6 +301,20 @@ def test_each_mismatch_changes_its_arrays_only_from_nominal(name, path):
         assert not changed(model, nominal), key  # back to the compiled model, bit for bit
 
 
+def test_model_after_any_order_of_calls_is_that_of_one_call():
+    task = task_spec("hopper")
+    target = {"gear_scale": 1.5, "damping_scale": 0.5, "mass_scale": 2.0, "friction_scale": 0.75}
+    once = make_gym_env(task, **target).unwrapped.model
+    g = make_gym_env(task)
+    # the last call keeps the mass of the one before: what mass derives must not depend on
+    # the gear of whichever call changed the mass last
+    for call in ({"mass_scale": 2.0}, {"gear_scale": 0.5, "mass_scale": 0.5},
+                 {"friction_scale": 3.0, "damping_scale": 2.0, "mass_scale": 2.0}, target):
+        g.set_mismatch(**call)
+    assert not changed(g.unwrapped.model, model_arrays(once))
+    assert (g.gear_scale, g.damping_scale, g.mass_scale, g.friction_scale) == tuple(target.values())
+
+
 def test_mass_and_friction_act_alike_on_both_paths():
     task = task_spec("hopper")
     user, force = actions(task, 25, seed=1)

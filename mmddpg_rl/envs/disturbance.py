@@ -156,9 +156,6 @@ class ModelMismatch:
         s = check_scales(gear_scale=gear_scale, damping_scale=damping_scale,
                          mass_scale=mass_scale, friction_scale=friction_scale)
         model = self.model
-        model.actuator_gear[:, 0] = self._gear * s["gear_scale"]
-        model.dof_damping[:] = self._damping
-        model.dof_damping[self.arm_dofs] = self._damping[self.arm_dofs] * s["damping_scale"]
         if s["mass_scale"] != self.scales["mass_scale"]:
             # A density change: every body's mass and rotational inertia scale together
             # (scaling mass alone would move the bodies' radii of gyration, a shape change).
@@ -167,9 +164,15 @@ class ModelMismatch:
             # MuJoCo derives constants from the masses at compile time (body_subtreemass,
             # dof_M0, the invweights the constraint solver scales contact softness by,
             # actuator_acc0); recompute them as the compiler would. At nominal mass this
-            # reproduces the compiled values bit for bit. A scratch MjData: mj_setConst
-            # overwrites the state of the data it is given.
+            # reproduces the compiled values bit for bit (checked on every named task).
+            # With the nominal gear: a gear change alone never touched them, so they stay a
+            # function of the mass scale alone, whatever the order of calls. A scratch
+            # MjData: mj_setConst overwrites the state of the data it is given.
+            model.actuator_gear[:, 0] = self._gear
             mujoco.mj_setConst(model, mujoco.MjData(model))
+        model.actuator_gear[:, 0] = self._gear * s["gear_scale"]
+        model.dof_damping[:] = self._damping
+        model.dof_damping[self.arm_dofs] = self._damping[self.arm_dofs] * s["damping_scale"]
         # sliding friction only (torsional and rolling stay): RARL's "ground friction";
         # a contact takes the larger of its two geoms' values, so every geom is scaled
         model.geom_friction[:, 0] = self._friction * s["friction_scale"]
