@@ -18,6 +18,10 @@ $(STAMP): pyproject.toml $(LOCK)
 	# the Ray launcher plugin without its pins (it asks for cloudpickle<3; MLflow has 3.x,
 	# which works): ray itself comes with the test extra, and the tests launch through it
 	$(PY) -m pip install -q -c $(LOCK) --no-deps "hydra-ray-launcher==1.2.2"
+	# headless rendering (recipes/watch.py, tests/test_watch.py): MuJoCo's EGL back end on
+	# Mesa's libEGL, installed where it is missing and make runs as root (containers, CI)
+	ldconfig -p | grep -q libEGL_mesa || [ "$$(id -u)" != 0 ] || { apt-get update -qq && \
+		DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri >/dev/null; }
 	touch $(STAMP)
 
 # Rewrites the lock from what .venv has now (its header comments kept); torch loses its

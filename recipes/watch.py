@@ -1,0 +1,164 @@
+"""Watch a policy: render episodes of a trained user policy to a GIF or MP4, headless.
+
+`python recipes/watch.py run_id=<mlflow run id>` (a run trained here, or one imported from a
+bundle), `checkpoint=<dir>`, or a published policy:
+`python recipes/watch.py bundle=results/paper run=reacher/mmddpg/seed0` (its runs/<env>/<algo>/seed<k>).
+`condition=disturbed` (a constant force per episode, drawn as an arrow; `force=[1.0,0.0]`
+fixes it), `condition=mismatch gear_scale=0.5 damping_scale=2`; `episodes=3`,
+`output=reacher.mp4`. A run of the store gets the video in its artifacts (`videos/`).
+"""
+
+import ctypes.util
+import os
+import sys
+
+# MuJoCo picks its OpenGL when it is imported: without a display, EGL (Mesa's, software
+# rendering where there is no GPU) or else OSMesa, before anything imports MuJoCo
+if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
+    os.environ["MUJOCO_GL"] = "egl" if ctypes.util.find_library("EGL") else "osmesa"
+
+from dataclasses import dataclass, field  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any, Optional  # noqa: E402
+
+import hydra  # noqa: E402
+from hydra.core.config_store import ConfigStore  # noqa: E402
+from omegaconf import DictConfig, OmegaConf  # noqa: E402
+
+from mmddpg_rl.config import PROJECT_ROOT, MlflowConfig, tracking_uri  # noqa: E402
+from mmddpg_rl.errors import ConfigError  # noqa: E402
+
+
+@dataclass
+class CameraConfig:
+    distance: float = 4.5
+    elevation: float = -70.0
+    azimuth: float = 90.0
+
+
+@dataclass
+class WatchConfig:
+    run_id: Optional[str] = None
+    checkpoint: Optional[str] = None
+    bundle: Optional[str] = None
+    run: Optional[str] = None  # the bundle's run: <env>/<algo>/seed<k>
+    condition: str = "nominal"
+    force: Optional[list[float]] = None
+    gear_scale: float = 1.0
+    damping_scale: float = 1.0
+    episodes: int = 1
+    seed: int = 0
+    max_steps: Optional[int] = None
+    width: int = 320
+    height: int = 240
+    fps: Optional[float] = None
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    output: Optional[str] = None
+    log: bool = True
+    mlflow: MlflowConfig = field(default_factory=MlflowConfig)
+
+
+ConfigStore.instance().store(name="watch_schema", node=WatchConfig)
+
+
+def parse_run(run: Any) -> tuple[str, str, int]:
+    """``<env>/<algo>/seed<k>`` as ``(env, algo, k)``; a one-line error otherwise."""
+    parts = str(run).split("/") if run is not None else []
+    if len(parts) != 3 or not parts[2].startswith("seed") or not parts[2][4:].isdigit():
+        raise ConfigError(f"run={run!r} is not allowed: a bundle's run as <env>/<algo>/seed<k>, "
+                          f"e.g. run=reacher/mmddpg/seed0")
+    return parts[0], parts[1], int(parts[2][4:])
+
+
+def published(bundle: str | Path, env: str, algo: str, seed: int):
+    """``(actor, env config, label)`` of a bundle's run ``env/algo/seed<seed>``."""
+    from mmddpg_rl.bundle import load_user_actor
+
+    actor, info = load_user_actor(bundle, str(env), str(algo), int(seed))
+    return actor, info["config"]["env"], f"{env}-{algo}-seed{seed}"
+
+
+def resolve(cfg: DictConfig):
+    """``(actor, env config, label, run id or None)`` of the policy the config names."""
+    from mmddpg_rl.run_evaluation import resolve_policy
+    from mmddpg_rl.tracking import open_store, retry
+
+    given = [k for k in ("run_id", "checkpoint", "bundle") if cfg[k] is not None]
+    if len(given) != 1:
+        raise ConfigError(f"give exactly one of run_id=, checkpoint= or bundle= (given: "
+                          f"{given or 'none'})")
+    if cfg.bundle is not None:
+        bundle = Path(cfg.bundle)
+        if not bundle.is_absolute() and not bundle.exists():  # results/... from anywhere
+            bundle = PROJECT_ROOT / bundle
+        return (*published(bundle, *parse_run(cfg.run)), None)
+    if cfg.run_id is not None:
+        client = open_store(tracking_uri(cfg.mlflow.tracking_uri))
+        try:
+            tags = retry(client.get_run, cfg.run_id).data.tags
+        except Exception:
+            raise ConfigError(f"run_id={cfg.run_id!r} is not allowed: a run of the store "
+                              f"{tracking_uri(cfg.mlflow.tracking_uri)}") from None
+        if tags.get("imported_from"):  # a published run: its policy is in its bundle
+            where = Path(tags["imported_from"])
+            where = where if where.is_absolute() else PROJECT_ROOT / where
+            actor, env, label = published(where, tags["env"], tags["algo"], int(tags["seed"]))
+            return actor, env, label, cfg.run_id
+    actor, meta = resolve_policy(run_id=cfg.run_id, checkpoint=cfg.checkpoint,
+                                 uri=cfg.mlflow.tracking_uri)
+    c = meta["config"]
+    return actor, c["env"], f"{c['env']['name']}-{c['algo']['name']}-seed{c['seed']}", cfg.run_id
+
+
+def watch(cfg: DictConfig) -> tuple[Path, list, str | None]:
+    from mmddpg_rl.evaluation.video import (Camera, check_output, render_episodes,
+                                            write_video)
+    from mmddpg_rl.run_evaluation import run_env
+
+    from mmddpg_rl.evaluation.video import CONDITIONS
+    from mmddpg_rl.errors import bad_value
+
+    if cfg.output is not None:
+        check_output(cfg.output)  # a bad name fails before any work
+    if cfg.condition not in CONDITIONS:
+        raise bad_value("condition", cfg.condition, f"one of {list(CONDITIONS)}")
+    actor, env_cfg, label, run_id = resolve(cfg)
+    env = run_env(env_cfg)
+    episodes = render_episodes(
+        actor, env, condition=cfg.condition, episodes=cfg.episodes, seed=cfg.seed,
+        max_steps=cfg.max_steps, width=cfg.width, height=cfg.height,
+        camera=Camera(**OmegaConf.to_container(cfg.camera)),
+        force=None if cfg.force is None else list(cfg.force), gear_scale=cfg.gear_scale,
+        damping_scale=cfg.damping_scale)
+    output = Path(cfg.output or PROJECT_ROOT / "outputs" / "watch" /
+                  f"{label}-{cfg.condition}.gif")
+    path = write_video(episodes, output, fps=cfg.fps, title=f"{label}, {cfg.condition}")
+    logged = None
+    if run_id is not None and cfg.log:
+        from mmddpg_rl.tracking import open_store, retry
+
+        client = open_store(tracking_uri(cfg.mlflow.tracking_uri))
+        retry(client.log_artifact, run_id, str(path), "videos")
+        logged = f"videos/{path.name}"
+    return path, episodes, logged
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="watch")
+def main(cfg: DictConfig) -> None:
+    import logging
+
+    logging.getLogger("OpenGL").setLevel(logging.WARNING)  # PyOpenGL's "no accelerate" note
+    try:
+        path, episodes, logged = watch(cfg)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    for k, ep in enumerate(episodes):
+        print(f"episode {k}: {ep.caption}; {ep.steps} steps, discounted cost {ep.cost:.3f}")
+    frames = sum(len(ep.frames) for ep in episodes)
+    print(f"wrote {path} ({frames} frames)" +
+          (f"; logged to run {cfg.run_id} as {logged}" if logged else ""))
+
+
+if __name__ == "__main__":
+    main()
