@@ -34,6 +34,7 @@ its newest intact checkpoint and says so on stderr.
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import hashlib
 import json
@@ -120,11 +121,12 @@ def save_checkpoint(root: Path, step: int, state: dict[str, Any], meta: dict[str
         shutil.rmtree(tmp, ignore_errors=True)
         if isinstance(exc, RuntimeError) and not full:
             raise
-        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else \
-            (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        if full:  # torch's own words for it are "unexpected pos 17152 vs 17104"
+            why = f"{os.strerror(errno.ENOSPC)} (the disk is full)"
+        else:
+            why = exc.strerror or str(exc) or type(exc).__name__
         kept = [p.name for p in checkpoint_steps(root)]
-        raise ConfigError(f"cannot write checkpoint {final}: {why}"
-                          f"{' (disk full)' if full else ''}; kept: "
+        raise ConfigError(f"cannot write checkpoint {final}: {why}; kept: "
                           f"{', '.join(kept) if kept else 'no earlier checkpoint'} in "
                           f"{root}") from None
     shutil.rmtree(final, ignore_errors=True)
