@@ -416,3 +416,19 @@ def test_published_calibration_episodes_replay_on_transform_path(name, algo):
             cost = float((c * 0.99 ** np.arange(len(c))).sum())
             assert abs(cost - row.discounted_cost) < 1e-6, (i, cost, row.discounted_cost)
     env.close()
+
+
+def test_a_pickled_env_finds_its_own_model_and_applies_the_mismatch_once():
+    """An env made in one process and shipped to another (cloudpickle, as a batched env
+    ships an ``EnvCreator``'s env): the copy's transform reaches the copy's MuJoCo model."""
+    import pickle
+
+    import cloudpickle
+
+    env = make_transform_env(task_spec("reacher"), seed=0, gear_scale=2.0)
+    copy = pickle.loads(cloudpickle.dumps(env))
+    copy.reset()
+    ours, theirs = find_two_player(env), find_two_player(copy)
+    assert theirs.gym_env.model is not ours.gym_env.model
+    np.testing.assert_array_equal(theirs.gym_env.model.actuator_gear[:, 0], [400.0, 400.0])
+    np.testing.assert_array_equal(ours.gym_env.model.actuator_gear[:, 0], [400.0, 400.0])
