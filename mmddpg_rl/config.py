@@ -35,6 +35,7 @@ class EnvConfig:
     force_bound: Optional[float] = None  # training bound, N per axis
     arm_joints: Optional[list[str]] = None  # damping mismatch joints; null: every actuated
     terminates: Optional[bool] = None
+    positive_rewards: Optional[bool] = None  # cost = −reward mostly < 0 (MMDDPG: |M1|)
     disturbance: Optional[Any] = None  # the force protocol's grid (docs/evaluation.md)
     gear_scales: Optional[list[float]] = None
     damping_scales: Optional[list[float]] = None
@@ -177,6 +178,8 @@ class AttackScanConfig:
 class EvaluateConfig:
     run_id: Optional[str] = None
     checkpoint: Optional[str] = None
+    bundle: Optional[str] = None  # a published policy: bundle=results/paper run=<env>/<algo>/seed<k>
+    run: Optional[str] = None
     protocols: list[str] = field(default_factory=lambda: ["disturbance", "mismatch"])
     episodes: Optional[int] = None
     seed: int = 0

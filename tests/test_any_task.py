@@ -158,3 +158,12 @@ def test_tasks_without_a_kernel_evaluate_on_plain_gymnasium_and_stop_at_terminat
     assert min(lengths) < task.max_episode_steps  # the runner stopped where they ended
     with pytest.raises(ConfigError, match="protocol='wind'"):
         evaluate(actor, "hopper", "wind")
+
+
+def test_mmddpg_divides_by_the_size_of_the_cost_mean_where_rewards_are_positive():
+    from mmddpg_rl.algorithms.mmddpg import denominator
+
+    assert denominator(compose(["env=hopper", "algo=mmddpg"])) == "abs"
+    assert denominator(compose(["env=reacher", "algo=mmddpg"])) == "clamp"  # SPEC §3
+    assert denominator(compose(["env=hopper", "algo=mmddpg", "algo.denominator=clamp"])) \
+        == "clamp"

@@ -396,6 +396,30 @@ def test_denominator_is_eps_when_critics_are_negative():
     torch.testing.assert_close(g_loss, g_q1 / eps, rtol=1e-4, atol=1e-3)
 
 
+def test_abs_denominator_divides_by_the_size_of_a_negative_mean():
+    """Locomotion costs (−reward < 0): ``denominator="abs"`` makes D1 = |M1| + ε, so the
+    user's ratio keeps Q1's sign and scale-free size; D2 stays max(M2, 0) + ε."""
+    eps = 0.5
+    loss, batch = mm_loss(q_bias=-40.0, eps=eps, denominator="abs"), make_batch()
+    out, hand = loss(batch), mm_hand(loss, batch, eps=eps)
+    assert hand["M1"] < -10
+    d1 = hand["M1"].abs() + eps
+    torch.testing.assert_close(out["loss_user"], hand["q1_pm"].mean() / d1, rtol=1e-5, atol=0)
+    q2_m = critic_fn(loss.disturbance_critic_params, batch["observation"], hand["mu"])
+    d2 = hand["M2"].clamp_min(0) + eps
+    torch.testing.assert_close(out["loss_adversary"], -(hand["q1_pm"] / d1 - q2_m / d2).mean(),
+                               rtol=1e-5, atol=1e-5)
+    assert abs(float(out["loss_user"])) < 2  # ≈ −1: the ratio, not −40 / ε
+    # a positive mean: abs is the paper's rule exactly
+    loss, batch = mm_loss(q_bias=3.0, eps=eps, denominator="abs"), make_batch()
+    torch.testing.assert_close(loss(batch)["loss_user"],
+                               mm_hand(loss, batch, eps=eps)["loss_user"], rtol=1e-6, atol=0)
+    from mmddpg_rl.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="denominator='max'"):
+        mm_loss(denominator="max")
+
+
 def test_m1_nonpositive_flags_m1_only():
     loss, batch = mm_loss(q_bias=-5.0), make_batch()
     with torch.no_grad():  # Q2 positive again, Q1 stays negative

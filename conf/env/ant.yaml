@@ -14,6 +14,7 @@ force_axes: [xyz]
 force_bound: 5.0         # [ours] provisional, as RARL's other tasks; not yet measured
 arm_joints: null
 terminates: true         # [v5] an unhealthy torso height ends the episode
+positive_rewards: true  # [v5] alive bonus and forward speed: cost = −reward < 0 (docs/design.md)
 disturbance: {kind: axis_std, axis_stds: [[0.5], [1.0], [2.0]], relative: true}
 gear_scale: 1.0
 damping_scale: 1.0

@@ -15,6 +15,7 @@ force_axes: [xz]
 force_bound: 5.0      # [gym-adv] N per axis
 arm_joints: null     # [ours] damping mismatch on every actuated joint
 terminates: true        # [v5] the pole falling past 0.2 rad ends the episode
+positive_rewards: true  # [v5] +1 per step alive: cost = −reward < 0 (docs/design.md)
 # [ours] zero-mean constant force per episode, per-axis std 0.5, 1 and 2 times the bound
 disturbance: {kind: axis_std, axis_stds: [[0.5], [1.0], [2.0]], relative: true}
 

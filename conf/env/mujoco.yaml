@@ -15,6 +15,7 @@ force_axes: [xyz]        # one string per body, or one for all
 force_bound: ???         # required: N per axis
 arm_joints: null         # null: every actuated joint
 terminates: null         # null: decided by the env (Gymnasium's terminated flag)
+positive_rewards: null   # true where rewards are mostly > 0 (MMDDPG then divides by |M1|)
 disturbance: null        # null: zero-mean, per-axis std 0.5, 1, 2 × force_bound
 gear_scale: 1.0
 damping_scale: 1.0

@@ -15,6 +15,7 @@ force_axes: [xyz]
 force_bound: 5.0      # [gym-adv] N per axis
 arm_joints: null     # [ours] damping mismatch on every actuated joint
 terminates: false
+positive_rewards: true  # [v5] forward speed once it moves: cost = −reward < 0 (docs/design.md)
 # [ours] zero-mean constant force per episode, per-axis std 0.5, 1 and 2 times the bound
 disturbance: {kind: axis_std, axis_stds: [[0.5], [1.0], [2.0]], relative: true}
 

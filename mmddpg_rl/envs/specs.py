@@ -71,6 +71,9 @@ class TaskSpec:
     # target's or object's slide joints); None: every joint an actuator drives
     arm_joints: tuple[str, ...] | None
     terminates: bool = False  # episodes may end before the time limit (unhealthy states)
+    # rewards mostly > 0 (alive bonus, forward speed), so cost = −reward < 0: MMDDPG's
+    # normaliser then divides by |M1| (docs/design.md)
+    positive_rewards: bool = False
     label: str = ""
     disturbance: DisturbanceGrid = field(default_factory=DisturbanceGrid)
     gear_scales: tuple[float, ...] = GEAR_SCALES
@@ -112,7 +115,7 @@ class TaskSpec:
 
 # ------------------------------------------------------------------ building
 _DEFINITION_KEYS = ("id", "max_episode_steps", "bodies", "force_axes", "force_bound",
-                    "arm_joints", "terminates", "label", "disturbance", "gear_scales",
+                    "arm_joints", "terminates", "positive_rewards", "label", "disturbance", "gear_scales",
                     "damping_scales", "mass_scales", "friction_scales", "attack_bounds",
                     "scan_bounds")
 
@@ -180,7 +183,9 @@ def task_from_definition(name: str, d: Mapping[str, Any]) -> TaskSpec:
         name=name, gym_id=gym_id, max_episode_steps=steps, forces=forces,
         force_bound=float(bound),
         arm_joints=None if joints is None else tuple(str(j) for j in joints),
-        terminates=bool(d.get("terminates", False)), label=str(d.get("label") or ""),
+        terminates=bool(d.get("terminates") or False),
+        positive_rewards=bool(d.get("positive_rewards") or False),
+        label=str(d.get("label") or ""),
         disturbance=_grid(d.get("disturbance"), force_dim),
     )
     grids = {k: _floats(f"env.{k}", d[k], positive=True) for k in

@@ -22,7 +22,7 @@ from tensordict import TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule
 
 from ..envs import ADVERSARY_ACTION, USER_ACTION
-from ..errors import Rule, check_args
+from ..errors import Rule, bad_value, check_args
 from .common import TwoPlayerLoss, half_mse
 
 
@@ -39,6 +39,8 @@ class FractionalMinimaxLoss(TwoPlayerLoss):
     #: what ``eps`` and ``floor`` may be (the config checks ``algo.eps``, ``algo.floor`` so)
     ARGS = {"eps": Rule("a finite number > 0", lambda v: v > 0),
             "floor": Rule("a number >= 0 (0 = no floor)", lambda v: v >= 0)}
+    #: how D1 is made from the batch mean M1 (SPEC §3 is "clamp")
+    DENOMINATORS = ("clamp", "abs")
     out_keys = ["loss_cost_critic", "loss_disturbance_critic", "loss_user", "loss_adversary"]
     cost_streams = ("cost", "disturbance_cost")
     cost_critic: TensorDictModule
@@ -57,10 +59,13 @@ class FractionalMinimaxLoss(TwoPlayerLoss):
         *,
         eps: float = 1e-6,
         floor: float = 0.0,
+        denominator: str = "clamp",
         gamma: float = 0.99,
         adversary_bound: float | None = None,
     ):
         check_args(self.ARGS, {"eps": eps, "floor": floor})
+        if denominator not in self.DENOMINATORS:
+            raise bad_value("denominator", denominator, f"one of {list(self.DENOMINATORS)}")
         super().__init__(user_actor, adversary_actor, gamma=gamma,
                          adversary_bound=adversary_bound)
         self._add_network(cost_critic, "cost_critic")
@@ -69,6 +74,7 @@ class FractionalMinimaxLoss(TwoPlayerLoss):
         self.q2_key = disturbance_critic.out_keys[0]
         self.eps = eps
         self.floor = floor
+        self.denominator = denominator
 
     def _at_buffer_actions(self, batch: TensorDictBase, params: TensorDictBase | None):
         stored = self.state(batch, USER_ACTION, ADVERSARY_ACTION)
@@ -96,6 +102,12 @@ class FractionalMinimaxLoss(TwoPlayerLoss):
                 d1 = torch.maximum(m1, delta1) + self.eps
                 d2 = torch.maximum(m2, delta2) + self.eps
                 floored = dict(M1_floored=(m1 < delta1).float(), M2_floored=(m2 < delta2).float())
+            elif self.denominator == "abs":
+                # costs that are mostly negative (locomotion: cost = −reward < 0): the batch
+                # mean's size is the scale, and dividing by it keeps the sign of Q1
+                d1 = m1.abs() + self.eps
+                d2 = m2.clamp_min(0) + self.eps  # ‖w‖² ≥ 0: Q2's mean is never negative
+                floored = {}
             else:
                 d1 = m1.clamp_min(0) + self.eps
                 d2 = m2.clamp_min(0) + self.eps
