@@ -433,7 +433,7 @@ def test_bad_experiment_names_and_study_settings_are_refused_in_one_line(tmp_pat
     from mmddpg_rl.study import validate_study
     from mmddpg_rl.tracking import ensure_experiment
 
-    with pytest.raises(ConfigError, match=r"\(501 characters\) is not allowed"):
+    with pytest.raises(ConfigError, match=r"\(501 characters\)' is not allowed: .* at most 500"):
         ensure_experiment(store, "x" * 501)
     proc = run_recipe("study.py", ["name=../elsewhere", f"mlflow.tracking_uri={store}",
                                    "dry_run=true"], cwd=tmp_path, check=False)
