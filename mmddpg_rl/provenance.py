@@ -68,22 +68,23 @@ def environment() -> dict[str, str]:
 
 
 def public_command(argv: list[str] | None = None) -> str:
-    """The command line of this process as it may be published: the script relative to the
-    project, an absolute path in an argument replaced by its path relative to the project
-    (or ``<path>`` outside it), so no machine's directories travel with a result."""
+    """The command line of this process as it may be published: every absolute path in it
+    (an argument, a value, a path inside a URI or a list) replaced by its path relative to
+    the project, or ``<path>`` outside it, so no machine's directories travel with a result
+    (``sqlite:////home/me/mlflow.db`` becomes ``sqlite:<path>``)."""
+    import re
     import sys
     from pathlib import Path
 
     argv = list(sys.argv if argv is None else argv)
+    root = PROJECT_ROOT.resolve()
 
-    def public(text: str) -> str:
-        key, eq, value = text.rpartition("=") if "=" in text else ("", "", text)
-        if not value.startswith("/"):
-            return text
+    def public(match: re.Match) -> str:
         try:
-            rel = Path(value).resolve().relative_to(PROJECT_ROOT.resolve()).as_posix()
-        except ValueError:
-            rel = "<path>"
-        return f"{key}{eq}{rel}"
+            return Path(match.group(2)).resolve().relative_to(root).as_posix()
+        except (ValueError, OSError):
+            return "<path>"
 
-    return " ".join(["python", *(public(a) for a in argv)])
+    # a run of slashes and what follows up to a separator, at the start or after = : ' " , [
+    pattern = re.compile(r"""(^|(?<=[=:'",\[]))(/+[^\s'",\]\[]*)""")
+    return " ".join(["python", *(pattern.sub(public, a) for a in argv)])

@@ -45,6 +45,8 @@ def test_study_exports_each_finished_batch(published):
     assert "exported reacher/ddpg to" in out and "exported reacher/mmddpg to" in out
     manifest = bd.read_manifest(root)
     assert manifest["format"] == bd.FORMAT and manifest["study"] == "tiny"
+    assert manifest["written_with"]["torch"] == torch.__version__
+    assert "/tmp/" not in (root / "manifest.json").read_text()
     assert names(manifest["runs"]) == RUNS
     for r in bd.read_runs(root):
         d = bd.run_dir(root, r["env"], r["algo"], r["seed"])
@@ -54,6 +56,11 @@ def test_study_exports_each_finished_batch(published):
             bd.CALIBRATION}
         # the run recorded the code that trained it (tag git_commit), not the exporter's
         assert len(r["commit"]) == 40 and r["commit_source"] == "tag git_commit"
+        # what exported it (versions, CPU, command), and no path of this machine
+        assert {"python", "torch", "torchrl", "tensordict", "gymnasium", "mujoco", "numpy",
+                "cpu", "command"} <= set(r["exported_with"])
+        text = (d / "run.json").read_text()
+        assert str(tmp) not in text and "sqlite:" not in text and "/tmp/" not in text
         assert r["tags"]["evaluated"] == "true" and r["params"]["total_steps"] == "150"
         m = pd.read_parquet(d / "metrics.parquet")
         assert m.loc[m["key"] == report.CURVE_METRIC, "step"].tolist() == [50, 100, 150]
@@ -101,7 +108,9 @@ def test_report_from_bundle_and_imported_store_equals_store(published, tmp_path,
     assert bd.import_bundle(root, tracking_uri=fresh)["imported"] == sorted(RUNS)
     assert bd.import_bundle(root, tracking_uri=fresh) == {"imported": [],
                                                           "skipped": sorted(RUNS)}
-    imported = report.load_study(fresh, study="tiny", cache_dir=tmp_path / "c2")
+    # into the bundle's own experiment, never mixed with the store's own runs
+    imported = report.load_study(fresh, experiment="bundle-tiny", study="tiny",
+                                 cache_dir=tmp_path / "c2")
     report.write_report(imported, tmp_path / "imported", reps=REPS)
 
     def read(d, name):
@@ -118,15 +127,20 @@ def test_report_from_bundle_and_imported_store_equals_store(published, tmp_path,
                                                                    "results.md"))
     assert "bundle `" in read(tmp_path / "bundle", "results.md")
 
-    # the imported runs: nested under the study's parent, every metric history, artifacts
+    # the imported runs: nested under the import's parent (FINISHED), every metric
+    # history, artifacts; the params but the machine's paths (never published)
     client = MlflowClient(tracking_uri=fresh)
-    exp = client.get_experiment_by_name("mmddpg_rl")
-    (parent,) = client.search_runs([exp.experiment_id], "tags.study_parent = 'true'")
+    exp = client.get_experiment_by_name("bundle-tiny")
+    assert client.get_experiment_by_name("mmddpg_rl") is None
+    (parent,) = client.search_runs([exp.experiment_id], "tags.bundle_import = 'true'")
+    assert parent.info.status == "FINISHED"
     src = MlflowClient(tracking_uri=uri)
     for r in client.search_runs([exp.experiment_id], "tags.source_run_id != ''"):
         assert r.data.tags["mlflow.parentRunId"] == parent.info.run_id
         orig = src.get_run(r.data.tags["source_run_id"])
-        assert r.data.params == orig.data.params and r.info.status == "FINISHED"
+        public = {k: v for k, v in orig.data.params.items() if k not in bd.PRIVATE_KEYS}
+        assert r.data.params == public and r.info.status == "FINISHED"
+        assert "checkpoint_dir" in orig.data.params and "checkpoint_dir" not in r.data.tags
         assert r.info.start_time == orig.info.start_time
         for key in ("train/episode_discounted_cost", "train/loss_user"):
             assert ([(m.step, m.value) for m in client.get_metric_history(r.info.run_id, key)]
@@ -349,10 +363,12 @@ def test_report_and_claims_with_the_attack_from_bundle_store_and_import(attacked
     report.write_report(bd.load_bundle(root), tmp_path / "bundle", reps=REPS)
     fresh = new_store(tmp_path / "fresh")
     assert len(bd.import_bundle(root, tracking_uri=fresh)["imported"]) == 4
-    imported = report.load_study(fresh, study="tiny", cache_dir=tmp_path / "c2")
+    imported = report.load_study(fresh, experiment="bundle-tiny", study="tiny",
+                                 cache_dir=tmp_path / "c2")
     report.write_report(imported, tmp_path / "imported", reps=REPS)
-    # the imported runs carry their attack: a study on that store finds them done
-    assert [j.action for j in dry_plan(tmp_path, fresh, "null", *ATTACK)] == ["done"] * 4
+    # the imported runs carry their attack: a study on that experiment finds them done
+    assert [j.action for j in dry_plan(tmp_path, fresh, "null", *ATTACK,
+                                       "mlflow.experiment=bundle-tiny")] == ["done"] * 4
 
     names = {f.name for f in from_store}
     assert {"attack_reacher.png", "attack_reacher.svg"} <= names
