@@ -1,11 +1,14 @@
 # Robustness evaluation of one trained run (SPEC §4).
-# `python recipes/evaluate.py run_id=<mlflow run id>` or `checkpoint=<path>`.
+# `python recipes/evaluate.py run_id=<mlflow run id>` or `checkpoint=<path>`, or a published
+# policy: `python recipes/evaluate.py bundle=results/paper run=reacher/mmddpg/seed0`.
 defaults:
   - evaluate_schema
   - _self_
 
 run_id: null          # an MLflow run trained by recipes/train.py
 checkpoint: null      # or a checkpoint directory
+bundle: null          # or a published policy: bundle=results/paper run=reacher/mmddpg/seed0
+run: null             #   (the bundle's runs/<env>/<algo>/seed<k>); results: local files only
 protocols: [disturbance, mismatch]   # and/or attack: a trained attacker (docs/attack.md)
 episodes: null        # per configuration; null = the paper's 500 / 100
 seed: 0               # evaluation seed (forces, resets); same seed → same numbers

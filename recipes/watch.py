@@ -19,7 +19,7 @@ if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
 
 from dataclasses import dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
-from typing import Any, Optional  # noqa: E402
+from typing import Optional  # noqa: E402
 
 import hydra  # noqa: E402
 from hydra.core.config_store import ConfigStore  # noqa: E402
@@ -27,6 +27,7 @@ from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
 from mmddpg_rl.config import PROJECT_ROOT, MlflowConfig, tracking_uri  # noqa: E402
 from mmddpg_rl.errors import ConfigError  # noqa: E402
+from published import published  # noqa: E402  (recipes/published.py)
 
 
 @dataclass
@@ -61,23 +62,6 @@ class WatchConfig:
 ConfigStore.instance().store(name="watch_schema", node=WatchConfig)
 
 
-def parse_run(run: Any) -> tuple[str, str, int]:
-    """``<env>/<algo>/seed<k>`` as ``(env, algo, k)``; a one-line error otherwise."""
-    parts = str(run).split("/") if run is not None else []
-    if len(parts) != 3 or not parts[2].startswith("seed") or not parts[2][4:].isdigit():
-        raise ConfigError(f"run={run!r} is not allowed: a bundle's run as <env>/<algo>/seed<k>, "
-                          f"e.g. run=reacher/mmddpg/seed0")
-    return parts[0], parts[1], int(parts[2][4:])
-
-
-def published(bundle: str | Path, env: str, algo: str, seed: int):
-    """``(actor, env config, label)`` of a bundle's run ``env/algo/seed<seed>``."""
-    from mmddpg_rl.bundle import load_user_actor
-
-    actor, info = load_user_actor(bundle, str(env), str(algo), int(seed))
-    return actor, info["config"]["env"], f"{env}-{algo}-seed{seed}"
-
-
 def resolve(cfg: DictConfig):
     """``(actor, env config, label, run id or None)`` of the policy the config names."""
     from mmddpg_rl.run_evaluation import resolve_policy
@@ -88,10 +72,7 @@ def resolve(cfg: DictConfig):
         raise ConfigError(f"give exactly one of run_id=, checkpoint= or bundle= (given: "
                           f"{given or 'none'})")
     if cfg.bundle is not None:
-        bundle = Path(cfg.bundle)
-        if not bundle.is_absolute() and not bundle.exists():  # results/... from anywhere
-            bundle = PROJECT_ROOT / bundle
-        return (*published(bundle, *parse_run(cfg.run)), None)
+        return (*published(cfg.bundle, cfg.run), None)
     if cfg.run_id is not None:
         client = open_store(tracking_uri(cfg.mlflow.tracking_uri))
         try:
@@ -100,9 +81,8 @@ def resolve(cfg: DictConfig):
             raise ConfigError(f"run_id={cfg.run_id!r} is not allowed: a run of the store "
                               f"{tracking_uri(cfg.mlflow.tracking_uri)}") from None
         if tags.get("imported_from"):  # a published run: its policy is in its bundle
-            where = Path(tags["imported_from"])
-            where = where if where.is_absolute() else PROJECT_ROOT / where
-            actor, env, label = published(where, tags["env"], tags["algo"], int(tags["seed"]))
+            actor, env, label = published(tags["imported_from"],
+                                          f"{tags['env']}/{tags['algo']}/seed{tags['seed']}")
             return actor, env, label, cfg.run_id
     actor, meta = resolve_policy(run_id=cfg.run_id, checkpoint=cfg.checkpoint,
                                  uri=cfg.mlflow.tracking_uri)

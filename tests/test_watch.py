@@ -65,7 +65,10 @@ def _watch_recipe():
     """recipes/watch.py as a module (in-process: the errors below come before MuJoCo
     renders anything)."""
     import importlib.util
+    import sys
 
+    if str(ROOT / "recipes") not in sys.path:  # as `python recipes/watch.py` has it
+        sys.path.insert(0, str(ROOT / "recipes"))
     spec = importlib.util.spec_from_file_location("watch_recipe", ROOT / "recipes" / "watch.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
