@@ -6,11 +6,13 @@
 #   (docs/attack.md; `seeds` and `attack.*` come from the schema, BundleConfig)
 # `python recipes/bundle.py calibrate bundle=results/<name> [envs=[..]] [algos=[..]] [seeds=[..]]`:
 #   bundled policies on SPEC §6's reference episodes (export writes them itself)
+# `python recipes/bundle.py scrub bundle=results/<name>`: the machine paths older exports wrote
+#   into run.json removed (store URI, checkpoint directory, resume paths; nothing else changes)
 defaults:
   - bundle_schema
   - _self_
 
-action: export         # export | import | attack | calibrate (also given as the first argument)
+action: export         # export | import | attack | calibrate | scrub (also given as the first argument)
 study: null            # export: the runs' `study` tag (required); import, attack, calibrate: names results/<study>
 bundle: null           # null: results/<study> under the project root
 envs: null             # export / attack / calibrate only these envs; null: every env of the study

@@ -1,8 +1,11 @@
 """Results bundles: `python recipes/bundle.py export study=<name> [envs=[..] algos=[..]]`
 writes the study's finished, evaluated runs from the MLflow store into results/<name>/;
-`python recipes/bundle.py import bundle=results/<name>` creates them in a store (`make ui`);
-`attack bundle=...` runs the attack protocol on bundled policies (docs/attack.md), and
-`calibrate bundle=...` plays them on SPEC §6's reference episodes. See docs/bundle.md.
+`python recipes/bundle.py import bundle=results/<name>` creates them in a store, in the
+bundle's own experiment `bundle-<name>` (`make ui`); `attack bundle=...` runs the attack
+protocol on bundled policies (docs/attack.md), `calibrate bundle=...` plays them on SPEC §6's
+reference episodes, and `scrub bundle=...` removes the machine paths older exports wrote into
+run.json. Every bundle is read as a stranger's files (mmddpg_rl.bundle_format). See
+docs/bundle.md.
 """
 
 import sys
