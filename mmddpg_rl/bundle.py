@@ -19,10 +19,10 @@ directory and resume paths are left out of ``run.json`` (``public_info``).
 
 from __future__ import annotations
 
+import errno
 import io
 import json
 import os
-import re
 import shutil
 import tempfile
 import time
@@ -34,7 +34,7 @@ from typing import Optional
 
 import pandas as pd
 import torch
-from mlflow.entities import Metric, Param, RunTag
+from mlflow.entities import Metric, Param
 from mlflow.tracking import MlflowClient
 
 from . import report
@@ -368,12 +368,21 @@ def _export_run(client: MlflowClient, run, found: report.Study, row, dst: Path) 
     """Write one run's directory under a temporary name, then swap it in; a write that fails
     (disk full) removes the temporary directory and leaves the bundled copy as it was."""
     tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
+    from .checkpoint import _short_of_space
+
     try:
         _write_run(client, run, found, row, dst, tmp)
-    except OSError as exc:
-        shutil.rmtree(tmp, ignore_errors=True)
+    except BaseException as exc:  # torch.save says "unexpected pos" for ENOSPC
+        full = _short_of_space(dst.parent)
+        shutil.rmtree(tmp, ignore_errors=True)  # whatever stopped it: no half-written run
+        if not isinstance(exc, (OSError, RuntimeError, ConfigError)) or (
+                not isinstance(exc, OSError) and not full):
+            raise
+        if full:
+            exc = OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(tmp))
         kept = (f"{dst} is as it was" if dst.exists() else f"{dst} was not created")
-        raise _disk_error(exc, tmp, kept + "; runs exported before it are kept") from None
+        raise _disk_error(exc, tmp, kept + "; the runs exported before it are kept (export "
+                          "again to finish)") from None
 
 
 def _write_run(client: MlflowClient, run, found: report.Study, row, dst: Path,

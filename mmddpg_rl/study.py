@@ -253,7 +253,8 @@ def resolve_bundle(cfg) -> Path | None:
 def bundled(bundle: Path | None, cfg) -> dict[tuple[str, str, str], dict]:
     """The bundle's runs trained and evaluated on the paper's protocols as this study asks,
     by (env, algo, seed); ``plan`` checks their attack evaluation."""
-    if bundle is None or not (bundle / "manifest.json").exists():
+    manifest = None if bundle is None else bundle / "manifest.json"
+    if manifest is None or not (manifest.exists() or manifest.is_symlink()):  # a link: refused
         return {}
     from .bundle import read_manifest, read_runs
 

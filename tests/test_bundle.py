@@ -150,6 +150,35 @@ def test_report_from_bundle_and_imported_store_equals_store(published, tmp_path,
         assert {"eval/disturbance.csv", "eval/mismatch_episodes.csv"} <= arts
 
 
+def test_export_onto_a_full_disk_fails_in_one_line_and_keeps_what_was_written(published,
+                                                                            tmp_path):
+    import subprocess
+
+    _, uri, _, _ = published
+    full = tmp_path / "full"
+    full.mkdir()
+    proc = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=500k", "tmpfs", str(full)],
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here ({proc.stderr.strip()}): needs root")
+    try:  # room for one run (its actor is 280 KB), not two
+        proc = run_recipe("bundle.py", ["export", "study=tiny", f"bundle={full / 'b'}",
+                                        f"mlflow.tracking_uri={uri}",
+                                        f"cache_dir={tmp_path / 'cache'}"],
+                          cwd=tmp_path, check=False)
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-3000:]
+        (line,) = [ln for ln in proc.stderr.splitlines() if ln.startswith("error:")]
+        assert "cannot write" in line and "No space left on device" in line
+        assert "the runs exported before it are kept" in line
+        left = [p.name for p in (full / "b").rglob(".*")]
+        assert left == []  # no half-written run directory
+        kept = list((full / "b").glob("runs/*/*/seed*"))
+        assert len(kept) == 1 and {p.name for p in kept[0].iterdir()} >= {"run.json",
+                                                                         "user_actor.pt"}
+    finally:
+        subprocess.run(["umount", "-l", str(full)], capture_output=True)
+
+
 def test_published_actor_reproduces_its_evaluation(published):
     from mmddpg_rl.evaluation import evaluate
 
