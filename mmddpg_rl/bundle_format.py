@@ -95,6 +95,14 @@ def _check_dir(path: Path) -> None:
         raise _refuse(path, "not a directory")
 
 
+def _check_root(root: Path) -> None:
+    """The bundle directory itself is the user's choice (it may be a link they made);
+    everything below it is the bundle's, and checked."""
+    if not root.is_dir():
+        raise ConfigError(f"bundle={str(root)!r} is not allowed: a results bundle directory "
+                          "(not a directory)")
+
+
 def read_bytes(path: str | Path, limit: int) -> bytes:
     """The bytes of the regular file ``path`` (its directory's links checked by the caller),
     opened without following a link and read at most ``limit`` bytes."""
@@ -301,7 +309,7 @@ def scan_runs(bundle: str | Path) -> list[BundledRun]:
     from .envs import TASKS
 
     root = Path(bundle)
-    _check_dir(root)
+    _check_root(root)
     runs_dir = root / "runs"
     if not os.path.lexists(runs_dir):
         return []
@@ -374,7 +382,7 @@ def read_manifest(bundle: str | Path) -> dict:
     if not os.path.lexists(path):
         raise ConfigError(f"bundle={str(bundle)!r} is not allowed: a results bundle directory "
                           f"(no {MANIFEST} in it)")
-    _check_dir(root)
+    _check_root(root)
     manifest = read_json(path)
     if not isinstance(manifest, dict):
         raise _refuse(path, f"a {type(manifest).__name__}, not a bundle manifest")
