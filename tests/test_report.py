@@ -242,8 +242,7 @@ def test_notebook_executes_on_the_tiny_study(tiny_study, tmp_path, monkeypatch):
     monkeypatch.setenv("RL_WARNINGS", "0")
     path = ROOT / "notebooks" / "study_report.ipynb"
     nb = nbformat.read(path, as_version=4)
-    assert all(not c.get("outputs") and not c.get("execution_count")
-               for c in nb.cells if c.cell_type == "code"), "commit the notebook cleared"
+    # committed with its outputs (tests/test_notebook_outputs.py); executing replaces them
     NotebookClient(nb, kernel_name="python3", timeout=120,
                    resources={"metadata": {"path": str(tmp_path)}}).execute()
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs]
