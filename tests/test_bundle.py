@@ -50,10 +50,11 @@ def test_study_exports_each_finished_batch(published):
     assert names(manifest["runs"]) == RUNS
     for r in bd.read_runs(root):
         d = bd.run_dir(root, r["env"], r["algo"], r["seed"])
+        from mmddpg_rl.evaluation import PROTOCOLS
+
         assert {p.name for p in d.iterdir()} == {
-            "run.json", "metrics.parquet", "user_actor.pt", "disturbance.parquet",
-            "disturbance_episodes.parquet", "mismatch.parquet", "mismatch_episodes.parquet",
-            bd.CALIBRATION}
+            "run.json", "metrics.parquet", "user_actor.pt", bd.CALIBRATION,
+            *(f"{p}{s}.parquet" for p in PROTOCOLS for s in ("", "_episodes"))}
         # the run recorded the code that trained it (tag git_commit), not the exporter's
         assert len(r["commit"]) == 40 and r["commit_source"] == "tag git_commit"
         # what exported it (versions, CPU, command), and no path of this machine
