@@ -61,10 +61,14 @@ def test_study_trains_evaluates_and_restarts(tmp_path, store):
     # nothing left: a further invocation does nothing new
     out = run_recipe("study.py", study_args(tmp_path, store, 2), cwd=tmp_path).stdout
     assert "4 done, 0 evaluate, 0 resume, 0 train" in out
+    _, _, parents = study_runs(store)  # the study's parent ends with each invocation
+    assert [p.info.status for p in parents] == ["FINISHED"]
     # another training budget is another study's business
     out = run_recipe("study.py", study_args(tmp_path, store, 1, dry_run="true",
                                             total_steps=200), cwd=tmp_path).stdout
     assert "0 done, 0 evaluate, 0 resume, 2 train" in out
+    _, _, parents = study_runs(store)  # a dry run opened no parent and left none RUNNING
+    assert [p.info.status for p in parents] == ["FINISHED"]
 
 
 def test_study_rejects_bad_grid(tmp_path, store):
