@@ -8,9 +8,10 @@ from dataclasses import replace
 from torchrl.envs import EnvBase, InitTracker, TransformedEnv
 
 from ..errors import bad_value
-from .disturbance import ForceDisturbance, make_gym_env
+from .disturbance import ForceDisturbance, check_task, make_gym_env
 from .specs import TASKS, ForceSite, TaskSpec, task_from_config, task_spec
 from .torchrl_env import ADVERSARY_ACTION, USER_ACTION, DisturbedMujocoEnv
+from .transform import TwoPlayerForce, find_two_player, make_transform_env
 
 __all__ = [
     "ADVERSARY_ACTION",
@@ -20,7 +21,11 @@ __all__ = [
     "ForceDisturbance",
     "ForceSite",
     "TaskSpec",
+    "TwoPlayerForce",
     "check_env_config",
+    "check_task",
+    "find_two_player",
+    "make_transform_env",
     "task_from_config",
     "make_env",
     "make_gym_env",
@@ -44,19 +49,6 @@ def check_env_config(env_cfg) -> TaskSpec:
     task = task_from_config(env_cfg)
     check_task(task)
     return task
-
-
-def check_task(task: TaskSpec) -> None:
-    """Build the task's model once: an unknown id, body or joint is one ``ConfigError``."""
-    import gymnasium as gym
-
-    from .specs import _unknown_id
-
-    try:
-        env = make_gym_env(task)
-    except gym.error.Error:
-        raise _unknown_id(task.gym_id) from None
-    env.close()
 
 
 def make_env(

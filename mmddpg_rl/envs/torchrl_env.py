@@ -121,10 +121,7 @@ class DisturbedMujocoEnv(EnvBase):
         for i, env in enumerate(self.gym_envs):
             g, d = float(scales["gear_scale"][i]), float(scales["damping_scale"][i])
             m, f = float(model_scales[0][i]), float(model_scales[1][i])
-            if (m, f) == (1.0, 1.0) and not getattr(env, "mass_scale", None):
-                env.set_mismatch(g, d)  # the paper's two scales alone
-            else:
-                env.set_mismatch(g, d, mass_scale=m, friction_scale=f)
+            env.set_mismatch(g, d, mass_scale=m, friction_scale=f)
 
     # ------------------------------------------------------------------ dynamics
     def _shaped(self, array: np.ndarray, trailing: tuple[int, ...]) -> torch.Tensor:

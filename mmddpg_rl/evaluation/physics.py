@@ -173,12 +173,8 @@ class BatchedMujoco:
         key = (float(gear), float(damping), float(mass), float(friction))
         env = self._cells.get(key)
         if env is None:
-            if key[2:] == (1.0, 1.0):
-                env = make_gym_env(self.task, *key[:2])
-            else:
-                env = make_gym_env(self.task, *key[:2], mass_scale=key[2],
-                                   friction_scale=key[3])
-            self._cells[key] = env
+            env = self._cells[key] = make_gym_env(self.task, *key[:2], mass_scale=key[2],
+                                                  friction_scale=key[3])
         return env
 
     def model(self, i: int) -> mujoco.MjModel:

@@ -212,10 +212,7 @@ class GymnasiumRunner:
         obs = np.empty((n, self.obs_dim), np.float64)
         for i, env in enumerate(self.envs[:n]):
             g, dm, m, f = (float(v[i]) for v in scales)
-            if (m, f) == (1.0, 1.0):
-                env.set_mismatch(g, dm)
-            else:
-                env.set_mismatch(g, dm, mass_scale=m, friction_scale=f)
+            env.set_mismatch(g, dm, mass_scale=m, friction_scale=f)
             obs[i] = env.reset(seed=int(reset_seeds[i]))[0]
         device = _policy_device(policy)
         costs = np.zeros((n, steps), np.float64)
