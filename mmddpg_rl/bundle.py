@@ -633,15 +633,13 @@ class _Prepared:
     """One run's import, read and checked before anything is written to the store."""
 
     run: BundledRun
-    metrics: list
+    metrics: pd.DataFrame  # key, step, timestamp, value (checked)
     tables: dict  # artifact name (eval/<stem>.csv) -> CSV text
 
 
 def _prepare(run: BundledRun) -> _Prepared:
     run.actor_bytes()  # a plain file of bounded size (it is logged as an artifact)
-    m = run.table(METRICS)
-    metrics = [Metric(k, float(v), int(t), int(s))
-               for k, s, t, v in m[["key", "step", "timestamp", "value"]].itertuples(index=False)]
+    metrics = run.table(METRICS)[["key", "step", "timestamp", "value"]]
     tables = {}
     for name in sorted(run.files):
         if name.endswith(".parquet") and name != METRICS:
@@ -735,26 +733,26 @@ def _log_history(client: MlflowClient, run_id: str, metrics: list) -> None:
     except ImportError:  # another MLflow layout: the public call
         store = None
     if store is None or not isinstance(store, SqlAlchemyStore):
-        for i in range(0, len(metrics), _BATCH):
-            client.log_batch(run_id, metrics=metrics[i:i + _BATCH])
+        points = [Metric(k, float(v), int(t), int(s))
+                  for k, s, t, v in metrics.itertuples(index=False)]
+        for i in range(0, len(points), _BATCH):
+            client.log_batch(run_id, metrics=points[i:i + _BATCH])
         return
-    rows, latest, seen = [], {}, set()
-    for m in metrics:
-        point = (m.key, m.value, m.timestamp, m.step)
-        if point in seen:  # log_batch drops exact duplicates too
-            continue
-        seen.add(point)
-        row = {"key": m.key, "value": m.value, "timestamp": m.timestamp, "step": m.step,
-               "is_nan": False, "run_uuid": run_id}  # finite: checked by bundle_format
-        rows.append(row)
-        old = latest.get(m.key)
-        if old is None or (m.step, m.timestamp, m.value) > (old["step"], old["timestamp"],
-                                                             old["value"]):
-            latest[m.key] = row
+    # log_batch drops exact duplicates too; values are finite (checked by bundle_format)
+    frame = metrics.drop_duplicates().assign(is_nan=False, run_uuid=run_id)
+    latest = frame.sort_values(["key", "step", "timestamp", "value"], kind="stable") \
+        .groupby("key", sort=False).tail(1)
+
+    def records(f: pd.DataFrame) -> list[dict]:  # Python scalars, as the driver binds them
+        return [{"key": str(k), "step": int(s), "timestamp": int(t), "value": float(v),
+                 "is_nan": False, "run_uuid": run_id}
+                for k, s, t, v in f[["key", "step", "timestamp", "value"]].itertuples(
+                    index=False)]
+
     with store.ManagedSessionMaker() as session:
-        if rows:
-            session.execute(SqlMetric.__table__.insert(), rows)
-            session.execute(SqlLatestMetric.__table__.insert(), list(latest.values()))
+        if len(frame):
+            session.execute(SqlMetric.__table__.insert(), records(frame))
+            session.execute(SqlLatestMetric.__table__.insert(), records(latest))
 
 
 def _import_run(client: MlflowClient, exp_id: str, parent: str, root: Path, prep: _Prepared,
