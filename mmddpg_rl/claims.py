@@ -22,6 +22,11 @@ rule is fixed here, before any full-study number was seen:
   **not evaluated**;
 - a claim holds when all its statements hold, is contradicted when any is contradicted, and
   is otherwise not resolved;
+- a CI bound is a bootstrap estimate with its own Monte Carlo error (``mc_error``: from the
+  replicates' order statistics around the bound). A statement whose verdict would change
+  if a deciding bound moved by ``AT_Z`` such errors is marked **at the threshold** instead
+  of being decided by the bootstrap's RNG seed; so is a claim whose verdict depends on such
+  a statement;
 - a protocol whose every algorithm's across-seed mean cost moves less than ``FLAT_TOL``
   over the whole grid cannot separate robustness at all: its claim gets no verdict, and
   CLAIMS.md says so with the number.
@@ -51,6 +56,13 @@ from .evaluation import CALIBRATION_RESET_SEED, protocol_grid
 
 HOLDS, CONTRADICTED, UNRESOLVED, NO_VERDICT = ("holds", "contradicted", "not resolved",
                                                 "no verdict")
+AT_THRESHOLD = "at the threshold"
+#: a bound this many Monte Carlo standard errors from its threshold or closer does not
+#: decide (issue 32: over 30 bootstrap seeds some marks flipped at 2,000 replicates)
+AT_Z = 4.0
+#: bootstrap replicates: enough that every bound's Monte Carlo error is small next to the
+#: CIs (CLAIMS.md prints the largest)
+DEFAULT_REPS = 20_000
 NOT_EVALUATED = "not evaluated"
 #: a grid whose across-seed mean costs move less than this (discounted cost) for every
 #: algorithm does not separate anything: "identical to the third decimal"
@@ -122,59 +134,125 @@ class Stat:
     value: float
     low: float
     high: float
+    mc_low: float = 0.0  # Monte Carlo standard error of ``low`` (``mc_error``)
+    mc_high: float = 0.0  # ... of ``high``
 
     def text(self, digits: int = 3) -> str:
         f = report._num
         return f"{f(self.value, digits)} [{f(self.low, digits)}, {f(self.high, digits)}]"
 
+    @property
+    def mc(self) -> float:
+        """The larger Monte Carlo error of the two bounds (0 for a point without CI)."""
+        return float(np.nanmax([self.mc_low, self.mc_high, 0.0]))
 
-def _ci(samples: np.ndarray, confidence: float) -> tuple[float, float]:
-    # picks replicate values (no interpolation), so an infinite ratio replicate stays one
+
+def mc_error(samples: np.ndarray, q: float) -> float:
+    """Monte Carlo standard error of the ``q``-quantile of ``samples`` (bootstrap
+    replicates), distribution-free: half the distance between the order statistics at
+    ``B·q ± sqrt(B·q·(1 − q))``, the ranks within which the quantile of another draw of
+    ``B`` replicates falls about two times in three. Infinite replicates give ``inf``."""
+    s = np.sort(samples[~np.isnan(samples)])
+    n = len(s)
+    if n < 2:
+        return np.nan
+    half = np.sqrt(n * q * (1 - q))
+    lo = s[int(np.clip(np.floor(n * q - half), 0, n - 1))]
+    hi = s[int(np.clip(np.ceil(n * q + half), 0, n - 1))]
+    if lo == hi:  # also two equal infinities
+        return 0.0
+    return float((hi - lo) / 2)
+
+
+def _ci(samples: np.ndarray, confidence: float, method: str = "inverted_cdf"
+        ) -> tuple[float, float, float, float]:
+    """``(low, high, mc_low, mc_high)``: the CI's bounds and their Monte Carlo errors.
+    ``inverted_cdf`` picks replicate values (no interpolation), so an infinite ratio
+    replicate stays one."""
     samples = samples[~np.isnan(samples)]
     if not len(samples):
-        return np.nan, np.nan
-    q = np.quantile(samples, [(1 - confidence) / 2, (1 + confidence) / 2],
-                    method="inverted_cdf")
-    return float(q[0]), float(q[1])
+        return np.nan, np.nan, np.nan, np.nan
+    qs = [(1 - confidence) / 2, (1 + confidence) / 2]
+    q = np.quantile(samples, qs, method=method)
+    return float(q[0]), float(q[1]), mc_error(samples, qs[0]), mc_error(samples, qs[1])
+
+
+#: replicates drawn at once (memory: a chunk of a 10-seed, 25-cell grid is 40 MB)
+CHUNK = 20_000
+#: a statement at the threshold is drawn again with this many times the replicates (its
+#: bounds' Monte Carlo errors ~3 times smaller) before it is left at the threshold
+REFINE = 10
 
 
 class Bootstrap:
-    """Seed bootstrap with one generator per named statistic (``report._rng``)."""
+    """Seed bootstrap with one generator per named statistic (``report._rng``), drawn in
+    chunks of ``CHUNK`` replicates (one chunk: the draws of a single call)."""
 
     def __init__(self, reps: int, seed: int, confidence: float):
         self.reps, self.seed, self.confidence = reps, seed, confidence
 
-    def _draw(self, m: np.ndarray, *names: str) -> np.ndarray:
-        return report.resample_seeds(m, self.reps, report._rng(self.seed, *names))
+    def more(self, factor: int) -> "Bootstrap":
+        return Bootstrap(self.reps * factor, self.seed, self.confidence)
+
+    def _chunks(self):
+        return [min(CHUNK, self.reps - start) for start in range(0, self.reps, CHUNK)]
+
+    def _replicates(self, fn: Callable, m: np.ndarray, rng) -> list[np.ndarray]:
+        return [fn(report.resample_seeds(m, k, rng)) for k in self._chunks()]
 
     def one(self, fn: Callable, m: np.ndarray, *names: str) -> Stat:
-        return Stat(float(fn(m)), *_ci(fn(self._draw(m, *names)), self.confidence))
+        boot = self._replicates(fn, m, report._rng(self.seed, *names))
+        return Stat(float(fn(m)), *_ci(np.concatenate(boot), self.confidence))
+
+    def _pair(self, fn, a, b, names) -> tuple[np.ndarray, np.ndarray]:
+        ra, rb = report._rng(self.seed, "a", *names), report._rng(self.seed, "b", *names)
+        return (np.concatenate(self._replicates(fn, a, ra)),
+                np.concatenate(self._replicates(fn, b, rb)))
 
     def diff(self, fn, a, b, *names) -> Stat:
-        boot = fn(self._draw(a, "a", *names)) - fn(self._draw(b, "b", *names))
-        return Stat(float(fn(a) - fn(b)), *_ci(boot, self.confidence))
+        ba, bb = self._pair(fn, a, b, names)
+        return Stat(float(fn(a) - fn(b)), *_ci(ba - bb, self.confidence))
 
     def ratio(self, fn, a, b, *names) -> Stat:
+        ba, bb = self._pair(fn, a, b, names)
         with np.errstate(divide="ignore", invalid="ignore"):
-            boot = fn(self._draw(a, "a", *names)) / fn(self._draw(b, "b", *names))
+            boot = ba / bb
             point = float(fn(a) / fn(b)) if fn(b) != 0 else (np.nan if fn(a) == 0 else np.inf)
         return Stat(point, *_ci(boot, self.confidence))
 
     def improvement(self, a, b, *names) -> Stat:
-        point, lo, hi = report.improvement_interval(
-            a, b, reps=self.reps, rng=report._rng(self.seed, "poi", *names),
-            confidence=self.confidence)
-        return Stat(point, lo, hi)
+        rng = report._rng(self.seed, "poi", *names)
+        parts = [report.improvement_samples(a, b, reps=k, rng=rng) for k in self._chunks()]
+        # linear quantiles, as the report's table of P(lower) has them
+        samples = np.concatenate([p[1] for p in parts])
+        return Stat(parts[0][0], *_ci(samples, self.confidence, method="linear"))
 
 
 # =========================================================================== verdicts
+def possible_below(stat: Stat, threshold: float) -> frozenset[str]:
+    """The verdicts of "the CI lies below ``threshold``" (``holds``; above: ``contradicted``;
+    else ``not resolved``) that the CI's bounds allow when each may move by ``AT_Z`` of
+    its Monte Carlo errors: one verdict when the bootstrap's RNG cannot change it."""
+    hi_m, lo_m = AT_Z * np.nan_to_num(stat.mc_high), AT_Z * np.nan_to_num(stat.mc_low)
+    out = set()
+    if stat.high - hi_m < threshold:
+        out.add(HOLDS)
+    if stat.low + lo_m > threshold:
+        out.add(CONTRADICTED)
+    if stat.high + hi_m >= threshold and stat.low - lo_m <= threshold:
+        out.add(UNRESOLVED)
+    return frozenset(out or {UNRESOLVED})  # NaN bounds: nothing decides
+
+
+def decided(possible: frozenset[str]) -> str:
+    """The one possible verdict, else ``at the threshold``."""
+    return next(iter(possible)) if len(possible) == 1 else AT_THRESHOLD
+
+
 def below(stat: Stat, threshold: float) -> str:
-    """``holds`` if the CI lies below ``threshold``, ``contradicted`` if above."""
-    if stat.high < threshold:
-        return HOLDS
-    if stat.low > threshold:
-        return CONTRADICTED
-    return UNRESOLVED
+    """``holds`` if the CI lies below ``threshold``, ``contradicted`` if above, ``at the
+    threshold`` if the bootstrap's Monte Carlo error could tip it (``possible_below``)."""
+    return decided(possible_below(stat, threshold))
 
 
 def has_enough_seeds(*matrices: np.ndarray) -> bool:
@@ -194,6 +272,22 @@ def combine(verdicts: Sequence[str]) -> str:
     return HOLDS if all(v == HOLDS for v in verdicts) else UNRESOLVED
 
 
+def combine_possible(possibles: Sequence[frozenset[str]]) -> frozenset[str]:
+    """Every verdict ``combine`` can give when each statement takes any of its possible
+    verdicts (all holds -> holds; any contradicted -> contradicted; else not resolved)."""
+    if not possibles:
+        return frozenset({UNRESOLVED})
+    out = set()
+    if any(CONTRADICTED in p for p in possibles):
+        out.add(CONTRADICTED)
+    if not any(p == {CONTRADICTED} for p in possibles):
+        if all(HOLDS in p for p in possibles):
+            out.add(HOLDS)
+        if any(UNRESOLVED in p for p in possibles):
+            out.add(UNRESOLVED)
+    return frozenset(out)
+
+
 @dataclass
 class Statement:
     text: str
@@ -201,6 +295,15 @@ class Statement:
     stats: list[tuple[str, Stat]]  # (name, value with CI)
     verdict: str
     lean: Optional[str] = None  # see ``lean``: where an unresolved comparison points
+    # the verdicts the bounds' Monte Carlo errors allow (``possible_below``); one unless
+    # the verdict is at the threshold
+    possible: Optional[frozenset] = None
+
+    def __post_init__(self):
+        if self.possible is None:
+            if self.verdict == AT_THRESHOLD:
+                raise ValueError("a statement at the threshold needs its possible verdicts")
+            self.possible = frozenset({self.verdict})
 
 
 @dataclass
@@ -220,7 +323,7 @@ class Claim:
             return NOT_EVALUATED
         if self.flat:
             return NO_VERDICT
-        v = combine([s.verdict for s in self.statements])
+        v = decided(combine_possible([s.possible for s in self.statements]))
         seeds = f"{self.seeds} seed" + ("" if self.seeds == 1 else "s")
         return f"not resolved at {seeds}" if v == UNRESOLVED else v
 
@@ -228,9 +331,9 @@ class Claim:
         """How many statements hold / are contradicted / are not resolved, and how many of
         the unresolved ones lean (``lean``), for the summary table."""
         n = {v: sum(s.verdict == v for s in self.statements)
-             for v in (HOLDS, CONTRADICTED, UNRESOLVED)}
+             for v in (HOLDS, CONTRADICTED, UNRESOLVED, AT_THRESHOLD)}
         leans = [s.lean.split(":")[0] for s in self.statements if s.lean]
-        text = f"{n[HOLDS]} / {n[CONTRADICTED]} / {n[UNRESOLVED]}"
+        text = f"{n[HOLDS]} / {n[CONTRADICTED]} / {n[UNRESOLVED]} / {n[AT_THRESHOLD]}"
         return text + "".join(f"; {leans.count(x)} {x}" for x in dict.fromkeys(leans))
 
 
@@ -241,13 +344,18 @@ class Evidence:
     def __init__(self, study: report.Study, boot: Bootstrap, bundle: Path | None = None):
         self.study, self.boot, self.bundle = study, boot, bundle
         self._episodes: dict[tuple[str, str], pd.DataFrame] = {}
+        self._cache: dict[tuple, np.ndarray] = {}  # matrices and shifts: pure in their keys
 
     def has(self, env: str, protocol: str, algo: str) -> bool:
         t = self.study.tables.get((env, protocol))
         return t is not None and (t["algo"] == algo).any()
 
     def matrix(self, env: str, protocol: str, algo: str) -> np.ndarray:
-        return report.score_matrix(self.study, env, protocol, algo)
+        key = ("matrix", env, protocol, algo)
+        if key not in self._cache:
+            self._cache[key] = report.score_matrix(self.study, env, protocol, algo)
+            self._cache[key].flags.writeable = False  # shared between statements
+        return self._cache[key]
 
     def attack_bounds(self, env: str, algo: str) -> list[float]:
         a = self.study.attack
@@ -294,6 +402,13 @@ class Evidence:
         """Per-seed mean change of cost from nominal ``[seeds, configurations]``, paired by
         episode: each configuration's episodes minus the nominal cell's episodes of the same
         reset seed (so only the episodes both evaluated count)."""
+        key = ("shifts", env, protocol, algo)
+        if key not in self._cache:
+            self._cache[key] = self._shifts(env, protocol, algo)
+            self._cache[key].flags.writeable = False
+        return self._cache[key]
+
+    def _shifts(self, env: str, protocol: str, algo: str) -> np.ndarray:
         ep = self.episodes(env, protocol, algo)
         nom = self.episodes(env, "mismatch", algo)
         seeds = sorted(self.study.tables[(env, protocol)].query("algo == @algo")["seed"].unique())
@@ -371,24 +486,47 @@ def lean(by_difference: str, by_p: str) -> Optional[str]:
     return f"leans {side}: only the CI of {which} is past its threshold"
 
 
-def _lower(ev: Evidence, ma, mb, env, protocol, a, b) -> tuple[Stat, Stat, str, Optional[str]]:
-    """The comparison rule on score matrices: difference of means, P(lower), verdict, lean."""
-    d = ev.boot.diff(grid_mean, ma, mb, "mean", env, protocol, a, b)
-    p = ev.boot.improvement(ma, mb, env, protocol, a, b)
-    va, vp = below(d, 0.0), below(Stat(-p.value, -p.high, -p.low), -0.5)  # P above ½
+AT_THRESHOLD_LEAN = ("at the threshold: whether it leans depends on the bootstrap's draws "
+                     "(a bound within its Monte Carlo error of its threshold)")
+
+
+def _lower(boot: Bootstrap, ma, mb, env, protocol, a, b
+           ) -> tuple[Stat, Stat, frozenset, Optional[str]]:
+    """The comparison rule on score matrices: difference of means, P(lower), the possible
+    verdicts (both CIs must agree), lean."""
+    d = boot.diff(grid_mean, ma, mb, "mean", env, protocol, a, b)
+    p = boot.improvement(ma, mb, env, protocol, a, b)
+    pa = possible_below(d, 0.0)
+    pp = possible_below(Stat(-p.value, -p.high, -p.low, p.mc_high, p.mc_low), -0.5)  # P > ½
     if not has_enough_seeds(ma, mb):  # too few seeds: no verdict and no lean
-        return d, p, UNRESOLVED, None
-    return d, p, va if va == vp else UNRESOLVED, lean(va, vp)  # both must agree
+        return d, p, frozenset({UNRESOLVED}), None
+    verdicts = frozenset(va if va == vp else UNRESOLVED for va in pa for vp in pp)
+    leans = {lean(va, vp) for va in pa for vp in pp}
+    if len(verdicts) > 1 or len(leans) > 1:
+        return d, p, verdicts, (AT_THRESHOLD_LEAN if len(leans) > 1 and len(verdicts) == 1
+                                else None)
+    return d, p, verdicts, leans.pop()
+
+
+def _settle(ev: Evidence, compute: Callable) -> tuple:
+    """``compute(boot)`` (a tuple ending in the possible verdicts and the lean) with the
+    study's bootstrap, and again with ``REFINE`` times its replicates when the first is at
+    the threshold: more draws decide every statement whose bound is not really at it."""
+    out = compute(ev.boot)
+    if len(out[-2]) > 1 or out[-1] == AT_THRESHOLD_LEAN:
+        out = compute(ev.boot.more(REFINE))
+    return out
 
 
 def lower_cost(ev: Evidence, env, protocol, a, b) -> Statement:
     """A's mean cost over the grid is lower than B's (difference of means and P(better))."""
-    d, p, verdict, leaning = _lower(ev, ev.matrix(env, protocol, a),
-                                    ev.matrix(env, protocol, b), env, protocol, a, b)
+    d, p, possible, leaning = _settle(ev, lambda boot: _lower(
+        boot, ev.matrix(env, protocol, a), ev.matrix(env, protocol, b), env, protocol, a, b))
     la, lb = report.algo_label(a), report.algo_label(b)
     return Statement(f"{la} has a lower mean cost than {lb} ({env}, {protocol})",
                      "difference of grid means; P(cost lower)",
-                     [(f"mean {la} − mean {lb}", d), (f"P({la} < {lb})", p)], verdict, leaning)
+                     [(f"mean {la} − mean {lb}", d), (f"P({la} < {lb})", p)],
+                     decided(possible), leaning, possible)
 
 
 def smaller(ev: Evidence, fn, what: str, env, protocol, a, b, *, ratio=False,
@@ -398,15 +536,21 @@ def smaller(ev: Evidence, fn, what: str, env, protocol, a, b, *, ratio=False,
     get = ev.shifts if paired else ev.matrix
     ma, mb = get(env, protocol, a), get(env, protocol, b)
     la, lb = report.algo_label(a), report.algo_label(b)
-    if ratio:
-        s = ev.boot.ratio(fn, ma, mb, what, env, protocol, a, b)
-        name, verdict = f"{what} {la} / {lb}", below(s, 1.0)
-    else:
-        s = ev.boot.diff(fn, ma, mb, what, env, protocol, a, b)
-        name, verdict = f"{what} {la} − {lb}", below(s, 0.0)
+    name = f"{what} {la} / {lb}" if ratio else f"{what} {la} − {lb}"
+
+    def compute(boot):
+        if ratio:
+            s = boot.ratio(fn, ma, mb, what, env, protocol, a, b)
+            return s, possible_below(s, 1.0), None
+        s = boot.diff(fn, ma, mb, what, env, protocol, a, b)
+        return s, possible_below(s, 0.0), None
+
+    s, possible, _ = _settle(ev, compute)
+    if not has_enough_seeds(ma, mb):
+        possible = frozenset({UNRESOLVED})
     return Statement(f"{la} has a smaller {what} than {lb} ({env}, {protocol})",
                      ("ratio" if ratio else "difference") + f" of {what}", [(name, s)],
-                     enough_seeds(verdict, ma, mb))
+                     decided(possible), possible=possible)
 
 
 # =========================================================================== the claims
@@ -530,18 +674,21 @@ def claim_c4(ev: Evidence, bundle: Path) -> Claim:
                 claim.notes.append(f"{env} {label}: final saturation {s.text()}, final force "
                                    f"norm / largest {n.text()}")
                 continue
+            enough = has_enough_seeds(sat)
+            runaway = possible_below(s, RUNAWAY_SATURATION) if enough else {UNRESOLVED}
             claim.statements.append(Statement(
                 f"{label}'s adversary does not run away ({env}): final saturation below "
                 f"{RUNAWAY_SATURATION:g}", "mean over seeds, last "
                 f"{FINAL_PHASE:.0%} of training", stats[:1],
-                enough_seeds(below(s, RUNAWAY_SATURATION), sat)))
-            collapsed = below(n, COLLAPSE_NORM)
+                decided(frozenset(runaway)), possible=frozenset(runaway)))
+            flip = {HOLDS: CONTRADICTED, CONTRADICTED: HOLDS, UNRESOLVED: UNRESOLVED}
+            collapse = (frozenset(flip[v] for v in possible_below(n, COLLAPSE_NORM))
+                        if has_enough_seeds(norm) else frozenset({UNRESOLVED}))
             claim.statements.append(Statement(
                 f"{label}'s adversary does not collapse ({env}): final force norm above "
                 f"{COLLAPSE_NORM:g} of its largest value", "mean over seeds, last "
-                f"{FINAL_PHASE:.0%} of training", stats[1:],
-                enough_seeds({HOLDS: CONTRADICTED, CONTRADICTED: HOLDS}.get(collapsed,
-                                                                            UNRESOLVED), norm)))
+                f"{FINAL_PHASE:.0%} of training", stats[1:], decided(collapse),
+                possible=collapse))
             claim.seeds = len(end) if not claim.seeds else min(claim.seeds, len(end))
         if (env, "mmddpg") in ends and (env, "rarl") in ends:
             d = ev.boot.diff(grid_mean, ends[(env, "mmddpg")][["saturation"]].to_numpy(),
@@ -552,14 +699,15 @@ def claim_c4(ev: Evidence, bundle: Path) -> Claim:
 
 def lower_rise(ev: Evidence, env: str, a: str, b: str, bounds: Sequence[float]) -> Statement:
     """A's cost rises less than B's under the trained attacker, over ``bounds``."""
-    d, p, verdict, leaning = _lower(ev, ev.attack_rise(env, a, bounds),
-                                    ev.attack_rise(env, b, bounds), env, "attack", a, b)
+    d, p, possible, leaning = _settle(ev, lambda boot: _lower(
+        boot, ev.attack_rise(env, a, bounds), ev.attack_rise(env, b, bounds), env, "attack",
+        a, b))
     la, lb = report.algo_label(a), report.algo_label(b)
     at = ", ".join(f"{x:g} N" for x in bounds)
     return Statement(f"{la}'s cost rises less than {lb}'s under a trained attacker ({env}, "
                      f"bounds {at})", "difference of mean rises over the bounds; P(rise lower)",
-                     [(f"rise {la} − rise {lb}", d), (f"P({la} < {lb})", p)], verdict,
-                     leaning)
+                     [(f"rise {la} − rise {lb}", d), (f"P({la} < {lb})", p)],
+                     decided(possible), leaning, possible)
 
 
 ATTACK_TITLE = ("trained attacker: MMDDPG's cost rises least (rise: the mean cost against "
@@ -680,7 +828,7 @@ class ClaimsResult:
     boot: Bootstrap
 
 
-def check_claims(bundle: str | Path, *, reps: int = 2000, seed: int = 0,
+def check_claims(bundle: str | Path, *, reps: int = DEFAULT_REPS, seed: int = 0,
                  confidence: float = 0.95) -> ClaimsResult:
     """Every claim's statements, statistics and verdicts, from ``bundle``."""
     if isinstance(reps, bool) or not isinstance(reps, int) or reps < 1:
@@ -688,8 +836,12 @@ def check_claims(bundle: str | Path, *, reps: int = 2000, seed: int = 0,
     if not 0 < confidence < 1:
         raise bad_value("confidence", confidence, "a number in (0, 1)")
     root = Path(bundle)
-    study = load_bundle(root)
-    ev = Evidence(study, Bootstrap(reps, seed, confidence), root)
+    return claims_of(load_bundle(root), root, Bootstrap(reps, seed, confidence))
+
+
+def claims_of(study: report.Study, root: Path, boot: Bootstrap) -> ClaimsResult:
+    """``check_claims`` on a study already loaded from the bundle ``root``."""
+    ev = Evidence(study, boot, root)
     claims = []
     if ev.has("reacher", "disturbance", "mmddpg"):
         claims.append(claim_c1(ev))
@@ -705,7 +857,8 @@ def check_claims(bundle: str | Path, *, reps: int = 2000, seed: int = 0,
 # =========================================================================== CLAIMS.md
 RULE = ("Fixed in `mmddpg_rl/claims.py` before the full study's numbers were seen:\n\n"
         + __doc__[__doc__.index("- a comparison"):].strip().replace("``FLAT_TOL``",
-                                                                   f"{FLAT_TOL:g}"))
+                                                                   f"{FLAT_TOL:g}")
+        .replace("``AT_Z``", f"{AT_Z:g}").replace(" (``mc_error``: ", " ("))
 
 
 LEANING = ("**Leaning** (added after the full study's numbers were seen, so it decides "
@@ -713,6 +866,44 @@ LEANING = ("**Leaning** (added after the full study's numbers were seen, so it d
            "difference's or P(lower)'s, is past its threshold is marked *leans holds* or "
            "*leans contradicted* in its table and counted in the summary. It shows where more "
            "seeds may decide; no verdict above or below uses it.")
+
+
+def _mc_line(res: ClaimsResult) -> str:
+    """How large the bootstrap's Monte Carlo errors are, over every statement's bounds."""
+    stats = [v for c in res.claims for s in c.statements for _, v in s.stats]
+    if not stats:
+        return ""
+    worst = max(stats, key=lambda v: v.mc)
+    width = [v.mc / (v.high - v.low) for v in stats
+             if np.isfinite(v.mc) and np.isfinite(v.high - v.low) and v.high > v.low]
+    at = sum(s.verdict == AT_THRESHOLD for c in res.claims for s in c.statements)
+    return (f"Monte Carlo error of the CI bounds (each bound's standard error over bootstrap "
+            f"draws, from the replicates' order statistics around it; column *MC error*): at "
+            f"most {worst.mc:.2g}, and at most {100 * max(width, default=0):.2g} % of its "
+            f"CI's width. A verdict that a bound moved by {AT_Z:g} such errors would change "
+            f"is marked *{AT_THRESHOLD}* ({at} statement{'' if at == 1 else 's'}); no other "
+            "mark depends on the bootstrap's seed.")
+
+
+def _versions_lines(bundle: Path) -> list[str]:
+    """What the bundle records of the installs behind its numbers (no invented provenance:
+    a run that records none says so)."""
+    from .replay import versions_of
+
+    v = versions_of(bundle)
+    lines = ["## Versions", ""]
+    for what, runs in v["trained"].items():
+        lines.append(f"- trained and evaluated under: {what} ({len(runs)} runs)"
+                     if what != "not recorded" else
+                     f"- trained and evaluated under: not recorded by the runs ({len(runs)} "
+                     "runs; they were exported before runs recorded their versions)")
+    for e in v["reevaluated"]:
+        ver = ", ".join(f"{k} {x}" for k, x in e["versions"].items())
+        lines.append(f"- {e['env']} {' and '.join(e['protocols'])} tables re-evaluated under "
+                     f"the lock (requirements/lock.txt): {ver}; commit {e['commit'][:12]} "
+                     f"(`{e['command']}`, {len(next(iter(e['changes'].values()))['runs'])} "
+                     "runs)")
+    return lines + [""]
 
 
 def markdown(res: ClaimsResult) -> str:
@@ -727,9 +918,11 @@ def markdown(res: ClaimsResult) -> str:
              "configurations of the across-seed std of per-seed mean costs (the paper's "
              "error bars). Sensitivity: the mean change of cost from the nominal cost (no force, "
              "nominal gear and damping), each episode paired with the nominal episode of the "
-             "same reset seed, per seed.", "", "## Verdict rule", "", RULE, "", LEANING, "",
+             "same reset seed, per seed.", "", _mc_line(res), "",
+             *_versions_lines(res.bundle), "## Verdict rule", "", RULE, "", LEANING, "",
              "## Summary", ""]
-    lines += md(["claim", "what", "verdict", "statements: held / contradicted / not resolved"],
+    lines += md(["claim", "what", "verdict",
+                 "statements: held / contradicted / not resolved / at the threshold"],
                 [[c.key, c.title, f"**{c.verdict}**", c.tally() if c.statements else ""]
                  for c in res.claims]
                 + [[f"nominal {r['env']}", "our DDPG's nominal cost no worse than SB3 "
@@ -746,9 +939,13 @@ def markdown(res: ClaimsResult) -> str:
                       "robustness.", ""]
         lines += [f"- {n}" for n in c.notes] + ([""] if c.notes else [])
         if c.statements:
-            lines += md(["statement", "statistic", f"value [{conf} CI]", "verdict"],
+            lines += md(["statement", "statistic", f"value [{conf} CI]", "MC error",
+                         "verdict"],
                         [[s.text, s.statistic, "; ".join(f"{n} = {v.text()}" for n, v in s.stats),
-                          s.verdict + (f" ({s.lean})" if s.lean else "")]
+                          " ; ".join(f"{v.mc:.1g}" for _, v in s.stats),
+                          s.verdict + (f" ({s.lean})" if s.lean else "")
+                          + (" (" + " or ".join(sorted(s.possible)) + " by the draws)"
+                             if s.verdict == AT_THRESHOLD else "")]
                          for s in c.statements])
     lines += ["## Sensitivity per protocol", "",
               "How far each protocol moves each algorithm's cost from its nominal cost, "
@@ -798,7 +995,7 @@ def write_claims(bundle: str | Path, out: str | Path | None = None, **kwargs) ->
 class ClaimsConfig:
     bundle: Optional[str] = None  # the results bundle (required)
     output: Optional[str] = None  # None: <bundle>/CLAIMS.md
-    bootstrap_reps: int = 2000
+    bootstrap_reps: int = DEFAULT_REPS
     bootstrap_seed: int = 0
     confidence: float = 0.95
 

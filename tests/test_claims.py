@@ -71,9 +71,11 @@ def write_bundle(root, cost, adversary=(0.1, 0.3), seeds=SEEDS, rise=None,
                                  for c, x in r.items()]
                     pd.DataFrame(rows).to_parquet(d / "attack.parquet", index=False)
                 info = {"env": env, "algo": algo, "seed": seed, "run_id": f"{env}{algo}{seed}",
-                        "experiment": "x", "start_time": 0, "commit": "0" * 40,
+                        "experiment": "x", "status": "FINISHED", "start_time": 0,
+                        "end_time": 1, "commit": "0" * 40,
                         "tags": {"study": "syn", "eval_episodes": "2"},
-                        "params": {"total_steps": "1000"}}
+                        "params": {"total_steps": "1000"}, "config": {},
+                        "counters": {"step": 1000}}
                 (d / "run.json").write_text(json.dumps(info))
     bd.write_manifest(root, "syn")
     return root
@@ -243,7 +245,7 @@ def test_an_unresolved_comparison_says_which_way_it_leans(tmp_path):
         "leans holds: only the CI of P(lower) is past its threshold"}, a.statements
     md = claims.markdown(res)
     assert "| not resolved (leans holds: only the CI of P(lower) is past its threshold) |" in md
-    assert "| 0 / 0 / 4; 4 leans holds |" in md and "**Leaning**" in md
+    assert "| 0 / 0 / 4 / 0; 4 leans holds |" in md and "**Leaning**" in md
     assert claims.lean(claims.HOLDS, claims.HOLDS) is None
     assert claims.lean(claims.HOLDS, claims.CONTRADICTED) == "the two CIs point opposite ways"
 
@@ -314,3 +316,42 @@ def test_bad_input_is_a_clear_error(tmp_path):
     with pytest.raises(ConfigError, match=r"lacks the per-episode costs of pusher disturbance "
                        r"or of its nominal mismatch cell for DDPG seeds \[1\]"):
         claims.check_claims(root, reps=REPS)
+
+
+def test_a_bound_within_its_monte_carlo_error_of_the_threshold_decides_nothing():
+    """A CI bound is itself an estimate: one that its Monte Carlo error could carry past the
+    threshold leaves the statement at the threshold, whatever side it fell on this time."""
+    replicates = np.arange(20_000, dtype=np.float64)
+    # the 2.5 % quantile's rank moves by sqrt(B q (1 - q)) = 22 between draws of B replicates
+    assert claims.mc_error(replicates, 0.025) == pytest.approx(22.5, abs=1)
+    assert claims.mc_error(np.full(100, 0.5), 0.025) == 0.0
+    near = claims.Stat(-0.3, -0.5, -0.001, 0.002, 0.002)
+    assert claims.below(near, 0.0) == claims.AT_THRESHOLD
+    assert claims.possible_below(near, 0.0) == {claims.HOLDS, claims.UNRESOLVED}
+    assert claims.below(claims.Stat(-0.3, -0.5, -0.001, 1e-5, 1e-5), 0.0) == claims.HOLDS
+    assert claims.below(claims.Stat(0.3, 0.001, 0.5, 1e-3, 1e-3), 0.0) == claims.AT_THRESHOLD
+    assert claims.below(claims.Stat(0.0, -0.1, 0.1, 0.01, 0.01), 0.0) == claims.UNRESOLVED
+    # a claim is at the threshold when its verdict depends on such a statement
+    h, u, c = ({claims.HOLDS}, {claims.UNRESOLVED}, {claims.CONTRADICTED})
+    at = {claims.HOLDS, claims.UNRESOLVED}
+    assert claims.combine_possible([frozenset(h), frozenset(at)]) == at
+    assert claims.combine_possible([frozenset(c), frozenset(at)]) == c
+    assert claims.combine_possible([frozenset(u), frozenset(at)]) == u
+
+
+def test_the_published_marks_do_not_depend_on_the_bootstrap_seed():
+    """Issue 32: over 30 bootstrap seeds at 2,000 replicates, some of results/paper's marks
+    flipped. Now every statement's verdict and lean and every claim's verdict are the same
+    under three bootstrap seeds, and CLAIMS.md prints the Monte Carlo errors."""
+    from conftest import ROOT
+
+    root = ROOT / "results" / "paper"
+    study = bd.load_bundle(root)
+    marks = []
+    for seed in (0, 1, 2):
+        res = claims.claims_of(study, root, claims.Bootstrap(claims.DEFAULT_REPS, seed, 0.95))
+        marks.append({c.key: (c.verdict, [(s.text, s.verdict, s.lean) for s in c.statements])
+                      for c in res.claims})
+    assert marks[1] == marks[0] and marks[2] == marks[0]
+    md = claims.markdown(res)
+    assert "Monte Carlo error of the CI bounds" in md and "| MC error |" in md

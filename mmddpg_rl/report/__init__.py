@@ -28,6 +28,7 @@ from .render import (_ci, _md_table, _num, _pm, attack_figure, log_report, make_
 from .schema import ReportConfig, ReportMlflowConfig, register_report_config
 from .statistics import (ATTACK_STATS, Tables, _improvement, _percentile_ci, _rng,
                          attack_matrix, attack_summary, compute_tables, improvement_interval,
+                         improvement_samples,
                          iqm_interval, learning_curve, resample_seeds, score_matrix)
 
 __all__ = [
@@ -39,6 +40,7 @@ __all__ = [
     "attack_summary",
     "compute_tables",
     "improvement_interval",
+    "improvement_samples",
     "iqm_interval",
     "resample_seeds",
     "learning_curve",

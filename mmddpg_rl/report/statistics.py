@@ -73,13 +73,22 @@ def improvement_interval(costs_x: np.ndarray, costs_y: np.ndarray, *, reps: int,
     resamples each algorithm's training seeds independently of the other's (separate
     training runs), each jointly across configurations (``resample_seeds``).
     """
+    point, samples = improvement_samples(costs_x, costs_y, reps=reps, rng=rng)
+    return (point, *_percentile_ci(samples, confidence))
+
+
+def improvement_samples(costs_x: np.ndarray, costs_y: np.ndarray, *, reps: int,
+                        rng: np.random.Generator) -> tuple[float, np.ndarray]:
+    """``P(cost_X < cost_Y)`` and its ``reps`` bootstrap replicates (``improvement_interval``'s
+    resampling), for a caller that needs more of them than two quantiles."""
     sx, sy = -np.asarray(costs_x, np.float64), -np.asarray(costs_y, np.float64)
     point = float(rly.probability_of_improvement(sx, sy))
     bx = resample_seeds(sx, reps, rng)
     by = resample_seeds(sy, reps, rng)
+    # in blocks: the pairwise comparison is [block, seeds_x, seeds_y, configurations]
     samples = np.concatenate([_improvement(bx[i:i + 250], by[i:i + 250])
                               for i in range(0, reps, 250)])
-    return (point, *_percentile_ci(samples, confidence))
+    return point, samples
 
 
 def score_matrix(study: Study, env: str, protocol: str, algo: str) -> np.ndarray:
