@@ -6,7 +6,7 @@ defaults:
 
 bundle: null           # the results bundle directory (required)
 output: null           # null: <bundle>/CLAIMS.md
-bootstrap_reps: 2000   # seed-bootstrap replicates of every CI
+bootstrap_reps: 20000  # seed-bootstrap replicates of every CI (their Monte Carlo error: CLAIMS.md)
 bootstrap_seed: 0      # same seed, same CIs
 confidence: 0.95
 
