@@ -36,6 +36,16 @@ def published(tmp_path_factory, _template_store):
     return tmp, uri, tmp / "bundle", out
 
 
+def machine_paths(value, where="") -> list[str]:
+    """Where in a JSON value an absolute path of this machine appears."""
+    if isinstance(value, dict):
+        return [p for k, v in value.items() for p in machine_paths(v, f"{where}.{k}")]
+    if isinstance(value, list):
+        return [p for i, v in enumerate(value) for p in machine_paths(v, f"{where}[{i}]")]
+    return [f"{where}={value}"] if isinstance(value, str) and any(
+        m in value for m in ("/tmp/", "/work/", "/home/", "/root/", "sqlite:///")) else []
+
+
 def names(runs) -> set[str]:
     return {f"{r['env']}/{r['algo']}/seed{r['seed']}" for r in runs}
 
@@ -60,8 +70,7 @@ def test_study_exports_each_finished_batch(published):
         # what exported it (versions, CPU, command), and no path of this machine
         assert {"python", "torch", "torchrl", "tensordict", "gymnasium", "mujoco", "numpy",
                 "cpu", "command"} <= set(r["exported_with"])
-        text = (d / "run.json").read_text()
-        assert str(tmp) not in text and "sqlite:" not in text and "/tmp/" not in text
+        assert machine_paths(json.loads((d / "run.json").read_text())) == []
         assert r["tags"]["evaluated"] == "true" and r["params"]["total_steps"] == "150"
         m = pd.read_parquet(d / "metrics.parquet")
         assert m.loc[m["key"] == report.CURVE_METRIC, "step"].tolist() == [50, 100, 150]
