@@ -243,36 +243,87 @@ def markdown(cfg, tab: pd.DataFrame, per_seed: pd.DataFrame, zero: pd.DataFrame,
     return "\n".join(lines)
 
 
-def figure(curves: pd.DataFrame, path: Path) -> None:
+def variant_labels(runs: pd.DataFrame) -> dict[str, str]:
+    """``{variant: what it is}`` from the runs' ``eps`` and ``floor`` (the overrides), for
+    the figure's legend: "ε = 1e-06, no floor", "ε = 1e-06, floor ρ = 0.1"."""
+    out = {}
+    for v, g in runs.groupby("variant", sort=False):
+        eps, floor = float(g["eps"].iloc[0]), float(g["floor"].iloc[0])
+        out[v] = f"ε = {eps:g}, " + (f"floor ρ = {floor:g}" if floor else "no floor")
+    return out
+
+
+def figure(curves: pd.DataFrame, path: Path, labels: dict[str, str] | None = None,
+           title: str | None = None) -> None:
+    """Learning curve, user-gradient spikes and adversary force per env and variant, mean
+    over seeds with the seeds' range; ``labels`` name the variants in the one legend."""
     from . import plots
 
     import matplotlib.pyplot as plt
 
-    metrics = [("train/episode_discounted_cost", "episode discounted cost", False),
-               ("train/user_grad_norm_max", "user grad norm, interval max", True),
-               ("train/adversary_norm", "mean ‖μ(s)‖ (N)", False)]
+    labels = labels or {}
+    metrics = [("train/episode_discounted_cost", "training-episode discounted cost", False),
+               ("train/user_grad_norm_max", "user gradient norm, max per 1000 updates", True),
+               ("train/adversary_norm", "adversary force ‖μ(s)‖ (N), mean", False)]
     envs = sorted(curves.env.unique())
     fig, axes = plt.subplots(len(envs), len(metrics), figsize=(5 * len(metrics), 3.4 * len(envs)),
                              squeeze=False)
+    # variants in the order of their labels' ε, the floor last: one colour each everywhere
+    order = sorted(curves.variant.unique(), key=lambda v: (labels.get(v, v).count("floor ρ"),
+                                                            _eps_of(labels.get(v, v)), v))
+    colours = {v: f"C{i}" for i, v in enumerate(order)}
     for i, env in enumerate(envs):
         for j, (metric, label, log) in enumerate(metrics):
             ax = axes[i, j]
             data = curves[(curves.env == env) & (curves.metric == metric)]
             if metric == "train/episode_discounted_cost":  # per-episode: bin to 1000 steps
                 data = data.assign(step=(data.step // 1000 + 1) * 1000)
-            for variant, d in data.groupby("variant", sort=False):
+            for variant in order:
+                d = data[data.variant == variant]
+                if d.empty:
+                    continue
                 per_seed = d.groupby(["step", "seed"]).value.mean().unstack()
-                line, = ax.plot(per_seed.index, per_seed.mean(1), label=variant)
+                ax.plot(per_seed.index, per_seed.mean(1), color=colours[variant],
+                        label=labels.get(variant, variant))
                 ax.fill_between(per_seed.index, per_seed.min(1), per_seed.max(1), alpha=0.15,
-                                color=line.get_color())
-            ax.set_title(f"{env}: {label}")
-            ax.set_xlabel("env step")
+                                color=colours[variant])
+            ax.set_title(f"{env}: {label}", fontsize=10)
+            ax.set_xlabel("env step (training)")
+            ax.set_ylabel(label.split(",")[0] if j else "discounted cost", fontsize=8)
             if log:
                 ax.set_yscale("log")
-            if i == 0 and j == 0:
-                ax.legend(fontsize=8)
-    fig.tight_layout()
+    handles, names = axes[0, 0].get_legend_handles_labels()
+    fig.suptitle(title or "ablation: mean over seeds (line) and the seeds' range (band)")
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    fig.legend(handles, names, loc="lower center", ncol=len(names), fontsize=9,
+               title="variant (MMDDPG's normaliser: ε added to the denominator; floor: "
+                     "the denominator kept ≥ ρ × the batch's return scale)",
+               title_fontsize=9, frameon=False)
     plots.save(fig, path)
+
+
+def _eps_of(label: str) -> float:
+    try:
+        return float(label.split("ε = ")[1].split(",")[0])
+    except (IndexError, ValueError):
+        return float("inf")
+
+
+def figure_title(name: str, algorithm: str, seeds: int) -> str:
+    return (f"ablation {name}: {algorithm}'s normaliser variants, mean over {seeds} seeds "
+            "(line) and the seeds' range (band)")
+
+
+def redraw_figure(folder: str | Path) -> Path:
+    """``curves.png``/``.svg`` of an exported ablation folder again, from its own
+    ``curves.csv.gz`` and ``runs.csv`` (no store needed)."""
+    folder = Path(folder)
+    curves = pd.read_csv(folder / "curves.csv.gz")
+    runs = pd.read_csv(folder / "runs.csv")
+    seeds = int(runs.groupby(["variant", "env"]).size().max())
+    figure(curves, folder / "curves", variant_labels(runs),
+           figure_title(folder.name, "MMDDPG", seeds))
+    return folder / "curves.png"
 
 
 def export(cfg, uri: str | None = None, *, provenance: dict | None = None) -> Path:
@@ -305,7 +356,8 @@ def export(cfg, uri: str | None = None, *, provenance: dict | None = None) -> Pa
     (out / "decision.json").write_text(json.dumps(
         {"chosen": choice, "overrides": list(cfg.variants[choice]) if choice else None,
          "missing": missing}, indent=1) + "\n")
-    figure(curves, out / "curves")
+    figure(curves, out / "curves", variant_labels(runs),
+           figure_title(cfg.name, cfg.algorithm.upper(), cfg.seeds))
     return out
 
 

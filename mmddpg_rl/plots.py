@@ -18,6 +18,19 @@ import pandas as pd  # noqa: E402
 
 MAX_BAR_WIDTH = 18.0  # inches; the Reacher grid with five algorithms would be ~35
 
+#: Axis names with units, for every configuration column a figure draws.
+AXIS_LABELS = {
+    "gear_scale": "actuator gear scale (× nominal)",
+    "damping_scale": "arm joint damping scale (× nominal)",
+    "mass_scale": "body mass scale (× nominal)",
+    "friction_scale": "friction scale (× nominal)",
+}
+#: The x axis of a force grid: what the tick labels' symbols mean, with units.
+FORCE_AXIS = {
+    "reacher": "constant force per episode: mean magnitude m (N), isotropic std σ (N)",
+    "pusher": "constant force per episode, zero mean: per-axis std σ = [x, y, z] (N)",
+}
+
 FORCE_LABELS = {
     "reacher": lambda r: f"m={r['mean_magnitude']:g}\nσ={r['std']:g}",
     "pusher": lambda r: f"σ=[{r['std_x']:g},{r['std_y']:g},{r['std_z']:g}]",
@@ -25,11 +38,12 @@ FORCE_LABELS = {
 
 
 def disturbance_bars(tables: Mapping[str, pd.DataFrame], env: str, *, title: str | None = None,
-                     ylabel: str = "discounted cost"):
+                     ylabel: str = "discounted cost", xlabel: str | None = None):
     """Grouped bars: one group per disturbance configuration, one bar per algorithm.
 
     ``tables`` maps an algorithm label to a frame with the configuration columns,
-    ``mean_cost`` and ``std_cost`` (±1 std error bars).
+    ``mean_cost`` and ``std_cost`` (±1 std error bars). ``xlabel``: default, the force
+    grid's symbols and units (``FORCE_AXIS``) when it is one of the paper's.
     """
     labels = list(tables)
     first = next(iter(tables.values())).reset_index(drop=True)
@@ -44,6 +58,8 @@ def disturbance_bars(tables: Mapping[str, pd.DataFrame], env: str, *, title: str
                yerr=t["std_cost"].fillna(0), capsize=2, label=label)
     ax.set_xticks(x, names, fontsize=7)
     ax.set_ylabel(ylabel)
+    xlabel = xlabel or FORCE_AXIS.get(env, "force configuration (N)")
+    ax.set_xlabel(xlabel)
     ax.set_title(title or f"{env}: constant force per episode")
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.005, 1.0))  # beside, not over
     fig.tight_layout()
@@ -78,7 +94,8 @@ def mismatch_heatmaps(tables: Mapping[str, pd.DataFrame], env: str, *,
                       vmin: float | None = None, vmax: float | None = None):
     """One 5×5 heatmap per algorithm (x gear scale, y damping scale) on a shared colour scale."""
     grids = {k: mismatch_grid(v) for k, v in tables.items()}
-    xlabel, ylabel = (c.replace("_", " ") for c in _heatmap_axes(next(iter(tables.values()))))
+    xlabel, ylabel = (AXIS_LABELS.get(c, c.replace("_", " "))
+                      for c in _heatmap_axes(next(iter(tables.values()))))
     values = np.concatenate([g.to_numpy().ravel() for g in grids.values()])
     vmin = np.nanmin(values) if vmin is None else vmin
     vmax = np.nanmax(values) if vmax is None else vmax
@@ -110,7 +127,7 @@ def learning_curves(curves: Mapping[str, pd.DataFrame], env: str, *, metric: str
         ax.plot(c["step"], c["mean"], label=label)
         ax.fill_between(c["step"], c["mean"] - c["std"].fillna(0),
                         c["mean"] + c["std"].fillna(0), alpha=0.2)
-    ax.set_xlabel("env steps")
+    ax.set_xlabel("env steps (training)")
     ax.set_ylabel(metric)
     ax.set_title(env)
     ax.legend(fontsize=8)
@@ -140,9 +157,10 @@ def attack_bars(table: pd.DataFrame, env: str, *, group: str = "bound",
                    label={"random": "random force", "attacker": "trained attacker"}.get(
                        condition, condition))
         ax.set_xticks(x, [f"{n:g} N" if isinstance(n, float) else str(n) for n in names])
+        ax.set_xlabel("bound (N per force axis)" if group == "bound" else str(group))
         if panel is not None:
-            ax.set_title(f"{value:g} N" if isinstance(value, float) else str(value),
-                         fontsize=10)
+            ax.set_title(f"bound {value:g} N per axis" if isinstance(value, float)
+                         else str(value), fontsize=10)
     axes[0][0].set_ylabel("discounted cost")
     fig.suptitle(title or f"{env}: trained attacker vs random force")
     axes[0][-1].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.005, 1.0))

@@ -100,3 +100,23 @@ def test_difference_interval_covers_zero_for_identical_samples_only():
     assert d == 0 and lo < 0 < hi
     d, lo, hi = diff_interval(x + 10, x)
     assert d == 10 and lo > 0
+
+
+def test_the_published_figure_redraws_with_its_variants_named(tmp_path):
+    """results/ablations/mmddpg_eps's figure comes from its own files: one legend naming
+    each variant by its ε and floor, a title; the same files give the same bytes."""
+    import shutil
+
+    from mmddpg_rl.ablation_results import redraw_figure, variant_labels
+
+    src = ROOT / "results" / "ablations" / "mmddpg_eps"
+    labels = variant_labels(pd.read_csv(src / "runs.csv"))
+    assert labels == {"eps1": "ε = 1, no floor", "eps1e-1": "ε = 0.1, no floor",
+                      "eps1e-3": "ε = 0.001, no floor", "eps1e-6": "ε = 1e-06, no floor",
+                      "floor0.1": "ε = 1e-06, floor ρ = 0.1"}
+    folder = tmp_path / "mmddpg_eps"
+    shutil.copytree(src, folder)
+    redraw_figure(folder)
+    svg = (folder / "curves.svg").read_text()
+    assert "ε = 1e-06, floor ρ = 0.1" in svg and "ablation mmddpg_eps" in svg
+    assert (folder / "curves.svg").read_bytes() == (src / "curves.svg").read_bytes()

@@ -35,7 +35,69 @@ def attack_figure(tables: Tables, env: str):
                             title=f"{env}: trained attacker vs random force — mean ± 1 std "
                                   f"over {seeds} seeds")
     fig.axes[0].set_ylabel("discounted cost (lower is better)")
+    for ax in fig.axes:
+        ax.set_xlabel("algorithm")
     return fig
+
+
+def _force_columns(table: pd.DataFrame) -> list[str]:
+    return [c for c in ("mean_magnitude", "std", "std_x", "std_y", "std_z") if c in table]
+
+
+def nominal_config(study: Study, env: str) -> int | None:
+    """The disturbance grid's no-force configuration (every force column 0), if it has one."""
+    t = study.tables.get((env, "disturbance"))
+    if t is None or t.empty:
+        return None
+    grid = t.drop_duplicates("config").sort_values("config")
+    cols = _force_columns(grid)
+    hit = grid[(grid[cols] == 0).all(axis=1)] if cols else grid.iloc[:0]
+    return int(hit["config"].iloc[0]) if len(hit) else None
+
+
+def change_from_nominal(study: Study, env: str) -> dict[str, pd.DataFrame] | None:
+    """Per algorithm label, each disturbance configuration's change of cost from the
+    no-force one, per seed (the same seed's policy, the same reset seeds), then mean and std
+    over seeds: ``config``, ``mean_cost``, ``std_cost``, ``nominal`` (the across-seed mean
+    no-force cost) and the configuration columns. ``None`` without a no-force cell."""
+    from .statistics import score_matrix
+
+    c0 = nominal_config(study, env)
+    if c0 is None:
+        return None
+    t = study.tables[(env, "disturbance")]
+    grid = t.drop_duplicates("config").sort_values("config").reset_index(drop=True)
+    out = {}
+    for algo in _ordered(t["algo"].unique(), ALGO_ORDER):
+        m = score_matrix(study, env, "disturbance", algo)
+        d = m - m[:, [c0]]
+        f = grid[["config", *_force_columns(grid)]].copy()
+        f["mean_cost"] = d.mean(axis=0)
+        f["std_cost"] = d.std(axis=0, ddof=1) if len(d) > 1 else np.nan
+        f["nominal"] = float(m[:, c0].mean())
+        out[algo_label(algo)] = f
+    return out
+
+
+def flat_grid_note(study: Study, tables: Tables, env: str, protocol: str) -> str | None:
+    """A sentence when the grid moves every algorithm's across-seed mean cost by less than
+    its seeds' standard error: then the "worst configuration" is picked by noise."""
+    a = tables.across_seeds
+    sub = a[(a["env"] == env) & (a["protocol"] == protocol)]
+    if sub.empty:
+        return None
+    moves, errors = {}, {}
+    for algo, g in sub.groupby("algo", sort=False):
+        moves[algo] = float(np.ptp(g["mean_cost"]))
+        errors[algo] = float((g["std_cost"] / np.sqrt(g["seeds"])).min())
+    if not all(moves[x] < errors[x] for x in moves):
+        return None
+    n = sub["config"].nunique()
+    return (f"{env} {protocol}: the grid moves each algorithm's across-seed mean cost by at "
+            f"most {max(moves.values()):.2g} (max − min over its {n} configurations), less "
+            f"than the standard error of that mean over seeds (at least "
+            f"{min(errors.values()):.2g}); its \"worst configuration\" is noise, not a "
+            "harder force.")
 
 
 def make_figures(study: Study, tables: Tables) -> dict[str, object]:
@@ -53,10 +115,21 @@ def make_figures(study: Study, tables: Tables) -> dict[str, object]:
             seeds = sorted({int(s) for s in sub["seeds"]})
             seeds_txt = "/".join(map(str, seeds))
             if protocol == "disturbance":
-                fig = plots.disturbance_bars(
-                    per_algo, env, ylabel="discounted cost (lower is better)",
-                    title=f"{env}: constant force per episode — mean ± 1 std over "
-                          f"{seeds_txt} seeds")
+                change = change_from_nominal(study, env)
+                if change is None:
+                    fig = plots.disturbance_bars(
+                        per_algo, env, ylabel="discounted cost (lower is better)",
+                        title=f"{env}: constant force per episode — mean ± 1 std over "
+                              f"{seeds_txt} seeds")
+                else:  # a grid with a no-force cell: how far each force moves the cost
+                    share = max(float((f["mean_cost"].abs() / f["nominal"]).max())
+                                for f in change.values())
+                    fig = plots.disturbance_bars(
+                        change, env, ylabel="change of discounted cost from no force",
+                        title=f"{env}: change of cost from no force (m = 0, σ = 0), per seed, "
+                              f"mean ± 1 std over {seeds_txt} seeds; every mean within "
+                              f"{100 * share:.2g} % of the no-force cost")
+                    fig.axes[0].axhline(0.0, color="black", linewidth=0.6)
                 figs[f"disturbance_{env}"] = fig
             else:
                 vmin, vmax = float(sub["mean_cost"].min()), float(sub["mean_cost"].max())
@@ -73,13 +146,107 @@ def make_figures(study: Study, tables: Tables) -> dict[str, object]:
         if len(c):
             curves = {algo_label(al): c[c["algo"] == al]
                       for al in _ordered(c["algo"].unique(), ALGO_ORDER)}
-            fig = plots.learning_curves(curves, env, metric="episode discounted cost")
-            fig.axes[0].set_title(f"{env}: training episodes, mean ± 1 std over seeds")
+            fig = plots.learning_curves(curves, env,
+                                        metric="training-episode discounted cost")
+            fig.axes[0].set_title(f"{env}: training episodes (exploration and the "
+                                  "algorithm's adversary on), mean ± 1 std over seeds",
+                                  fontsize=9)
             figs[f"learning_{env}"] = fig
         fig = attack_figure(tables, env)
         if fig is not None:
             figs[f"attack_{env}"] = fig
     return figs
+
+
+def _nominal_eval(tables: Tables, env: str) -> dict[str, float]:
+    """Per algorithm, the across-seed mean cost of the mismatch grid's nominal cell."""
+    a = tables.across_seeds
+    sub = a[(a["env"] == env) & (a["protocol"] == "mismatch")]
+    if sub.empty or "gear_scale" not in sub:
+        return {}
+    sub = sub[(sub["gear_scale"] == 1) & (sub["damping_scale"] == 1)]
+    return dict(zip(sub["algo"], sub["mean_cost"]))
+
+
+def figure_captions(study: Study, tables: Tables) -> dict[str, str]:
+    """``{figure stem: caption}`` for ``results.md``: what each figure shows, its axes and
+    units, and what not to read into it."""
+    out = {}
+    for env in study.envs:
+        seeds = "/".join(map(str, sorted({int(x) for x in tables.across_seeds.loc[
+            tables.across_seeds["env"] == env, "seeds"]})))
+        change = change_from_nominal(study, env)
+        if change is not None:
+            share = max(float((f["mean_cost"].abs() / f["nominal"]).max())
+                        for f in change.values())
+            out[f"disturbance_{env}"] = (
+                f"{env}, force grid: each configuration's change of discounted cost from the "
+                "no-force configuration (m = 0, σ = 0), per training seed (the same policy on "
+                f"the same reset seeds), mean ± 1 std over {seeds} seeds. x: the constant "
+                "force held for the whole episode, mean magnitude m (N, direction uniform) "
+                f"and isotropic std σ (N). Every mean change is within {100 * share:.2g} % "
+                "of the no-force cost: this grid hardly moves any policy's cost, so the "
+                "bars rank nothing.")
+        elif (env, "disturbance") in study.tables:
+            out[f"disturbance_{env}"] = (
+                f"{env}, force grid: mean discounted cost per configuration (lower is "
+                "better), mean ± 1 std over seeds of each seed's mean over its episodes. x: "
+                "the constant force drawn once per episode, zero mean, per-axis std σ = "
+                "[x, y, z] (N).")
+        if (env, "mismatch") in study.tables:
+            out[f"mismatch_{env}"] = (
+                f"{env}, model mismatch: mean discounted cost over {seeds} seeds per "
+                "(actuator gear scale, arm joint damping scale), both × the nominal model's "
+                "value, no force; the number in a cell is its mean; one colour scale for "
+                "all algorithms. Lower is better.")
+        c = tables.curves[tables.curves["env"] == env]
+        if len(c):
+            nominal = _nominal_eval(tables, env)
+            ratios = []
+            for algo in _ordered(c["algo"].unique(), ALGO_ORDER):
+                last = c[c["algo"] == algo].sort_values("step")["mean"].dropna()
+                if len(last) and nominal.get(algo):
+                    ratios.append(f"{algo_label(algo)} {last.iloc[-1] / nominal[algo]:.2g}×")
+            out[f"learning_{env}"] = (
+                f"{env}, learning curves: the discounted cost of the training episodes, mean "
+                "± 1 std over seeds against env steps. These episodes are played with "
+                "exploration noise and with the algorithm's own adversary acting (RARL's and "
+                "MMDDPG's force, PR-DDPG's and NR-DDPG's action perturbation), so they are "
+                "not the evaluation's costs and a curve above another is no ranking"
+                + (": the last training cost is " + ", ".join(ratios) + " the algorithm's "
+                   "nominal evaluation cost (no force, no noise). PR-DDPG's curve sits "
+                   "highest because its adversary perturbs the executed action throughout "
+                   "training." if ratios else "."))
+        if not tables.attack.empty and (tables.attack["env"] == env).any():
+            out[f"attack_{env}"] = (
+                f"{env}, trained attacker (docs/attack.md): per bound b (N per force axis; "
+                "the force lies in [−b, b] on each axis, every step), each algorithm's mean "
+                "discounted cost with no force, with a uniform random force each step, and "
+                "against a DDPG attacker trained on the frozen policy; mean ± 1 std over "
+                "seeds. Lower is better.")
+    return out
+
+
+def _versions_lines(study: Study) -> list[str]:
+    """What a bundle records of the installs behind its numbers (nothing for a store)."""
+    if not str(study.tracking_uri).startswith("bundle:"):
+        return []
+    from ..replay import versions_of
+
+    v = versions_of(Path(str(study.tracking_uri)[len("bundle:"):]))
+    lines = ["## Versions", ""]
+    for what, runs in v["trained"].items():
+        lines.append(f"- trained and evaluated under: {what} ({len(runs)} runs)"
+                     if what != "not recorded" else
+                     f"- trained and evaluated under: not recorded by the runs ({len(runs)} "
+                     "runs, exported before runs recorded their versions)")
+    for e in v["reevaluated"]:
+        ver = ", ".join(f"{k} {x}" for k, x in e["versions"].items())
+        n = len(next(iter(e["changes"].values()))["runs"])
+        lines.append(f"- {e['env']} {' and '.join(e['protocols'])} tables re-evaluated "
+                     f"({n} runs) under the lock (requirements/lock.txt): {ver}; commit "
+                     f"{e['commit'][:12]}, `{e['command']}`")
+    return lines + [""]
 
 
 # =========================================================================== markdown
@@ -101,8 +268,11 @@ def _md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]
     return out + [""]
 
 
-def markdown(study: Study, tables: Tables, figures: Sequence[str] = ()) -> str:
-    """``results.md``: summary, P(MMDDPG better), per-configuration tables, figures, runs."""
+def markdown(study: Study, tables: Tables, figures: Sequence[str] = (),
+             captions: dict[str, str] | None = None) -> str:
+    """``results.md``: summary, P(MMDDPG better), per-configuration tables, figures (each
+    with its caption from ``captions``, by file stem), runs."""
+    captions = captions or {}
     conf = f"{100 * tables.confidence:g}%"
     where = study.source or f"Store `{study.tracking_uri}`, experiment `{study.experiment}`"
     lines = [f"# Study report: {study.label}", "",
@@ -126,6 +296,7 @@ def markdown(study: Study, tables: Tables, figures: Sequence[str] = ()) -> str:
                   "rise = the condition's mean cost ÷ the run's nominal mean cost − 1. Each "
                   "is a mean over seeds ± std, with the same seed bootstrap (one draw of "
                   "seeds for every column).", ""]
+    lines += _versions_lines(study)
     runs = study.runs
     lines += ["## Runs", ""]
     lines += _md_table(["env", "algorithm", "seeds"], [
@@ -149,6 +320,9 @@ def markdown(study: Study, tables: Tables, figures: Sequence[str] = ()) -> str:
         lines += _md_table(["protocol", "algorithm", "seeds", "grid mean ± std",
                             "worst configuration: mean ± std (config)",
                             "per-seed worst case: mean ± std", f"IQM [{conf} CI]"], rows)
+        notes = [n for protocol in study.protocols(env)
+                 if (n := flat_grid_note(study, tables, env, protocol))]
+        lines += [f"Note: {n}" for n in notes] + ([""] if notes else [])
         p = tables.improvement[tables.improvement["env"] == env]
         lines += ["### P(MMDDPG better)", ""]
         if len(p):
@@ -177,6 +351,8 @@ def markdown(study: Study, tables: Tables, figures: Sequence[str] = ()) -> str:
         for name in figures:
             if name.endswith(f"_{env}.png"):
                 lines += [f"![{name}]({name})", ""]
+                if Path(name).stem in captions:
+                    lines += [f"*{captions[Path(name).stem]}*", ""]
     if study.notes:
         lines += ["## Runs left out", ""] + [f"- {n}" for n in study.notes] + [""]
     lines += ["## Run ids", ""]
@@ -228,7 +404,8 @@ def write_report(study: Study, out_dir: str | Path, *, reps: int = 2000, seed: i
     csv = out / "results.csv"
     tables.tidy().to_csv(csv, index=False)
     md = out / "results.md"
-    md.write_text(markdown(study, tables, [f.name for f in files if f.suffix == ".png"]) + "\n")
+    md.write_text(markdown(study, tables, [f.name for f in files if f.suffix == ".png"],
+                           figure_captions(study, tables)) + "\n")
     return [md, csv, *files]
 
 
