@@ -70,7 +70,8 @@ def force_label(row) -> str:
     """A force configuration's tick label, from its columns (any task)."""
     if "mean_magnitude" in row:
         return FORCE_LABELS["reacher"](row)
-    stds = [f"{row[c]:g}" for c in row.index if str(c).startswith("std_")]
+    # the per-axis force stds, not a statistic's column (std_cost)
+    stds = [f"{row[c]:g}" for c in row.index if str(c).startswith("std_") and c != "std_cost"]
     return f"σ=[{','.join(stds)}]"
 
 

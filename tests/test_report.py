@@ -312,6 +312,23 @@ def test_full_study_layout_every_env_and_algorithm(tmp_path):
     from matplotlib.image import AxesImage
 
     figs = report.make_figures(study, t)
+    # every figure has a caption under it, and every axis says what it is, with units
+    captions = report.render.figure_captions(study, t)
+    assert set(captions) == set(figs) - {"attack_reacher", "attack_pusher"}
+    for stem in figs:
+        assert f"![{stem}.png]({stem}.png)\n\n*{captions[stem]}*" in md, stem
+    assert "PR-DDPG's curve sits highest" in captions["learning_pusher"]
+    assert figs["mismatch_pusher"].axes[0].get_xlabel() == "actuator gear scale (× nominal)"
+    assert figs["mismatch_pusher"].axes[0].get_ylabel() == "arm joint damping scale (× nominal)"
+    assert "σ = [x, y, z] (N)" in figs["disturbance_pusher"].axes[0].get_xlabel()
+    # Reacher's grid has a no-force cell: drawn as the change from it, per seed
+    ax = figs["disturbance_reacher"].axes[0]
+    assert ax.get_ylabel() == "change of discounted cost from no force"
+    assert "mean magnitude m (N), isotropic std σ (N)" in ax.get_xlabel()
+    change = report.render.change_from_nominal(study, "reacher")
+    m = report.score_matrix(study, "reacher", "disturbance", "ddpg")
+    assert change["DDPG"]["mean_cost"].to_numpy() == pytest.approx((m - m[:, [0]]).mean(0))
+    assert report.render.change_from_nominal(study, "pusher") is None  # no no-force cell
     ims = [c for ax in figs["mismatch_pusher"].axes for c in ax.get_children()
            if isinstance(c, AxesImage)]
     assert len(ims) == 5 and len({im.get_clim() for im in ims}) == 1
@@ -384,7 +401,8 @@ def test_attack_figure_has_one_panel_per_bound_on_a_shared_cost_axis():
                          **{f"{c}_cost_std": 0.1 for c in ("nominal", "random", "attacker")}})
     fig = attack_figure(SimpleNamespace(attack=pd.DataFrame(rows)), "reacher")
     axes = fig.axes
-    assert [ax.get_title() for ax in axes] == ["1 N", "5 N", "200 N"]
+    assert [ax.get_title() for ax in axes] == [f"bound {b} N per axis" for b in (1, 5, 200)]
+    assert {ax.get_xlabel() for ax in axes} == {"algorithm"}
     assert all([t.get_text() for t in ax.get_xticklabels()] == ["MMDDPG", "DDPG"]
                for ax in axes)
     assert len({ax.get_ylim() for ax in axes}) == 1  # shared cost axis
@@ -395,3 +413,18 @@ def test_attack_figure_has_one_panel_per_bound_on_a_shared_cost_axis():
     assert axes[0].get_ylabel() == "discounted cost (lower is better)"
     assert attack_figure(SimpleNamespace(attack=pd.DataFrame(rows)), "pusher") is None
     plt.close(fig)
+
+
+def test_a_grid_flatter_than_the_seeds_spread_says_its_worst_configuration_is_noise():
+    """Issue 32: Reacher's force grid moves costs by < 0.002 while seeds differ by far more;
+    results.md says its "worst configuration" is noise instead of letting it read as a
+    harder force."""
+    study = synthetic_study(envs=("reacher",))
+    t = study.tables[("reacher", "disturbance")]
+    t["mean_cost"] = 10 + t["seed"] + 1e-4 * t["config"]  # seeds 1 apart, the grid 0.002
+    tables = report.compute_tables(study, reps=REPS, curve_points=20)
+    note = report.render.flat_grid_note(study, tables, "reacher", "disturbance")
+    assert note.startswith("reacher disturbance: the grid moves each algorithm's across-seed "
+                           "mean cost by at most 0.0019 (max − min over its 20 configurations)")
+    assert "noise" in report.markdown(study, tables)
+    assert report.render.flat_grid_note(study, tables, "reacher", "mismatch") is None

@@ -35,7 +35,12 @@ def config_label(env: str, protocol: str, row) -> str:
         return f"mass={row['mass_scale']:g}, friction={row['friction_scale']:g}"
     if "mean_magnitude" in row:
         return f"m={row['mean_magnitude']:g}, σ={row['std']:g}"
-    return "σ=[" + ",".join(f"{row[c]:g}" for c in row.index if str(c).startswith("std_")) + "]"
+    return "σ=[" + ",".join(f"{row[c]:g}" for c in row.index if _force_std(c)) + "]"
+
+
+def _force_std(column) -> bool:
+    """A per-axis force std column (``std_x``, ...), not a statistic's (``std_cost``)."""
+    return str(column).startswith("std_") and str(column) != "std_cost"
 
 
 # =========================================================================== loading
