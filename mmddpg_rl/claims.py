@@ -486,8 +486,8 @@ def lean(by_difference: str, by_p: str) -> Optional[str]:
     return f"leans {side}: only the CI of {which} is past its threshold"
 
 
-AT_THRESHOLD_LEAN = ("at the threshold: whether it leans depends on the bootstrap's draws "
-                     "(a bound within its Monte Carlo error of its threshold)")
+AT_THRESHOLD_LEAN = ("lean at the threshold: whether it leans depends on the bootstrap's "
+                     "draws (a bound within its Monte Carlo error of its threshold)")
 
 
 def _lower(boot: Bootstrap, ma, mb, env, protocol, a, b
