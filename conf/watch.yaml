@@ -9,10 +9,14 @@ run_id: null          # a run of the store (trained here, or imported from a bun
 checkpoint: null      # or a checkpoint directory
 bundle: null          # or a results bundle, with run naming one of its runs
 run: null             # <env>/<algo>/seed<k>, as in the bundle's runs/ folder
-condition: nominal    # nominal | disturbed | mismatch (SPEC §4's conditions)
+condition: nominal    # nominal | disturbed | mismatch (SPEC §4's conditions) | attacked (docs/attack.md)
 force: null           # disturbed: one constant force [N per axis]; null: the grid's last config, drawn per episode
 gear_scale: 1.0       # mismatch: scales of the nominal model
 damping_scale: 1.0
+attack:               # attacked: a DDPG force attacker trained against the policy first (docs/attack.md)
+  bound: null         # newtons per axis; null: the task's largest attack bound
+  steps: 20000        # its training steps (minutes on 2 cores), the first learning_starts random
+  learning_starts: 5000
 episodes: 1           # the protocol's episodes 0 .. episodes-1 (same resets and forces)
 seed: 0               # evaluation seed, as in recipes/evaluate.py
 max_steps: null       # per episode; null: whole episodes

@@ -4,7 +4,8 @@
 bundle), `checkpoint=<dir>`, or a published policy:
 `python recipes/watch.py bundle=results/paper run=reacher/mmddpg/seed0` (its runs/<env>/<algo>/seed<k>).
 `condition=disturbed` (a constant force per episode, drawn as an arrow; `force=[1.0,0.0]`
-fixes it), `condition=mismatch gear_scale=0.5 damping_scale=2`; `episodes=3`,
+fixes it), `condition=mismatch gear_scale=0.5 damping_scale=2`, `condition=attacked` (a force
+attacker trained against the policy first: `attack.bound=`, `attack.steps=`); `episodes=3`,
 `output=reacher.mp4`. A run of the store gets the video in its artifacts (`videos/`).
 """
 
@@ -38,6 +39,13 @@ class CameraConfig:
 
 
 @dataclass
+class WatchAttackConfig:
+    bound: Optional[float] = None
+    steps: int = 20_000
+    learning_starts: int = 5_000
+
+
+@dataclass
 class WatchConfig:
     run_id: Optional[str] = None
     checkpoint: Optional[str] = None
@@ -47,6 +55,7 @@ class WatchConfig:
     force: Optional[list[float]] = None
     gear_scale: float = 1.0
     damping_scale: float = 1.0
+    attack: WatchAttackConfig = field(default_factory=WatchAttackConfig)
     episodes: int = 1
     seed: int = 0
     max_steps: Optional[int] = None
@@ -102,6 +111,13 @@ def watch(cfg: DictConfig) -> tuple[Path, list, str | None]:
         check_output(cfg.output)  # a bad name fails before any work
     if cfg.condition not in CONDITIONS:
         raise bad_value("condition", cfg.condition, f"one of {list(CONDITIONS)}")
+    attack_settings = None
+    if cfg.condition == "attacked":  # checked before any work, as the protocol checks it
+        from mmddpg_rl.evaluation.attack import AttackSettings
+
+        attack_settings = AttackSettings(steps=cfg.attack.steps,
+                                         learning_starts=cfg.attack.learning_starts)
+        attack_settings.check()
     actor, env_cfg, label, run_id = resolve(cfg)
     env = run_env(env_cfg)
     episodes = render_episodes(
@@ -109,7 +125,8 @@ def watch(cfg: DictConfig) -> tuple[Path, list, str | None]:
         max_steps=cfg.max_steps, width=cfg.width, height=cfg.height,
         camera=Camera(**OmegaConf.to_container(cfg.camera)),
         force=None if cfg.force is None else list(cfg.force), gear_scale=cfg.gear_scale,
-        damping_scale=cfg.damping_scale)
+        damping_scale=cfg.damping_scale, attack_bound=cfg.attack.bound,
+        attack_settings=attack_settings)
     output = Path(cfg.output or PROJECT_ROOT / "outputs" / "watch" /
                   f"{label}-{cfg.condition}.gif")
     path = write_video(episodes, output, fps=cfg.fps, title=f"{label}, {cfg.condition}")

@@ -84,8 +84,11 @@ def test_bad_watch_settings_are_one_line_errors():
     cases = [(["bundle=results/paper", "run=reacher/mmddpg"], "run='reacher/mmddpg'"),
              (["bundle=results/paper", "run=reacher/mmddpg/seed0", "output=x.avi"],
               "output='x.avi' is not allowed"),
-             (["bundle=results/paper", "run=reacher/mmddpg/seed0", "condition=attacked"],
-              "condition='attacked' is not allowed"),
+             (["bundle=results/paper", "run=reacher/mmddpg/seed0", "condition=attack"],
+              "condition='attack' is not allowed"),
+             (["bundle=results/paper", "run=reacher/mmddpg/seed0", "condition=attacked",
+               "attack.steps=10", "attack.learning_starts=20"],
+              "attack.learning_starts=20 is not allowed"),
              (["bundle=results/paper", "run=reacher/mmddpg/seed0", "condition=disturbed",
                "force=[1.0]"], "force=[1.0] is not allowed: 2 finite numbers"),
              (["run=reacher/mmddpg/seed0"], "give exactly one of run_id=, checkpoint= or "
@@ -96,3 +99,19 @@ def test_bad_watch_settings_are_one_line_errors():
             with pytest.raises(ConfigError) as err:
                 recipe.watch(cfg)
             assert says in str(err.value) and "\n" not in str(err.value), str(err.value)
+
+
+def test_a_trained_attacker_pushes_and_its_arrow_follows_it(tmp_path):
+    """condition=attacked trains the attack protocol's attacker against the policy first
+    (a tiny budget here), then plays it: a force every step, within its bound."""
+    out = tmp_path / "attacked.gif"
+    proc = run_recipe("watch.py", ["bundle=results/paper", "run=reacher/ddpg/seed1",
+                                   "condition=attacked", "attack.bound=50",
+                                   "attack.steps=120", "attack.learning_starts=60",
+                                   "max_steps=6", "width=96", "height=72", f"output={out}"],
+                      cwd=tmp_path)
+    said = re.search(r"trained attacker, bound 50 N per axis, force ([0-9.]+) N on average, "
+                     r"([0-9.]+) N at most", proc.stdout)
+    assert said and 0 < float(said.group(1)) <= float(said.group(2)) <= 50 * 2 ** 0.5 + 1e-6
+    frames = _frames(out)
+    assert len(frames) == 6 and min(_yellow(f) for f in frames) > 0

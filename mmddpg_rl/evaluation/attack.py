@@ -41,6 +41,7 @@ import shutil
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -170,6 +171,9 @@ class AttackResult:
     bound: float
     episodes: pd.DataFrame
     train_curve: pd.DataFrame  # per instance: mean training-episode discounted cost by step
+    # the trained attackers (instance i: policy i // S, attacker seed i % S), for a caller
+    # that plays them again (a video); never saved
+    attacker: Any = field(default=None, repr=False, compare=False)
 
     def save(self, path: Path) -> None:
         """Into the directory ``path`` (two parquet files and the bound; written to a
@@ -412,7 +416,7 @@ def _attack(task, user_nets, obs_dim: int, bound: float, s: AttackSettings, prog
         for k, c in enumerate(curve) for i in range(n)])
     episodes = _evaluate(task, user_nets, users_stack, actor, n, S, bound, s,
                          physics_threads)
-    return AttackResult(task.name, bound, episodes, train_curve)
+    return AttackResult(task.name, bound, episodes, train_curve, attacker=actor)
 
 
 def _update(b: TensorDict, actor: _Stack, critic: _Stack, targets: dict, opt_actor,

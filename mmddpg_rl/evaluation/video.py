@@ -1,6 +1,7 @@
 """Watch a policy: episodes of a trained user policy rendered to a GIF or an MP4, headless,
-under the protocols' conditions (nominal, a constant force per episode, a model mismatch),
-the force drawn as an arrow on the body it pushes.
+under the protocols' conditions (nominal, a constant force per episode, a model mismatch,
+a force attacker trained against the policy), the force drawn as an arrow on the body it
+pushes.
 
 The policy acts alone and deterministically, as in every protocol (SPEC §4); the episodes
 are the protocol's own (reset seeds and forces of ``sampling.episode_draws``), so episode
@@ -26,7 +27,7 @@ from .grids import as_task, protocol_grid
 from .rollout import _act, discounted_cost
 from .sampling import episode_draws, forces_from_draws
 
-CONDITIONS = ("nominal", "disturbed", "mismatch")
+CONDITIONS = ("nominal", "disturbed", "mismatch", "attacked")
 FORMATS = (".gif", ".mp4")
 ARROW_RGBA = np.array([1.0, 0.8, 0.0, 1.0], np.float32)  # yellow: the tasks' targets are red
 
@@ -45,7 +46,7 @@ class Camera:
 @dataclass
 class Episode:
     frames: list[np.ndarray]
-    force: np.ndarray  # the constant force of the episode, newtons (zeros: none)
+    forces: np.ndarray  # the force of every step, newtons, [steps, force_dim]
     cost: float  # discounted cost, γ = 0.99, over the steps played
     steps: int
     fps: float  # env steps per simulated second: the video plays in real time
@@ -60,12 +61,19 @@ def check_output(path: str | Path) -> Path:
 
 
 def condition_settings(task: TaskSpec, condition: str, *, force=None, gear_scale=1.0,
-                       damping_scale=1.0) -> dict:
+                       damping_scale=1.0, attack_bound=None) -> dict:
     """What ``condition`` applies: ``force`` (a fixed vector, else the disturbance grid's
-    last configuration drawn per episode as the protocol draws it) and the scales."""
+    last configuration drawn per episode as the protocol draws it), the scales, or the
+    attacker's bound (newtons per axis; None: the task's largest attack bound)."""
     if condition not in CONDITIONS:
         raise bad_value("condition", condition, f"one of {list(CONDITIONS)}")
-    out = {"force": None, "config": None, "gear_scale": 1.0, "damping_scale": 1.0}
+    out = {"force": None, "config": None, "gear_scale": 1.0, "damping_scale": 1.0,
+           "bound": None}
+    if condition == "attacked":
+        from .attack import check_bound
+
+        out["bound"] = check_bound(task.default_attack_bounds[-1] if attack_bound is None
+                                   else attack_bound)
     if condition == "disturbed":
         if force is not None:
             vec = np.asarray(force, np.float64)
@@ -87,9 +95,12 @@ def render_episodes(policy, env: str | TaskSpec, *, condition: str = "nominal",
                     episodes: int = 1, seed: int = 0, max_steps: int | None = None,
                     width: int = 320, height: int = 240, camera: Camera | None = None,
                     force=None, gear_scale: float = 1.0, damping_scale: float = 1.0,
+                    attack_bound: float | None = None, attack_settings=None,
                     gamma: float = 0.99) -> list[Episode]:
     """Play ``episodes`` episodes of ``policy`` on ``env`` under ``condition`` and render
-    every env step."""
+    every env step. ``attacked``: a DDPG force attacker is first trained against the
+    policy as the attack protocol trains it (``attack_settings``, an ``AttackSettings``;
+    its first attacker seed), then plays the episodes, its force changing every step."""
     import mujoco
 
     task = as_task(env)
@@ -101,7 +112,10 @@ def render_episodes(policy, env: str | TaskSpec, *, condition: str = "nominal",
         if not isinstance(v, int) or not 16 <= v <= 1920:
             raise bad_value(key, v, "an integer pixel size in [16, 1920]")
     settings = condition_settings(task, condition, force=force, gear_scale=gear_scale,
-                                  damping_scale=damping_scale)
+                                  damping_scale=damping_scale, attack_bound=attack_bound)
+    attacker = None
+    if condition == "attacked":
+        attacker = _trained_attacker(policy, task, settings["bound"], attack_settings)
     camera = camera or Camera()
     reset_seeds, angles, normals = episode_draws(seed, episodes, task.force_dim)
     if settings["config"] is not None:
@@ -134,6 +148,8 @@ def render_episodes(policy, env: str | TaskSpec, *, condition: str = "nominal",
     # the longest arrow of the video as long as the bodies' spread: forces compare within
     # a video, and the caption gives each episode's in newtons
     biggest = max(float(np.linalg.norm(forces, axis=1).max()), task.force_bound)
+    if attacker is not None:  # at most the bound on every axis
+        biggest = settings["bound"] * np.sqrt(task.force_dim)
     scale = spread / biggest
     bodies = gym_env.body_ids
     sizes = [len(f.axes) for f in task.forces]
@@ -143,19 +159,21 @@ def render_episodes(policy, env: str | TaskSpec, *, condition: str = "nominal",
     try:
         for i in range(episodes):
             obs, _ = gym_env.reset(seed=int(reset_seeds[i]))
-            frames, costs = [], []
+            frames, costs, applied = [], [], []
             for _ in range(steps):
-                action = _act(policy, torch.as_tensor(obs, dtype=torch.float32)[None],
-                              device)[0]
-                obs, reward, terminated, _, _ = gym_env.step(action, forces[i])
+                o = torch.as_tensor(obs, dtype=torch.float32)[None]
+                action = _act(policy, o, device)[0]
+                w = forces[i] if attacker is None else _attack_force(attacker, o)
+                obs, reward, terminated, _, _ = gym_env.step(action, w)
                 costs.append(-float(reward))
-                frames.append(_frame(renderer, data, cam, forces[i], bodies, sizes, axes,
-                                     scale))
+                applied.append(np.asarray(w, np.float64))
+                frames.append(_frame(renderer, data, cam, w, bodies, sizes, axes, scale))
                 if terminated:
                     break
-            out.append(Episode(frames, np.asarray(forces[i]), float(discounted_cost(
+            out.append(Episode(frames, np.asarray(applied), float(discounted_cost(
                 np.asarray(costs)[None], gamma)[0]), len(costs),
-                fps=1.0 / gym_env.unwrapped.dt, caption=_caption(task, condition, forces[i], settings)))
+                fps=1.0 / gym_env.unwrapped.dt,
+                caption=_caption(task, condition, np.asarray(applied), settings)))
     finally:
         renderer.close()
         gym_env.close()
@@ -187,7 +205,30 @@ def _frame(renderer, data, cam, force, bodies, sizes, axes, scale) -> np.ndarray
     return renderer.render().copy()
 
 
-def _caption(task: TaskSpec, condition: str, force, settings: dict) -> str:
+def _trained_attacker(policy, task: TaskSpec, bound: float, settings):
+    """The attack protocol's attacker against ``policy`` (its first attacker seed)."""
+    from dataclasses import replace
+
+    from .attack import AttackSettings, attack
+
+    settings = settings or AttackSettings()
+    settings = replace(settings, attacker_seeds=tuple(settings.attacker_seeds)[:1], episodes=1)
+    return attack(task, [policy], bound=bound, settings=settings).attacker
+
+
+def _attack_force(attacker, obs: torch.Tensor) -> np.ndarray:
+    with torch.no_grad():
+        return attacker(attacker.params, obs.unsqueeze(1)).reshape(-1).numpy().astype(
+            np.float64)
+
+
+def _caption(task: TaskSpec, condition: str, applied: np.ndarray, settings: dict) -> str:
+    """``applied``: the force of every step played, ``[steps, force_dim]``."""
+    force = applied[0] if len(applied) else np.zeros(task.force_dim)
+    if condition == "attacked":
+        norms = np.linalg.norm(applied, axis=1) if len(applied) else np.zeros(1)
+        return (f"trained attacker, bound {settings['bound']:g} N per axis, force "
+                f"{norms.mean():.2f} N on average, {norms.max():.2f} N at most")
     if condition == "disturbed":
         comps = ", ".join(f"{a}={v:+.2f}" for a, v in zip(task.axis_names, force))
         where = (" (grid config " + ", ".join(f"{k}={v:g}" for k, v in settings["config"].items())
