@@ -13,7 +13,6 @@ import sys
 import time
 
 import pytest
-from mlflow.tracking import MlflowClient
 
 from conftest import ROOT, only_run, tiny_overrides
 from mmddpg_rl.checkpoint import load_checkpoint
