@@ -361,6 +361,17 @@ def test_stale_temporaries_are_skipped_and_swept(bundle):
 # ------------------------------------------------------------------ published files
 def test_scrub_removes_machine_paths_and_keeps_every_number(bundle, tmp_path):
     paths = ("/work/", "/home/", "/tmp/", "/root/")
+    for seed in (0, 1):  # as exports before issue 32 wrote them
+        path = seed_dir(bundle, seed) / "run.json"
+        info = json.loads(path.read_text())
+        store, ck = "sqlite:////work/study6/mlflow.db", f"/work/study6/checkpoints/{seed}"
+        info["exported_from"] = store
+        info["tags"]["checkpoint_dir"] = ck
+        info["params"].update({"checkpoint_dir": "None", "mlflow.tracking_uri": store,
+                               "resume": "None"})
+        info["config"].update({"checkpoint_dir": None, "resume": [ck]})
+        info["config"]["mlflow"]["tracking_uri"] = store
+        path.write_text(json.dumps(info, indent=1, sort_keys=True) + "\n")
     before = {r["seed"]: r for r in bd.read_runs(bundle)}
     proc = run_recipe("bundle.py", ["scrub", f"bundle={bundle}"], cwd=tmp_path)
     assert "machine paths removed from 2 run.json files" in proc.stdout
@@ -368,7 +379,8 @@ def test_scrub_removes_machine_paths_and_keeps_every_number(bundle, tmp_path):
         text = (seed_dir(bundle, seed) / "run.json").read_text()
         assert not any(p in text for p in paths)
         new = json.loads(text)
-        assert new == bd.public_info(old)
+        assert new == bd.public_info(old) and new == json.loads(
+            (PAPER / "runs/reacher/ddpg" / f"seed{seed}" / "run.json").read_text())
         for key in ("eval_summary", "counters", "start_time", "end_time", "commit"):
             assert new[key] == old[key]
         assert "exported_with" not in new  # versions an old export did not record
