@@ -148,8 +148,9 @@ def table_kind(name: str) -> str:
 def _columns(kind: str, env: str) -> dict[str, str]:
     if kind in _FIXED_TABLES:
         return _FIXED_TABLES[kind]
-    protocol, _, episodes = kind.partition("_")
-    if protocol not in PROTOCOLS or episodes not in ("", "episodes"):
+    episodes = "episodes" if kind.endswith("_episodes") else ""
+    protocol = kind[:-len("_episodes")] if episodes else kind  # mass_friction has a "_"
+    if protocol not in PROTOCOLS:
         raise ConfigError(f"no table kind {kind!r}")
     cols = {c: _FLOAT for c in config_columns(env, protocol)}
     if episodes:
