@@ -50,7 +50,9 @@ def test_study_trains_evaluates_and_restarts(tmp_path, store):
     victim = next(r for r in runs if r.data.tags["algo"] == "mmddpg")
     client.set_terminated(victim.info.run_id, "KILLED")
     unevaluated = next(r for r in runs if r.data.tags["algo"] == "ddpg")
-    assert unevaluated.data.tags["eval_protocols"] == "disturbance,mismatch"
+    from mmddpg_rl.evaluation import PROTOCOLS  # evaluate_at_end plays every protocol
+
+    assert set(unevaluated.data.tags["eval_protocols"].split(",")) == set(PROTOCOLS)
     assert unevaluated.data.tags["eval_episodes"] == "2"
     client.set_tag(unevaluated.info.run_id, "eval_protocols", "mismatch")  # a partial look
     out = run_recipe("study.py", study_args(tmp_path, store, 2), cwd=tmp_path).stdout
