@@ -72,7 +72,7 @@ def published(bundle: str | Path, env: str, algo: str, seed: int, protocol: str)
     if not path.exists():
         raise bad_value("protocol", protocol, f"a table that {env}/{algo}/seed{seed} of "
                         f"{bundle} has (no {path.name})")
-    return pd.read_parquet(path)
+    return bundle_io.checked_table(path, env)  # read as a stranger's file (bundle_format)
 
 
 def replay(bundle: str | Path, env: str, algo: str, seed: int, protocol: str,
@@ -274,7 +274,7 @@ def reevaluate(bundle: str | Path, env: str, protocols: Sequence[str], *,
         new_metrics = {}
         with tempfile.TemporaryDirectory() as tmp:
             for protocol in protocols:
-                old = pd.read_parquet(d / f"{protocol}_episodes.parquet")
+                old = bundle_io.checked_table(d / f"{protocol}_episodes.parquet", env)
                 episodes = int(old["episode"].max()) + 1
                 t0 = time.time()
                 result = evaluate(actor, env, protocol, episodes=episodes, seed=EVAL_SEED,
@@ -305,7 +305,8 @@ def reevaluate(bundle: str | Path, env: str, protocols: Sequence[str], *,
                    f"protocols={','.join(protocols)}",
         "changes": changes}
     record_path = root / REEVALUATED
-    record = json.loads(record_path.read_text()) if record_path.exists() else {"entries": []}
+    record = (bundle_io.read_json(record_path) if os.path.lexists(record_path)
+              else {"entries": []})
     record["entries"] = [e for e in record["entries"]
                          if not (e["env"] == env and e["protocols"] == list(protocols))] + [entry]
     tmp = record_path.with_name(f".{record_path.name}.{os.getpid()}.tmp")
@@ -318,7 +319,7 @@ def reevaluate(bundle: str | Path, env: str, protocols: Sequence[str], *,
 def _append_metrics(path: Path, metrics: dict[str, float], step: int) -> None:
     """The new ``eval/...`` values appended (a metric's history, as MLflow keeps it) where
     they differ from the run's latest value of that key."""
-    m = pd.read_parquet(path)
+    m = bundle_io.checked_table(path, "")  # metrics.parquet: its columns need no env
     latest = m.sort_values(["key", "timestamp", "step"], kind="stable").groupby("key")["value"]
     latest = latest.last().to_dict()
     now = int(time.time() * 1000)
@@ -345,7 +346,7 @@ def versions_of(bundle: str | Path) -> dict:
                else "not recorded")
         trained.setdefault(key, []).append(f"{r['env']}/{r['algo']}/seed{r['seed']}")
     path = root / REEVALUATED
-    reeval = json.loads(path.read_text())["entries"] if path.exists() else []
+    reeval = bundle_io.read_json(path)["entries"] if os.path.lexists(path) else []
     return {"trained": trained, "reevaluated": reeval}
 
 
