@@ -36,6 +36,18 @@ def published(tmp_path_factory, _template_store):
     return tmp, uri, tmp / "bundle", out
 
 
+def report_body(md: str) -> list[str]:
+    """results.md but what says where its runs were read: the line naming the source, and
+    the versions section a bundle's report has (what its runs.json record)."""
+    out, skipping = [], False
+    for ln in md.splitlines():
+        if ln.startswith("## "):
+            skipping = ln == "## Versions"
+        if not skipping and "study tag `tiny`" not in ln:
+            out.append(ln)
+    return out
+
+
 def machine_paths(value, where="") -> list[str]:
     """Where in a JSON value an absolute path of this machine appears."""
     if isinstance(value, dict):
@@ -126,8 +138,8 @@ def test_report_from_bundle_and_imported_store_equals_store(published, tmp_path,
     def read(d, name):
         return (d / name).read_text()
 
-    def body(md):  # all but the line that says where the runs were read
-        return [ln for ln in md.splitlines() if "study tag `tiny`" not in ln]
+    def body(md):  # all but where the runs were read
+        return report_body(md)
 
     files = {f.name for f in from_store}
     for d in ("bundle", "imported"):
@@ -415,10 +427,8 @@ def test_report_and_claims_with_the_attack_from_bundle_store_and_import(attacked
         assert {p.name for p in (tmp_path / d).iterdir()} == names
         assert (tmp_path / d / "results.csv").read_text() == \
             (tmp_path / "store" / "results.csv").read_text()
-        body = [ln for ln in (tmp_path / d / "results.md").read_text().splitlines()
-                if "study tag `tiny`" not in ln]
-        assert body == [ln for ln in (tmp_path / "store" / "results.md").read_text()
-                        .splitlines() if "study tag `tiny`" not in ln]
+        assert report_body((tmp_path / d / "results.md").read_text()) == report_body(
+            (tmp_path / "store" / "results.md").read_text())
     md = (tmp_path / "store" / "results.md").read_text()
     assert "### Trained attacker" in md and "| 1 N | MMDDPG | 2 |" in md
     assert "![attack_reacher.png](attack_reacher.png)" in md
