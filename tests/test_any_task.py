@@ -167,3 +167,31 @@ def test_mmddpg_divides_by_the_size_of_the_cost_mean_where_rewards_are_positive(
     assert denominator(compose(["env=reacher", "algo=mmddpg"])) == "clamp"  # SPEC §3
     assert denominator(compose(["env=hopper", "algo=mmddpg", "algo.denominator=clamp"])) \
         == "clamp"
+
+
+def test_study_bundle_report_claims_and_import_on_a_locomotion_task(tmp_path, store,
+                                                                    new_store):
+    """The orchestration layer takes a task that terminates and has no batched kernel:
+    a tiny study on Hopper is trained, evaluated and bundled, and the report, the claims and
+    the import read that bundle."""
+    bundle = tmp_path / "bundle"
+    run_recipe("study.py", ["name=hq", "envs=[hopper]", "algos=[ddpg]", "seeds=2",
+                            "total_steps=150", "eval_episodes=1",
+                            "train_overrides=['learning_starts=100','batch_size=32',"
+                            f"'checkpoint_dir={tmp_path / 'ck'}']",
+                            f"bundle={bundle}", f"mlflow.tracking_uri={store}"], tmp_path)
+    seeds = sorted(p.name for p in (bundle / "runs" / "hopper" / "ddpg").iterdir())
+    assert seeds == ["seed0", "seed1"]
+    run_recipe("report.py", [f"bundle={bundle}", f"output_dir={tmp_path / 'report'}"],
+               tmp_path)
+    text = (tmp_path / "report" / "results.md").read_text()
+    assert "hopper" in text.lower() and (tmp_path / "report" / "mismatch_hopper.png").exists()
+    run_recipe("claims.py", [f"bundle={bundle}", f"output={tmp_path / 'CLAIMS.md'}"], tmp_path)
+    assert (tmp_path / "CLAIMS.md").read_text().startswith("# The paper's claims")
+    uri = new_store(tmp_path / "other")
+    run_recipe("bundle.py", ["import", f"bundle={bundle}", f"mlflow.tracking_uri={uri}"],
+               tmp_path)
+    runs = MlflowClient(tracking_uri=uri).search_runs(
+        [e.experiment_id for e in MlflowClient(tracking_uri=uri).search_experiments()],
+        "tags.env = 'hopper'")
+    assert len(runs) == 2
