@@ -38,7 +38,7 @@ def published(tmp_path_factory, _template_store):
 
 def report_body(md: str) -> list[str]:
     """results.md but what says where its runs were read: the line naming the source, and
-    the versions section a bundle's report has (what its runs.json record)."""
+    the versions section a bundle's report has (what its run.json files record)."""
     out, skipping = [], False
     for ln in md.splitlines():
         if ln.startswith("## "):
@@ -326,7 +326,9 @@ def test_attack_study_attacks_only_what_is_missing(attacked):
     client, runs, _ = study_runs(uri)
     for r in runs:
         tags = r.data.tags
-        assert tags["eval_protocols"] == "attack,disturbance,mismatch"
+        from mmddpg_rl.evaluation import PROTOCOLS  # training evaluates every protocol
+
+        assert tags["eval_protocols"] == ",".join(sorted({"attack", *PROTOCOLS}))
         assert tags["eval_episodes"] == "2" and tags["eval_attack"].startswith(ATTACK_SETTINGS)
         assert tags["attacked_together"] == tags["seed"]  # the study attacks each run alone
         assert r.data.metrics["eval/attack/b1/attacker_cost"] > 0
