@@ -464,7 +464,8 @@ def load_bundle(bundle: str | Path, *, envs: Sequence[str] | None = None,
         curves.append(report.curve_frame(r["env"], r["algo"], r["seed"], run_id,
                                          m["step"].tolist(), m["value"].tolist()))
     return report.assemble_study(
-        name=manifest["study"], tracking_uri=f"bundle:{root}", experiment=runs[0].info["experiment"],
+        name=manifest["study"], tracking_uri=f"bundle:{root}",
+        experiment=runs[0].info["experiment"],
         rows=rows, tables=tables, curves=curves, metric=metric, cache_dir=root,
         episode_files=episode_files, source=f"bundle `{root}`", attack=attack)
 
@@ -983,8 +984,8 @@ def scrub_bundle(bundle: str | Path) -> list[str]:
 
 
 __all__ = ["BadBundle", "BundleConfig", "ExportResult", "attack_bundle", "bundle_lock",
-           "calibrate_bundle", "checked_table", "default_bundle_dir", "export_study", "import_bundle",
-           "import_experiment", "load_bundle", "load_user_actor", "public_info",
-           "read_manifest", "read_runs", "register_bundle_config", "run_bundle_command",
-           "run_table", "scrub_bundle", "sweep_temporaries", "write_calibration",
-           "write_manifest"]
+           "calibrate_bundle", "checked_table", "default_bundle_dir", "export_study",
+           "import_bundle", "import_experiment", "load_bundle", "load_user_actor",
+           "public_info", "read_manifest", "read_runs", "register_bundle_config",
+           "run_bundle_command", "run_table", "scrub_bundle", "sweep_temporaries",
+           "write_calibration", "write_manifest"]
