@@ -23,7 +23,7 @@ from . import plots
 from .checkpoint import META, STATE, load_user_policy
 from .config import PROJECT_ROOT, check_tracking_uri, tracking_uri
 from .errors import ConfigError, bad_value
-from .evaluation import PROTOCOLS, episode_frame, evaluate, worst_case
+from .evaluation import PAPER_PROTOCOLS, PROTOCOLS, episode_frame, evaluate, worst_case
 from .tracking import open_store
 
 def nominal_config(env, protocol: str) -> dict[str, float] | None:
@@ -248,7 +248,7 @@ def run_attack(actor, env: str, bounds: list[float] | None, settings, *, out_dir
     return out
 
 
-def evaluate_policy(actor, env: str, *, protocols: Sequence[str] = PROTOCOLS,
+def evaluate_policy(actor, env: str, *, protocols: Sequence[str] = PAPER_PROTOCOLS,
                     episodes: int | None = None, seed: int = 0, num_envs: int | None = None,
                     out_dir: str | Path, progress: bool = True, label: str = "policy",
                     attack: Mapping | None = None, forget_attack: bool = True):
