@@ -192,7 +192,7 @@ def figure_captions(study: Study, tables: Tables) -> dict[str, str]:
                 f"{env}, force grid: mean discounted cost per configuration (lower is "
                 "better), mean ± 1 std over seeds of each seed's mean over its episodes. x: "
                 "the constant force drawn once per episode, zero mean, per-axis std σ = "
-                "[x, y, z] (N).")
+                f"[{_axes_of(env)}] (N).")
         if (env, "mismatch") in study.tables:
             out[f"mismatch_{env}"] = (
                 f"{env}, model mismatch: mean discounted cost over {seeds} seeds per "
@@ -430,3 +430,11 @@ def log_report(files: Sequence[str | Path], *, tracking_uri: str | None = None,
     for f in files:
         retry(client.log_artifact, run_id, str(f), "report")
     return run_id
+
+
+def _axes_of(env: str) -> str:
+    """The force components of ``env``'s grid, as its ``std_*`` columns name them."""
+    from ..envs import TASKS
+
+    task = TASKS.get(env)
+    return ", ".join(task.axis_names) if task is not None else "…"
