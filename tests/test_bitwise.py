@@ -55,6 +55,10 @@ def _lines(proc: subprocess.Popen, code: Path) -> dict[str, str]:
     assert proc.returncode == 0, err[-4000:]
     rows = dict(line.split(" ", 1) for line in out.splitlines()
                 if line and not line.startswith("\x1b") and " " in line)
+    # the probe's rows are `<case> <sha256>` (and `module <path>`); a run's own start lines
+    # (what it trains, its store and page) are not fingerprints
+    rows = {k: v for k, v in rows.items()
+            if k == "module" or (len(v) == 64 and all(c in "0123456789abcdef" for c in v))}
     assert Path(rows.pop("module")) == (code / "mmddpg_rl").resolve(), "probe ran other code"
     return rows
 
