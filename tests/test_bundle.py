@@ -72,11 +72,11 @@ def test_study_exports_each_finished_batch(published):
     assert names(manifest["runs"]) == RUNS
     for r in bd.read_runs(root):
         d = bd.run_dir(root, r["env"], r["algo"], r["seed"])
-        from mmddpg_rl.evaluation import PROTOCOLS
+        from mmddpg_rl.evaluation import PAPER_PROTOCOLS  # a study's default protocols
 
         assert {p.name for p in d.iterdir()} == {
             "run.json", "metrics.parquet", "user_actor.pt", bd.CALIBRATION,
-            *(f"{p}{s}.parquet" for p in PROTOCOLS for s in ("", "_episodes"))}
+            *(f"{p}{s}.parquet" for p in PAPER_PROTOCOLS for s in ("", "_episodes"))}
         # the run recorded the code that trained it (tag git_commit), not the exporter's
         assert len(r["commit"]) == 40 and r["commit_source"] == "tag git_commit"
         # what exported it (versions, CPU, command), and no path of this machine
@@ -326,7 +326,7 @@ def test_attack_study_attacks_only_what_is_missing(attacked):
     client, runs, _ = study_runs(uri)
     for r in runs:
         tags = r.data.tags
-        from mmddpg_rl.evaluation import PROTOCOLS  # training evaluates every protocol
+        from mmddpg_rl.evaluation import PAPER_PROTOCOLS as PROTOCOLS  # evaluated at the end
 
         assert tags["eval_protocols"] == ",".join(sorted({"attack", *PROTOCOLS}))
         assert tags["eval_episodes"] == "2" and tags["eval_attack"].startswith(ATTACK_SETTINGS)

@@ -50,7 +50,7 @@ def test_study_trains_evaluates_and_restarts(tmp_path, store):
     victim = next(r for r in runs if r.data.tags["algo"] == "mmddpg")
     client.set_terminated(victim.info.run_id, "KILLED")
     unevaluated = next(r for r in runs if r.data.tags["algo"] == "ddpg")
-    from mmddpg_rl.evaluation import PROTOCOLS  # evaluate_at_end plays every protocol
+    from mmddpg_rl.evaluation import PAPER_PROTOCOLS as PROTOCOLS  # what evaluate_at_end plays
 
     assert set(unevaluated.data.tags["eval_protocols"].split(",")) == set(PROTOCOLS)
     assert unevaluated.data.tags["eval_episodes"] == "2"
