@@ -158,12 +158,12 @@ def _saved_bounds(actors, env: str, bounds: list[float] | None, settings,
                   resume_dir: Path | None | str) -> list[tuple[float, Path | None]]:
     """Each bound of these attacks with the directory its result is saved in (``None``
     when ``resume_dir`` is ``None``; ``"default"``: ``attack_partial_dir()``)."""
-    from .evaluation.attack import DEFAULT_BOUNDS, attack_key
+    from .evaluation.attack import attack_key, default_bounds
 
     resume_dir = attack_partial_dir() if resume_dir == "default" else resume_dir
     return [(bound, None if resume_dir is None
              else Path(resume_dir) / attack_key(env, actors, bound, settings))
-            for bound in bounds or DEFAULT_BOUNDS[env]]
+            for bound in bounds or default_bounds(env)]
 
 
 def attack_results(actors, env: str, bounds: list[float] | None, settings, *,

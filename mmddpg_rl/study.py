@@ -181,12 +181,12 @@ def attack_tag(attack: Mapping, env: str, metrics: Mapping) -> str:
     change of the defaults is a change of settings), and a fingerprint of the run's
     ``eval/attack/...`` results, so that attacking the run again by hand at other settings
     makes the tag stale instead of wrong."""
-    from .evaluation.attack import DEFAULT_BOUNDS
+    from .evaluation.attack import default_bounds
     from .report import attack_stamp
     from .run_evaluation import attack_settings
 
     bounds, s = attack_settings(attack, 0)
-    bounds = bounds or DEFAULT_BOUNDS[env]
+    bounds = bounds or default_bounds(env)
     return (f"bounds={','.join(f'{b:g}' for b in bounds)} steps={s.steps} "
             f"learning_starts={s.learning_starts} batch_size={s.batch_size} "
             f"hidden={','.join(map(str, s.hidden))} "

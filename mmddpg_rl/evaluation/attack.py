@@ -72,34 +72,10 @@ OUTPUT_TABLES = ("attack", "attack_episodes", "attack_training")
 #: one, the smallest bound of the scan at which the trained attacker raised the published
 #: DDPG seed-0 policy's cost by 20 % (results/attack_scan: Reacher 200 N, Pusher 1 N, with the
 #: default [128, 128] attacker; the paper-width one reached 20 % at 100 N).
-class _TaskBounds:
-    """``DEFAULT_BOUNDS[env]``: the attack bounds of the task's definition
-    (``attack_bounds`` in ``conf/env/<task>.yaml``; 1, 2 and 4 times its training bound
-    where it names none)."""
-
-    def __init__(self, attribute: str):
-        self.attribute = attribute
-
-    def __getitem__(self, env) -> tuple[float, ...]:
-        from .grids import as_task
-
-        return getattr(as_task(env), self.attribute)
-
-    def __contains__(self, env) -> bool:
-        from ..envs import TASKS, TaskSpec
-
-        return isinstance(env, TaskSpec) or env in TASKS
-
-    def keys(self):
-        from ..envs import TASKS
-
-        return TASKS.keys()
-
-    def __iter__(self):
-        return iter(self.keys())
-
-
-DEFAULT_BOUNDS = _TaskBounds("default_attack_bounds")
+def default_bounds(env) -> tuple[float, ...]:
+    """The attack bounds of the task's definition (``attack_bounds`` in
+    ``conf/env/<task>.yaml``; 1, 2 and 4 times its training bound where it names none)."""
+    return as_task(env).default_attack_bounds
 
 
 def attack_table(results: Sequence["AttackResult"]) -> pd.DataFrame:

@@ -1,7 +1,7 @@
 """The measured attack bound: the smallest bound of a fixed scan at which the trained
 attacker raises a trained policy's cost by at least ``threshold`` (docs/attack.md).
 
-The scan goes up a documented list of bounds (``SCAN_BOUNDS``) and, by default, stops at
+The scan goes up a documented list of bounds (the task's ``scan_bounds``) and, by default, stops at
 the first bound that reaches the threshold: the cost an attacker can inflict grows with its
 bound, and each bound costs a full attacker training, so the bounds above it would only
 confirm what is already known. The table says which bounds were run.
@@ -16,14 +16,13 @@ from dataclasses import dataclass
 import pandas as pd
 
 from ..errors import bad_value
-from .attack import AttackSettings, _TaskBounds, attack, attack_table
+from .attack import AttackSettings, attack, attack_table
+from .grids import as_task
 
 #: Bounds scanned per task, N per force axis, in increasing order. Reacher starts at the
 #: Gaussian grid's largest force (the two lower default bounds are already in every attack
 #: run); Pusher, whose cost does move under its training bound, starts below it.
-#: ``SCAN_BOUNDS[env]``: the scan's bounds from the task's definition (``scan_bounds``;
-#: 0.5 … 16 times the training bound where it names none)
-SCAN_BOUNDS = _TaskBounds("default_scan_bounds")
+
 
 
 @dataclass
@@ -43,11 +42,11 @@ def scan_bounds(env: str, user, *, bounds: Sequence[float] | None = None,
                 threshold: float = 0.2, settings: AttackSettings | None = None,
                 stop_at_first: bool = True,
                 progress: Callable[[str], None] | None = None) -> ScanResult:
-    """Attack one trained ``user`` actor at each of ``bounds`` (default ``SCAN_BOUNDS[env]``)
+    """Attack one trained ``user`` actor at each of ``bounds`` (default: the task's scan bounds)
     in increasing order; see the module docstring."""
-    if env not in SCAN_BOUNDS:
-        raise bad_value("env", env, f"one of {sorted(SCAN_BOUNDS)}")
-    bounds = list(SCAN_BOUNDS[env] if bounds is None else bounds)
+    # the scan's bounds: the task's definition (``scan_bounds``; 0.5 … 16 times the
+    # training bound where it names none); an unknown task is one line here
+    bounds = list(as_task(env).default_scan_bounds if bounds is None else bounds)
     if not bounds or sorted(bounds) != bounds or len(set(bounds)) != len(bounds):
         raise bad_value("bounds", bounds, "a non-empty, strictly increasing list of newtons")
     if not 0 < threshold:
