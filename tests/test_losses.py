@@ -441,14 +441,17 @@ def test_mmddpg_gradient_routing():
     psi2 = trainable(loss.disturbance_critic_params)
     critics, actors = psi1 + psi2, theta + phi
 
-    # user: descends Q1(s, π(s), μ(s))/D1 in θ only
-    assert_grads_equal(out["loss_user"], hand["loss_user"], theta)
-    assert_no_grad(out["loss_user"], phi, "loss_user reached the adversary")
-    assert_no_grad(out["loss_user"], critics, "loss_user reached a critic")
-    # adversary: ascends the joint objective in φ only
-    assert_grads_equal(out["loss_adversary"], hand["loss_adversary"], phi)
+    # the players' entries are coupled (one pass of Q1): their sum, which the trainer steps,
+    # descends Q1(s, π(s), sg μ(s))/D1 in θ and ascends the joint objective in φ
+    assert loss.coupled == ("loss_user", "loss_adversary")
+    players = out["loss_user"] + out["loss_adversary"]
+    assert_grads_equal(players, hand["loss_user"], theta)
+    assert_grads_equal(players, hand["loss_adversary"], phi)
+    assert_no_grad(players, critics, "an actor loss reached a critic")
+    # alone, loss_adversary holds π(s) fixed and reaches no critic
     assert_no_grad(out["loss_adversary"], theta, "loss_adversary reached the user")
     assert_no_grad(out["loss_adversary"], critics, "loss_adversary reached a critic")
+    assert_no_grad(out["loss_user"], critics, "loss_user reached a critic")
     # critics: each TD loss trains its own critic only
     assert_grads_equal(out["loss_cost_critic"], hand["loss_cost_critic"], psi1)
     assert_grads_equal(out["loss_disturbance_critic"], hand["loss_disturbance_critic"], psi2)
@@ -463,17 +466,20 @@ def test_mmddpg_gradient_routing():
 
 
 def test_summed_losses_give_each_group_its_own_gradient():
-    """The trainer sums the loss_* entries and backprops once: each group gets its own term."""
+    """The trainer sums the loss_* entries and backprops once: each group gets its own term
+    (the players' term being their coupled sum: one pass of Q1)."""
     loss, batch = mm_loss(), make_batch()
     out = loss(batch)
+    hand = mm_hand(loss, batch)
     groups = {"loss_user": trainable(loss.user_actor_params),
               "loss_adversary": trainable(loss.adversary_actor_params),
               "loss_cost_critic": trainable(loss.cost_critic_params),
               "loss_disturbance_critic": trainable(loss.disturbance_critic_params)}
     total = sum(out[k] for k in groups)
     for key, params in groups.items():
-        for g_sum, g_own in zip(grads(total, params), grads(out[key], params)):
-            torch.testing.assert_close(g_sum, g_own, msg=key)
+        own = hand[key] if key in loss.coupled else out[key]
+        for g_sum, g_own in zip(grads(total, params), grads(own, params)):
+            torch.testing.assert_close(g_sum, g_own, rtol=1e-5, atol=1e-7, msg=key)
 
 
 def _sgd_step(loss_value, params, lr):
@@ -497,7 +503,9 @@ def test_adversary_step_raises_the_objective():
     loss, batch = mm_loss(sat_bias=None), make_batch()
     pi_before = mm_hand(loss, batch)["pi"].detach()
     before = loss(batch)
-    _sgd_step(before["loss_adversary"], trainable(loss.adversary_actor_params), lr=0.05)
+    # the adversary's gradient is the coupled players' sum's (one pass of Q1)
+    _sgd_step(before["loss_user"] + before["loss_adversary"],
+              trainable(loss.adversary_actor_params), lr=0.05)
     after_hand = mm_hand(loss, batch)
     after = loss(batch)
     torch.testing.assert_close(after_hand["pi"], pi_before)  # user untouched

@@ -55,7 +55,15 @@ class Parts:
             raise ValueError(f"loss entries train unknown optimiser groups {sorted(unknown)}")
 
     def active_losses(self, update: int) -> tuple[str, ...]:
-        return tuple(self.loss_groups) if self.schedule is None else self.schedule(update)
+        if self.schedule is None:
+            return tuple(self.loss_groups)
+        active = self.schedule(update)
+        coupled = getattr(self.loss, "coupled", ())
+        if coupled and 0 < sum(k in active for k in coupled) < len(coupled):
+            raise RuntimeError(f"update {update}: the schedule steps {sorted(active)}, but "
+                               f"{type(self.loss).__name__}'s {list(coupled)} are right only "
+                               f"stepped together")
+        return active
 
     def targets_move(self, update: int) -> bool:
         return self.target_schedule is None or self.target_schedule(update)

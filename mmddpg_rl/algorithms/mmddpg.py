@@ -84,8 +84,10 @@ def floor_actor_loss(n, b, a):
         d1 = torch.maximum(m1, scale * b["cost"].mean()) + a.eps
         d2 = torch.maximum(m2, scale * b["disturbance_cost"].mean()) + a.eps
     pi_s, mu_s = pi(obs), mu(obs)
-    objective = q1.frozen(obs, pi_s.detach(), mu_s) / d1 - q2.frozen(obs, mu_s) / d2
-    return (q1.frozen(obs, pi_s, mu_s.detach()) / d1).mean() - objective.mean()
+    # one pass of Q1, μ through a gradient reversal (FractionalMinimaxLoss._one_pass)
+    q1_over_d1 = q1.frozen(obs, pi_s, 2 * mu_s.detach() - mu_s) / d1
+    objective = q1_over_d1.detach() - q2.frozen(obs, mu_s) / d2
+    return q1_over_d1.mean() - objective.mean()
 
 
 ALGORITHM = register(Algorithm("mmddpg", build, MMDDPGConfig, uses_force=True, label="MMDDPG",

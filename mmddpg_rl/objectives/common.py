@@ -10,7 +10,9 @@ Each loss has two phases, as in the paper's algorithms (and CleanRL's and SB3's 
 ``critic_losses(batch)`` and ``actor_losses(batch)``; the trainer steps the critics first
 and then the actors against the *updated* critics. ``forward`` returns both phases computed
 with the current parameters. Every ``loss_*`` entry sends gradient only to its own player's
-or critic's parameters, so the entries of one phase can be summed for one backward pass.
+or critic's parameters, so the entries of one phase can be summed for one backward pass;
+a loss whose entries are right only as a sum lists them in ``coupled`` (MMDDPG's one-pass
+actor phase), and they are then stepped together or not at all.
 """
 
 from __future__ import annotations
@@ -40,6 +42,8 @@ class CostLoss(LossModule):
     """
 
     out_keys: list[str] = []
+    #: ``loss_*`` entries whose gradients are each group's own only summed (none here)
+    coupled: tuple[str, ...] = ()
 
     default_value_estimator = ValueEstimators.TD0
     cost_streams: tuple[str, ...] = ("cost",)
