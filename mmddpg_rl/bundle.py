@@ -882,6 +882,110 @@ def attack_bundle(bundle: str | Path, *, attack: dict | None = None,
     return out
 
 
+def attack_family_bundle(bundle: str | Path, *, envs: Sequence[str] | None = None,
+                         algos: Sequence[str] | None = None,
+                         progress: bool = False) -> dict[str, list[str]]:
+    """The worst case (docs/attack.md) for bundled runs already attacked: each (env, algo)'s
+    attacked runs, in the order they were attacked together (``attacked_together``), play
+    the task's family of state-feedback attackers on the attack's own episodes at its
+    bounds, from the published user actors (evaluation only: no attacker is trained, the
+    trained attacker's rows are kept as published). Their ``attack.parquet`` and
+    ``attack_episodes.parquet`` get the family's conditions and the ``worst`` one, their
+    ``metrics.parquet``, ``eval_summary`` and ``eval_attack`` tag the new ``eval/attack/...``
+    entries; ``attack_training.parquet`` is untouched. The nominal costs are played again
+    and must equal the published ones. Returns ``{"updated": [...], "skipped": [...]}``."""
+    from .evaluation.attack import CONDITIONS, AttackResult, add_family
+    from .run_evaluation import write_attack
+    from .study import ATTACK_TAG, ATTACKED_TOGETHER_TAG
+
+    root = Path(bundle)
+    study = read_manifest(root)["study"]
+    runs = _selected(root, envs, algos, None)
+    head, dirty = git_commit()
+    out = {"updated": [], "skipped": []}
+    groups: dict[tuple[str, str], dict[int, BundledRun]] = {}
+    for run in runs:
+        if "attack.parquet" not in run.files:
+            out["skipped"].append(run.name)
+        else:
+            groups.setdefault((run.env, run.algo), {})[run.seed] = run
+    sweep_temporaries(root)
+    for (env, algo), by_seed in groups.items():
+        batches: dict[str, list[int]] = {}
+        for seed, run in by_seed.items():
+            together = run.info["tags"].get(ATTACKED_TOGETHER_TAG) or str(seed)
+            batches.setdefault(together, [int(x) for x in together.split(",")])
+        for together, seeds in batches.items():
+            absent = [x for x in seeds if x not in by_seed]
+            if absent:
+                raise bad_value(f"runs/{env}/{algo}", f"seeds {sorted(by_seed)}",
+                                f"every seed attacked together with them ({together}; "
+                                f"lacking {absent}): the batch is played again as attacked")
+            group = [by_seed[x] for x in seeds]
+            loaded = [_actor_in(run) for run in group]
+            episodes = pd.concat([run.table("attack_episodes.parquet").assign(policy=k)
+                                  for k, run in enumerate(group)], ignore_index=True)
+            episodes = episodes[episodes["condition"].isin(CONDITIONS)]
+            results = []
+            for bound in sorted(episodes["bound"].unique()):
+                t0 = time.time()
+                base = AttackResult(env, float(bound), episodes[episodes["bound"] == bound]
+                                    .drop(columns=["bound"]).reset_index(drop=True),
+                                    pd.DataFrame(columns=["instance", "policy"]))
+                results.append(add_family(base, [a for a, _ in loaded]))
+                if progress:
+                    print(f"family {env}/{algo} seeds {together} bound {bound:g} N: "
+                          f"{time.time() - t0:.0f} s", flush=True)
+            for k, (run, (_, info)) in enumerate(zip(group, loaded)):
+                _write_family(run, info, results, k, env, algo, head, dirty, write_attack,
+                              ATTACK_TAG)
+                out["updated"].append(run.name)
+    write_manifest(root, study)
+    return out
+
+
+def _write_family(run: BundledRun, info: dict, results, k: int, env: str, algo: str,
+                  head, dirty, write_attack, attack_tag_key: str) -> None:
+    """One run's part of ``attack_family_bundle``: its attack tables and metrics, swapped in
+    as a whole directory (a kill leaves the old one or the new one)."""
+    dst = run.path
+    tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    shutil.copytree(dst, tmp, symlinks=True)
+    with tempfile.TemporaryDirectory() as ev:
+        _, metrics = write_attack(results, k, env, out_dir=Path(ev),
+                                  label=f"{algo} seed {run.seed}")
+        for stem in ("attack", "attack_episodes"):  # through CSV, as attack_bundle's are
+            report.read_table(Path(ev) / f"{stem}.csv").to_parquet(
+                tmp / f"{stem}.parquet", **PARQUET)
+    metrics = report.attack_metrics(metrics)
+    m = run.table(METRICS)
+    last = (m[m["key"].isin(list(metrics))].sort_values(["step", "timestamp"])
+            .groupby("key")["value"].last())
+    changed = [key for key, v in metrics.items() if key not in last or last[key] != v]
+    if changed:  # an entry whose value is as published keeps its published row
+        now = int(time.time() * 1000)
+        step = int(info["counters"]["step"])
+        m = m[~m["key"].isin(changed)]
+        m = pd.concat([m, pd.DataFrame({"key": changed, "step": step, "timestamp": now,
+                                        "value": [metrics[x] for x in changed]})],
+                      ignore_index=True)
+        m = m.sort_values(["key", "step", "timestamp"], kind="stable").reset_index(drop=True)
+        m.to_parquet(tmp / METRICS, **METRIC_PARQUET)
+    tags = info["tags"]
+    old = tags.get(attack_tag_key) or ""
+    tags[attack_tag_key] = (old.rsplit("; results ", 1)[0] + "; results "
+                            + report.attack_stamp(metrics))
+    info["eval_summary"] = {**(info.get("eval_summary") or {}), "attack": metrics}
+    info["family_in_bundle"] = {"at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                                "commit": head or "unknown", "dirty": bool(dirty)}
+    (tmp / RUN_FILE).write_text(json.dumps(public_info(info), indent=1, sort_keys=True) + "\n")
+    old_dir = dst.with_name(f".{dst.name}.{os.getpid()}.old")
+    os.replace(dst, old_dir)
+    os.replace(tmp, dst)
+    shutil.rmtree(old_dir, ignore_errors=True)
+
+
 # =========================================================================== config
 @dataclass
 class BundleMlflowConfig:
@@ -983,7 +1087,8 @@ def scrub_bundle(bundle: str | Path) -> list[str]:
     return changed
 
 
-__all__ = ["BadBundle", "BundleConfig", "ExportResult", "attack_bundle", "bundle_lock",
+__all__ = ["BadBundle", "BundleConfig", "ExportResult", "attack_bundle", "attack_family_bundle",
+           "bundle_lock",
            "calibrate_bundle", "checked_table", "default_bundle_dir", "export_study",
            "import_bundle", "import_experiment", "load_bundle", "load_user_actor",
            "public_info", "read_manifest", "read_runs", "register_bundle_config",

@@ -43,6 +43,8 @@ class EnvConfig:
     friction_scales: Optional[list[float]] = None
     attack_bounds: Optional[list[float]] = None
     scan_bounds: Optional[list[float]] = None
+    # the simple state-feedback attackers beside the trained one (docs/attack.md)
+    attack_family: Optional[Any] = None
     gear_scale: float = 1.0
     damping_scale: float = 1.0
     mass_scale: float = 1.0

@@ -23,3 +23,23 @@ scan_bounds: [0.1, 0.2, 0.5, 1.0, 2.0]
 gear_scale: 1.0
 damping_scale: 1.0
 body: null
+# [ours, docs/attack.md "The worst case"] simple state-feedback attackers (see reacher.yaml)
+attack_family:
+  - name: wrist_from_object
+    kind: away
+    terms: [{from: r_wrist_roll_link, to: object}]
+    note: push the wrist away from the object
+  - name: cost_gradient
+    kind: away
+    # Pusher-v5's cost 0.5·|tips − object| + |object − goal| (+ control): its gradient in
+    # the fingertip's and the object's positions, applied at the wrist
+    terms: [{from: tips_arm, to: object, weight: 0.5}, {from: object, to: goal, weight: 1.0}]
+    note: push along the gradient of the cost's distance terms
+  - name: object_from_goal
+    kind: away
+    terms: [{from: object, to: goal}]
+    note: push the wrist the way that moves the object away from the goal
+  - name: against_velocity
+    kind: against_velocity
+    body: r_wrist_roll_link
+    note: push against the wrist's velocity

@@ -26,3 +26,20 @@ scan_bounds: [5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0]
 gear_scale: 1.0
 damping_scale: 1.0
 body: null        # null: the task's bodies above (a one-body override)
+# [ours, docs/attack.md "The worst case"] simple state-feedback attackers played beside the
+# trained one at every attack bound: each step a direction from the current state, and the
+# force bound·sign(direction) on each pushed axis; the attack protocol's worst case is the
+# strongest of them and the trained attacker
+attack_family:
+  - name: away_from_target
+    kind: away
+    terms: [{from: fingertip, to: target}]  # also the distance cost's gradient at the tip
+    note: push the fingertip away from the target
+  - name: against_velocity
+    kind: against_velocity
+    body: fingertip
+    note: push against the fingertip's velocity
+  - name: along_velocity
+    kind: along_velocity
+    body: fingertip
+    note: push along the fingertip's velocity (overshoot)

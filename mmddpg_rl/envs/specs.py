@@ -60,6 +60,42 @@ class DisturbanceGrid:
     relative: bool = False  # axis_std: σ in units of the task's force bound
 
 
+#: The simple state-feedback attackers' kinds (docs/attack.md, "The worst case"): each step
+#: a direction ``d`` from the current state, and the force ``bound · sign(d)`` on every pushed
+#: axis (the corner of the box that pushes furthest along ``d``).
+#: ``away``: ``d = Σ weight · (x_from − x_to) / |x_from − x_to|`` over ``terms`` (one term:
+#: push ``from`` away from ``to``; the cost's own distance terms: along its gradient);
+#: ``against_velocity`` / ``along_velocity``: ``d = ∓ v(body)``, the body's world velocity.
+FAMILY_KINDS = ("away", "against_velocity", "along_velocity")
+#: Conditions of the attack protocol that no family member may be named.
+RESERVED_CONDITIONS = ("nominal", "random", "attacker", "worst")
+
+
+@dataclass(frozen=True)
+class AwayTerm:
+    """One term of an ``away`` member: ``weight · unit(x_from − x_to)``."""
+
+    source: str  # the body pushed away (``from`` in the YAML)
+    target: str  # the body it is pushed away from (``to``)
+    weight: float = 1.0
+
+
+@dataclass(frozen=True)
+class FamilyMember:
+    """One simple state-feedback attacker of the task (``attack_family`` in its YAML)."""
+
+    name: str
+    kind: str
+    terms: tuple[AwayTerm, ...] = ()  # away
+    body: str = ""  # against_velocity / along_velocity
+    note: str = ""  # what it does, in words (docs and captions)
+
+    @property
+    def bodies(self) -> tuple[str, ...]:
+        return tuple(dict.fromkeys([b for t in self.terms for b in (t.source, t.target)]
+                                   + ([self.body] if self.body else [])))
+
+
 @dataclass(frozen=True)
 class TaskSpec:
     name: str
@@ -82,6 +118,9 @@ class TaskSpec:
     friction_scales: tuple[float, ...] = FRICTION_SCALES
     attack_bounds: tuple[float, ...] = ()  # N per force axis; () : 1, 2 and 4 × force_bound
     scan_bounds: tuple[float, ...] = ()  # the attack scan's; () : 0.5 … 16 × force_bound
+    # the simple state-feedback attackers the attack protocol plays beside the trained one
+    # (docs/attack.md); None: one member, against the first pushed body's velocity
+    attack_family: tuple[FamilyMember, ...] | None = None
 
     @property
     def body(self) -> str:
@@ -109,6 +148,15 @@ class TaskSpec:
             k * self.force_bound for k in (0.5, 1.0, 2.0, 4.0, 8.0, 16.0))
 
     @property
+    def family(self) -> tuple[FamilyMember, ...]:
+        """The task's ``attack_family`` (by default: push against the first pushed body's
+        velocity, the one member every task can play)."""
+        if self.attack_family is not None:
+            return self.attack_family
+        return (FamilyMember("against_velocity", "against_velocity", body=self.body,
+                             note=f"push against the velocity of {self.body}"),)
+
+    @property
     def display(self) -> str:
         return self.label or self.gym_id
 
@@ -117,7 +165,7 @@ class TaskSpec:
 _DEFINITION_KEYS = ("id", "max_episode_steps", "bodies", "force_axes", "force_bound",
                     "arm_joints", "terminates", "positive_rewards", "label", "disturbance", "gear_scales",
                     "damping_scales", "mass_scales", "friction_scales", "attack_bounds",
-                    "scan_bounds")
+                    "scan_bounds", "attack_family")
 
 
 def _floats(key: str, value, *, positive: bool = False) -> tuple[float, ...]:
@@ -128,6 +176,67 @@ def _floats(key: str, value, *, positive: bool = False) -> tuple[float, ...]:
     if positive and (not out or any(not (v > 0 and v < float("inf")) for v in out)):
         raise bad_value(key, list(value), "a non-empty list of finite numbers > 0")
     return out
+
+
+_NAME_CHARS = set("abcdefghijklmnopqrstuvwxyz0123456789_")
+
+
+def _family(value) -> tuple[FamilyMember, ...]:
+    """``attack_family`` of a definition: a list of members, each a mapping with ``name``,
+    ``kind`` and the kind's keys (``terms`` of ``{from, to, weight}`` for ``away``, ``body``
+    for the velocity kinds), optional ``note``. Body names are checked against the MuJoCo
+    model when the family is played (``evaluation.worst_case``)."""
+    if isinstance(value, (str, bytes, Mapping)) or not hasattr(value, "__iter__"):
+        raise bad_value("env.attack_family", value, "a list of members ({name, kind, ...})")
+    out, names = [], set()
+    for i, m in enumerate(value):
+        key = f"env.attack_family[{i}]"
+        if not isinstance(m, Mapping):
+            raise bad_value(key, m, "a mapping {name, kind, ...}")
+        name, kind = m.get("name"), m.get("kind")
+        if (not isinstance(name, str) or not name or len(name) > 48
+                or set(name) - _NAME_CHARS):
+            raise bad_value(f"{key}.name", name, "a name of lower-case letters, digits and _")
+        if name in RESERVED_CONDITIONS or name in names:
+            raise bad_value(f"{key}.name", name, "a name no other member and none of the "
+                            f"protocol's conditions {list(RESERVED_CONDITIONS)} has")
+        names.add(name)
+        if kind not in FAMILY_KINDS:
+            raise bad_value(f"{key}.kind", kind, f"one of {list(FAMILY_KINDS)}")
+        allowed = {"name", "kind", "note"} | ({"terms"} if kind == "away" else {"body"})
+        extra = sorted(set(m) - allowed)
+        if extra:
+            raise bad_value(f"{key}.{extra[0]}", m[extra[0]], f"keys from {sorted(allowed)} "
+                            f"(a member of kind {kind})")
+        note = str(m.get("note") or "")
+        if kind == "away":
+            terms = m.get("terms")
+            if isinstance(terms, (str, bytes, Mapping)) or not terms:
+                raise bad_value(f"{key}.terms", terms, "a non-empty list of {from, to, weight}")
+            parsed = []
+            for j, t in enumerate(terms):
+                tk = f"{key}.terms[{j}]"
+                if not isinstance(t, Mapping) or set(t) - {"from", "to", "weight"}:
+                    raise bad_value(tk, t, "a mapping {from: <body>, to: <body>, weight: <number>}")
+                src, dst, w = t.get("from"), t.get("to"), t.get("weight", 1.0)
+                for k2, b in (("from", src), ("to", dst)):
+                    if not isinstance(b, str) or not b:
+                        raise bad_value(f"{tk}.{k2}", b, "a body name of the task's model")
+                if src == dst:
+                    raise bad_value(f"{tk}.to", dst, f"a body other than from={src!r}")
+                if (isinstance(w, bool) or not isinstance(w, (int, float))
+                        or not 0 < w < float("inf")):
+                    raise bad_value(f"{tk}.weight", w, "a finite number > 0")
+                parsed.append(AwayTerm(src, dst, float(w)))
+            out.append(FamilyMember(name, kind, terms=tuple(parsed), note=note))
+        else:
+            body = m.get("body")
+            if not isinstance(body, str) or not body:
+                raise bad_value(f"{key}.body", body, "a body name of the task's model")
+            out.append(FamilyMember(name, kind, body=body, note=note))
+    if not out:
+        raise bad_value("env.attack_family", [], "one member or more (or leave it out)")
+    return tuple(out)
 
 
 def _grid(value: Mapping | None, force_dim: int) -> DisturbanceGrid:
@@ -193,7 +302,9 @@ def task_from_definition(name: str, d: Mapping[str, Any]) -> TaskSpec:
              if d.get(k) is not None}
     bounds = {k: _floats(f"env.{k}", d[k], positive=True) for k in
               ("attack_bounds", "scan_bounds") if d.get(k)}
-    return replace(out, **grids, **bounds)
+    family = d.get("attack_family")
+    extra = {} if family is None else {"attack_family": _family(family)}
+    return replace(out, **grids, **bounds, **extra)
 
 
 def _registered_steps(gym_id: str) -> int:

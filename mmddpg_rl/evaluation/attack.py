@@ -29,6 +29,12 @@ protocols' scheme (``sampling.episode_draws(seed, episodes)``), played three way
 same seeds: nominal (no force), uniform random forces (each step a fresh draw from the
 box, from episode ``e``'s own generator, the same for every policy), and the trained
 attacker (deterministic). The costs are the protocols' discounted episode costs (γ = 0.99).
+
+The worst case (:mod:`.worst_case`): on the same episodes the task's family of simple
+state-feedback attackers is played too (one condition per member, ``attack_family`` in the
+task's definition), and the ``worst`` condition holds, per policy, the episodes of the
+strongest attacker among the trained attacker's seeds and the family (``worst_of`` names
+it). ``add_family`` plays the family for a result that lacks it (a published attack).
 """
 
 from __future__ import annotations
@@ -60,7 +66,10 @@ from .grids import GAMMA
 from .physics import BatchedMujoco
 from .rollout import discounted_cost
 from .sampling import check_seed, episode_draws, episode_rng
+from .worst_case import WORST, FamilyForces, family_conditions, with_worst
 
+#: The conditions every attack result has; the task's family members (``TaskSpec.family``)
+#: and ``worst`` come after them.
 CONDITIONS = ("nominal", "random", "attacker")
 #: The tables the attack protocol writes per evaluated policy (``<stem>.csv``, read back by
 #: the report and the bundle): per bound and condition, per episode, the attackers' training.
@@ -176,14 +185,17 @@ class AttackResult:
 
     def summary(self) -> pd.DataFrame:
         rows = []
-        for (policy, condition), g in self.episodes.groupby(["policy", "condition"],
-                                                            sort=False):
+        e = self.episodes
+        if "worst_of" not in e:
+            e = e.assign(worst_of=e["condition"])
+        for (policy, condition), g in e.groupby(["policy", "condition"], sort=False):
             per_seed = g.groupby("attacker_seed")["cost"]
             rows.append({"policy": policy, "condition": condition, "bound": self.bound,
                          "mean": g["cost"].mean(),
                          "std_episodes": per_seed.std(ddof=1).mean(),
                          "std_attacker_seeds": (per_seed.mean().std(ddof=1)
-                                                if per_seed.ngroups > 1 else 0.0)})
+                                                if per_seed.ngroups > 1 else 0.0),
+                         "worst_of": str(g["worst_of"].iloc[0])})
         return pd.DataFrame(rows)
 
 
@@ -437,7 +449,7 @@ def _evaluate(task, user_nets, users_stack: _Stack, actor: _Stack, n: int, S: in
     rows = []
     for condition, users, k in (("nominal", policies, P), ("random", policies, P),
                                 ("attacker", users_stack, n)):
-        def force(o, eps, t, condition=condition, k=k):
+        def force(o, eps, t, physics, condition=condition, k=k):
             if condition == "attacker":
                 return actor(actor.params, o).reshape(-1, d).numpy().astype(np.float64)
             if condition == "random":
@@ -449,14 +461,79 @@ def _evaluate(task, user_nets, users_stack: _Stack, actor: _Stack, n: int, S: in
                       "attacker_seed": s.attacker_seeds[i % S] if k == n else -1,
                       "condition": condition, "episode": e, "reset_seed": int(reset_seeds[e]),
                       "cost": disc[i, e]} for e in range(s.episodes)]
-    return pd.DataFrame(rows)
+    episodes = pd.concat([pd.DataFrame(rows),
+                          _family_episodes(task, policies, bound, reset_seeds, physics_threads)],
+                         ignore_index=True)
+    return with_worst(episodes, family_conditions(task))
+
+
+def _family_episodes(task, policies: _Stack, bound: float, reset_seeds: np.ndarray,
+                     physics_threads: int | None) -> pd.DataFrame:
+    """Each family member's condition (``worst_case``), every policy of the stack ``policies``
+    on the protocol's episodes, in the protocol's blocks of episodes."""
+    P = policies.params.batch_size[0]
+    rows = []
+    for member in task.family:
+        family: list[FamilyForces] = []
+
+        def force(o, eps, t, physics, member=member):
+            if not family or family[0].physics is not physics:
+                family[:] = [FamilyForces(task, physics)]
+            return family[0].forces(member, bound, t)
+        disc = _play(task, policies, P, force, reset_seeds, physics_threads)
+        for i in range(P):
+            rows += [{"policy": i, "attacker_seed": -1, "condition": member.name,
+                      "episode": e, "reset_seed": int(reset_seeds[e]), "cost": disc[i, e]}
+                     for e in range(len(reset_seeds))]
+    return pd.DataFrame(rows, columns=["policy", "attacker_seed", "condition", "episode",
+                                       "reset_seed", "cost"])
+
+
+def add_family(result: AttackResult, users, *, episodes: int | None = None, seed: int = 0,
+               physics_threads: int | None = 1) -> AttackResult:
+    """``result`` (an attack of ``users``, in the order it attacked them; its ``nominal``,
+    ``random`` and ``attacker`` rows) with the task's family played on the same episodes
+    (``episodes`` per policy, the protocol's reset seeds of ``seed``) and the ``worst``
+    condition: evaluation only, no attacker is trained. A family or worst case already in
+    ``result`` is replaced. The nominal rows are played again and must equal the result's
+    (the same episodes, the same policies): a mismatch is an error, not a silent merge."""
+    task = as_task(result.env)
+    e = result.episodes
+    base = e[e.condition.isin(CONDITIONS)].drop(columns="worst_of", errors="ignore")
+    n_eps = int(base["episode"].nunique()) if episodes is None else int(episodes)
+    reset_seeds, _, _ = episode_draws(seed, n_eps)
+    probe = make_gym_env(task)
+    obs_dim, act_dim = probe.observation_space.shape[0], probe.action_space.shape[0]
+    probe.close()
+    nets = _check_users(users, task.name, obs_dim, act_dim)
+    policies = _Stack(nets, trainable=False)
+    P = len(nets)
+    got = base[base.condition == "nominal"].sort_values(["policy", "episode"])
+    if not np.array_equal(got["reset_seed"].to_numpy(),
+                          np.tile(reset_seeds, P).astype(got["reset_seed"].dtype)):
+        raise bad_value("result", f"<attack of {task.name} at {result.bound:g} N>",
+                        f"an attack of these {P} policies on the protocol's {n_eps} episodes "
+                        f"of seed {seed}")
+    nominal = _play(task, policies, P, lambda o, eps, t, physics: np.zeros(
+        (P * len(eps), task.force_dim)), reset_seeds, physics_threads)
+    published = got["cost"].to_numpy().reshape(P, n_eps)
+    if not np.allclose(nominal, published, rtol=0, atol=1e-9):
+        worst = float(np.abs(nominal - published).max())
+        raise bad_value("result", f"<attack of {task.name} at {result.bound:g} N>",
+                        f"the nominal costs these policies play now (they differ by up to "
+                        f"{worst:.3g}: other policies, their order, or another install)")
+    family = _family_episodes(task, policies, result.bound, reset_seeds, physics_threads)
+    episodes_ = with_worst(pd.concat([base, family], ignore_index=True),
+                           family_conditions(task))
+    return replace(result, episodes=episodes_)
 
 
 def _play(task, users: _Stack, k: int, force, reset_seeds: np.ndarray,
           physics_threads: int | None) -> np.ndarray:
     """Discounted costs ``[k, episodes]``: network set ``i`` of ``users`` plays every
     episode, a chunk of episodes of all ``k`` sets at a time (rows ``[k, chunk]``);
-    ``force(obs [k, chunk, obs], episode indices, t)`` gives the forces of every row."""
+    ``force(obs [k, chunk, obs], episode indices, t, physics)`` gives the forces of every
+    row (``physics``: the engine, for a force computed from its state)."""
     episodes, T = len(reset_seeds), task.max_episode_steps
     chunk = max(1, min(episodes, EVAL_ROWS // k))
     physics = BatchedMujoco(task, k * chunk, nthread=physics_threads)
@@ -469,7 +546,7 @@ def _play(task, users: _Stack, k: int, force, reset_seeds: np.ndarray,
         for t in range(T):
             o = torch.from_numpy(obs.astype(np.float32)).reshape(k, len(eps), -1)
             with torch.no_grad():
-                physics.set_forces(force(o, eps, t))
+                physics.set_forces(force(o, eps, t, physics))
                 u = users(users.params, o).reshape(m, -1).numpy()
             obs, costs[:, t] = physics.step(u)
         out[:, eps] = discounted_cost(costs, GAMMA).reshape(k, len(eps))
