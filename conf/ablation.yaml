@@ -14,7 +14,7 @@ total_steps: 30000
 learning_starts: 5000    # the paper's random steps
 eval_episodes: 100       # per configuration, both protocols
 jobs: 2
-torch_threads: 1
+torch_threads: auto      # per run; auto: cores // jobs (at least 1), or an integer >= 1
 variants:                # name -> recipes/train.py overrides
   eps1e-6: [algo.eps=1e-6, algo.floor=0.0]   # the literal reading (SPEC's first choice)
   eps1: [algo.eps=1.0, algo.floor=0.0]

@@ -25,8 +25,8 @@ attack:                 # with protocols=[...,attack]: recipes/evaluate.py's att
   hidden: [128, 128]     # the attacker's networks (docs/attack.md, "Width")
   attacker_seeds: [0, 1]
   episodes: 100         # evaluation episodes per condition (nominal, random, attacker)
-jobs: 1                 # parallel runs; 2 on a 2-core machine with torch_threads=1
-torch_threads: 1
+jobs: 1                 # parallel runs (processes); 2 on a 2-core machine
+torch_threads: auto     # per run; auto: cores // jobs (at least 1), or an integer >= 1
 train_overrides: []     # extra recipes/train.py arguments, e.g. ["learning_starts=1000"]
 dry_run: false
 bundle: auto            # results bundle: a path; auto: results/<name> if it exists; null: none

@@ -19,7 +19,7 @@ checkpoint_dir: null      # null: <project>/checkpoints/<mlflow run id>
 keep_checkpoints: 2
 keep_artifact_checkpoints: null  # periodic copies kept in MLflow besides final; null: keep_checkpoints, 0: final only
 log_every: 1000
-torch_threads: 1          # small matmuls: 1 thread is as fast and never stalls; 0 = torch's default
+torch_threads: auto       # auto: the cores this run may use (a multirun's jobs share them); N: N threads (1: the old default); 0: torch's default
 device: cpu               # or cuda / cuda:N: networks, noise, replay and updates on the GPU; MuJoCo stays on the CPU
 matmul_precision: highest # medium: bfloat16 matmuls where the CPU/GPU has them (faster, different numbers)
 progress: auto            # auto: a bar on a terminal, log lines otherwise

@@ -17,6 +17,7 @@ from omegaconf import OmegaConf
 
 from .config import PROJECT_ROOT
 from .errors import bad_value
+from .runtime import check_torch_threads, resolve_torch_threads
 
 
 def study_name(cfg, variant: str) -> str:
@@ -28,7 +29,9 @@ def piece_config(cfg, variant: str, env: str):
     return OmegaConf.create({
         "name": study_name(cfg, variant), "envs": [env], "algos": [cfg.algorithm],
         "seeds": cfg.seeds, "seeds_together": True, "total_steps": cfg.total_steps,
-        "eval_episodes": cfg.eval_episodes, "jobs": 1, "torch_threads": cfg.torch_threads,
+        "eval_episodes": cfg.eval_episodes, "jobs": 1,
+        # the pieces run `jobs` at a time: auto is each one's share of the cores
+        "torch_threads": resolve_torch_threads(cfg.torch_threads, cfg.jobs, minimum=1),
         "train_overrides": [f"learning_starts={cfg.learning_starts}",
                             *cfg.variants[variant]],
         "dry_run": cfg.dry_run, "mlflow": OmegaConf.to_container(cfg.mlflow),
@@ -51,9 +54,10 @@ def validate_ablation(cfg) -> None:
             raise bad_value("variants", name, "names of letters, digits, '_', '-', '.'")
         if not all(isinstance(o, str) and "=" in o for o in overrides):
             raise bad_value(f"variants.{name}", list(overrides), "a list of key=value overrides")
-    for key in ("seeds", "total_steps", "jobs", "torch_threads"):
+    for key in ("seeds", "total_steps", "jobs"):
         if not isinstance(cfg[key], int) or cfg[key] < 1:
             raise bad_value(key, cfg[key], "an integer >= 1")
+    check_torch_threads(cfg.torch_threads, minimum=1)
     if not isinstance(cfg.learning_starts, int) or not 0 <= cfg.learning_starts <= cfg.total_steps:
         raise bad_value("learning_starts", cfg.learning_starts,
                         f"an integer in [0, total_steps={cfg.total_steps}]")

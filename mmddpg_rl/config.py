@@ -140,7 +140,8 @@ class TrainConfig:
     # periodic checkpoint copies kept in MLflow besides `final` (null: keep_checkpoints)
     keep_artifact_checkpoints: Optional[int] = None
     log_every: int = 1_000
-    torch_threads: int = 1  # 0: leave torch's default
+    # auto: the cores this run may use (its share when jobs run at once); N; 0: torch's own
+    torch_threads: Any = "auto"
     device: str = "cpu"  # cpu | cuda | cuda:N (MuJoCo steps on the CPU either way)
     matmul_precision: str = "highest"  # highest | high | medium (see mmddpg_rl/runtime.py)
     progress: str = "auto"  # auto | bar | log | none
@@ -208,7 +209,7 @@ class StudyConfig:
     protocols: list[str] = field(default_factory=lambda: ["disturbance", "mismatch"])
     attack: AttackProtocolConfig = field(default_factory=AttackProtocolConfig)
     jobs: int = 1  # runs in parallel (processes)
-    torch_threads: int = 1  # per run
+    torch_threads: Any = "auto"  # per run; auto: cores // jobs (at least 1)
     train_overrides: list[str] = field(default_factory=list)  # extra recipes/train.py args
     dry_run: bool = False  # list what would run, run nothing
     mlflow: MlflowConfig = field(default_factory=MlflowConfig)
@@ -226,7 +227,7 @@ class AblationConfig:
     learning_starts: int = 5_000
     eval_episodes: Optional[int] = 100
     jobs: int = 2
-    torch_threads: int = 1
+    torch_threads: Any = "auto"  # per run; auto: cores // jobs (at least 1)
     variants: dict[str, list[str]] = field(default_factory=dict)
     export: bool = True  # write results/ablations/<name>/ after each finished piece
     export_only: bool = False  # write it from the store, train nothing
@@ -269,7 +270,7 @@ def validate(cfg) -> None:
     """Raise ``ConfigError`` for any value that cannot work, before anything is built."""
     from .algorithms import get_algorithm
     from .envs import check_env_config
-    from .runtime import check_matmul_precision, resolve_device
+    from .runtime import check_matmul_precision, check_torch_threads, resolve_device
 
     check_env_config(cfg.env)
     algo = get_algorithm(cfg.algo.name)
@@ -296,8 +297,7 @@ def validate(cfg) -> None:
     if keep is not None and (isinstance(keep, bool) or not isinstance(keep, int) or keep < 0):
         raise bad_value("keep_artifact_checkpoints", keep,
                         "an integer >= 0 (0: only final), or null (= keep_checkpoints)")
-    if not isinstance(cfg.torch_threads, int) or cfg.torch_threads < 0:
-        raise bad_value("torch_threads", cfg.torch_threads, "an integer >= 0 (0 = default)")
+    check_torch_threads(cfg.torch_threads)
     if cfg.progress not in ("auto", "bar", "log", "none"):
         raise bad_value("progress", cfg.progress, "one of auto, bar, log, none")
     resolve_device(cfg.device)

@@ -1,4 +1,9 @@
-"""Where a run computes: its torch device and its float32 matmul precision.
+"""Where a run computes: its torch threads, its torch device and its float32 matmul precision.
+
+``torch_threads``: ``auto`` (the default) gives a run its share of the cores it may run on
+(``os.sched_getaffinity``): all of them for a lone run, ``cores // jobs`` (at least 1) for
+each of ``jobs`` runs at once (a study's or an ablation's ``jobs``, a Hydra multirun's
+joblib ``n_jobs``); an integer is taken as it is (``1``: the old default, 0: torch's own).
 
 ``device``: the networks, the exploration noise, the replay buffer and every update live on
 it; MuJoCo always steps on the CPU, and the TorchRL env (whose device this is) moves each
@@ -13,6 +18,7 @@ setting of the run, logged with it, never changed on resume.
 
 from __future__ import annotations
 
+import os
 from contextlib import contextmanager
 
 import torch
@@ -20,6 +26,68 @@ import torch
 from .errors import bad_value
 
 MATMUL_PRECISIONS = ("highest", "high", "medium")
+
+
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity: a cgroup's or taskset's share)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # no sched_getaffinity (macOS, Windows)
+        return max(1, os.cpu_count() or 1)
+
+
+def check_torch_threads(value, key: str = "torch_threads", minimum: int = 0) -> None:
+    """``auto`` or an integer >= ``minimum``; else ``ConfigError`` naming the value."""
+    if value == "auto":
+        return
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        zero = " (0: torch's default)" if minimum == 0 else ""
+        raise bad_value(key, value, f"auto (this run's share of the cores), or an integer "
+                        f">= {minimum}{zero}")
+
+
+def resolve_torch_threads(value, jobs: int = 1, cores: int | None = None, *,
+                          key: str = "torch_threads", minimum: int = 0) -> int:
+    """The thread count ``value`` means for one of ``jobs`` runs at once on ``cores`` cores
+    (default: :func:`available_cores`): ``auto`` -> ``max(1, cores // jobs)``, an integer ->
+    itself (0: leave torch's default)."""
+    check_torch_threads(value, key, minimum)
+    if value != "auto":
+        return value
+    cores = available_cores() if cores is None else cores
+    return max(1, cores // max(1, jobs))
+
+
+def apply_torch_threads(value, jobs: int = 1, cores: int | None = None) -> int:
+    """Set torch's intra-op threads to what ``value`` means here; returns the count set."""
+    threads = resolve_torch_threads(value, jobs, cores)
+    if threads:
+        torch.set_num_threads(threads)
+    return torch.get_num_threads()
+
+
+def sweep_share(hydra_cfg) -> tuple[int, int]:
+    """``(cores, jobs)`` of a job Hydra launched (``HydraConfig.get()``): how many cores it
+    may use and how many jobs use them at once. A lone run, the basic launcher (one job
+    after another) and launchers that give each job its own CPUs (Slurm's
+    ``cpus_per_task``, Ray's ``num_cpus``) are one job; the joblib launcher runs ``n_jobs``
+    at once (negative: ``cores + 1 + n_jobs``, as joblib counts)."""
+    from hydra.types import RunMode
+
+    cores = available_cores()
+    if hydra_cfg is None or hydra_cfg.get("mode") != RunMode.MULTIRUN:
+        return cores, 1
+    launcher = hydra_cfg.get("launcher") or {}
+    target = str(launcher.get("_target_", "")).lower()
+    if "joblib" in target:
+        n = launcher.get("n_jobs")
+        n = -1 if n is None else int(n)
+        return cores, max(1, cores + 1 + n if n < 0 else n)
+    own = launcher.get("cpus_per_task") or (launcher.get("ray") or {}).get(
+        "remote", {}).get("num_cpus")
+    if isinstance(own, int) and own > 0:
+        return min(cores, own), 1
+    return cores, 1
 
 
 def resolve_device(name: str) -> torch.device:

@@ -55,6 +55,7 @@ from .checkpoint import resolve_checkpoint
 from .config import PROJECT_ROOT, StudyConfig, tracking_uri
 from .errors import ConfigError, bad_value
 from .evaluation import PAPER_PROTOCOLS as _PAPER
+from .runtime import check_torch_threads, resolve_torch_threads
 from .tracking import ensure_experiment, retry
 
 RECIPES = PROJECT_ROOT / "recipes"
@@ -125,9 +126,10 @@ def validate_study(cfg) -> None:
     for algo in cfg.algos:
         if algo not in REGISTRY:
             raise bad_value("algos", list(cfg.algos), f"names from {sorted(REGISTRY)}")
-    for key in ("seeds", "total_steps", "jobs", "torch_threads"):
+    for key in ("seeds", "total_steps", "jobs"):
         if not isinstance(cfg[key], int) or cfg[key] < 1:
             raise bad_value(key, cfg[key], "an integer >= 1")
+    check_torch_threads(cfg.torch_threads, minimum=1)
     batch = cfg.get("batch_seeds")
     if batch is not None and (not isinstance(batch, int) or batch < 1):
         raise bad_value("batch_seeds", batch, "null (all of an (env, algo)'s seeds in one "
@@ -343,6 +345,12 @@ def attack_overrides(cfg) -> list[str]:
     return out
 
 
+def run_threads(cfg) -> int:
+    """Each training process's torch threads: ``torch_threads``, ``auto`` being this
+    machine's cores shared by the ``jobs`` processes at once (at least 1)."""
+    return resolve_torch_threads(cfg.torch_threads, cfg.jobs, minimum=1)
+
+
 def command(job: Job, cfg, uri: str, parent: str, bundle: Path | None = None,
             out_dir: Path | None = None) -> list[str]:
     """The recipe call of ``job``; ``out_dir``: an evaluation's own output directory (two
@@ -368,12 +376,12 @@ def command(job: Job, cfg, uri: str, parent: str, bundle: Path | None = None,
         resume = (f"resume=[{','.join(job.checkpoints)}]" if len(job.checkpoints) > 1
                   else f"resume={job.checkpoint}")
         return [sys.executable, str(RECIPES / "train.py"), resume,
-                "progress=log", f"torch_threads={cfg.torch_threads}"]
+                "progress=log", f"torch_threads={run_threads(cfg)}"]
     seed = (f"seeds=[{','.join(map(str, job.seeds))}]" if len(job.seeds) > 1
             else f"seed={job.seed}")
     args = [f"env={job.env}", f"algo={job.algo}", seed,
             f"total_steps={cfg.total_steps}", "evaluate_at_end=true", "progress=log",
-            f"torch_threads={cfg.torch_threads}", f"+mlflow.tags.study={cfg.name}",
+            f"torch_threads={run_threads(cfg)}", f"+mlflow.tags.study={cfg.name}",
             f"mlflow.parent_run_id={parent}", *common]
     if cfg.eval_episodes:
         args.append(f"eval_episodes={cfg.eval_episodes}")

@@ -35,7 +35,8 @@ from .objectives import FusedSoftUpdate
 from .progress import Progress
 from .resume import RESUME_OVERRIDABLE  # noqa: F401  (what a resume may change; documented here)
 from .run_set import LoneRun, SeedBatch, buffer_keys, run_set
-from .runtime import matmul_precision, resolve_device, set_rng_state, use_device
+from .runtime import (apply_torch_threads, matmul_precision, resolve_device, set_rng_state,
+                      use_device)
 from .tracked_run import Member, announce, ended, finish, open_run, write_checkpoint
 
 
@@ -65,8 +66,8 @@ class LoopHook:
         return run()
 
 
-def train(cfg: DictConfig, explicit: Iterable[str] = (), *, hook: LoopHook | None = None
-          ) -> str:
+def train(cfg: DictConfig, explicit: Iterable[str] = (), *, hook: LoopHook | None = None,
+          share: tuple[int, int] | None = None) -> str:
     """Train one (env, algo, seed) run, or the seeds ``cfg.seeds`` together; returns the
     MLflow run id (seeds together: their ids, comma-separated).
 
@@ -75,25 +76,31 @@ def train(cfg: DictConfig, explicit: Iterable[str] = (), *, hook: LoopHook | Non
     Hydra's command-line overrides), of which only ``RESUME_OVERRIDABLE`` may differ
     (:mod:`mmddpg_rl.resume`). What a lone run and a batch of seeds do differently is in
     :mod:`mmddpg_rl.run_set`; both go through :func:`_train`.
+
+    ``share``: ``(cores, jobs)``, what ``torch_threads=auto`` divides (``recipes/train.py``
+    passes a Hydra multirun's, :func:`mmddpg_rl.runtime.sweep_share`); None: this process's
+    cores, one job.
     """
-    return ",".join(_train(run_set(cfg, explicit), hook))
+    return ",".join(_train(run_set(cfg, explicit), hook, share))
 
 
 def train_seeds(cfg: DictConfig, explicit: Iterable[str] = (), *,
-                hook: LoopHook | None = None) -> list[str]:
+                hook: LoopHook | None = None, share: tuple[int, int] | None = None
+                ) -> list[str]:
     """Train the seeds ``cfg.seeds`` of one (env, algo) together (:class:`SeedBatch`); one
     MLflow run per seed, whose ids are returned."""
-    return _train(SeedBatch(cfg, explicit), hook)
+    return _train(SeedBatch(cfg, explicit), hook, share)
 
 
-def _train(runs: LoneRun | SeedBatch, hook: LoopHook | None = None) -> list[str]:
+def _train(runs: LoneRun | SeedBatch, hook: LoopHook | None = None,
+           share: tuple[int, int] | None = None) -> list[str]:
     """Build, restore, open the MLflow runs, drive the loop: one path for every run set."""
     cfg = runs.cfg
     validate(cfg)
     stop = _StopRequest()
     stop.install()  # from here on SIGTERM stops the run(s), setup included: none stays RUNNING
     try:
-        device = _runtime(cfg)
+        device = _runtime(cfg, share)
         algo = get_algorithm(cfg.algo.name)
         env, parts = runs.build(algo, device)
         loss, optimizer, updater = _learning(parts, cfg)
@@ -131,10 +138,11 @@ def _train(runs: LoneRun | SeedBatch, hook: LoopHook | None = None) -> list[str]
     return [m.tracker.run_id for m in members]
 
 
-def _runtime(cfg) -> torch.device:
-    """Apply the run's torch threads and device (made current); return the device."""
-    if cfg.torch_threads:
-        torch.set_num_threads(cfg.torch_threads)
+def _runtime(cfg, share: tuple[int, int] | None = None) -> torch.device:
+    """Apply the run's torch threads (``auto``: its share of the cores) and device (made
+    current); return the device."""
+    cores, jobs = share or (None, 1)
+    apply_torch_threads(cfg.torch_threads, jobs, cores)
     return use_device(resolve_device(cfg.device))
 
 

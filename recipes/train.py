@@ -18,6 +18,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 from mmddpg_rl.config import register_configs
 from mmddpg_rl.errors import ConfigError, RunFailed, Terminated
 from mmddpg_rl.requeue import AlreadyFinished, requeued
+from mmddpg_rl.runtime import sweep_share
 from mmddpg_rl.sweeps import job_tags
 from mmddpg_rl.trainer import train
 
@@ -54,7 +55,8 @@ def main(cfg: DictConfig) -> None:
         # here, not in train(): a run's config alone says what train() does, the
         # environment of a job is read by its entry point
         cfg, explicit = requeued(cfg, explicit)
-        run_id = train(cfg, explicit)
+        # torch_threads=auto: a multirun's jobs at once share the cores (runtime.sweep_share)
+        run_id = train(cfg, explicit, share=sweep_share(HydraConfig.get()))
     except AlreadyFinished as done:  # a requeue after the job's training had ended
         print(f"{done}", file=sys.stderr)
         run_id = ", ".join(done.run_ids)

@@ -1,5 +1,5 @@
-# Parallel local jobs (joblib/loky processes). On a 2-core machine two jobs with one torch
-# thread each use the machine fully: `hydra/launcher=local_parallel torch_threads=1`.
+# Parallel local jobs (joblib/loky processes). torch_threads=auto (the default) gives each
+# job cores // n_jobs threads: on a 2-core machine two jobs with one thread each.
 defaults:
   - joblib
 

@@ -1,0 +1,164 @@
+"""``torch_threads=auto`` (issue 36 item 1): a lone run takes the cores it may run on, runs
+at once share them, integers stay what they were, anything else is one line naming it."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from conftest import compose
+from mmddpg_rl.errors import ConfigError
+from mmddpg_rl.runtime import (apply_torch_threads, available_cores, check_torch_threads,
+                               resolve_torch_threads, sweep_share)
+
+
+@pytest.fixture
+def restore_threads():
+    before = torch.get_num_threads()
+    yield
+    torch.set_num_threads(before)
+
+
+def test_available_cores_is_the_affinity():
+    assert available_cores() == len(os.sched_getaffinity(0))
+
+
+@pytest.mark.parametrize("cores,jobs,threads", [
+    (2, 1, 2), (2, 2, 1), (2, 3, 1), (8, 1, 8), (8, 2, 4), (8, 3, 2), (8, 16, 1), (1, 1, 1),
+])
+def test_auto_is_the_share_of_the_cores(cores, jobs, threads):
+    assert resolve_torch_threads("auto", jobs, cores) == threads
+
+
+def test_auto_defaults_to_this_process_cores():
+    assert resolve_torch_threads("auto") == available_cores()
+    assert resolve_torch_threads("auto", jobs=available_cores() + 1) == 1
+
+
+@pytest.mark.parametrize("value", [0, 1, 3, 64])
+def test_integers_are_taken_as_they_are(value):
+    assert resolve_torch_threads(value, jobs=4, cores=2) == value
+
+
+@pytest.mark.parametrize("value", ["two", "AUTO", "", -1, 1.5, 2.0, True, None, [1]])
+def test_bad_values_are_one_line_naming_the_value(value):
+    with pytest.raises(ConfigError) as err:
+        check_torch_threads(value)
+    msg = str(err.value)
+    assert "\n" not in msg
+    assert msg.startswith(f"torch_threads={value!r} is not allowed")
+    assert "auto" in msg and "integer >= 0" in msg
+
+
+def test_a_study_wants_at_least_one_thread():
+    with pytest.raises(ConfigError, match=r"torch_threads=0 is not allowed: .*integer >= 1"):
+        resolve_torch_threads(0, minimum=1)
+    assert resolve_torch_threads(1, jobs=2, minimum=1) == 1
+
+
+def test_apply_sets_torch_threads(restore_threads):
+    assert apply_torch_threads("auto", jobs=1, cores=2) == 2 == torch.get_num_threads()
+    assert apply_torch_threads(1) == 1 == torch.get_num_threads()
+    torch.set_num_threads(2)
+    assert apply_torch_threads(0) == 2  # 0: torch's own count is left as it is
+
+
+# --------------------------------------------------------------------------- the configs
+def test_auto_is_the_default_and_the_old_default_one_override_away(restore_threads):
+    from mmddpg_rl.config import validate
+    from mmddpg_rl.trainer import _runtime
+
+    cfg = compose([])
+    assert cfg.torch_threads == "auto"
+    validate(cfg)
+    _runtime(cfg)
+    assert torch.get_num_threads() == available_cores()
+    _runtime(cfg, share=(available_cores(), 2))
+    assert torch.get_num_threads() == max(1, available_cores() // 2)
+    one = compose(["torch_threads=1"])
+    validate(one)
+    _runtime(one, share=(8, 1))
+    assert torch.get_num_threads() == 1
+
+
+@pytest.mark.parametrize("value", ["two", "-1", "1.5"])
+def test_a_bad_override_is_refused_before_anything_is_built(value):
+    from mmddpg_rl.config import validate
+
+    with pytest.raises(ConfigError, match=r"^torch_threads=.* is not allowed: auto"):
+        validate(compose([f"torch_threads={value}"]))
+
+
+def _hydra(launcher: dict | None, multirun: bool = True):
+    from hydra.types import RunMode
+
+    return OmegaConf.create({"mode": RunMode.MULTIRUN if multirun else RunMode.RUN,
+                             "launcher": launcher or {}})
+
+
+def test_a_multirun_share():
+    cores = available_cores()
+    joblib = "hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher"
+    assert sweep_share(None) == (cores, 1)
+    assert sweep_share(_hydra({"_target_": joblib, "n_jobs": 2}, multirun=False)) == (cores, 1)
+    assert sweep_share(_hydra({"_target_": joblib, "n_jobs": 2})) == (cores, 2)
+    assert sweep_share(_hydra({"_target_": joblib, "n_jobs": -1})) == (cores, cores)
+    assert sweep_share(_hydra({"_target_": joblib, "n_jobs": -(cores + 5)})) == (cores, 1)
+    basic = "hydra._internal.core_plugins.basic_launcher.BasicLauncher"
+    assert sweep_share(_hydra({"_target_": basic})) == (cores, 1)  # one job after another
+    slurm = {"_target_": "hydra_plugins.hydra_submitit_launcher.submitit_launcher."
+                         "SlurmLauncher", "cpus_per_task": 1}
+    assert sweep_share(_hydra(slurm)) == (1, 1)
+    ray = {"_target_": "hydra_plugins.hydra_ray_launcher.ray_launcher.RayLauncher",
+           "ray": {"remote": {"num_cpus": 1}}}
+    assert sweep_share(_hydra(ray)) == (1, 1)
+
+
+def test_the_project_launcher_config_gives_each_job_its_share():
+    """``hydra/launcher=local_parallel`` (conf/hydra/launcher): two jobs at once."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+    from hydra.types import RunMode
+
+    from conftest import ROOT
+    from mmddpg_rl.config import register_configs
+
+    register_configs()
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = hydra_compose("train", overrides=["hydra/launcher=local_parallel"],
+                            return_hydra_config=True)
+    hydra = cfg.hydra
+    OmegaConf.update(hydra, "mode", RunMode.MULTIRUN, force_add=True)
+    cores, jobs = sweep_share(hydra)
+    assert (cores, jobs) == (available_cores(), 2)
+    assert resolve_torch_threads(cfg.torch_threads, jobs, cores) == max(1, cores // 2)
+
+
+def test_a_study_and_an_ablation_pass_each_run_its_share():
+    from mmddpg_rl.ablation import piece_config, validate_ablation
+    from mmddpg_rl.study import run_threads, validate_study
+
+    cores = available_cores()
+    study = OmegaConf.create({"jobs": 2, "torch_threads": "auto"})
+    assert run_threads(study) == max(1, cores // 2)
+    study.torch_threads = 1
+    assert run_threads(study) == 1
+    base = {"name": "t", "algorithm": "mmddpg", "envs": ["reacher"], "seeds": 2,
+            "total_steps": 100, "learning_starts": 10, "eval_episodes": 2, "jobs": 2,
+            "torch_threads": "auto", "variants": {"a": ["algo.eps=1e-6"]}, "dry_run": True,
+            "mlflow": {"tracking_uri": None, "experiment": "x"}}
+    ablation = OmegaConf.create(base)
+    validate_ablation(ablation)
+    piece = piece_config(ablation, "a", "reacher")
+    assert piece.jobs == 1 and piece.torch_threads == max(1, cores // 2)
+    for bad in ("x", 0):
+        with pytest.raises(ConfigError, match=f"torch_threads={bad!r} is not allowed"):
+            validate_ablation(OmegaConf.create({**base, "torch_threads": bad}))
+    full = OmegaConf.create({"envs": ["reacher"], "algos": ["ddpg"], "seeds": 1,
+                             "total_steps": 10, "jobs": 1, "torch_threads": "many",
+                             "name": "t"})
+    with pytest.raises(ConfigError, match="torch_threads='many' is not allowed"):
+        validate_study(full)
