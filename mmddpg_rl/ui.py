@@ -1,11 +1,27 @@
 """Addresses of MLflow UI views of a store's runs: a run's page, an experiment's runs as
-overlaid charts, a metric's curves for chosen runs.
+charts, the learning curves of a task's algorithms (seeds folded per algorithm), a metric's
+curves for chosen runs.
 
 A SQLite (or other database) store has no server of its own: its addresses are those of
 ``make ui``, which serves it on http://127.0.0.1:5000. An ``http(s)://`` store is its own
 server. The routes are those of the UI MLflow 3.x ships (its hash router:
 ``#/experiments/<id>/runs/<run>``, ``#/experiments/<id>/runs?compareRunsMode=CHART``,
 ``#/metric?runs=[...]``).
+
+Two settings of that UI a project can choose, found in MLflow 3.18's own front end:
+
+- ``workflowType=machine_learning`` in a view's query opens the classic runs view
+  ("Model training") instead of the GenAI one the UI starts in; the experiment tag
+  ``mlflow.experimentKind`` does not switch it (the UI's workflow switch overrides the tag).
+- A *shared view* is an experiment tag ``mlflow.sharedViewState.<key>`` holding the runs
+  view's state as JSON; ``viewStateShareKey=<key>`` opens it. :func:`share_learning_view`
+  writes one per task: the task's runs grouped by the ``algo`` tag (each algorithm's seeds
+  as one mean curve with its range), the chart search set to the learning curve, all runs
+  shown. Grouping also lifts imported runs out from under their bundle's parent run, where
+  the plain runs view keeps them collapsed.
+
+The Assistant panel opens once, on a browser's first visit to any MLflow UI; closed, it
+stays closed (a per-browser setting of MLflow's, not the project's to choose).
 """
 
 from __future__ import annotations
@@ -20,6 +36,10 @@ from .config import tracking_uri
 LOCAL_UI = "http://127.0.0.1:5000"
 #: the learning curve every run logs (mmddpg_rl.tracked_run.EpisodeStats)
 LEARNING_CURVE = "train/episode_cost"
+#: query that opens MLflow 3.x's classic runs view instead of its GenAI view
+CLASSIC = "workflowType=machine_learning"
+#: experiment tag prefix of MLflow's shared runs views (its front end's own constant)
+SHARED_VIEW_TAG = "mlflow.sharedViewState."
 
 
 def ui_base(uri: str | None = None) -> str:
@@ -30,13 +50,13 @@ def ui_base(uri: str | None = None) -> str:
 
 
 def run_url(uri: str | None, experiment_id: str, run_id: str) -> str:
-    return f"{ui_base(uri)}/#/experiments/{experiment_id}/runs/{run_id}"
+    return f"{ui_base(uri)}/#/experiments/{experiment_id}/runs/{run_id}?{CLASSIC}"
 
 
 def runs_chart_url(uri: str | None, experiment_id: str, search_filter: str = "") -> str:
     """The experiment's runs (those matching ``search_filter``, MLflow's search syntax) as
     charts, one curve per run on each metric's chart."""
-    query = "compareRunsMode=CHART"
+    query = f"{CLASSIC}&compareRunsMode=CHART"
     if search_filter:
         query += f"&searchFilter={quote(search_filter)}"
     return f"{ui_base(uri)}/#/experiments/{experiment_id}/runs?{query}"
@@ -50,13 +70,42 @@ def metric_url(uri: str | None, experiment_id: str, run_ids: Iterable[str],
     return (f"{ui_base(uri)}/#/metric?runs={quote(runs)}&metric={quote(json.dumps(key))}"
             f"&experiments={quote(json.dumps([str(experiment_id)]))}&plot_metric_keys={keys}"
             f"&plot_layout={{}}&x_axis=step&y_axis_scale=linear&line_smoothness=1"
-            f"&show_point=false&deselected_curves=[]&last_linear_y_axis_range=[]")
+            f"&show_point=false&deselected_curves=[]&last_linear_y_axis_range=[]&{CLASSIC}")
+
+
+def learning_view_state(env: str) -> dict:
+    """The runs view's state for one task's learning curves, in the keys MLflow's front end
+    reads from a shared view (its search facets and its UI state)."""
+    return {
+        "searchFilter": f"tags.env = {env!r}",
+        "orderByKey": "attributes.start_time", "orderByAsc": False,
+        "groupBy": {"aggregateFunction": "average",
+                    "groupByKeys": [{"mode": "tag", "groupByData": "algo"}]},
+        "useGroupedValuesInCharts": True, "groupsExpanded": {},
+        "runsHiddenMode": "SHOW_ALL", "runsHidden": [], "runsVisibilityMap": {},
+        "chartsSearchFilter": LEARNING_CURVE, "hideEmptyCharts": True,
+    }
+
+
+def share_learning_view(client, experiment_id: str, env: str, retry=None) -> str:
+    """Write (or refresh) the task's learning-curve view as an experiment tag; return its
+    share key. Idempotent: the same env always gets the same key and state."""
+    key = f"learning-{env}"
+    value = json.dumps(learning_view_state(env), sort_keys=True, separators=(",", ":"))
+    call = retry or (lambda f, *a: f(*a))
+    call(client.set_experiment_tag, experiment_id, SHARED_VIEW_TAG + key, value)
+    return key
+
+
+def learning_url(uri: str | None, experiment_id: str, share_key: str) -> str:
+    return (f"{ui_base(uri)}/#/experiments/{experiment_id}/runs?{CLASSIC}"
+            f"&compareRunsMode=CHART&viewStateShareKey={quote(share_key)}")
 
 
 def views(uri: str | None = None) -> list[str]:
     """Ready-made views of the store's runs, one line each: per experiment and env, every
-    run's curves as charts, and the learning curves of all its runs on one chart; per
-    study, one run's learning curve."""
+    run's curves as charts, the algorithms' learning curves (a shared view this writes into
+    the experiment's tags), and one run's learning curve."""
     from .tracking import open_store, retry
 
     client = open_store(tracking_uri(uri))
@@ -69,11 +118,12 @@ def views(uri: str | None = None) -> list[str]:
             envs.setdefault(r.data.tags["env"], []).append(r)
         for env, rs in sorted(envs.items()):
             algos = sorted({r.data.tags.get("algo", "?") for r in rs})
+            key = share_learning_view(client, exp.experiment_id, env, retry)
             lines.append(f"{exp.name}, {env} ({len(rs)} runs of {', '.join(algos)}):")
+            lines.append(f"  learning curves ({LEARNING_CURVE}), one per algorithm: "
+                         f"{learning_url(uri, exp.experiment_id, key)}")
             lines.append(f"  every metric, one curve per run: "
                          f"{runs_chart_url(uri, exp.experiment_id, f'tags.env = {env!r}')}")
-            lines.append(f"  learning curves ({LEARNING_CURVE}): "
-                         f"{metric_url(uri, exp.experiment_id, [r.info.run_id for r in rs])}")
             first = min(rs, key=lambda r: (r.data.tags.get("algo", ""),
                                            int(r.data.tags.get("seed", 0) or 0)))
             lines.append(f"  one run ({first.info.run_name}): "
