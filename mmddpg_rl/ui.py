@@ -14,11 +14,12 @@ Two settings of that UI a project can choose, found in MLflow 3.18's own front e
   ("Model training") instead of the GenAI one the UI starts in; the experiment tag
   ``mlflow.experimentKind`` does not switch it (the UI's workflow switch overrides the tag).
 - A *shared view* is an experiment tag ``mlflow.sharedViewState.<key>`` holding the runs
-  view's state as JSON; ``viewStateShareKey=<key>`` opens it. :func:`share_learning_view`
-  writes one per task: the task's runs grouped by the ``algo`` tag (each algorithm's seeds
-  as one mean curve with its range), the chart search set to the learning curve, all runs
-  shown. Grouping also lifts imported runs out from under their bundle's parent run, where
-  the plain runs view keeps them collapsed.
+  view's state as JSON; ``viewStateShareKey=<key>`` opens it. :func:`share_views` writes
+  two per task, both with the task's runs grouped by the ``algo`` tag and all shown:
+  ``learning-<env>`` (each algorithm's seeds as one mean curve with its range, the chart
+  search set to the learning curve) and ``runs-<env>`` (every metric, one curve per run).
+  Grouping also lifts imported runs out from under their bundle's parent run, where the
+  plain runs view keeps them collapsed (and its charts empty).
 
 The Assistant panel opens once, on a browser's first visit to any MLflow UI; closed, it
 stays closed (a per-browser setting of MLflow's, not the project's to choose).
@@ -73,31 +74,39 @@ def metric_url(uri: str | None, experiment_id: str, run_ids: Iterable[str],
             f"&show_point=false&deselected_curves=[]&last_linear_y_axis_range=[]&{CLASSIC}")
 
 
-def learning_view_state(env: str) -> dict:
-    """The runs view's state for one task's learning curves, in the keys MLflow's front end
-    reads from a shared view (its search facets and its UI state)."""
-    return {
+def view_state(env: str, *, learning: bool) -> dict:
+    """The runs view's state for one task, in the keys MLflow's front end reads from a shared
+    view (its search facets and its UI state): runs grouped by algo, all shown; with
+    ``learning`` the chart search is the learning curve and each algorithm is one mean
+    curve, without it every metric's chart has one curve per run."""
+    state = {
         "searchFilter": f"tags.env = {env!r}",
         "orderByKey": "attributes.start_time", "orderByAsc": False,
         "groupBy": {"aggregateFunction": "average",
                     "groupByKeys": [{"mode": "tag", "groupByData": "algo"}]},
-        "useGroupedValuesInCharts": True, "groupsExpanded": {},
+        "useGroupedValuesInCharts": learning, "groupsExpanded": {},
         "runsHiddenMode": "SHOW_ALL", "runsHidden": [], "runsVisibilityMap": {},
-        "chartsSearchFilter": LEARNING_CURVE, "hideEmptyCharts": True,
+        "hideEmptyCharts": True,
     }
+    if learning:
+        state["chartsSearchFilter"] = LEARNING_CURVE
+    return state
 
 
-def share_learning_view(client, experiment_id: str, env: str, retry=None) -> str:
-    """Write (or refresh) the task's learning-curve view as an experiment tag; return its
-    share key. Idempotent: the same env always gets the same key and state."""
-    key = f"learning-{env}"
-    value = json.dumps(learning_view_state(env), sort_keys=True, separators=(",", ":"))
+def share_views(client, experiment_id: str, env: str, retry=None) -> dict[str, str]:
+    """Write (or refresh) the task's two shared views as experiment tags; return their share
+    keys (``learning``, ``runs``). Idempotent: an env always gets the same keys and states."""
     call = retry or (lambda f, *a: f(*a))
-    call(client.set_experiment_tag, experiment_id, SHARED_VIEW_TAG + key, value)
-    return key
+    keys = {}
+    for kind, learning in (("learning", True), ("runs", False)):
+        key = keys[kind] = f"{kind}-{env}"
+        value = json.dumps(view_state(env, learning=learning), sort_keys=True,
+                           separators=(",", ":"))
+        call(client.set_experiment_tag, experiment_id, SHARED_VIEW_TAG + key, value)
+    return keys
 
 
-def learning_url(uri: str | None, experiment_id: str, share_key: str) -> str:
+def shared_view_url(uri: str | None, experiment_id: str, share_key: str) -> str:
     return (f"{ui_base(uri)}/#/experiments/{experiment_id}/runs?{CLASSIC}"
             f"&compareRunsMode=CHART&viewStateShareKey={quote(share_key)}")
 
@@ -118,12 +127,12 @@ def views(uri: str | None = None) -> list[str]:
             envs.setdefault(r.data.tags["env"], []).append(r)
         for env, rs in sorted(envs.items()):
             algos = sorted({r.data.tags.get("algo", "?") for r in rs})
-            key = share_learning_view(client, exp.experiment_id, env, retry)
+            keys = share_views(client, exp.experiment_id, env, retry)
             lines.append(f"{exp.name}, {env} ({len(rs)} runs of {', '.join(algos)}):")
             lines.append(f"  learning curves ({LEARNING_CURVE}), one per algorithm: "
-                         f"{learning_url(uri, exp.experiment_id, key)}")
+                         f"{shared_view_url(uri, exp.experiment_id, keys['learning'])}")
             lines.append(f"  every metric, one curve per run: "
-                         f"{runs_chart_url(uri, exp.experiment_id, f'tags.env = {env!r}')}")
+                         f"{shared_view_url(uri, exp.experiment_id, keys['runs'])}")
             first = min(rs, key=lambda r: (r.data.tags.get("algo", ""),
                                            int(r.data.tags.get("seed", 0) or 0)))
             lines.append(f"  one run ({first.info.run_name}): "

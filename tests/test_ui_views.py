@@ -50,9 +50,12 @@ def test_views_of_a_store_name_its_experiment_envs_and_runs(store):
     assert state["runsHiddenMode"] == "SHOW_ALL"
     assert json.loads(tags[SHARED_VIEW_TAG + "learning-pusher"])["searchFilter"] == \
         "tags.env = 'pusher'"
-    chart = lines[6].split(": ", 1)[1]
-    assert chart.startswith(f"{LOCAL_UI}/#/experiments/{exp}/runs?{CLASSIC}&compareRunsMode=CHART")
-    assert _query(chart)["searchFilter"] == ["tags.env = 'reacher'"]
+    chart = _query(lines[6].split(": ", 1)[1])
+    assert chart["viewStateShareKey"] == ["runs-reacher"] and chart["workflowType"] == [
+        "machine_learning"]
+    every = json.loads(tags[SHARED_VIEW_TAG + "runs-reacher"])
+    assert every["searchFilter"] == "tags.env = 'reacher'" and "chartsSearchFilter" not in every
+    assert every["useGroupedValuesInCharts"] is False and every["runsHiddenMode"] == "SHOW_ALL"
     one = lines[7]
     assert one.startswith("  one run (reacher-ddpg-s0): ")
     q = _query(one.split(": ", 1)[1])
@@ -65,6 +68,8 @@ def test_views_of_a_store_name_its_experiment_envs_and_runs(store):
 def test_a_server_store_is_its_own_ui():
     assert run_url("http://example.org:5000/", "3", "abc") == \
         f"http://example.org:5000/#/experiments/3/runs/abc?{CLASSIC}"
-    assert runs_chart_url("sqlite:////x/mlflow.db", "1").startswith(LOCAL_UI)
+    chart = runs_chart_url("sqlite:////x/mlflow.db", "1", "tags.env = 'hopper'")
+    assert chart.startswith(f"{LOCAL_UI}/#/experiments/1/runs?{CLASSIC}&compareRunsMode=CHART")
+    assert _query(chart)["searchFilter"] == ["tags.env = 'hopper'"]
     url = metric_url("sqlite:////x/mlflow.db", "1", ["a", "b"])
     assert unquote(url).count('"a"') == 1 and "x_axis=step" in url
