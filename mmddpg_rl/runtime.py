@@ -66,6 +66,25 @@ def apply_torch_threads(value, jobs: int = 1, cores: int | None = None) -> int:
     return torch.get_num_threads()
 
 
+def contention_note(threads: int, cores: int | None = None, load: float | None = None
+                    ) -> str | None:
+    """A one-line note when ``threads`` > 1 intra-op threads start on cores that other
+    processes already keep busy (the 1-minute load average, ``load``, above the cores the
+    run leaves free): torch's threads then wait on each other at every parallel op, and a
+    step can take ten times as long (docs/speed.md). None when there is nothing to say."""
+    if threads <= 1:
+        return None
+    cores = available_cores() if cores is None else cores
+    try:
+        load = os.getloadavg()[0] if load is None else load
+    except (AttributeError, OSError):
+        return None
+    if load <= cores - threads + 0.5:
+        return None
+    return (f"note: torch_threads resolved to {threads} on {cores} cores with a load average "
+            f"of {load:.1f}: intra-op threads stall on busy cores; torch_threads=1 avoids it")
+
+
 def sweep_share(hydra_cfg) -> tuple[int, int]:
     """``(cores, jobs)`` of a job Hydra launched (``HydraConfig.get()``): how many cores it
     may use and how many jobs use them at once. A lone run, the basic launcher (one job

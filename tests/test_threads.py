@@ -12,7 +12,7 @@ from omegaconf import OmegaConf
 from conftest import compose
 from mmddpg_rl.errors import ConfigError
 from mmddpg_rl.runtime import (apply_torch_threads, available_cores, check_torch_threads,
-                               resolve_torch_threads, sweep_share)
+                               contention_note, resolve_torch_threads, sweep_share)
 
 
 @pytest.fixture
@@ -64,6 +64,16 @@ def test_apply_sets_torch_threads(restore_threads):
     assert apply_torch_threads(1) == 1 == torch.get_num_threads()
     torch.set_num_threads(2)
     assert apply_torch_threads(0) == 2  # 0: torch's own count is left as it is
+
+
+def test_a_note_when_threads_start_on_busy_cores():
+    """Two threads on two cores that another process keeps busy stall (docs/speed.md)."""
+    assert contention_note(1, cores=2, load=9.0) is None  # one thread never waits
+    assert contention_note(2, cores=2, load=0.3) is None  # an idle machine
+    note = contention_note(2, cores=2, load=1.4)
+    assert note and "\n" not in note and "torch_threads=1" in note and "1.4" in note
+    assert contention_note(4, cores=8, load=4.0) is None  # a sibling job on the other half
+    assert contention_note(4, cores=8, load=6.0)
 
 
 # --------------------------------------------------------------------------- the configs
