@@ -5,8 +5,14 @@
     python bench/train_speed.py --envs reacher --algos ddpg mmddpg --window 1000 --repeats 5
     python bench/train_speed.py --markdown docs/speed_table.md
     python bench/train_speed.py --profile            # where our step's time goes (ddpg, mmddpg)
+    python bench/train_speed.py --threads auto 1     # ours at the default and at 1 thread
 
-All at batch 128, [256, 256] networks, one update per env step, the same torch threads:
+All at batch 128, [256, 256] networks, one update per env step. The header names the CPU
+(model, the SIMD flags that decide matmul speed: AVX2, AVX-512, AMX) and the cores this
+process may use. Threads: ours at ``--threads`` (default ``auto``, the project's default:
+every core of this process's affinity; an integer: that many; several: each measured), the
+floor at ours' count, SB3 twice: at its defaults (torch's default thread count, which SB3
+leaves alone) and at 1 thread.
 
 - **ours**: ``mmddpg_rl.trainer.train`` on a composed config (a fresh SQLite store in a temp
   dir, ``learning_starts=L``, ``total_steps`` = L + repeats·window rounded up to a window,
@@ -17,8 +23,9 @@ All at batch 128, [256, 256] networks, one update per env step, the same torch t
 - **SB3 DDPG**: stable-baselines3's DDPG on plain ``gymnasium.make("Reacher-v5" | "Pusher-v5")``
   at the same settings (buffer 1e6, learning_starts L, train_freq 1, gradient_steps 1, OU
   σ=0.2 θ=0.15 dt=0.01 in units of the bound, γ=0.99, τ=0.005, critic lr 1e-3 / actor lr
-  1e-4), timed over the same windows after learning_starts with a callback. SB3 has only
-  DDPG; every algorithm's ratio is against it. (SB3 uses one activation for both networks,
+  1e-4), timed over the same windows after learning_starts with a callback, at torch's
+  default threads and at 1 thread. SB3 has only DDPG; every algorithm's ratio is against
+  it. (SB3 uses one activation for both networks,
   ReLU, where our actors use tanh; and plain, not fused, Adam: its default.)
 - **floor**: ``bench/_floor.py``, the same update written in plain PyTorch (no TorchRL, no
   TensorDict) plus one raw Gymnasium env step, one replay sample and one acting forward per
@@ -54,21 +61,48 @@ from _timing import Stores, compose, ours_overrides, plan  # noqa: E402,F401
 from mmddpg_rl.config import AlgoConfig  # noqa: E402  (the shared defaults, paper Table II)
 
 ROOT = Path(__file__).resolve().parent.parent
+#: torch's own thread count in this process, before anything sets one: SB3 at its defaults
+TORCH_DEFAULT_THREADS = torch.get_num_threads()
 ALGOS = _floor.ALGOS
 ENVS = ("reacher", "pusher")
 GYM_IDS = {"reacher": "Reacher-v5", "pusher": "Pusher-v5"}
 
 
 # --------------------------------------------------------------------------- machine
-def machine_info(threads: int) -> dict:
-    model = "unknown"
+#: the CPU flags that decide how fast small float32 / bfloat16 matmuls run
+SIMD_FLAGS = ("avx2", "fma", "avx512f", "avx512_bf16", "avx512_vnni", "amx_tile", "amx_bf16")
+
+
+def cpu_model_and_flags() -> tuple[str, list[str]]:
+    """``/proc/cpuinfo``'s model name and which of :data:`SIMD_FLAGS` it lists."""
+    model, flags = "unknown", []
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
+            key, _, value = line.partition(":")
+            if key.strip() == "model name" and model == "unknown":
+                model = value.strip()
+            elif key.strip() == "flags" and not flags:
+                have = set(value.split())
+                flags = [f for f in SIMD_FLAGS if f in have]
     except OSError:
         pass
+    return model, flags
+
+
+def cpu_line(info: dict) -> str:
+    flags = info["flags"]
+    missing = [name for name, flag in (("AVX-512", "avx512f"), ("AMX", "amx_tile"))
+               if flag not in flags]
+    return (f"{info['cpu']} ({' '.join(flags) or 'no AVX2'}"
+            f"{'; no ' + ', no '.join(missing) if missing else ''}; torch sees "
+            f"{info['capability']}), {info['cores']} cores in this process's affinity of "
+            f"{info['nproc']}, torch's default {info['torch_default_threads']} threads")
+
+
+def machine_info(threads) -> dict:
+    from mmddpg_rl.runtime import available_cores
+
+    model, flags = cpu_model_and_flags()
     try:
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
                                 capture_output=True, text=True).stdout.strip()
@@ -86,7 +120,10 @@ def machine_info(threads: int) -> dict:
     return {
         "date": time.strftime("%Y-%m-%d %H:%M"),
         "nproc": os.cpu_count(),
+        "cores": available_cores(),
         "cpu": model,
+        "flags": flags,
+        "torch_default_threads": TORCH_DEFAULT_THREADS,
         "capability": torch.backends.cpu.get_cpu_capability(),
         "python": platform.python_version(),
         "torch": torch.__version__,
@@ -182,25 +219,32 @@ def fmt_range(x) -> str:
     return f"{lo:.0f} / **{med:.0f}** / {hi:.0f}"
 
 
-HEADER = ["algo", "ours steps/s (min / med / max)", "SB3 DDPG steps/s (min / med / max)",
-          "ours / SB3 DDPG", "floor steps/s", "overhead over floor", "update ms (floor)",
+HEADER = ["algo (ours' threads)", "ours steps/s (min / med / max)",
+          "SB3 DDPG, its defaults (T threads)", "SB3 DDPG, 1 thread", "ours / SB3 defaults",
+          "ours / SB3 1 thread", "floor steps/s", "overhead over floor", "update ms (floor)",
           "GFLOP / update", "FLOP ceiling updates/s", "% of FLOP ceiling"]
+
+
+def _ratio(ours: float, sb3) -> str:
+    return f"{ours / np.median(sb3):.2f}x" if sb3 else "-"
 
 
 def table_rows(env, results) -> list[list[str]]:
     rows = []
-    sb3 = results.get((env, "sb3"))
-    for algo in ALGOS:
-        r = results.get((env, algo))
-        if r is None:
+    sb3, sb3_one = results.get((env, "sb3")), results.get((env, "sb3_1"))
+    for key, r in results.items():
+        if len(key) != 3 or key[0] != env:
             continue
+        _, algo, label = key
         ours = float(np.median(r["ours"]))
         floor, ceil = r["floor"], r["ceiling"]
         rows.append([
-            algo,
+            f"{algo} ({label})",
             fmt_range(r["ours"]),
-            fmt_range(sb3) if sb3 else "-",
-            f"{ours / np.median(sb3):.2f}x" if sb3 else "-",
+            f"{fmt_range(sb3)} ({TORCH_DEFAULT_THREADS})" if sb3 else "-",
+            fmt_range(sb3_one) if sb3_one else "-",
+            _ratio(ours, sb3),
+            _ratio(ours, sb3_one),
             f"{floor.steps_per_s:.0f}",
             f"{(floor.steps_per_s / ours - 1) * 100:+.0f}%",
             f"{floor.update_ms:.2f}",
@@ -226,13 +270,13 @@ def plain_table(rows) -> str:
 
 def detail_lines(env, results) -> list[str]:
     lines = []
-    for algo in ALGOS:
-        r = results.get((env, algo))
-        if r is None:
+    for key, r in results.items():
+        if len(key) != 3 or key[0] != env:
             continue
+        _, algo, label = key
         p, c = r["floor"].phase_us, r["ceiling"]
         lines.append(
-            f"{algo}: floor µs/step env {p['env']:.0f}, sample {p['sample']:.0f}, act "
+            f"{algo} ({label}): floor µs/step env {p['env']:.0f}, sample {p['sample']:.0f}, act "
             f"{p['act']:.0f}, loss fwd {p['loss_forward']:.0f}, backward {p['backward']:.0f}, "
             f"Adam {p['optimizer']:.0f}, lerp {p['lerp']:.0f}; {c.n_matmuls} matmuls at "
             f"{c.rate:.0f} GFLOP/s = {c.matmul_s * 1e3:.2f} ms")
@@ -241,8 +285,8 @@ def detail_lines(env, results) -> list[str]:
 
 def shape_lines(env, results, algo="ddpg") -> list[str]:
     """The measured matmul rate on each of one update's matmul shapes."""
-    r = results.get((env, algo)) or next((results[k] for k in results
-                                          if k[0] == env and k[1] != "sb3"), None)
+    r = next((results[k] for k in results if len(k) == 3 and k[:2] == (env, algo)), None) or \
+        next((results[k] for k in results if len(k) == 3 and k[0] == env), None)
     if r is None:
         return []
     rows = sorted(r["ceiling"].shapes, key=lambda x: -x[2])
@@ -258,10 +302,12 @@ def main(argv=None) -> int:
     ap.add_argument("--window", type=int, help="env steps per timed window (500)")
     ap.add_argument("--repeats", type=int, help="timed windows per measurement (3)")
     ap.add_argument("--learning-starts", type=int, help="(500)")
-    ap.add_argument("--threads", type=int, default=1, help="torch threads (all columns)")
+    ap.add_argument("--threads", nargs="+", default=["auto"],
+                    help="ours' torch_threads, each measured: auto (the project's default: "
+                         "this process's cores) or an integer; the floor runs at ours' count")
     ap.add_argument("--quick", action="store_true",
                     help="~1-2 min: reacher only; window 250, 2 repeats, L=250 unless given")
-    ap.add_argument("--no-sb3", action="store_true", help="skip the SB3 column")
+    ap.add_argument("--no-sb3", action="store_true", help="skip the SB3 columns")
     ap.add_argument("--markdown", type=Path, help="also write the tables as markdown here")
     ap.add_argument("--profile", action="store_true",
                     help="instead: where our training step's time goes (bench/_profile.py)")
@@ -281,23 +327,34 @@ def main(argv=None) -> int:
     args.window = args.window or defaults[0]
     args.repeats = args.repeats or defaults[1]
     args.learning_starts = args.learning_starts if args.learning_starts is not None else defaults[2]
-    torch.set_num_threads(args.threads)
+    from mmddpg_rl.errors import ConfigError
+    from mmddpg_rl.runtime import resolve_torch_threads
+
+    try:  # label -> (the torch_threads value ours runs at, the count it resolves to here)
+        values = [int(v) if v.lstrip("-").isdigit() else v for v in args.threads]
+        settings = {(f"auto={resolve_torch_threads(v)}" if v == "auto" else str(v)):
+                    (v, resolve_torch_threads(v) or TORCH_DEFAULT_THREADS) for v in values}
+    except ConfigError as err:
+        ap.error(str(err).replace("torch_threads", "--threads"))
+    first = next(iter(settings.values()))[1]
+    torch.set_num_threads(first)
 
     if args.profile:
         import _profile
 
         algos = args.algos if args.algos != list(ALGOS) else ["ddpg", "mmddpg"]
         envs = args.envs if args.envs != list(ENVS) else ["reacher"]
-        text = _profile.main(envs, algos, threads=args.threads, steps=args.profile_steps,
+        text = _profile.main(envs, algos, threads=first, steps=args.profile_steps,
                              learning_starts=args.learning_starts)
         if args.markdown:
             args.markdown.write_text(text)
         return 0
 
-    info = machine_info(args.threads)
-    head = (f"{info['date']}  {info['nproc']} cpus ({info['cpu']}, {info['capability']}), "
-            f"torch {info['torch']}, torchrl {info['torchrl']}, SB3 {info['sb3']}, "
-            f"threads {args.threads}, commit {info['commit']}")
+    info = machine_info(first)
+    head = (f"{info['date']}  CPU: {cpu_line(info)}; torch {info['torch']}, torchrl "
+            f"{info['torchrl']}, SB3 {info['sb3']}; ours at torch_threads "
+            f"{', '.join(settings)}, SB3 at {TORCH_DEFAULT_THREADS} and 1 thread; commit "
+            f"{info['commit']}")
     print(head)
     print(f"window {args.window}, repeats {args.repeats}, learning_starts "
           f"{args.learning_starts}; load average at start {load()}", flush=True)
@@ -312,28 +369,37 @@ def main(argv=None) -> int:
         raise SystemExit("the floor's losses differ from ours: bench/_floor.py is out of date")
 
     results: dict = {}
-    cache: dict = {}
+    caches: dict = {}  # per thread count: the matmul rates
     t_start = time.perf_counter()
+
+    def sb3(env, key, threads, kw):
+        t = time.perf_counter()
+        results[(env, key)] = run_sb3(env, threads=threads, **kw)
+        print(f"  {env:8} sb3 ddpg, {threads} thread(s): {fmt_range(results[(env, key)])} "
+              f"steps/s ({time.perf_counter() - t:.0f} s, load {load()})", flush=True)
+
     with tempfile.TemporaryDirectory(prefix="train_speed_") as tmp:
         stores = Stores(Path(tmp))
         for env in args.envs:
             kw = dict(learning_starts=args.learning_starts, window=args.window,
-                      repeats=args.repeats, threads=args.threads)
+                      repeats=args.repeats)
+            # SB3 at its defaults first and at 1 thread last: they bracket ours in time
             if not args.no_sb3:
-                t = time.perf_counter()
-                results[(env, "sb3")] = run_sb3(env, **kw)
-                print(f"  {env:8} sb3 ddpg  {fmt_range(results[(env, 'sb3')])} steps/s "
-                      f"({time.perf_counter() - t:.0f} s, load {load()})", flush=True)
+                sb3(env, "sb3", TORCH_DEFAULT_THREADS, kw)
             for algo in args.algos:
-                t = time.perf_counter()
-                ours = run_ours(env, algo, stores, **kw)
-                torch.set_num_threads(args.threads)
-                floor = _floor.run_floor(algo, env, window=args.window, repeats=args.repeats)
-                ceiling = _floor.matmul_ceiling(algo, env, cache)
-                results[(env, algo)] = dict(ours=ours, floor=floor, ceiling=ceiling)
-                print(f"  {env:8} {algo:9} ours {fmt_range(ours)}, floor "
-                      f"{floor.steps_per_s:.0f} steps/s ({time.perf_counter() - t:.0f} s, "
-                      f"load {load()})", flush=True)
+                for label, (value, count) in settings.items():
+                    t = time.perf_counter()
+                    ours = run_ours(env, algo, stores, threads=value, **kw)
+                    torch.set_num_threads(count)
+                    floor = _floor.run_floor(algo, env, window=args.window,
+                                             repeats=args.repeats)
+                    ceiling = _floor.matmul_ceiling(algo, env, caches.setdefault(count, {}))
+                    results[(env, algo, label)] = dict(ours=ours, floor=floor, ceiling=ceiling)
+                    print(f"  {env:8} {algo:9} ({label}) ours {fmt_range(ours)}, floor "
+                          f"{floor.steps_per_s:.0f} steps/s ({time.perf_counter() - t:.0f} s, "
+                          f"load {load()})", flush=True)
+            if not args.no_sb3:
+                sb3(env, "sb3_1", 1, kw)
     elapsed = time.perf_counter() - t_start
     tail = f"load average at end {load()}; {elapsed / 60:.1f} min"
     print(tail)
@@ -343,7 +409,8 @@ def main(argv=None) -> int:
           f"{args.learning_starts}; {tail}  ", check, ""]
     for env in args.envs:
         rows = table_rows(env, results)
-        print(f"\n{env} (steps/s: min / median / max over windows)")
+        print(f"\n{env} (steps/s: min / median / max over windows; SB3 at its defaults = "
+              f"torch's {TORCH_DEFAULT_THREADS} threads)")
         print(plain_table(rows))
         for line in detail_lines(env, results):
             print("  " + line)
