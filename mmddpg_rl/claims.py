@@ -16,10 +16,12 @@ rule is fixed here, before any full-study number was seen:
   use the CI of their difference the same way;
 - a statement with fewer than ``MIN_SEEDS`` training seeds on either side is **not
   resolved**, whatever its CI: a bootstrap over one or two seeds has (almost) no spread;
-- the attack claim (ours, issue 16) compares each seed's *rise* under the trained attacker
-  (its mean cost against the attacker ÷ its nominal mean cost − 1), the attack bounds taken
-  as the configurations, by the comparison rule; a bundle without attack results leaves it
-  **not evaluated**;
+- the attack claim (ours, issue 16) compares each seed's *rise* under the attack
+  protocol's worst case (its mean cost against the strongest of the trained attacker's
+  seeds and the task's state-feedback family ÷ its nominal mean cost − 1, docs/attack.md;
+  a bundle attacked before the family existed: under the trained attacker), the attack
+  bounds taken as the configurations, by the comparison rule; a bundle without attack
+  results leaves it **not evaluated**;
 - a claim holds when all its statements hold, is contradicted when any is contradicted, and
   is otherwise not resolved;
 - a CI bound is a bootstrap estimate with its own Monte Carlo error (``mc_error``: from the
@@ -102,8 +104,9 @@ QUOTES = {
           "$J_2$, the adversary is discouraged from generating extreme perturbations. As a "
           "result, the training process becomes more stable.",
     "A": "(issue 16, not the paper) The paper's claim is robustness against an adversary; "
-         "against a force attacker trained on each frozen policy (docs/attack.md), MMDDPG's "
-         "cost should rise the least.",
+         "against the worst force attacker the project can find for each frozen policy (a "
+         "DDPG attacker trained on it, or a simple state-feedback push, docs/attack.md), "
+         "MMDDPG's cost should rise the least.",
     "nominal": "(SPEC §6, not the paper) Our DDPG should land within seed noise of "
                "Stable-Baselines3 DDPG at the paper's settings.",
 }
@@ -361,10 +364,19 @@ class Evidence:
         a = self.study.attack
         return sorted(a.loc[(a["env"] == env) & (a["algo"] == algo), "bound"].unique())
 
-    def attack_rise(self, env: str, algo: str, bounds: Sequence[float]) -> np.ndarray:
-        """Per-seed rise under the trained attacker ``[seeds, bounds]`` (seed order)."""
+    def has_worst(self, env: str, algo: str) -> bool:
+        """The runs of (env, algo) carry the attack protocol's worst case (every bound)."""
         a = self.study.attack
-        a = a[(a["env"] == env) & (a["algo"] == algo) & (a["condition"] == "attacker")
+        a = a[(a["env"] == env) & (a["algo"] == algo)]
+        return bool(len(a)) and (a.groupby(["seed", "bound"])["condition"]
+                                 .apply(lambda c: (c == "worst").any()).all())
+
+    def attack_rise(self, env: str, algo: str, bounds: Sequence[float],
+                    condition: str = "attacker") -> np.ndarray:
+        """Per-seed rise under ``condition`` (the trained attacker, ``worst``, a family
+        member) ``[seeds, bounds]`` (seed order)."""
+        a = self.study.attack
+        a = a[(a["env"] == env) & (a["algo"] == algo) & (a["condition"] == condition)
               & a["bound"].isin(list(bounds))]
         m = a.pivot_table(index="seed", columns="bound", values="rise")
         return m[list(bounds)].to_numpy(np.float64)
@@ -697,21 +709,31 @@ def claim_c4(ev: Evidence, bundle: Path) -> Claim:
     return claim
 
 
-def lower_rise(ev: Evidence, env: str, a: str, b: str, bounds: Sequence[float]) -> Statement:
-    """A's cost rises less than B's under the trained attacker, over ``bounds``."""
+#: What each attack condition a claim can be judged on is called in CLAIMS.md.
+ATTACK_UNDER = {"worst": "the worst case (the strongest of the trained attacker and the "
+                         "task's state-feedback family)",
+                "attacker": "a trained attacker"}
+
+
+def lower_rise(ev: Evidence, env: str, a: str, b: str, bounds: Sequence[float],
+               condition: str = "worst") -> Statement:
+    """A's cost rises less than B's under ``condition`` (``worst``: the protocol's worst
+    case; ``attacker``: the trained attacker alone), over ``bounds``. Both conditions
+    resample the same seeds (one RNG stream), so their verdicts compare pairwise."""
     d, p, possible, leaning = _settle(ev, lambda boot: _lower(
-        boot, ev.attack_rise(env, a, bounds), ev.attack_rise(env, b, bounds), env, "attack",
-        a, b))
+        boot, ev.attack_rise(env, a, bounds, condition),
+        ev.attack_rise(env, b, bounds, condition), env, "attack", a, b))
     la, lb = report.algo_label(a), report.algo_label(b)
     at = ", ".join(f"{x:g} N" for x in bounds)
-    return Statement(f"{la}'s cost rises less than {lb}'s under a trained attacker ({env}, "
-                     f"bounds {at})", "difference of mean rises over the bounds; P(rise lower)",
+    return Statement(f"{la}'s cost rises less than {lb}'s under {ATTACK_UNDER[condition]} "
+                     f"({env}, bounds {at})",
+                     "difference of mean rises over the bounds; P(rise lower)",
                      [(f"rise {la} − rise {lb}", d), (f"P({la} < {lb})", p)],
                      decided(possible), leaning, possible)
 
 
-ATTACK_TITLE = ("trained attacker: MMDDPG's cost rises least (rise: the mean cost against "
-                "the attacker ÷ the nominal one − 1)")
+ATTACK_TITLE = ("worst-case attacker: MMDDPG's cost rises least (rise: the mean cost against "
+                "the strongest attacker found ÷ the nominal one − 1)")
 
 
 def claim_attack(ev: Evidence) -> list[Claim]:
@@ -732,20 +754,36 @@ def claim_attack(ev: Evidence) -> list[Claim]:
                              f"(attacked: {has})")
             out.append(claim)
             continue
+        worst = all(ev.has_worst(env, x) for x in attacked)
+        condition = "worst" if worst else "attacker"
+        if not worst:
+            claim.notes.append("judged on the trained attacker alone: the bundle's attack "
+                               "tables of this env lack the worst case (recipes/worst_case.py "
+                               "adds it)")
         seeds = []
         for b in bases:
             bounds = sorted(set(ev.attack_bounds(env, "mmddpg")) & set(ev.attack_bounds(env, b)))
             if not bounds:
                 claim.notes.append(f"{report.algo_label(b)}: no bound in common with MMDDPG")
                 continue
-            claim.statements.append(lower_rise(ev, env, "mmddpg", b, bounds))
-            seeds += [ev.attack_rise(env, x, bounds).shape[0] for x in ("mmddpg", b)]
+            claim.statements.append(lower_rise(ev, env, "mmddpg", b, bounds, condition))
+            seeds += [ev.attack_rise(env, x, bounds, condition).shape[0]
+                      for x in ("mmddpg", b)]
+            if worst:  # what the verdict was against the trained attacker alone
+                alone = lower_rise(ev, env, "mmddpg", b, bounds, "attacker")
+                d, p = alone.stats[0][1], alone.stats[1][1]
+                claim.notes.append(
+                    f"against the trained attacker alone, MMDDPG vs {report.algo_label(b)}: "
+                    f"{alone.verdict}{f' (leans {alone.lean})' if alone.lean else ''}; "
+                    f"rise difference {d.text()}, P(lower) {p.text()}")
         for x in attacked:
             bounds = ev.attack_bounds(env, x)
-            rise = ev.attack_rise(env, x, bounds).mean(axis=0)
-            claim.notes.append(f"{report.algo_label(x)}: mean rise under the attacker "
-                               + ", ".join(f"{100 * r:+.1f} % at {b:g} N"
-                                           for b, r in zip(bounds, rise)))
+            parts = [("worst case", "worst")] if worst else []
+            for name, cond in parts + [("trained attacker", "attacker")]:
+                rise = ev.attack_rise(env, x, bounds, cond).mean(axis=0)
+                claim.notes.append(f"{report.algo_label(x)}: mean rise under the {name} "
+                                   + ", ".join(f"{100 * r:+.1f} % at {b:g} N"
+                                               for b, r in zip(bounds, rise)))
         claim.seeds = min(seeds, default=0)
         if not claim.statements:
             claim.notes.append("nothing to compare")

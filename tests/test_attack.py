@@ -13,7 +13,7 @@ import torch
 from conftest import ROOT
 from mmddpg_rl.algorithms import user_actor_for
 from mmddpg_rl.config import AlgoConfig
-from mmddpg_rl.envs import make_env
+from mmddpg_rl.envs import TASKS, make_env
 from mmddpg_rl.errors import ConfigError
 from mmddpg_rl.evaluation.attack import AttackSettings, attack
 
@@ -42,14 +42,16 @@ def test_attack_never_changes_the_user_and_repeats_exactly():
     assert first.episodes.equals(again.episodes)
     assert first.train_curve.equals(again.train_curve)
     e = first.episodes
-    assert set(e["condition"]) == {"nominal", "random", "attacker"}
+    family = [m.name for m in TASKS["reacher"].family]  # and the worst case (test_worst_case)
+    assert set(e["condition"]) == {"nominal", "random", "attacker", *family, "worst"}
     n_att = 2 * len(TINY.attacker_seeds) * TINY.episodes
     assert (e.condition == "attacker").sum() == n_att
     assert (e.condition == "nominal").sum() == (e.condition == "random").sum() == 2 * 3
+    assert all((e.condition == f).sum() == 2 * 3 for f in [*family, "worst"])
     assert e.groupby("episode")["reset_seed"].nunique().eq(1).all()  # same seeds throughout
     s = first.summary()
-    assert len(s) == 2 * 3 and set(s.columns) >= {"policy", "condition", "mean",
-                                                  "std_episodes", "std_attacker_seeds"}
+    assert len(s) == 2 * (4 + len(family)) and set(s.columns) >= {
+        "policy", "condition", "mean", "std_episodes", "std_attacker_seeds", "worst_of"}
 
 
 @pytest.mark.parametrize("kwargs, needle", [

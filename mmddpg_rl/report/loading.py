@@ -21,6 +21,7 @@ from ..config import tracking_uri as default_tracking_uri
 from ..errors import ConfigError, bad_value
 from ..evaluation import PROTOCOLS, across_seeds, config_columns, protocol_grid
 from ..evaluation.attack import CONDITIONS, OUTPUT_TABLES
+from ..evaluation.worst_case import WORST
 from .common import ALGO_ORDER, CURVE_METRIC, DEFAULT_EXPERIMENT, ENV_ORDER, _ordered, config_label
 
 
@@ -119,7 +120,12 @@ class Study:
 ATTACK_FILES = OUTPUT_TABLES
 ATTACK_COLUMNS = ["bound", "condition", "mean", "std", "std_attacker_seeds", "rise"]
 ATTACK_CONDITIONS = CONDITIONS
-ATTACK_RUN_COLUMNS = ["env", "algo", "seed", "run_id", *ATTACK_COLUMNS]
+#: The worst case's condition, and what else a row may be: a member of the task's family of
+#: state-feedback attackers (``attack_family``, docs/attack.md); ``worst_of`` names the
+#: attacker a ``worst`` row's episodes are from (on every other row: its own condition).
+ATTACK_WORST = WORST
+_NAME_CHARS = set("abcdefghijklmnopqrstuvwxyz0123456789_")
+ATTACK_RUN_COLUMNS = ["env", "algo", "seed", "run_id", *ATTACK_COLUMNS, "worst_of"]
 
 
 def attack_metrics(metrics: dict) -> dict[str, float]:
@@ -143,16 +149,34 @@ def attack_run_table(raw: pd.DataFrame, env: str, algo: str, seed: int,
     missing = [c for c in ATTACK_COLUMNS if c not in raw]
     if missing:
         raise ConfigError(f"run {run_id}: eval/attack.csv lacks columns {missing}")
-    bad = sorted(set(raw["condition"]) - set(ATTACK_CONDITIONS))
+    from ..envs import TASKS
+
+    task = TASKS.get(env)  # a task of its own config (env=mujoco): its family is its own
+    family = [m.name for m in task.family] if task is not None else None
+    known = set(ATTACK_CONDITIONS) | {WORST}
+    def unknown(c) -> bool:
+        if family is not None:
+            return c not in family
+        return not (isinstance(c, str) and c and set(c) <= _NAME_CHARS)
+    bad = sorted(c for c in set(raw["condition"]) - known if unknown(c))
     if bad:
         raise ConfigError(f"run {run_id}: eval/attack.csv has conditions {bad}, not "
-                          f"{list(ATTACK_CONDITIONS)}")
-    short = [f"{b:g}" for b, g in raw.groupby("bound") if len(g) != len(ATTACK_CONDITIONS)
-             or set(g["condition"]) != set(ATTACK_CONDITIONS)]
+                          f"{list(ATTACK_CONDITIONS)}, the task's family "
+                          f"{family if family is not None else '(its own)'} or {WORST!r}")
+    short = [f"{b:g}" for b, g in raw.groupby("bound") if g["condition"].duplicated().any()
+             or not set(ATTACK_CONDITIONS) <= set(g["condition"])]
     if short:
         raise ConfigError(f"run {run_id}: eval/attack.csv lacks a condition at bounds {short} "
-                          f"(each bound has one row per {list(ATTACK_CONDITIONS)})")
+                          f"(each bound has one row per {list(ATTACK_CONDITIONS)}, then one "
+                          "per family member and the worst case)")
+    if (raw["condition"] == WORST).any():
+        lacking = [f"{b:g}" for b, g in raw.groupby("bound") if not (g["condition"] == WORST).any()]
+        if lacking:
+            raise ConfigError(f"run {run_id}: eval/attack.csv has the worst case at some "
+                              f"bounds but not at {lacking}")
     frame = raw[ATTACK_COLUMNS].copy()
+    frame["worst_of"] = (raw["worst_of"].astype(str) if "worst_of" in raw
+                         else raw["condition"].astype(str))
     for col, value in (("run_id", run_id), ("seed", seed), ("algo", algo), ("env", env)):
         frame.insert(0, col, value)
     return frame

@@ -40,6 +40,48 @@ def attack_figure(tables: Tables, env: str):
     return fig
 
 
+def _condition_label(env: str, condition: str) -> str:
+    return {"attacker": "trained attacker", "worst": "worst case"}.get(
+        condition, condition.replace("_", " "))
+
+
+def worst_figure(tables: Tables, env: str):
+    """The env's worst case: one panel per bound, one group per algorithm, one bar per
+    attacker (the trained attacker, each family member, the worst case), the rise in %
+    (mean ± 1 std over seeds); ``None`` without a worst case."""
+    import matplotlib.pyplot as plt
+
+    w = tables.worst[tables.worst["env"] == env] if len(tables.worst) else tables.worst
+    if w.empty:
+        return None
+    bounds = sorted(w["bound"].unique())
+    algos = _ordered(w["algo"].unique(), ALGO_ORDER)
+    conditions = list(dict.fromkeys(w["condition"]))
+    x = np.arange(len(algos))
+    width = 0.8 / len(conditions)
+    fig, axes = plt.subplots(1, len(bounds), squeeze=False, sharey=False,
+                             figsize=(min(3.2 * len(bounds), 12) + 2.2, 3.8))
+    for ax, bound in zip(axes[0], bounds):
+        sub = w[w["bound"] == bound]
+        for i, c in enumerate(conditions):
+            t = sub[sub["condition"] == c].set_index("algo").reindex(algos)
+            ax.bar(x + (i - (len(conditions) - 1) / 2) * width, 100 * t["rise"], width,
+                   yerr=100 * t["rise_std"].fillna(0), capsize=2,
+                   label=_condition_label(env, c),
+                   color="black" if c == "worst" else None)
+        ax.set_xticks(x, [algo_label(al) for al in algos], rotation=30, ha="right",
+                      fontsize=8)
+        ax.set_title(f"bound {bound:g} N per axis", fontsize=10)
+        ax.axhline(0.0, color="black", linewidth=0.5)
+    axes[0][0].set_ylabel("rise of cost over nominal (%)")
+    seeds = "/".join(map(str, sorted({int(s) for s in w["seeds"]})))
+    fig.suptitle(f"{env}: worst case = strongest of the trained attacker and the "
+                 f"state-feedback family — mean ± 1 std over {seeds} seeds", fontsize=10)
+    axes[0][-1].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.005, 1.0))
+    fig.tight_layout()
+    return fig
+
+
 def _force_columns(table: pd.DataFrame) -> list[str]:
     return [c for c in ("mean_magnitude", "std", "std_x", "std_y", "std_z") if c in table]
 
@@ -155,6 +197,9 @@ def make_figures(study: Study, tables: Tables) -> dict[str, object]:
         fig = attack_figure(tables, env)
         if fig is not None:
             figs[f"attack_{env}"] = fig
+        fig = worst_figure(tables, env)
+        if fig is not None:
+            figs[f"worst_{env}"] = fig
     return figs
 
 
@@ -224,7 +269,26 @@ def figure_captions(study: Study, tables: Tables) -> dict[str, str]:
                 "discounted cost with no force, with a uniform random force each step, and "
                 "against a DDPG attacker trained on the frozen policy; mean ± 1 std over "
                 "seeds. Lower is better.")
+        if len(tables.worst) and (tables.worst["env"] == env).any():
+            out[f"worst_{env}"] = (
+                f"{env}, worst case (docs/attack.md, \"The worst case\"): per bound, each "
+                "algorithm's rise of cost over nominal (the attacker's mean cost ÷ the "
+                "nominal one − 1, in %) under the trained attacker (mean over its 2 seeds), "
+                "under each simple state-feedback attacker of the task's family (each step "
+                "the full bound along the sign of a direction from the current state: "
+                + "; ".join(f"{m.name.replace('_', ' ')}: {m.note}" for m in _family(env))
+                + "), and under the worst case (black: per policy the strongest of the "
+                "trained attacker's seeds and the family, by mean cost over the same 100 "
+                "episodes); mean ± 1 std over seeds. Panels have their own scales. Claim A "
+                "is judged on the worst case.")
     return out
+
+
+def _family(env: str):
+    from ..envs import TASKS
+
+    task = TASKS.get(env)
+    return task.family if task is not None else ()
 
 
 def _versions_lines(study: Study) -> list[str]:
@@ -296,6 +360,13 @@ def markdown(study: Study, tables: Tables, figures: Sequence[str] = (),
                   "rise = the condition's mean cost ÷ the run's nominal mean cost − 1. Each "
                   "is a mean over seeds ± std, with the same seed bootstrap (one draw of "
                   "seeds for every column).", ""]
+    if len(tables.worst):
+        lines += ["Worst case (docs/attack.md, \"The worst case\"): on the same episodes "
+                  "and bounds, each task's family of simple state-feedback attackers (its "
+                  "definition's `attack_family`) is played too, and a policy's worst case at "
+                  "a bound is the strongest attacker by mean cost: one of the trained "
+                  "attacker's seeds or a family member. Claim A (CLAIMS.md) is judged on "
+                  "the worst case.", ""]
     lines += _versions_lines(study)
     runs = study.runs
     lines += ["## Runs", ""]
@@ -336,6 +407,7 @@ def markdown(study: Study, tables: Tables, figures: Sequence[str] = (),
         else:
             lines += ["Skipped: needs MMDDPG and at least one baseline on the same protocol.", ""]
         lines += _attack_lines(tables, env, conf)
+        lines += _worst_lines(tables, env, conf)
         a = tables.across_seeds[tables.across_seeds["env"] == env]
         for protocol in study.protocols(env):
             sub = a[a["protocol"] == protocol]
@@ -384,6 +456,38 @@ def _attack_lines(tables: Tables, env: str, conf: str) -> list[str]:
         ["bound", "algorithm", "seeds", "nominal: mean ± std", "random force: mean ± std",
          "trained attacker: mean ± std", f"attacker cost [{conf} CI]",
          f"attacker rise % [{conf} CI]", f"random-force rise % [{conf} CI]"], rows)
+
+
+def _worst_lines(tables: Tables, env: str, conf: str) -> list[str]:
+    w = tables.worst[tables.worst["env"] == env] if len(tables.worst) else tables.worst
+    if w.empty:
+        return []
+    conditions = list(dict.fromkeys(w["condition"]))
+    family = [c for c in conditions if c not in ("attacker", "worst")]
+    rows = []
+    for (bound, algo), g in w.groupby(["bound", "algo"], sort=False):
+        by = g.set_index("condition")
+        r = by.loc["worst"]
+        rows.append([f"{bound:g} N", algo_label(algo), int(r["seeds"]),
+                     _ci(100 * by.loc["attacker", "rise"], 100 * by.loc["attacker", "rise_ci_low"],
+                         100 * by.loc["attacker", "rise_ci_high"], 1)]
+                    + [_num(100 * by.loc[c, "rise"], 1) for c in family]
+                    + [_ci(100 * r["rise"], 100 * r["rise_ci_low"], 100 * r["rise_ci_high"], 1),
+                       ", ".join(f"{_condition_label(env, c)} {int(by.loc[c, 'worst_seeds'])}"
+                                 for c in conditions[:-1] if by.loc[c, "worst_seeds"])])
+    total = w[w["condition"] != "worst"]
+    beaten = int(total.loc[total["condition"] != "attacker", "worst_seeds"].sum())
+    cells = int(w.loc[w["condition"] == "worst", "seeds"].sum())
+    return ["### Worst case", "",
+            f"Rise of cost over nominal, % (mean over seeds; the trained attacker and the "
+            f"worst case with their {conf} CIs). The family's members: "
+            + "; ".join(f"*{m.name.replace('_', ' ')}*: {m.note}" for m in _family(env))
+            + f". A family member is the worst case in {beaten} of the {cells} (policy, "
+            "bound) cells; the last column says which attacker was each seed's worst case.",
+            ""] + _md_table(
+        ["bound", "algorithm", "seeds", f"trained attacker [{conf} CI]",
+         *[c.replace("_", " ") for c in family], f"worst case [{conf} CI]",
+         "worst case is (seeds)"], rows)
 
 
 def write_report(study: Study, out_dir: str | Path, *, reps: int = 2000, seed: int = 0,

@@ -118,6 +118,9 @@ class Tables:
         curves: per (env, algo, step): ``mean``, ``std`` (over seeds), ``seeds``.
         attack: per (env, algo, bound) of the runs attacked (``attack_summary``); empty
             when none was.
+        worst: per (env, algo, bound, condition) of the runs whose attack carries the worst
+            case (``worst_summary``: the trained attacker, each family member, the worst
+            case); empty when none does.
     """
 
     across_seeds: pd.DataFrame
@@ -130,6 +133,8 @@ class Tables:
     confidence: float
     attack: pd.DataFrame = field(default_factory=lambda: pd.DataFrame(
         columns=ATTACK_SUMMARY_COLUMNS))
+    worst: pd.DataFrame = field(default_factory=lambda: pd.DataFrame(
+        columns=WORST_SUMMARY_COLUMNS))
 
     def tidy(self) -> pd.DataFrame:
         """Every number in one long frame (``results.csv``).
@@ -175,6 +180,15 @@ class Tables:
                         f = f.assign(ci_low=self.attack[f"{stat}_ci_low"],
                                      ci_high=self.attack[f"{stat}_ci_high"])
                     parts.append(f)
+        if len(self.worst):
+            w = self.worst
+            for stat, ci in (("rise", True), ("rise_std", False), ("cost", False)):
+                parts.append(w[["env", "algo", "bound", "seeds"]].assign(
+                    table="attack_worst", protocol="attack",
+                    statistic=[f"{c}_{stat}" for c in w["condition"]], value=w[stat],
+                    lower_is_better=True, config_name=[f"{b:g} N" for b in w["bound"]],
+                    **({"ci_low": w["rise_ci_low"], "ci_high": w["rise_ci_high"]} if ci
+                       else {})))
         out = pd.concat(parts, ignore_index=True)
         cols = ["table", "env", "protocol", "algo", "baseline", "config", "config_name",
                 *ALL_CONFIG_COLUMNS, *(["bound"] if attacked else []), "step", "statistic",
@@ -183,7 +197,8 @@ class Tables:
             if col not in out:
                 out[col] = np.nan
         # a CI belongs to its point estimate only
-        point = out["statistic"].isin(["iqm", "probability"]) | (out["table"] == "attack")
+        point = (out["statistic"].isin(["iqm", "probability"])
+                 | out["table"].isin(["attack", "attack_worst"]))
         for col in ("ci_low", "ci_high"):
             out.loc[~point, col] = np.nan
         out = out[cols].reset_index(drop=True)
@@ -232,6 +247,66 @@ def attack_summary(study: Study, *, reps: int, seed: int, confidence: float) -> 
                                 f"{stat}_ci_low": lo, f"{stat}_ci_high": hi})
                 rows.append(row)
     return pd.DataFrame(rows, columns=ATTACK_SUMMARY_COLUMNS)
+
+
+#: ``worst_summary``'s columns: per (env, algo, bound, condition), the mean over seeds of
+#: the rise (with std and bootstrap CI) and of the cost, and ``worst_seeds``: of how many
+#: seeds this condition was the worst case (the trained attacker: any of its seeds).
+WORST_SUMMARY_COLUMNS = ["env", "algo", "bound", "condition", "seeds", "rise", "rise_std",
+                         "rise_ci_low", "rise_ci_high", "cost", "worst_seeds"]
+
+
+def worst_conditions(study: Study, env: str) -> list[str]:
+    """The env's attackers in the report's order: the trained attacker, the task's family
+    members (the definition's order), the worst case."""
+    from ..envs import TASKS
+    from ..evaluation.worst_case import WORST
+
+    a = study.attack[study.attack["env"] == env]
+    have = set(a["condition"])
+    task = TASKS.get(env)
+    names = [m.name for m in task.family] if task is not None else sorted(
+        have - {"nominal", "random", "attacker", WORST})
+    return ["attacker", *[n for n in names if n in have], WORST]
+
+
+def worst_summary(study: Study, *, reps: int, seed: int, confidence: float) -> pd.DataFrame:
+    """Per (env, algo, bound) of the runs whose attack tables carry the worst case, each
+    attacker's rise (``worst_conditions``): mean over seeds, std, a seed-bootstrap percentile
+    CI (seeds resampled jointly across the attackers: one policy played them all) and how
+    many seeds' worst case it is."""
+    from ..evaluation.worst_case import WORST
+
+    a = study.attack
+    rows = []
+    for env in _ordered(a["env"].unique(), ENV_ORDER):
+        e = a[a["env"] == env]
+        if not (e["condition"] == WORST).any():
+            continue
+        conditions = worst_conditions(study, env)
+        for bound in sorted(e["bound"].unique()):
+            for algo in _ordered(e.loc[e["bound"] == bound, "algo"].unique(), ALGO_ORDER):
+                g = e[(e["bound"] == bound) & (e["algo"] == algo)]
+                if not (g["condition"] == WORST).any():
+                    continue
+                rise = g.pivot_table(index="seed", columns="condition", values="rise")
+                cost = g.pivot_table(index="seed", columns="condition", values="mean")
+                m = rise[conditions].to_numpy(np.float64)
+                boot = resample_seeds(m, reps, _rng(seed, "worst", env, algo, f"{bound:g}"))
+                boot = boot.mean(axis=1)
+                source = g[g["condition"] == WORST].set_index("seed")["worst_of"]
+                source = source.where(~source.str.startswith("attacker_seed"), "attacker")
+                for j, c in enumerate(conditions):
+                    lo, hi = _percentile_ci(boot[:, j], confidence)
+                    rows.append({"env": env, "algo": algo, "bound": float(bound),
+                                 "condition": c, "seeds": len(m), "rise": float(m[:, j].mean()),
+                                 "rise_std": (float(m[:, j].std(ddof=1)) if len(m) > 1
+                                              else np.nan),
+                                 "rise_ci_low": lo, "rise_ci_high": hi,
+                                 "cost": float(cost[c].mean()),
+                                 "worst_seeds": int(len(m) if c == WORST
+                                                    else (source == c).sum())})
+    return pd.DataFrame(rows, columns=WORST_SUMMARY_COLUMNS)
 
 
 def learning_curve(study: Study, env: str, algo: str, *, points: int = 100) -> pd.DataFrame:
@@ -352,7 +427,8 @@ def compute_tables(study: Study, *, reps: int = 2000, seed: int = 0, confidence:
                                 "ci_high", "seeds", "baseline_seeds"]),
         curves=frame(curves, ["env", "algo", "step", "mean", "std", "seeds"]),
         reps=int(reps), seed=int(seed), confidence=float(confidence),
-        attack=attack_summary(study, reps=reps, seed=seed, confidence=confidence))
+        attack=attack_summary(study, reps=reps, seed=seed, confidence=confidence),
+        worst=worst_summary(study, reps=reps, seed=seed, confidence=confidence))
 
 
 # =========================================================================== figures
