@@ -778,8 +778,9 @@ def claim_attack(ev: Evidence) -> list[Claim]:
                     f"rise difference {d.text()}, P(lower) {p.text()}")
         for x in attacked:
             bounds = ev.attack_bounds(env, x)
-            parts = [("worst case", "worst")] if worst else []
-            for name, cond in parts + [("trained attacker", "attacker")]:
+            parts = ([("worst case", "worst"), ("trained attacker", "attacker")] if worst
+                     else [("attacker", "attacker")])  # without a family: as it always was
+            for name, cond in parts:
                 rise = ev.attack_rise(env, x, bounds, cond).mean(axis=0)
                 claim.notes.append(f"{report.algo_label(x)}: mean rise under the {name} "
                                    + ", ".join(f"{100 * r:+.1f} % at {b:g} N"
