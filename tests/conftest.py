@@ -1,19 +1,43 @@
-"""Shared fixtures: a real SQLite MLflow store per test and Hydra-composed configs."""
+"""Shared fixtures: a real SQLite MLflow store per test, Hydra-composed configs, and one tiny
+study trained and bundled once per test run (``tiny_study``)."""
 
 from __future__ import annotations
 
 import os
 import shutil
 import signal
+import sqlite3
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 os.environ.setdefault("RL_WARNINGS", "0")
+
+
+def _pin_xdist_worker() -> set[int] | None:
+    """Under pytest-xdist (``make test``: one worker per core), each worker and the
+    processes it starts run on their own share of the cores, as on a machine of that size:
+    ``torch_threads=auto`` then means this share, and no worker's torch threads stall on a
+    core another worker keeps busy (docs/speed.md). The cores the run was given, or None."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0"))
+    if not worker.startswith("gw") or not hasattr(os, "sched_setaffinity"):
+        return None
+    cores = sorted(os.sched_getaffinity(0))
+    if count < 2 or count > len(cores):
+        return None
+    os.sched_setaffinity(0, cores[int(worker[2:]) % count::count])
+    return set(cores)
+
+
+#: every core of the run, where this worker was pinned to its share (None: not pinned)
+ALL_CORES = _pin_xdist_worker()  # before any test module imports torch
 
 
 @pytest.fixture(autouse=True, scope="session")
@@ -121,3 +145,150 @@ def only_run(uri: str):
     runs = client.search_runs([e.experiment_id for e in client.search_experiments()])
     assert len(runs) == 1, [r.info.run_id for r in runs]
     return client, runs[0]
+
+
+# ============================================================================ the tiny study
+def study_args(tmp_path, store, seeds, total_steps=150, algos="[ddpg,mmddpg]", jobs=2, **extra):
+    """``recipes/study.py`` arguments for a tiny study ``tiny`` on Reacher writing into
+    ``tmp_path`` (checkpoints in ``tmp_path/ck``) and the store ``store``."""
+    train = ["learning_starts=100", "checkpoint_every=100", "log_every=50", "batch_size=32",
+             "buffer_size=1000", f"checkpoint_dir={tmp_path / 'ck'}"]
+    args = ["name=tiny", "envs=[reacher]", f"algos={algos}", f"seeds={seeds}",
+            f"total_steps={total_steps}", "eval_episodes=2", f"jobs={jobs}",
+            "train_overrides=[" + ",".join(f"'{a}'" for a in train) + "]",
+            f"mlflow.tracking_uri={store}"]
+    return args + [f"{k}={v}" for k, v in extra.items()]
+
+
+def study_config(args: list[str]):
+    """The study recipe's config for ``args``, composed as recipes/study.py composes it."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    from mmddpg_rl.config import register_configs
+    from mmddpg_rl.study import register_study_config
+
+    register_configs()
+    register_study_config()
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        return hydra_compose("study", overrides=args)
+
+
+def study_runs(store):
+    """``(client, runs, parents)`` of the study ``tiny`` in ``store``."""
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=store)
+    runs = client.search_runs([e.experiment_id for e in client.search_experiments()],
+                              "tags.study = 'tiny'")
+    return client, [r for r in runs if r.data.tags.get("study_parent") != "true"], \
+        [r for r in runs if r.data.tags.get("study_parent") == "true"]
+
+
+#: a tiny study takes about a minute, but ten times that on a machine shared with trainings
+STUDY_TIMEOUT = 1800
+
+
+@dataclass(frozen=True)
+class TinyStudy:
+    """reacher x {ddpg, mmddpg} x 2 seeds, 150 steps, trained and evaluated by the study
+    recipe with a bundle: its directory (``mlflow.db``, ``mlartifacts/``, ``ck/``,
+    ``bundle/``), the store's URI, the bundle and what the recipe printed."""
+
+    root: Path
+    uri: str
+    bundle: Path
+    out: str
+
+    def run_ids(self) -> dict[tuple[str, int], str]:
+        _, runs, _ = study_runs(self.uri)
+        return {(r.data.tags["algo"], int(r.data.tags["seed"])): r.info.run_id for r in runs}
+
+    def copy(self, dst: Path) -> TinyStudy:
+        """An independent copy in ``dst`` (made if missing), for a test that changes it:
+        the files, and the store's paths (artifact locations, checkpoint directories, the
+        store's URI) pointed at the copy, so that what is logged through it lands there.
+        The checkpoints' own meta.json keep the paths they were written with (their
+        manifests hash them): a copied run can be read, evaluated and attacked, but a
+        resume of it would write into the original, so a test resumes only runs it
+        trained itself (the session's end-of-run check catches any that does not)."""
+        shutil.copytree(self.root, dst, dirs_exist_ok=True)
+        old, new = str(self.root), str(dst)
+        with sqlite3.connect(dst / "mlflow.db") as db:
+            tables = [t for (t,) in db.execute(
+                "SELECT name FROM sqlite_master WHERE type = 'table'")]
+            for table in tables:
+                for _, col, kind, *_ in db.execute(f"PRAGMA table_info('{table}')"):
+                    if kind.upper().startswith(("VARCHAR", "TEXT", "CHAR")):
+                        db.execute(f'UPDATE "{table}" SET "{col}" = replace("{col}", ?, ?) '
+                                   f'WHERE instr("{col}", ?) > 0', (old, new, old))
+        db.close()
+        return TinyStudy(dst, f"sqlite:///{dst / 'mlflow.db'}", dst / "bundle", self.out)
+
+
+def _snapshot(root: Path) -> dict[str, tuple[int, int]]:
+    """Size and modification time of each file under ``root`` (but locks and SQLite's
+    transient journals, which a reader may touch)."""
+    return {str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns)
+            for p in sorted(root.rglob("*")) if p.is_file()
+            and not p.name.endswith((".lock", "-journal", "-wal", "-shm"))}
+
+
+@contextmanager
+def kept_unchanged(root: Path, what: str):
+    """Fails (at the end of the session, for a session fixture) if a file under ``root``
+    was written, added or removed meanwhile: the tests sharing ``what`` only read it."""
+    before = _snapshot(root)
+    yield
+    after = _snapshot(root)
+    changed = sorted(k for k in before.keys() | after.keys() if before.get(k) != after.get(k))
+    assert not changed, f"a test changed {what} that the tests share (copy it first): {changed}"
+
+
+def built_once(tmp_path_factory, name: str, build) -> tuple[Path, str]:
+    """``build(directory) -> str`` run once per test run, and ``(directory, its result)``.
+
+    Under pytest-xdist (``make test``) the first worker to ask builds it, under a file lock
+    in the run's temporary directory common to the workers; the others wait for it and read
+    the same directory (a failed build is not tried again by every worker)."""
+    if os.environ.get("PYTEST_XDIST_WORKER") is None:
+        root = tmp_path_factory.mktemp(name)
+        return root, build(root)
+    from filelock import FileLock
+
+    shared = tmp_path_factory.getbasetemp().parent  # this run's, common to its workers
+    root, done, failed = shared / name, shared / f"{name}.out", shared / f"{name}.failed"
+    with FileLock(str(shared / f"{name}.lock")):
+        if failed.exists():
+            pytest.fail(f"{name} failed to build (in another worker):\n{failed.read_text()}",
+                        pytrace=False)
+        if not done.exists():
+            try:
+                out = build(root)
+            except BaseException as exc:
+                failed.write_text(f"{type(exc).__name__}: {exc}")
+                raise
+            done.write_text(out)
+    return root, done.read_text()
+
+
+def _build_tiny_study(root: Path, template: Path) -> str:
+    root.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(template, root / "mlflow.db")
+    uri = f"sqlite:///{root / 'mlflow.db'}"
+    # every core: the other workers mostly wait for it (its two jobs take one thread each)
+    wide = {} if ALL_CORES is None else {"preexec_fn": lambda: os.sched_setaffinity(0, ALL_CORES)}
+    return run_recipe("study.py", study_args(root, uri, 2, bundle=str(root / "bundle")),
+                      cwd=root, timeout=STUDY_TIMEOUT, **wide).stdout
+
+
+@pytest.fixture(scope="session")
+def tiny_study(tmp_path_factory, _template_store):
+    """The tiny study, trained and bundled once per test run (once for all xdist workers)
+    and shared, read-only, by the bundle, report and study tests; a test that changes it
+    works on ``tiny_study.copy(tmp_path)``. At the end of the session it is checked
+    unchanged: a test that wrote into it fails the run."""
+    root, out = built_once(tmp_path_factory, "tiny_study",
+                           lambda root: _build_tiny_study(root, _template_store))
+    with kept_unchanged(root, "the tiny study"):
+        yield TinyStudy(root, f"sqlite:///{root / 'mlflow.db'}", root / "bundle", out)

@@ -4,6 +4,7 @@ round trip, a published policy evaluated again, a study resumed from a bundle.""
 from __future__ import annotations
 
 import json
+import pickle
 import shutil
 
 import numpy as np
@@ -13,27 +14,20 @@ import torch
 from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 
-from conftest import ROOT, run_recipe
+from conftest import (STUDY_TIMEOUT, built_once, kept_unchanged, run_recipe, study_args,
+                      study_config, study_runs)
 from mmddpg_rl import bundle as bd
 from mmddpg_rl import report
 from mmddpg_rl.errors import ConfigError
-from test_study import study_args, study_runs
 
 REPS = 100
 RUNS = {f"reacher/{a}/seed{s}" for a in ("ddpg", "mmddpg") for s in (0, 1)}
-#: a tiny study takes about a minute, but ten times that on a machine shared with trainings
-STUDY_TIMEOUT = 1800
 
-
-@pytest.fixture(scope="module")
-def published(tmp_path_factory, _template_store):
-    """reacher × {ddpg, mmddpg} × 2 seeds, trained by the study recipe with a bundle."""
-    tmp = tmp_path_factory.mktemp("bundle")
-    shutil.copyfile(_template_store, tmp / "mlflow.db")
-    uri = f"sqlite:///{tmp / 'mlflow.db'}"
-    out = run_recipe("study.py", study_args(tmp, uri, 2, bundle=str(tmp / "bundle")),
-                     cwd=tmp, timeout=STUDY_TIMEOUT).stdout
-    return tmp, uri, tmp / "bundle", out
+@pytest.fixture
+def published(tiny_study):
+    """reacher × {ddpg, mmddpg} × 2 seeds, trained by the study recipe with a bundle: the
+    session's tiny study (conftest.py), which these tests only read."""
+    return tiny_study.root, tiny_study.uri, tiny_study.bundle, tiny_study.out
 
 
 def report_body(md: str) -> list[str]:
@@ -247,18 +241,6 @@ def test_export_plays_spec6s_calibration_episodes_and_calibrate_replays_them(pub
     assert bad.returncode == 2 and "algos=['td4']" in bad.stderr, bad.stderr
 
 
-def study_config(args):
-    from hydra import compose, initialize_config_dir
-
-    from mmddpg_rl.config import register_configs
-    from mmddpg_rl.study import register_study_config
-
-    register_configs()
-    register_study_config()
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        return compose("study", overrides=args)
-
-
 def test_study_resumed_from_a_bundle_skips_exactly_the_bundled_runs(published, tmp_path,
                                                                     new_store, capsys):
     from mmddpg_rl.study import run_study
@@ -286,27 +268,36 @@ def test_study_resumed_from_a_bundle_skips_exactly_the_bundled_runs(published, t
 
 # =========================================================================== the attack protocol
 # These continue the published study with the attack protocol, so they change its store and
-# bundle: they come after every test above (pytest runs a module's tests in order).
+# bundle: on a copy of the session's tiny study, attacked once per test run.
 ATTACK = ["protocols=[disturbance,mismatch,attack]", "attack.bounds=[1.0]", "attack.steps=150",
           "attack.learning_starts=100", "attack.batch_size=16", "attack.episodes=3",
           "attack.attacker_seeds=[0]"]
 ATTACK_SETTINGS = ("bounds=1 steps=150 learning_starts=100 batch_size=16 hidden=128,128 "
                    "attacker_seeds=0 episodes=3; results ")
 ATTACK_FILES = {"attack.parquet", "attack_episodes.parquet", "attack_training.parquet"}
+#: the attacked study's tests: its attack takes minutes
+ATTACKED = pytest.mark.slow
 
 
-@pytest.fixture(scope="module")
-def attacked(published):
+@pytest.fixture(scope="session")
+def attacked(tiny_study, tmp_path_factory):
     """The published study run again with the attack protocol on: a dry run first (what it
-    plans), then for real (what it does)."""
+    plans), then for real (what it does). On a copy of the session's tiny study, attacked
+    once per test run (conftest.built_once) and then only read."""
     from mmddpg_rl.study import run_study
 
-    tmp, uri, root, _ = published
-    planned = run_study(study_config(study_args(tmp, uri, 2, bundle=str(root), dry_run="true")
-                                     + ATTACK), tmp / "logs")
-    out = run_recipe("study.py", study_args(tmp, uri, 2, bundle=str(root)) + ATTACK,
-                     cwd=tmp, timeout=STUDY_TIMEOUT).stdout
-    return tmp, uri, root, planned, out
+    def build(tmp):
+        copy = tiny_study.copy(tmp)
+        planned = run_study(study_config(study_args(tmp, copy.uri, 2, bundle=str(copy.bundle),
+                                                    dry_run="true") + ATTACK), tmp / "logs")
+        (tmp / "planned.pkl").write_bytes(pickle.dumps(planned))
+        return run_recipe("study.py", study_args(tmp, copy.uri, 2, bundle=str(copy.bundle))
+                          + ATTACK, cwd=tmp, timeout=STUDY_TIMEOUT).stdout
+
+    tmp, out = built_once(tmp_path_factory, "attacked_study", build)
+    planned = pickle.loads((tmp / "planned.pkl").read_bytes())
+    with kept_unchanged(tmp, "the attacked study"):
+        yield tmp, f"sqlite:///{tmp / 'mlflow.db'}", tmp / "bundle", planned, out
 
 
 def dry_plan(tmp, uri, root, *extra):
@@ -316,6 +307,7 @@ def dry_plan(tmp, uri, root, *extra):
                                   + list(extra)), tmp / "logs")
 
 
+@ATTACKED
 def test_attack_study_attacks_only_what_is_missing(attacked):
     tmp, uri, root, planned, out = attacked
     # done for the paper's two protocols, without the attack: evaluate, on the attack alone
@@ -341,6 +333,7 @@ def test_attack_study_attacks_only_what_is_missing(attacked):
     assert [j.action for j in dry_plan(tmp, uri, str(root))] == ["done"] * 4  # paper only
 
 
+@ATTACKED
 def test_bundle_holds_the_attack_tables(attacked, tmp_path):
     tmp, uri, root, _, _ = attacked
     client = MlflowClient(tracking_uri=uri)
@@ -359,6 +352,7 @@ def test_bundle_holds_the_attack_tables(attacked, tmp_path):
     assert "attack.parquet" in " ".join(manifest["layout"])
 
 
+@ATTACKED
 def test_bundled_runs_without_their_attack_are_attacked_in_the_bundle(attacked, tmp_path,
                                                                       new_store):
     tmp, _, root, _, _ = attacked
@@ -406,6 +400,7 @@ def test_bundled_runs_without_their_attack_are_attacked_in_the_bundle(attacked, 
             alone.set_index("condition").loc[condition, "mean"], rel=1e-6)
 
 
+@ATTACKED
 def test_report_and_claims_with_the_attack_from_bundle_store_and_import(attacked, tmp_path,
                                                                         new_store):
     from mmddpg_rl import claims

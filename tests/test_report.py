@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import shutil
+import json
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +11,8 @@ import pytest
 from mlflow.tracking import MlflowClient
 from rliable import metrics as rly
 
-from conftest import ROOT, compose, run_recipe, tiny_overrides
+from conftest import (ROOT, TinyStudy, built_once, compose, kept_unchanged, run_recipe,
+                      tiny_overrides)
 from mmddpg_rl import report
 from mmddpg_rl.algorithms import paper_algorithms
 from mmddpg_rl.errors import ConfigError
@@ -20,39 +21,50 @@ from mmddpg_rl.trainer import train
 REPS = 200
 
 
-@pytest.fixture(scope="module")
-def tiny_study(tmp_path_factory, _template_store):
-    """2 algos x reacher x 2 seeds, trained and evaluated for real, tagged study=tiny.
+@pytest.fixture(scope="session")
+def report_study(tiny_study, tmp_path_factory):
+    """2 algos x reacher x 2 seeds, trained and evaluated for real, tagged study=tiny: a copy
+    of the session's tiny study (conftest.py).
 
     Plus two runs that the study must leave out: a finished but unevaluated one in the same
     study, and an evaluated ddpg seed 0 of another study (newer, so it wins the duplicate
-    (env, algo, seed) when every study is read).
+    (env, algo, seed) when every study is read). Made once per test run, then only read.
     """
-    tmp = tmp_path_factory.mktemp("study")
-    shutil.copyfile(_template_store, tmp / "mlflow.db")
-    uri = f"sqlite:///{tmp / 'mlflow.db'}"
+    def build(tmp):
+        copy = tiny_study.copy(tmp)
 
-    def run(algo, seed, study, evaluate=True):
-        return train(compose([f"algo={algo}", f"seed={seed}", f"+mlflow.tags.study={study}",
-                              f"evaluate_at_end={str(evaluate).lower()}", "eval_episodes=2",
-                              *tiny_overrides(tmp, uri, total_steps=150, learning_starts=100,
-                                              progress="none")]))
+        def run(algo, seed, study, evaluate=True):
+            return train(compose([f"algo={algo}", f"seed={seed}", f"+mlflow.tags.study={study}",
+                                  f"evaluate_at_end={str(evaluate).lower()}", "eval_episodes=2",
+                                  *tiny_overrides(tmp, copy.uri, total_steps=150,
+                                                  learning_starts=100, progress="none")]))
 
-    ids = {(algo, seed): run(algo, seed, "tiny") for algo in ("mmddpg", "ddpg")
-           for seed in (0, 1)}
-    unevaluated = run("mmddpg", 2, "tiny", evaluate=False)
-    other = run("ddpg", 0, "other")
-    return tmp, uri, ids, unevaluated, other
+        ids = [[algo, seed, rid] for (algo, seed), rid in copy.run_ids().items()]
+        return json.dumps([ids, run("mmddpg", 2, "tiny", evaluate=False), run("ddpg", 0, "other")])
+
+    tmp, out = built_once(tmp_path_factory, "report_study", build)
+    ids, unevaluated, other = json.loads(out)
+    with kept_unchanged(tmp, "the report's study"):
+        yield (tmp, f"sqlite:///{tmp / 'mlflow.db'}", {(a, s): rid for a, s, rid in ids},
+               unevaluated, other)
 
 
-@pytest.fixture(scope="module")
-def recipe_out(tiny_study):
-    tmp, uri, *_ = tiny_study
-    out = tmp / "report_out"
-    proc = run_recipe("report.py", ["study=tiny", f"mlflow.tracking_uri={uri}",
-                                    f"bootstrap_reps={REPS}", f"output_dir={out}",
-                                    f"cache_dir={tmp / 'cache'}"], cwd=tmp)
-    return out, proc
+@pytest.fixture(scope="session")
+def recipe_out(report_study, tmp_path_factory):
+    """recipes/report.py on a copy of that study (the report is also logged to its store);
+    ``(output directory, store URI, completed process)``."""
+    src = report_study[0]
+
+    def build(tmp):
+        copy = TinyStudy(src, "", src / "bundle", "").copy(tmp)
+        proc = run_recipe("report.py", ["study=tiny", f"mlflow.tracking_uri={copy.uri}",
+                                        f"bootstrap_reps={REPS}", f"output_dir={tmp / 'out'}",
+                                        f"cache_dir={tmp / 'cache'}"], cwd=tmp)
+        return proc.stdout
+
+    tmp, stdout = built_once(tmp_path_factory, "report_recipe", build)
+    with kept_unchanged(tmp, "the report recipe's output"):
+        yield tmp / "out", f"sqlite:///{tmp / 'mlflow.db'}", stdout
 
 
 def eval_csv(uri, run_id, name, dst) -> pd.DataFrame:
@@ -61,14 +73,14 @@ def eval_csv(uri, run_id, name, dst) -> pd.DataFrame:
     return pd.read_csv(local)
 
 
-def per_seed(tiny_study, algo, protocol, dst) -> list[pd.DataFrame]:
-    _, uri, ids, *_ = tiny_study
+def per_seed(report_study, algo, protocol, dst) -> list[pd.DataFrame]:
+    _, uri, ids, *_ = report_study
     return [eval_csv(uri, ids[(algo, s)], f"{protocol}.csv", dst / f"{algo}{s}")
             for s in (0, 1)]
 
 
-def test_load_study_finds_the_evaluated_runs(tiny_study, tmp_path):
-    _, uri, ids, unevaluated, other = tiny_study
+def test_load_study_finds_the_evaluated_runs(report_study, tmp_path):
+    _, uri, ids, unevaluated, other = report_study
     study = report.load_study(uri, study="tiny", cache_dir=tmp_path)
     assert set(study.runs["run_id"]) == set(ids.values())
     assert unevaluated not in set(study.runs["run_id"]) and not study.notes
@@ -89,8 +101,8 @@ def test_load_study_finds_the_evaluated_runs(tiny_study, tmp_path):
     assert len(every.runs) == 4 and any(ids[("ddpg", 0)] in n for n in every.notes)
 
 
-def test_nonexistent_study_or_experiment_is_a_clear_error(tiny_study, tmp_path):
-    tmp, uri, *_ = tiny_study
+def test_nonexistent_study_or_experiment_is_a_clear_error(report_study, tmp_path):
+    tmp, uri, *_ = report_study
     with pytest.raises(ConfigError, match="study='nope'.*tiny"):
         report.load_study(uri, study="nope")
     with pytest.raises(ConfigError, match="experiment='nowhere'"):
@@ -102,10 +114,9 @@ def test_nonexistent_study_or_experiment_is_a_clear_error(tiny_study, tmp_path):
     assert len(proc.stderr.strip().splitlines()) == 1
 
 
-def test_recipe_writes_every_figure_and_both_tables(recipe_out, tiny_study):
-    out, proc = recipe_out
-    _, uri, *_ = tiny_study
-    assert f"report in {out / 'results.md'}" in proc.stdout
+def test_recipe_writes_every_figure_and_both_tables(recipe_out):
+    out, uri, stdout = recipe_out
+    assert f"report in {out / 'results.md'}" in stdout
     for stem in ("disturbance_reacher", "mismatch_reacher", "learning_reacher"):
         png, svg = out / f"{stem}.png", out / f"{stem}.svg"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
@@ -126,13 +137,14 @@ def test_recipe_writes_every_figure_and_both_tables(recipe_out, tiny_study):
     assert {"report/results.md", "report/results.csv", "report/mismatch_reacher.svg"} <= arts
 
 
-def test_numbers_match_a_hand_computation_from_the_artifacts(recipe_out, tiny_study, tmp_path):
-    out, _ = recipe_out
+def test_numbers_match_a_hand_computation_from_the_artifacts(recipe_out, report_study,
+                                                             tmp_path):
+    out, *_ = recipe_out
     tidy = pd.read_csv(out / "results.csv")
     md = (out / "results.md").read_text()
 
     # mean ± std across seeds of the per-seed means, one disturbance configuration
-    seeds = per_seed(tiny_study, "mmddpg", "disturbance", tmp_path)
+    seeds = per_seed(report_study, "mmddpg", "disturbance", tmp_path)
     pick = [s[(s["mean_magnitude"] == 2) & (s["std"] == 1)]["mean_cost"].item() for s in seeds]
     rows = tidy[(tidy["table"] == "across_seeds") & (tidy["algo"] == "mmddpg")
                 & (tidy["protocol"] == "disturbance") & (tidy["mean_magnitude"] == 2)
@@ -142,7 +154,7 @@ def test_numbers_match_a_hand_computation_from_the_artifacts(recipe_out, tiny_st
     assert f"| m=2, σ=1 | {np.mean(pick):.2f} ± {np.std(pick, ddof=1):.2f} |" in md
 
     # worst case over the mismatch grid, for ddpg
-    seeds = per_seed(tiny_study, "ddpg", "mismatch", tmp_path)
+    seeds = per_seed(report_study, "ddpg", "mismatch", tmp_path)
     m = np.stack([s["mean_cost"].to_numpy() for s in seeds])  # [seeds, configs]
     worst = tidy[(tidy["table"] == "worst_case") & (tidy["algo"] == "ddpg")
                  & (tidy["protocol"] == "mismatch")].set_index("statistic")
@@ -156,12 +168,12 @@ def test_numbers_match_a_hand_computation_from_the_artifacts(recipe_out, tiny_st
     assert worst.loc["grid_mean", "value"] == pytest.approx(m.mean())
 
 
-def test_iqm_and_probability_of_improvement(recipe_out, tiny_study, tmp_path):
-    out, _ = recipe_out
+def test_iqm_and_probability_of_improvement(recipe_out, report_study, tmp_path):
+    out, *_ = recipe_out
     tidy = pd.read_csv(out / "results.csv")
     for protocol in ("disturbance", "mismatch"):
         mats = {a: np.stack([s["mean_cost"].to_numpy()
-                             for s in per_seed(tiny_study, a, protocol, tmp_path / protocol)])
+                             for s in per_seed(report_study, a, protocol, tmp_path / protocol)])
                 for a in ("mmddpg", "ddpg")}
         for algo, m in mats.items():
             (row,) = tidy[(tidy["table"] == "iqm") & (tidy["algo"] == algo)
@@ -211,8 +223,8 @@ def test_identical_configurations_give_the_interval_of_one():
     assert grid[2] - grid[1] > 0.3  # 8 vs 6 noisy seeds: a wide interval, as for one config
 
 
-def test_tables_are_deterministic_and_skip_missing_comparisons(tiny_study, tmp_path):
-    _, uri, *_ = tiny_study
+def test_tables_are_deterministic_and_skip_missing_comparisons(report_study, tmp_path):
+    _, uri, *_ = report_study
     study = report.load_study(uri, study="tiny", cache_dir=tmp_path / "c")
     a = report.compute_tables(study, reps=REPS, seed=7)
     b = report.compute_tables(study, reps=REPS, seed=7)
@@ -230,11 +242,11 @@ def test_tables_are_deterministic_and_skip_missing_comparisons(tiny_study, tmp_p
     assert t.improvement.empty and t.worst_case["seed_worst_std"].isna().all()
 
 
-def test_notebook_executes_on_the_tiny_study(tiny_study, tmp_path, monkeypatch):
+def test_notebook_executes_on_the_tiny_study(report_study, tmp_path, monkeypatch):
     import nbformat
     from nbclient import NotebookClient
 
-    _, uri, *_ = tiny_study
+    _, uri, *_ = report_study
     monkeypatch.setenv("MMDDPG_TRACKING_URI", uri)
     monkeypatch.setenv("MMDDPG_STUDY", "tiny")
     monkeypatch.setenv("MMDDPG_BOOTSTRAP_REPS", str(REPS))
@@ -340,11 +352,9 @@ def test_full_study_layout_every_env_and_algorithm(tmp_path):
     plt.close("all")
 
 
-def test_report_cache_is_per_user_and_checked_against_the_store(tiny_study, tmp_path,
+def test_report_cache_is_per_user_and_checked_against_the_store(report_study, tmp_path,
                                                                 monkeypatch):
-    import json
-
-    _, uri, ids, *_ = tiny_study
+    _, uri, ids, *_ = report_study
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))  # this user's cache dir
     study = report.load_study(uri, study="tiny")
     assert study.cache_dir.is_relative_to(tmp_path / "xdg" / "mmddpg_rl")

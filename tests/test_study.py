@@ -2,42 +2,24 @@
 
 from __future__ import annotations
 
-from conftest import run_recipe
+import pytest
+
+from conftest import run_recipe, study_args, study_config, study_runs
 
 
-def study_args(tmp_path, store, seeds, total_steps=150, algos="[ddpg,mmddpg]", jobs=2, **extra):
-    train = ["learning_starts=100", "checkpoint_every=100", "log_every=50", "batch_size=32",
-             "buffer_size=1000", f"checkpoint_dir={tmp_path / 'ck'}"]
-    args = ["name=tiny", "envs=[reacher]", f"algos={algos}", f"seeds={seeds}",
-            f"total_steps={total_steps}", "eval_episodes=2", f"jobs={jobs}",
-            "train_overrides=[" + ",".join(f"'{a}'" for a in train) + "]",
-            f"mlflow.tracking_uri={store}"]
-    return args + [f"{k}={v}" for k, v in extra.items()]
-
-
-def study_runs(store):
-    from mlflow.tracking import MlflowClient
-
-    client = MlflowClient(tracking_uri=store)
-    runs = client.search_runs([e.experiment_id for e in client.search_experiments()],
-                              "tags.study = 'tiny'")
-    return client, [r for r in runs if r.data.tags.get("study_parent") != "true"], \
-        [r for r in runs if r.data.tags.get("study_parent") == "true"]
-
-
-def test_study_trains_evaluates_and_restarts(tmp_path, store):
-    # a first, partial invocation (one seed): stands for a study stopped half way
-    out = run_recipe("study.py", study_args(tmp_path, store, 1), cwd=tmp_path).stdout
-    assert "2 train" in out
+def test_study_trains_evaluates_and_restarts(tiny_study, tmp_path):
+    # the session's tiny study (conftest.py), a first invocation that trained its 2 x 2 runs
+    assert "4 runs — 0 done, 0 evaluate, 0 resume, 4 train" in tiny_study.out, tiny_study.out
+    store = tiny_study.copy(tmp_path).uri  # its checkpoints in tmp_path/ck, as study_args's
     client, runs, parents = study_runs(store)
     first = {(r.data.tags["algo"], r.data.tags["seed"]): r.info.run_id for r in runs}
-    assert len(first) == 2 and len(parents) == 1
+    assert len(first) == 4 and len(parents) == 1
 
-    # the full grid: only the missing combinations run
-    out = run_recipe("study.py", study_args(tmp_path, store, 2), cwd=tmp_path).stdout
-    assert "2 done" in out and "2 train" in out
+    # the grid grown by a seed: only the missing combinations run
+    out = run_recipe("study.py", study_args(tmp_path, store, 3), cwd=tmp_path).stdout
+    assert "4 done" in out and "2 train" in out
     client, runs, _ = study_runs(store)
-    assert len(runs) == 4
+    assert len(runs) == 6
     for r in runs:
         assert r.info.status == "FINISHED" and r.data.tags["evaluated"] == "true"
         assert "eval/disturbance/worst_cost" in r.data.metrics
@@ -45,24 +27,27 @@ def test_study_trains_evaluates_and_restarts(tmp_path, store):
         key = (r.data.tags["algo"], r.data.tags["seed"])
         if key in first:
             assert first[key] == r.info.run_id  # finished work was not redone
+    assert {r.data.tags["seed"] for r in runs if r.info.run_id not in first.values()} == {"2"}
 
     # an interrupted run is resumed from its checkpoint, a not-yet-evaluated one evaluated
-    victim = next(r for r in runs if r.data.tags["algo"] == "mmddpg")
+    # (runs trained here: a copied run's checkpoint still names the shared study's store)
+    by_key = {(r.data.tags["algo"], r.data.tags["seed"]): r for r in runs}
+    victim = by_key["mmddpg", "2"]
     client.set_terminated(victim.info.run_id, "KILLED")
-    unevaluated = next(r for r in runs if r.data.tags["algo"] == "ddpg")
+    unevaluated = by_key["ddpg", "2"]
     from mmddpg_rl.evaluation import PAPER_PROTOCOLS as PROTOCOLS  # what evaluate_at_end plays
 
     assert set(unevaluated.data.tags["eval_protocols"].split(",")) == set(PROTOCOLS)
     assert unevaluated.data.tags["eval_episodes"] == "2"
     client.set_tag(unevaluated.info.run_id, "eval_protocols", "mismatch")  # a partial look
-    out = run_recipe("study.py", study_args(tmp_path, store, 2), cwd=tmp_path).stdout
-    assert "2 done, 1 evaluate, 1 resume, 0 train" in out
+    out = run_recipe("study.py", study_args(tmp_path, store, 3), cwd=tmp_path).stdout
+    assert "4 done, 1 evaluate, 1 resume, 0 train" in out
     client, runs, _ = study_runs(store)
-    assert len(runs) == 4 and all(r.info.status == "FINISHED" for r in runs)
+    assert len(runs) == 6 and all(r.info.status == "FINISHED" for r in runs)
 
     # nothing left: a further invocation does nothing new
-    out = run_recipe("study.py", study_args(tmp_path, store, 2), cwd=tmp_path).stdout
-    assert "4 done, 0 evaluate, 0 resume, 0 train" in out
+    out = run_recipe("study.py", study_args(tmp_path, store, 3), cwd=tmp_path).stdout
+    assert "6 done, 0 evaluate, 0 resume, 0 train" in out
     _, _, parents = study_runs(store)  # the study's parent ends with each invocation
     assert [p.info.status for p in parents] == ["FINISHED"]
     # another training budget is another study's business
@@ -79,10 +64,13 @@ def test_study_rejects_bad_grid(tmp_path, store):
     assert proc.returncode == 2 and "sac" in proc.stderr and "Traceback" not in proc.stderr
 
 
-def test_study_trains_an_algos_seeds_together(tmp_path, store):
+@pytest.mark.slow  # trains a batch, stops it and resumes it
+def test_study_trains_an_algos_seeds_together(tmp_path, store, capsys):
+    from mmddpg_rl.study import run_study
+
     args = study_args(tmp_path, store, 2, algos="[rarl]", jobs=1)
-    out = run_recipe("study.py", args + ["dry_run=true"], cwd=tmp_path).stdout
-    assert "would train: reacher/rarl/seeds0,1" in out
+    run_study(study_config(args + ["dry_run=true"]), tmp_path / "logs")  # as the recipe plans
+    assert "would train: reacher/rarl/seeds0,1" in capsys.readouterr().out
     out = run_recipe("study.py", args, cwd=tmp_path).stdout
     assert "train reacher/rarl/seeds0,1" in out
     _, runs, _ = study_runs(store)
@@ -91,8 +79,8 @@ def test_study_trains_an_algos_seeds_together(tmp_path, store):
         assert r.info.status == "FINISHED" and r.data.tags["evaluated"] == "true"
         assert r.data.tags["seeds_trained_together"] == "0,1"
         assert "eval/mismatch/worst_cost" in r.data.metrics
-    out = run_recipe("study.py", args, cwd=tmp_path).stdout
-    assert "2 done, 0 evaluate, 0 resume, 0 train" in out
+    run_study(study_config(args + ["dry_run=true"]), tmp_path / "logs")
+    assert "2 done, 0 evaluate, 0 resume, 0 train" in capsys.readouterr().out
     # the batch was stopped (both runs KILLED): its seeds resume together, as one job
     client, _, _ = study_runs(store)
     for r in runs:
