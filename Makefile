@@ -5,8 +5,12 @@ STAMP  := $(VENV)/.installed-stamp
 # the exact versions every install uses (requirements/lock.txt says how to refresh it)
 LOCK   := requirements/lock.txt
 PYTEST_ARGS ?= --durations=25
+# pytest-xdist workers: one per core (the tests train single-threaded, a tiny study is shared
+# by the workers: tests/conftest.py); 0 runs the suite in this process
+PYTEST_WORKERS ?= logical
+PYTEST := RL_WARNINGS=0 $(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist worksteal
 
-.PHONY: setup lock train test bench notebook ui clean
+.PHONY: setup lock train test test-fast bench notebook ui clean
 
 # re-installs when pyproject.toml or the lock changes
 $(STAMP): pyproject.toml $(LOCK)
@@ -38,8 +42,13 @@ setup: $(STAMP)
 train: $(STAMP)
 	$(PY) recipes/train.py env=reacher algo=mmddpg seed=0
 
+# everything, the slow tests too (what CI runs: .ci/run)
 test: $(STAMP)
-	RL_WARNINGS=0 $(PY) -m pytest -q $(PYTEST_ARGS)
+	$(PYTEST) $(PYTEST_ARGS)
+
+# everyday work: all but the tests marked slow (learning runs, long statistics)
+test-fast: $(STAMP)
+	$(PYTEST) -m "not slow" $(PYTEST_ARGS)
 
 # speed benches (docs/evaluation.md, docs/speed.md); the training bench compares with SB3
 bench: $(STAMP)
