@@ -169,6 +169,7 @@ def test_mmddpg_divides_by_the_size_of_the_cost_mean_where_rewards_are_positive(
         == "clamp"
 
 
+@pytest.mark.slow  # a study of its own on Hopper, then four recipes on its bundle
 def test_study_bundle_report_claims_and_import_on_a_locomotion_task(tmp_path, store,
                                                                     new_store):
     """The orchestration layer takes a task that terminates and has no batched kernel:

@@ -27,6 +27,7 @@ def tiny_args(tmp_path, store, *extra):
             "train_overrides=[" + ",".join(f"'{a}'" for a in train) + "]", *extra]
 
 
+@pytest.mark.slow  # a study of its own (a checkpoint at every budget), played and reported
 def test_calibration_trains_plays_each_budget_and_reports(tmp_path, store):
     args = tiny_args(tmp_path, store)
     out = run_recipe("calibration.py", args, cwd=tmp_path, timeout=1800).stdout

@@ -339,6 +339,7 @@ def test_a_bound_within_its_monte_carlo_error_of_the_threshold_decides_nothing()
     assert claims.combine_possible([frozenset(u), frozenset(at)]) == u
 
 
+@pytest.mark.slow  # three bootstraps of the paper's bundle at the published 20,000 replicates
 def test_the_published_marks_do_not_depend_on_the_bootstrap_seed():
     """Issue 32: over 30 bootstrap seeds at 2,000 replicates, some of results/paper's marks
     flipped. Now every statement's verdict and lean and every claim's verdict are the same

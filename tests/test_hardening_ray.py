@@ -23,8 +23,9 @@ from conftest import ROOT, tiny_overrides
 
 RAY_PYTHON = os.environ.get("RAY_PYTHON") or (
     sys.executable if importlib.util.find_spec("ray") else None)
-pytestmark = pytest.mark.skipif(RAY_PYTHON is None, reason="ray is not installed "
-                                "(set RAY_PYTHON to an interpreter that has it)")
+pytestmark = [pytest.mark.skipif(RAY_PYTHON is None, reason="ray is not installed "
+                                 "(set RAY_PYTHON to an interpreter that has it)"),
+              pytest.mark.slow]  # a Ray instance started, two sweeps
 
 
 def _sweep(tmp_path, new_store, launcher: list[str]) -> dict:

@@ -30,6 +30,9 @@ from mmddpg_rl.envs import USER_ACTION
 from mmddpg_rl.run_evaluation import nominal_cost
 from mmddpg_rl.trainer import train
 
+#: every test here trains for thousands of steps: `make test` runs them, `make test-fast` not
+pytestmark = pytest.mark.slow
+
 RANDOM_POLICY_COST = 34.4
 EPISODES, EVAL_SEED = 50, 123
 
