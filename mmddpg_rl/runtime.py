@@ -4,6 +4,9 @@
 (``os.sched_getaffinity``): all of them for a lone run, ``cores // jobs`` (at least 1) for
 each of ``jobs`` runs at once (a study's or an ablation's ``jobs``, a Hydra multirun's
 joblib ``n_jobs``); an integer is taken as it is (``1``: the old default, 0: torch's own).
+``OMP_NUM_THREADS``, when set, caps ``auto`` (the usual way to hold every OpenMP library of a
+shared machine, or of a test suite that runs jobs side by side, to a thread count): torch's
+threads stall badly on cores other processes keep busy (docs/speed.md).
 
 ``device``: the networks, the exploration noise, the replay buffer and every update live on
 it; MuJoCo always steps on the CPU, and the TorchRL env (whose device this is) moves each
@@ -36,6 +39,12 @@ def available_cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def omp_cap() -> int | None:
+    """``OMP_NUM_THREADS`` as a positive integer, or None when unset or not one."""
+    raw = os.environ.get("OMP_NUM_THREADS", "").strip()
+    return int(raw) if raw.isdigit() and int(raw) > 0 else None
+
+
 def check_torch_threads(value, key: str = "torch_threads", minimum: int = 0) -> None:
     """``auto`` or an integer >= ``minimum``; else ``ConfigError`` naming the value."""
     if value == "auto":
@@ -49,13 +58,15 @@ def check_torch_threads(value, key: str = "torch_threads", minimum: int = 0) -> 
 def resolve_torch_threads(value, jobs: int = 1, cores: int | None = None, *,
                           key: str = "torch_threads", minimum: int = 0) -> int:
     """The thread count ``value`` means for one of ``jobs`` runs at once on ``cores`` cores
-    (default: :func:`available_cores`): ``auto`` -> ``max(1, cores // jobs)``, an integer ->
-    itself (0: leave torch's default)."""
+    (default: :func:`available_cores`): ``auto`` -> ``max(1, cores // jobs)``, at most
+    ``OMP_NUM_THREADS`` when that is set; an integer -> itself (0: leave torch's default)."""
     check_torch_threads(value, key, minimum)
     if value != "auto":
         return value
     cores = available_cores() if cores is None else cores
-    return max(1, cores // max(1, jobs))
+    share = max(1, cores // max(1, jobs))
+    cap = omp_cap()
+    return share if cap is None else min(share, cap)
 
 
 def apply_torch_threads(value, jobs: int = 1, cores: int | None = None) -> int:

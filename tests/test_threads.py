@@ -29,11 +29,20 @@ def test_available_cores_is_the_affinity():
 @pytest.mark.parametrize("cores,jobs,threads", [
     (2, 1, 2), (2, 2, 1), (2, 3, 1), (8, 1, 8), (8, 2, 4), (8, 3, 2), (8, 16, 1), (1, 1, 1),
 ])
-def test_auto_is_the_share_of_the_cores(cores, jobs, threads):
+def test_auto_is_the_share_of_the_cores(cores, jobs, threads, monkeypatch):
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
     assert resolve_torch_threads("auto", jobs, cores) == threads
 
 
-def test_auto_defaults_to_this_process_cores():
+@pytest.mark.parametrize("omp,threads", [("1", 1), ("3", 3), ("16", 8), ("0", 8), ("x", 8)])
+def test_omp_num_threads_caps_auto_and_nothing_else(omp, threads, monkeypatch):
+    monkeypatch.setenv("OMP_NUM_THREADS", omp)
+    assert resolve_torch_threads("auto", 1, 8) == threads
+    assert resolve_torch_threads(4, 1, 8) == 4  # an integer is the user's own choice
+
+
+def test_auto_defaults_to_this_process_cores(monkeypatch):
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
     assert resolve_torch_threads("auto") == available_cores()
     assert resolve_torch_threads("auto", jobs=available_cores() + 1) == 1
 
@@ -59,7 +68,8 @@ def test_a_study_wants_at_least_one_thread():
     assert resolve_torch_threads(1, jobs=2, minimum=1) == 1
 
 
-def test_apply_sets_torch_threads(restore_threads):
+def test_apply_sets_torch_threads(restore_threads, monkeypatch):
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
     assert apply_torch_threads("auto", jobs=1, cores=2) == 2 == torch.get_num_threads()
     assert apply_torch_threads(1) == 1 == torch.get_num_threads()
     torch.set_num_threads(2)
@@ -77,7 +87,9 @@ def test_a_note_when_threads_start_on_busy_cores():
 
 
 # --------------------------------------------------------------------------- the configs
-def test_auto_is_the_default_and_the_old_default_one_override_away(restore_threads):
+def test_auto_is_the_default_and_the_old_default_one_override_away(restore_threads,
+                                                                   monkeypatch):
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
     from mmddpg_rl.config import validate
     from mmddpg_rl.trainer import _runtime
 
