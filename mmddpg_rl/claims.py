@@ -774,7 +774,7 @@ def claim_attack(ev: Evidence) -> list[Claim]:
                 d, p = alone.stats[0][1], alone.stats[1][1]
                 claim.notes.append(
                     f"against the trained attacker alone, MMDDPG vs {report.algo_label(b)}: "
-                    f"{alone.verdict}{f' (leans {alone.lean})' if alone.lean else ''}; "
+                    f"{alone.verdict}{f' ({alone.lean})' if alone.lean else ''}; "
                     f"rise difference {d.text()}, P(lower) {p.text()}")
         for x in attacked:
             bounds = ev.attack_bounds(env, x)
