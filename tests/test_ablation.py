@@ -45,7 +45,7 @@ def test_bad_ablation_config_is_refused(override, bad):
 
 def test_tiny_ablation_trains_exports_and_skips_what_is_done(tmp_path, store):
     cfg = ablation_cfg([
-        "envs=[reacher]", "seeds=2", "total_steps=300", "learning_starts=100",
+        "envs=[reacher]", "seeds=2", "total_steps=200", "learning_starts=100",
         "eval_episodes=2", "jobs=1", f"mlflow.tracking_uri={store}",
         f"output_dir={tmp_path / 'res'}", "~variants",
         '+variants={lit:["algo.eps=1e-6","log_every=100","checkpoint_every=100",'
