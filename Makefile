@@ -5,10 +5,11 @@ STAMP  := $(VENV)/.installed-stamp
 # the exact versions every install uses (requirements/lock.txt says how to refresh it)
 LOCK   := requirements/lock.txt
 PYTEST_ARGS ?= --durations=25
-# pytest-xdist workers: one per core (the tests train single-threaded, a tiny study is shared
+# pytest-xdist workers: one per core (the tests train single-threaded: OMP_NUM_THREADS=1 caps
+# torch_threads=auto, since two threads per worker on busy cores stall; a tiny study is shared
 # by the workers: tests/conftest.py); 0 runs the suite in this process
 PYTEST_WORKERS ?= logical
-PYTEST := RL_WARNINGS=0 $(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist worksteal
+PYTEST := RL_WARNINGS=0 OMP_NUM_THREADS=1 $(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist worksteal
 
 .PHONY: setup lock train test test-fast bench notebook ui clean
 
