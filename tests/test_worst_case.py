@@ -35,7 +35,8 @@ def check_worst(episodes: pd.DataFrame, family: list[str]) -> None:
     attacker it names."""
     for policy, g in episodes.groupby("policy"):
         mean = g.groupby("condition")["cost"].mean()
-        worst = mean[WORST]
+        # the same episodes' mean, summed in another order, may differ in its last bit
+        worst = mean[WORST] * (1 + 1e-12)
         for c in [*family, "attacker"]:
             assert worst >= mean[c], (policy, c, worst, mean[c])
         seeds = g[g.condition == "attacker"].groupby("attacker_seed")["cost"].mean()
@@ -51,8 +52,8 @@ def check_worst(episodes: pd.DataFrame, family: list[str]) -> None:
             src = g[g.condition == source]
         assert np.array_equal(src.sort_values("episode")["cost"].to_numpy(),
                               w["cost"].to_numpy())
-        assert np.isclose(worst, max(seeds.max(), *(mean[c] for c in family)), rtol=0,
-                          atol=1e-12)
+        assert np.isclose(mean[WORST], max(seeds.max(), *(mean[c] for c in family)),
+                          rtol=1e-12, atol=0)
 
 
 @pytest.mark.parametrize("env", ENVS)
