@@ -944,6 +944,17 @@ def attack_family_bundle(bundle: str | Path, *, envs: Sequence[str] | None = Non
     return out
 
 
+def published_rows_first(episodes: pd.DataFrame) -> pd.DataFrame:
+    """An attack's episodes with the trained attack's conditions (nominal, random, attacker)
+    first, in their order, then the family's and the worst case's: the rows a bundle
+    published before the family keep their row numbers (``replay`` and its tests address
+    rows by number)."""
+    from .evaluation.attack import CONDITIONS
+
+    base = episodes["condition"].isin(CONDITIONS).to_numpy()
+    return pd.concat([episodes[base], episodes[~base]], ignore_index=True)
+
+
 def _write_family(run: BundledRun, info: dict, results, k: int, env: str, algo: str,
                   head, dirty, write_attack, attack_tag_key: str) -> None:
     """One run's part of ``attack_family_bundle``: its attack tables and metrics, swapped in
@@ -956,8 +967,10 @@ def _write_family(run: BundledRun, info: dict, results, k: int, env: str, algo: 
         _, metrics = write_attack(results, k, env, out_dir=Path(ev),
                                   label=f"{algo} seed {run.seed}")
         for stem in ("attack", "attack_episodes"):  # through CSV, as attack_bundle's are
-            report.read_table(Path(ev) / f"{stem}.csv").to_parquet(
-                tmp / f"{stem}.parquet", **PARQUET)
+            frame = report.read_table(Path(ev) / f"{stem}.csv")
+            if stem == "attack_episodes":
+                frame = published_rows_first(frame)
+            frame.to_parquet(tmp / f"{stem}.parquet", **PARQUET)
     metrics = report.attack_metrics(metrics)
     m = run.table(METRICS)
     last = (m[m["key"].isin(list(metrics))].sort_values(["step", "timestamp"])
