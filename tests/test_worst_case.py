@@ -98,6 +98,8 @@ def test_the_published_attack_tables_carry_every_attacker_and_the_worst(env):
     for run in runs:
         t = run.table("attack.parquet")
         e = run.table("attack_episodes.parquet")
+        trained = e.condition.isin(["nominal", "random", "attacker"]).to_numpy()
+        assert trained[:trained.sum()].all(), run.name  # the published rows keep their numbers
         for bound, g in t.groupby("bound"):
             assert sorted(g.condition) == sorted(["nominal", "random", "attacker", *family,
                                                   WORST]), (run.name, bound)
