@@ -45,7 +45,8 @@ def main(envs: list[str], variants: list[str]) -> None:
                                 f"seed{seed}" / "attack_episodes.parquet")
             e = e[e.bound == bound]
             nominal = e[e.condition == "nominal"]["cost"].mean()
-            for s, cost in e[e.condition == "attacker"].groupby("attacker_seed")["cost"].mean().items():
+            per_seed = e[e.condition == "attacker"].groupby("attacker_seed")["cost"].mean()
+            for s, cost in per_seed.items():
                 rows.append({"env": env, "bound": bound, "variant": "published", "steps": 20_000,
                              "algo": algo, "seed": seed, "attacker_seed": int(s), "cost": cost,
                              "nominal": nominal, "rise": cost / nominal - 1, "minutes": 0.0})
