@@ -1,4 +1,4 @@
-"""The attack protocol's worst case (mmddpg_rl.evaluation.worst_case, docs/attack.md "The
+"""The attack protocol's worst case (mmddpg_rl.evaluation.attack_family, docs/attack.md "The
 worst case"): on each task it is at least as bad as every member of the task's family of
 state-feedback attackers and as the trained attacker; every member raises a published
 policy's cost over nominal; the family's definitions are checked in one line; the published
@@ -15,7 +15,7 @@ from mmddpg_rl.envs import TASKS
 from mmddpg_rl.envs.specs import task_from_definition
 from mmddpg_rl.errors import ConfigError
 from mmddpg_rl.evaluation.attack import AttackResult, AttackSettings, add_family, attack
-from mmddpg_rl.evaluation.worst_case import WORST, with_worst
+from mmddpg_rl.evaluation.attack_family import WORST, with_worst
 
 PAPER = ROOT / "results" / "paper"
 ENVS = ("reacher", "pusher")
@@ -205,3 +205,12 @@ def test_add_family_refuses_policies_other_than_the_attacked_ones():
     with pytest.raises(ConfigError) as err:
         add_family(AttackResult(env, 1.0, e, pd.DataFrame()), [published(env, "rarl")])
     assert "nominal costs" in str(err.value) and "\n" not in str(err.value)
+
+
+def test_the_worst_case_function_is_not_shadowed_by_a_module():
+    """``evaluation.worst_case`` is the function (api.py): a submodule of that name, once
+    imported, replaced it in the package and broke run_evaluation in-process."""
+    import mmddpg_rl.evaluation.attack_family  # noqa: F401
+    from mmddpg_rl.evaluation import worst_case
+
+    assert callable(worst_case)

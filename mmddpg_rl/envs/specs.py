@@ -185,7 +185,7 @@ def _family(value) -> tuple[FamilyMember, ...]:
     """``attack_family`` of a definition: a list of members, each a mapping with ``name``,
     ``kind`` and the kind's keys (``terms`` of ``{from, to, weight}`` for ``away``, ``body``
     for the velocity kinds), optional ``note``. Body names are checked against the MuJoCo
-    model when the family is played (``evaluation.worst_case``)."""
+    model when the family is played (``evaluation.attack_family``)."""
     if isinstance(value, (str, bytes, Mapping)) or not hasattr(value, "__iter__"):
         raise bad_value("env.attack_family", value, "a list of members ({name, kind, ...})")
     out, names = [], set()

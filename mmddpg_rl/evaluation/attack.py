@@ -66,7 +66,7 @@ from .grids import GAMMA
 from .physics import BatchedMujoco
 from .rollout import discounted_cost
 from .sampling import check_seed, episode_draws, episode_rng
-from .worst_case import WORST, FamilyForces, family_conditions, with_worst
+from .attack_family import WORST, FamilyForces, family_conditions, with_worst
 
 #: The conditions every attack result has; the task's family members (``TaskSpec.family``)
 #: and ``worst`` come after them.

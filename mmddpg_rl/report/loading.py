@@ -21,7 +21,7 @@ from ..config import tracking_uri as default_tracking_uri
 from ..errors import ConfigError, bad_value
 from ..evaluation import PROTOCOLS, across_seeds, config_columns, protocol_grid
 from ..evaluation.attack import CONDITIONS, OUTPUT_TABLES
-from ..evaluation.worst_case import WORST
+from ..evaluation.attack_family import WORST
 from .common import ALGO_ORDER, CURVE_METRIC, DEFAULT_EXPERIMENT, ENV_ORDER, _ordered, config_label
 
 

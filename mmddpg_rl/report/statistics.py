@@ -260,7 +260,7 @@ def worst_conditions(study: Study, env: str) -> list[str]:
     """The env's attackers in the report's order: the trained attacker, the task's family
     members (the definition's order), the worst case."""
     from ..envs import TASKS
-    from ..evaluation.worst_case import WORST
+    from ..evaluation.attack_family import WORST
 
     a = study.attack[study.attack["env"] == env]
     have = set(a["condition"])
@@ -275,7 +275,7 @@ def worst_summary(study: Study, *, reps: int, seed: int, confidence: float) -> p
     attacker's rise (``worst_conditions``): mean over seeds, std, a seed-bootstrap percentile
     CI (seeds resampled jointly across the attackers: one policy played them all) and how
     many seeds' worst case it is."""
-    from ..evaluation.worst_case import WORST
+    from ..evaluation.attack_family import WORST
 
     a = study.attack
     rows = []
