@@ -18,7 +18,9 @@ from conftest import (STUDY_TIMEOUT, built_once, kept_unchanged, run_recipe, stu
                       study_config, study_runs)
 from mmddpg_rl import bundle as bd
 from mmddpg_rl import report
+from mmddpg_rl.envs import task_spec
 from mmddpg_rl.errors import ConfigError
+from mmddpg_rl.evaluation.attack_family import WORST, family_conditions
 
 REPS = 100
 RUNS = {f"reacher/{a}/seed{s}" for a in ("ddpg", "mmddpg") for s in (0, 1)}
@@ -374,8 +376,9 @@ def test_bundled_runs_without_their_attack_are_attacked_in_the_bundle(attacked, 
         "done", "evaluate", "evaluate", "evaluate"]
     d = bd.run_dir(copy, "reacher", "ddpg", 0)
     episodes = pd.read_parquet(d / "attack_episodes.parquet")
-    assert len(episodes) == 3 * 4 and set(episodes["condition"]) == {"nominal", "random",
-                                                                     "attacker"}
+    family = family_conditions(task_spec("reacher"))  # played beside the trained attacker
+    assert set(episodes["condition"]) == {"nominal", "random", "attacker", *family, WORST}
+    assert len(episodes) == 4 * (4 + len(family))  # attack.episodes=4 of each condition
     m = pd.read_parquet(d / "metrics.parquet")
     assert len(m[m["key"] == "eval/attack/b1/attacker_cost"]) == 2  # the store's, then this
     with pytest.raises(ConfigError, match="attack.steps=0"):
@@ -444,8 +447,9 @@ def test_report_and_claims_with_the_attack_from_bundle_store_and_import(attacked
 
     res = claims.check_claims(root, reps=REPS)
     (claim,) = [c for c in res.claims if c.key == "A reacher"]
-    assert [s.text for s in claim.statements] == [
-        "MMDDPG's cost rises less than DDPG's under a trained attacker (reacher, bounds 1 N)"]
+    assert [s.text for s in claim.statements] == [  # judged on the worst case (issue 32)
+        f"MMDDPG's cost rises less than DDPG's under {claims.ATTACK_UNDER['worst']} "
+        "(reacher, bounds 1 N)"]
     assert claim.verdict == "not resolved at 2 seeds"  # fewer than claims.MIN_SEEDS
-    assert "## A reacher: reacher, trained attacker: MMDDPG's cost rises least" \
+    assert "## A reacher: reacher, worst-case attacker: MMDDPG's cost rises least" \
         in claims.markdown(res)

@@ -6,7 +6,9 @@ import pandas as pd
 import pytest
 
 from conftest import compose, only_run, run_recipe, tiny_overrides
+from mmddpg_rl.envs import task_spec
 from mmddpg_rl.errors import ConfigError
+from mmddpg_rl.evaluation.attack_family import WORST, family_conditions
 from mmddpg_rl.run_evaluation import resolve_policy
 from mmddpg_rl.trainer import train
 
@@ -110,10 +112,14 @@ def test_evaluate_recipe_attack_protocol(trained, tmp_path, monkeypatch):
         {"attack", *(before[0].split(",") if before[0] else [])}))
     assert run.data.tags.get("eval_episodes") == before[1]
     table = pd.read_csv(tmp_path / "attack.csv")
-    assert list(table["condition"]) == ["nominal", "random", "attacker"]
+    family = family_conditions(task_spec("reacher"))  # beside the trained attacker (issue 32)
+    assert list(table["condition"])[:3] == ["nominal", "random", "attacker"]
+    assert sorted(table["condition"][3:]) == sorted([*family, WORST])
     assert (table["bound"] == 1.0).all() and table.loc[0, "rise"] == 0.0
+    worst = table.set_index("condition").loc[WORST, "mean"]
+    assert worst >= table[table["condition"].isin(["attacker", *family])]["mean"].max() - 1e-9
     episodes = pd.read_csv(tmp_path / "attack_episodes.csv")
-    assert len(episodes) == 3 * 2
+    assert len(episodes) == 2 * (4 + len(family))
     assert (tmp_path / "attack.png").exists() and (tmp_path / "attack_training.csv").exists()
 
 
