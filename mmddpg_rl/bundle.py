@@ -814,8 +814,7 @@ def attack_bundle(bundle: str | Path, *, attack: dict | None = None,
     """
     from .run_evaluation import (attack_results, attack_settings, forget_attack_results,
                                  write_attack)
-    from .study import (ATTACK_TAG, ATTACKED_TOGETHER_TAG, attack_current, attack_tag,
-                        bundled_attack_metrics)
+    from .study import attack_current, bundled_attack_metrics
 
     root = Path(bundle)
     study = read_manifest(root)["study"]
@@ -842,44 +841,43 @@ def attack_bundle(bundle: str | Path, *, attack: dict | None = None,
         together = ",".join(str(r.seed) for r in group)
         for k, (run, (_, info)) in enumerate(zip(group, loaded)):
             seed = run.seed
-            dst = run.path  # from the layout: inside the bundle, no link on the way
-            tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
-            shutil.rmtree(tmp, ignore_errors=True)
-            shutil.copytree(dst, tmp, symlinks=True)
-            with tempfile.TemporaryDirectory() as ev:
-                _, metrics = write_attack(results, k, env, out_dir=Path(ev),
-                                          label=f"{algo} seed {seed}")
-                for stem in report.ATTACK_FILES:  # through CSV, as a store run's files are
-                    report.read_table(Path(ev) / f"{stem}.csv").to_parquet(
-                        tmp / f"{stem}.parquet", **PARQUET)
-            metrics = report.attack_metrics(metrics)
-            now = int(time.time() * 1000)
-            step = int(info["counters"]["step"])
-            m = run.table(METRICS)
-            m = pd.concat([m, pd.DataFrame({"key": list(metrics), "step": step,
-                                            "timestamp": now, "value": list(metrics.values())})],
-                          ignore_index=True)
-            m = m.sort_values(["key", "step", "timestamp"], kind="stable").reset_index(drop=True)
-            m.to_parquet(tmp / METRICS, **METRIC_PARQUET)
-            tags = info["tags"]
-            tags["eval_protocols"] = ",".join(sorted(_paper_protocols(tags) | {"attack"}))
-            tags["evaluated"] = "true"
-            tags[ATTACK_TAG] = attack_tag(attack, env, metrics)
-            tags[ATTACKED_TOGETHER_TAG] = together
-            info["eval_summary"] = {**(info.get("eval_summary") or {}), "attack": metrics}
-            info["attacked_in_bundle"] = {
-                "at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                "commit": head or "unknown", "dirty": bool(dirty)}
-            (tmp / RUN_FILE).write_text(json.dumps(public_info(info), indent=1,
-                                                   sort_keys=True) + "\n")
-            old = dst.with_name(f".{dst.name}.{os.getpid()}.old")
-            os.replace(dst, old)
-            os.replace(tmp, dst)
-            shutil.rmtree(old, ignore_errors=True)
+            # run.path comes from the layout: inside the bundle, no link on the way
+            with _rewritten(run.path) as tmp:
+                _write_run_attack(tmp, run, results, k, env, algo, attack, head, dirty,
+                                  together, info, write_attack)
             out["attacked"].append(f"{env}/{algo}/seed{seed}")
         forget_attack_results([actor for actor, _ in loaded], env, bounds, settings)
     write_manifest(root, study)
     return out
+
+
+def _write_run_attack(tmp: Path, run: BundledRun, results, k: int, env: str, algo: str,
+                      attack, head, dirty, together: str, info: dict, write_attack) -> None:
+    """One run's part of ``attack_bundle``, written into its directory's copy ``tmp``: the
+    attack tables, the metrics, tags and ``run.json``."""
+    from .study import ATTACK_TAG, ATTACKED_TOGETHER_TAG, attack_tag  # study imports bundle
+
+    metrics = _attack_tables(tmp, results, k, env, f"{algo} seed {run.seed}", write_attack,
+                             report.ATTACK_FILES)
+    now = int(time.time() * 1000)
+    step = int(info["counters"]["step"])
+    m = run.table(METRICS)
+    m = pd.concat([m, pd.DataFrame({"key": list(metrics), "step": step,
+                                    "timestamp": now, "value": list(metrics.values())})],
+                  ignore_index=True)
+    m = m.sort_values(["key", "step", "timestamp"], kind="stable").reset_index(drop=True)
+    m.to_parquet(tmp / METRICS, **METRIC_PARQUET)
+    tags = info["tags"]
+    tags["eval_protocols"] = ",".join(sorted(_paper_protocols(tags) | {"attack"}))
+    tags["evaluated"] = "true"
+    tags[ATTACK_TAG] = attack_tag(attack, env, metrics)
+    tags[ATTACKED_TOGETHER_TAG] = together
+    info["eval_summary"] = {**(info.get("eval_summary") or {}), "attack": metrics}
+    info["attacked_in_bundle"] = {
+        "at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "commit": head or "unknown", "dirty": bool(dirty)}
+    (tmp / RUN_FILE).write_text(json.dumps(public_info(info), indent=1,
+                                           sort_keys=True) + "\n")
 
 
 def attack_family_bundle(bundle: str | Path, *, envs: Sequence[str] | None = None,
@@ -959,19 +957,17 @@ def _write_family(run: BundledRun, info: dict, results, k: int, env: str, algo: 
                   head, dirty, write_attack, attack_tag_key: str) -> None:
     """One run's part of ``attack_family_bundle``: its attack tables and metrics, swapped in
     as a whole directory (a kill leaves the old one or the new one)."""
-    dst = run.path
-    tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    shutil.copytree(dst, tmp, symlinks=True)
-    with tempfile.TemporaryDirectory() as ev:
-        _, metrics = write_attack(results, k, env, out_dir=Path(ev),
-                                  label=f"{algo} seed {run.seed}")
-        for stem in ("attack", "attack_episodes"):  # through CSV, as attack_bundle's are
-            frame = report.read_table(Path(ev) / f"{stem}.csv")
-            if stem == "attack_episodes":
-                frame = published_rows_first(frame)
-            frame.to_parquet(tmp / f"{stem}.parquet", **PARQUET)
-    metrics = report.attack_metrics(metrics)
+    with _rewritten(run.path) as tmp:
+        metrics = _attack_tables(tmp, results, k, env, f"{algo} seed {run.seed}",
+                                 write_attack, ("attack", "attack_episodes"),
+                                 reorder=published_rows_first)
+        _family_metrics_and_tags(tmp, run, info, metrics, head, dirty, attack_tag_key)
+
+
+def _family_metrics_and_tags(tmp: Path, run: BundledRun, info: dict, metrics: dict, head,
+                             dirty, attack_tag_key: str) -> None:
+    """The family's metrics (a value as published keeps its row), the attack tag's results
+    stamp and ``run.json``, written into the run directory's copy ``tmp``."""
     m = run.table(METRICS)
     last = (m[m["key"].isin(list(metrics))].sort_values(["step", "timestamp"])
             .groupby("key")["value"].last())
@@ -993,10 +989,35 @@ def _write_family(run: BundledRun, info: dict, results, k: int, env: str, algo: 
     info["family_in_bundle"] = {"at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                                 "commit": head or "unknown", "dirty": bool(dirty)}
     (tmp / RUN_FILE).write_text(json.dumps(public_info(info), indent=1, sort_keys=True) + "\n")
-    old_dir = dst.with_name(f".{dst.name}.{os.getpid()}.old")
-    os.replace(dst, old_dir)
+
+
+@contextmanager
+def _rewritten(dst: Path):
+    """A copy of run directory ``dst`` to change, swapped in as a whole when the block ends:
+    a kill leaves the old directory or the new one, never half of either (a copy left by an
+    error is swept under the run's lock)."""
+    tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    shutil.copytree(dst, tmp, symlinks=True)
+    yield tmp
+    old = dst.with_name(f".{dst.name}.{os.getpid()}.old")
+    os.replace(dst, old)
     os.replace(tmp, dst)
-    shutil.rmtree(old_dir, ignore_errors=True)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _attack_tables(tmp: Path, results, k: int, env: str, label: str, write_attack,
+                   stems: Sequence[str], reorder=None) -> dict:
+    """Run ``k``'s attack tables of ``results`` into ``tmp`` as parquet (through CSV, as a
+    store run's files are; ``reorder`` applied to the episodes); its attack metrics."""
+    with tempfile.TemporaryDirectory() as ev:
+        _, metrics = write_attack(results, k, env, out_dir=Path(ev), label=label)
+        for stem in stems:
+            frame = report.read_table(Path(ev) / f"{stem}.csv")
+            if reorder is not None and stem == "attack_episodes":
+                frame = reorder(frame)
+            frame.to_parquet(tmp / f"{stem}.parquet", **PARQUET)
+    return report.attack_metrics(metrics)
 
 
 # =========================================================================== config

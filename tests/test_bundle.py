@@ -355,6 +355,42 @@ def test_bundle_holds_the_attack_tables(attacked, tmp_path):
 
 
 @ATTACKED
+def test_the_family_is_added_to_a_bundle_attacked_before_it(attacked, tmp_path):
+    """A bundle attacked before the state-feedback family existed (its attack tables hold
+    nominal, random and attacker only) gets the family and the worst case played from its
+    user actors by attack_family_bundle: the published rows keep their numbers and values,
+    the worst case is at least the strongest attacker, a second call changes nothing."""
+    from mmddpg_rl.evaluation.attack import CONDITIONS
+
+    _, _, root, _, _ = attacked
+    copy = tmp_path / "bundle"
+    shutil.copytree(root, copy)
+    d = bd.run_dir(copy, "reacher", "ddpg", 0)
+    full = {stem: pd.read_parquet(d / f"{stem}.parquet") for stem in ("attack",
+                                                                      "attack_episodes")}
+    for stem, frame in full.items():  # as published before issue 32's family
+        old = frame[frame["condition"].isin(CONDITIONS)].drop(
+            columns=[c for c in ("worst_of",) if c in frame])
+        old.reset_index(drop=True).to_parquet(d / f"{stem}.parquet")
+    before = pd.read_parquet(d / "attack_episodes.parquet")
+    res = bd.attack_family_bundle(copy, algos=["ddpg"])
+    assert "reacher/ddpg/seed0" in res["updated"] and not res["skipped"]
+    episodes = pd.read_parquet(d / "attack_episodes.parquet")
+    family = family_conditions(task_spec("reacher"))
+    assert set(episodes["condition"]) == {*CONDITIONS, *family, WORST}
+    n = len(before)
+    pd.testing.assert_frame_equal(episodes.iloc[:n][before.columns].reset_index(drop=True),
+                                  before, check_dtype=False)  # published rows first, as they were
+    table = pd.read_parquet(d / "attack.parquet").set_index("condition")
+    assert table.loc[WORST, "mean"] >= table.loc[["attacker", *family], "mean"].max() - 1e-9
+    # the same episodes played again: the tables come out as they are
+    tables = {p.name: pd.read_parquet(p) for p in d.glob("attack*.parquet")}
+    bd.attack_family_bundle(copy, algos=["ddpg"])
+    for name, frame in tables.items():
+        pd.testing.assert_frame_equal(pd.read_parquet(d / name), frame)
+
+
+@ATTACKED
 def test_bundled_runs_without_their_attack_are_attacked_in_the_bundle(attacked, tmp_path,
                                                                       new_store):
     tmp, _, root, _, _ = attacked
