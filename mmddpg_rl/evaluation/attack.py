@@ -30,7 +30,7 @@ same seeds: nominal (no force), uniform random forces (each step a fresh draw fr
 box, from episode ``e``'s own generator, the same for every policy), and the trained
 attacker (deterministic). The costs are the protocols' discounted episode costs (γ = 0.99).
 
-The worst case (:mod:`.worst_case`): on the same episodes the task's family of simple
+The worst case (:mod:`.attack_family`): on the same episodes the task's family of simple
 state-feedback attackers is played too (one condition per member, ``attack_family`` in the
 task's definition), and the ``worst`` condition holds, per policy, the episodes of the
 strongest attacker among the trained attacker's seeds and the family (``worst_of`` names
@@ -469,7 +469,7 @@ def _evaluate(task, user_nets, users_stack: _Stack, actor: _Stack, n: int, S: in
 
 def _family_episodes(task, policies: _Stack, bound: float, reset_seeds: np.ndarray,
                      physics_threads: int | None) -> pd.DataFrame:
-    """Each family member's condition (``worst_case``), every policy of the stack ``policies``
+    """Each family member's condition (``attack_family``), every policy of the stack ``policies``
     on the protocol's episodes, in the protocol's blocks of episodes."""
     P = policies.params.batch_size[0]
     rows = []
