@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import errno
 import fcntl
-import hashlib
 import json
 import math
 import os
@@ -53,6 +52,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from .errors import ConfigError
+from .files import sha256
 
 STATE = "state.pt"
 META = "meta.json"
@@ -146,17 +146,9 @@ def _short_of_space(path: Path, margin: int = 1 << 20) -> bool:
 
 
 # --------------------------------------------------------------------------- integrity
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while chunk := f.read(1 << 22):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def write_manifest(path: Path) -> None:
     """Every file under checkpoint ``path``: its size and SHA-256."""
-    files = {str(f.relative_to(path)): {"bytes": f.stat().st_size, "sha256": _sha256(f)}
+    files = {str(f.relative_to(path)): {"bytes": f.stat().st_size, "sha256": sha256(f)}
              for f in sorted(path.rglob("*")) if f.is_file()}
     (path / MANIFEST).write_text(json.dumps({"files": files}, indent=1))
 
@@ -176,7 +168,7 @@ def check_manifest(path: Path) -> None:
             continue
         if not f.is_file() or f.is_symlink():
             raise DamagedCheckpoint(f"{f} is missing (listed in {path / MANIFEST})")
-        if f.stat().st_size != want.get("bytes") or _sha256(f) != want.get("sha256"):
+        if f.stat().st_size != want.get("bytes") or sha256(f) != want.get("sha256"):
             raise DamagedCheckpoint(f"{f} is damaged: its size or SHA-256 differs from "
                                     f"{path / MANIFEST}")
 

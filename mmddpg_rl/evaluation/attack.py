@@ -42,8 +42,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
-import shutil
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -60,6 +58,7 @@ from ..envs import ADVERSARY_ACTION, ForceSite, make_gym_env
 from .grids import as_task
 from ..errors import bad_value
 from ..exploration import PlayerOUNoise
+from ..files import atomic_path
 from ..models import functional_forward, linear_weight_keys, make_actor, make_critic
 from ..seed_batch import network_view, seed_stack
 from .grids import GAMMA
@@ -163,18 +162,12 @@ class AttackResult:
     def save(self, path: Path) -> None:
         """Into the directory ``path`` (two parquet files and the bound; written to a
         sibling and renamed, so a kill leaves either the whole result or none of it)."""
-        path = Path(path)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir(parents=True)
-        self.episodes.to_parquet(tmp / "episodes.parquet", index=False)
-        self.train_curve.to_parquet(tmp / "train_curve.parquet", index=False)
-        (tmp / "result.json").write_text(json.dumps({"env": self.env, "bound": self.bound}))
-        shutil.rmtree(path, ignore_errors=True)
-        try:
-            os.replace(tmp, path)
-        except OSError:  # another process saved this same result first (the same numbers)
-            shutil.rmtree(tmp, ignore_errors=True)
+        # keep_theirs: another process may save this same result first (the same numbers)
+        with atomic_path(path, keep_theirs=True) as tmp:
+            tmp.mkdir(parents=True)
+            self.episodes.to_parquet(tmp / "episodes.parquet", index=False)
+            self.train_curve.to_parquet(tmp / "train_curve.parquet", index=False)
+            (tmp / "result.json").write_text(json.dumps({"env": self.env, "bound": self.bound}))
 
     @classmethod
     def load(cls, path: Path) -> "AttackResult":
