@@ -19,7 +19,6 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import mlflow
 from mlflow.entities import Metric, Param, RunTag
 from mlflow.tracking import MlflowClient
 
@@ -217,9 +216,3 @@ class RunTracker:
             retry(self.client.set_tag, self.run_id, "failure", text[:5000])
         except Exception:  # the run is still finished FAILED by the caller
             pass
-
-
-def download_run_file(uri: str | None, run_id: str, artifact_path: str, dst: str | Path) -> Path:
-    return Path(mlflow.artifacts.download_artifacts(
-        run_id=run_id, artifact_path=artifact_path, dst_path=str(dst),
-        tracking_uri=tracking_uri(uri)))
