@@ -16,7 +16,7 @@ from functools import cached_property
 import torch
 from omegaconf import DictConfig, ListConfig
 from tensordict import TensorDictBase
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data import TensorDictReplayBuffer
 
 from .algorithms import Algorithm, Parts
 from .checkpoint import BufferSnapshot, load_buffer, load_checkpoint
@@ -26,6 +26,7 @@ from .errors import bad_value
 from .resume import merge_batch_resume, merge_resume_config, one_seed
 from .runtime import rng_state
 from .seed_batch import SeedBatchLoss, SeedLayout, make_buffer, sample, stack_parts
+from .storage import RowStorage
 
 
 def run_set(cfg: DictConfig, explicit=()) -> "LoneRun | SeedBatch":
@@ -75,7 +76,7 @@ class LoneRun:
 
     def make_buffer(self, device: torch.device) -> TensorDictReplayBuffer:
         return TensorDictReplayBuffer(
-            storage=LazyTensorStorage(self.cfg.buffer_size, device=device),
+            storage=RowStorage(self.cfg.buffer_size, device=device),
             batch_size=self.cfg.batch_size)
 
     @staticmethod

@@ -39,11 +39,12 @@ import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torch import nn
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data import TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import RandomSampler
 
 from .algorithms import Parts
 from .models import fast_forward, linear_weight_keys, run_with
+from .storage import RowStorage
 
 
 def stack_parts(template: Parts, members: list[Parts]) -> Parts:
@@ -243,7 +244,7 @@ class PerSeedSampler(RandomSampler):
 
 def make_buffer(capacity: int, batch_size: int, seeds: int, device="cpu"
                 ) -> TensorDictReplayBuffer:
-    return TensorDictReplayBuffer(storage=LazyTensorStorage(capacity, device=device),
+    return TensorDictReplayBuffer(storage=RowStorage(capacity, device=device),
                                   sampler=PerSeedSampler(seeds), batch_size=batch_size)
 
 
