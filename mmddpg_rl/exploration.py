@@ -7,6 +7,8 @@ player its own state keys; everything else is TorchRL's module.
 
 from __future__ import annotations
 
+import torch
+from tensordict import TensorDictBase
 from torchrl.data import Bounded, Composite
 from torchrl.modules import OrnsteinUhlenbeckProcessModule
 
@@ -39,7 +41,13 @@ class PlayerOUNoise(OrnsteinUhlenbeckProcessModule):
             sigma=sigma * half_range,
             dt=dt,
             action_key=(player, "action"),
+            # clipped in forward, by the clamp TorchRL's safety hook ends in: the hook's
+            # generic walk over the Composite spec cost ~120 us of every collected step
+            safe=False,
         )
+        low, high = spec.space.low, spec.space.high
+        self.register_buffer("_low", low.detach().clone(), persistent=False)
+        self.register_buffer("_high", high.detach().clone(), persistent=False)
         old = [self.ou.noise_key, self.ou.steps_key]
         self.ou._noise_key = f"_ou_noise_{player}"
         self.ou._steps_key = f"_ou_steps_{player}"
@@ -50,6 +58,16 @@ class PlayerOUNoise(OrnsteinUhlenbeckProcessModule):
             spec_td[key] = None
         self._spec = spec_td
         self.player = player
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict = super().forward(tensordict)
+        # what ``safe=True`` does: Bounded.project clamps a value outside the box and
+        # leaves one inside it as it is, which is what clamp does to it
+        key = self.ou.key
+        action = tensordict.get(key)
+        low, high = self._low.expand_as(action), self._high.expand_as(action)
+        tensordict.set(key, torch.clamp(action, low, high))
+        return tensordict
 
     @property
     def state_keys(self) -> list[str]:

@@ -491,7 +491,8 @@ def _loop(cfg, learner: Learner, collector, members: list[Member], counters: Cou
     align_asked = False
     stop.in_loop = True
     for data in collector:
-        step = data.reshape(k)  # one env step of each seed: [1] alone, [K, 1] together
+        # one env step of each seed: [1] alone (already), [K, 1] together
+        step = data if data.batch_size == (k,) else data.reshape(k)
         learner.store(step)
         counters.step += 1
         nxt = step.get("next")

@@ -53,6 +53,9 @@ class DisturbedMujocoEnv(EnvBase):
         self._obs = np.zeros((num_envs, self.gym_envs[0].observation_space.shape[0]), np.float32)
         self._rng_before_reset: list[dict | None] = [None] * num_envs
         self._truncate_now = False
+        # the step's output shapes, read once: batch_size is a property of EnvBase
+        self._scalar_shape = self.batch_size + (1,)
+        self._obs_shape = self.batch_size + (self._obs.shape[1],)
         self._make_specs()
 
     # ------------------------------------------------------------------ specs
@@ -161,21 +164,23 @@ class DisturbedMujocoEnv(EnvBase):
             reward[i] = r
             dist[i] = info["disturbance_cost"]
             term[i] = te
-        self._elapsed += 1
+        # in place: rebinding an attribute goes through nn.Module's __setattr__ (~10 us)
+        np.add(self._elapsed, 1, out=self._elapsed)
         trunc = self._elapsed >= self.task.max_episode_steps
         if self._truncate_now:
             trunc[:] = True
             self._truncate_now = False
-        r = self._shaped(reward, (1,))
-        terminated = self._shaped(term, (1,))
-        truncated = self._shaped(trunc, (1,))
+        scalar = self._scalar_shape
+        r = torch.from_numpy(reward).reshape(scalar)
+        terminated = torch.from_numpy(term).reshape(scalar)
+        truncated = torch.from_numpy(trunc).reshape(scalar)
         return self._on_device(
             {
-                "observation": self._shaped(self._obs.copy(), (self._obs.shape[1],)),
+                "observation": torch.from_numpy(self._obs.copy()).reshape(self._obs_shape),
                 "reward": r,
                 # SPEC §1: the one place where reward becomes cost.
                 "cost": -r,
-                "disturbance_cost": self._shaped(dist, (1,)),
+                "disturbance_cost": torch.from_numpy(dist).reshape(scalar),
                 "done": terminated | truncated,
                 "terminated": terminated,
                 "truncated": truncated,
