@@ -13,11 +13,17 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 
-from .config import PROJECT_ROOT
+from .algorithms import REGISTRY
+from .config import PROJECT_ROOT, tracking_uri
+from .envs import TASKS
 from .errors import bad_value
+from .run_tags import study_parent
 from .runtime import check_torch_threads, resolve_torch_threads
+from .study import run_study
+from .tracking import ensure_experiment
 
 
 def study_name(cfg, variant: str) -> str:
@@ -39,9 +45,6 @@ def piece_config(cfg, variant: str, env: str):
 
 
 def validate_ablation(cfg) -> None:
-    from .algorithms import REGISTRY
-    from .envs import TASKS
-
     if cfg.algorithm not in REGISTRY:
         raise bad_value("algorithm", cfg.algorithm, f"one of {sorted(REGISTRY)}")
     for env in cfg.envs:
@@ -66,8 +69,6 @@ def validate_ablation(cfg) -> None:
 def run_ablation(cfg, log_dir: Path, export=None) -> list[tuple[str, str]]:
     """Train and evaluate every (variant, env) piece not yet done; ``export(variant, env)``
     after each finished piece. Returns the pieces that failed."""
-    from .study import run_study
-
     validate_ablation(cfg)
     pieces = [(v, e) for v in cfg.variants for e in cfg.envs]
     if not cfg.dry_run:  # each variant's study parent made once, before its pieces race to
@@ -94,12 +95,6 @@ def run_ablation(cfg, log_dir: Path, export=None) -> list[tuple[str, str]]:
 
 
 def _make_parents(cfg) -> None:
-    from mlflow.tracking import MlflowClient
-
-    from .config import tracking_uri
-    from .study import study_parent
-    from .tracking import ensure_experiment
-
     uri = tracking_uri(cfg.mlflow.tracking_uri)
     exp_id = ensure_experiment(uri, cfg.mlflow.experiment)
     client = MlflowClient(tracking_uri=uri)

@@ -24,12 +24,23 @@ nominal cost is tried.
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import torch
+from mlflow.tracking import MlflowClient
+from tensordict.nn import TensorDictModule
 
+from . import plots
+from .ablation import results_dir, study_name
+from .config import tracking_uri
+from .envs import USER_ACTION, task_spec
 from .errors import ConfigError
+from .evaluation import evaluate
+from .plots import plt  # plots first: the Agg backend
+from .provenance import git_commit
 
 NOMINAL = "eval/mismatch/nominal_cost"  # gear 1, damping 1, no force: nominal on both envs
 GRID = "eval/disturbance/mean_cost"
@@ -42,10 +53,6 @@ CURVES = ("train/episode_discounted_cost", "train/adversary_norm", "train/advers
 # --------------------------------------------------------------------------- reading
 def read_runs(cfg, uri: str) -> tuple[pd.DataFrame, pd.DataFrame]:
     """(runs, curves) of every finished, evaluated run of the ablation's variants."""
-    from mlflow.tracking import MlflowClient
-
-    from .ablation import study_name
-
     client = MlflowClient(tracking_uri=uri)
     exp = client.get_experiment_by_name(cfg.mlflow.experiment)
     if exp is None:
@@ -112,12 +119,6 @@ def run_summaries(runs: pd.DataFrame, curves: pd.DataFrame) -> pd.DataFrame:
 # --------------------------------------------------------------------------- zero action
 def zero_action_costs(envs, episodes: int | None, seed: int = 0) -> pd.DataFrame:
     """The zero action's nominal cost and disturbance-grid mean on the evaluation's episodes."""
-    import torch
-    from tensordict.nn import TensorDictModule
-
-    from .envs import USER_ACTION, task_spec
-    from .evaluation import evaluate
-
     rows = []
     for env in envs:
         dim = len(task_spec(env).arm_joints)  # one actuator per arm joint (SPEC §2)
@@ -257,10 +258,6 @@ def figure(curves: pd.DataFrame, path: Path, labels: dict[str, str] | None = Non
            title: str | None = None) -> None:
     """Learning curve, user-gradient spikes and adversary force per env and variant, mean
     over seeds with the seeds' range; ``labels`` name the variants in the one legend."""
-    from . import plots
-
-    import matplotlib.pyplot as plt
-
     labels = labels or {}
     metrics = [("train/episode_discounted_cost", "training-episode discounted cost", False),
                ("train/user_grad_norm_max", "user gradient norm, max per 1000 updates", True),
@@ -328,9 +325,6 @@ def redraw_figure(folder: str | Path) -> Path:
 
 def export(cfg, uri: str | None = None, *, provenance: dict | None = None) -> Path:
     """Write the ablation's results folder from the store (see the module docstring)."""
-    from .ablation import results_dir
-    from .config import tracking_uri
-
     uri = tracking_uri(uri or cfg.mlflow.tracking_uri)
     runs, curves = read_runs(cfg, uri)
     runs = run_summaries(runs, curves)
@@ -363,10 +357,6 @@ def export(cfg, uri: str | None = None, *, provenance: dict | None = None) -> Pa
 
 def provenance(cfg) -> dict:
     """Which code trained and exported the results, and the command that reproduces them."""
-    import sys
-
-    from .provenance import git_commit
-
     head, dirty = git_commit()
     head = (head[:7] + (" + local changes" if dirty else "")) if head else "unknown (no git)"
     return {"trained by commit": cfg.trained_commit or head, "exported by commit": head,

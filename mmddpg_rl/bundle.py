@@ -23,192 +23,44 @@ import errno
 import io
 import json
 import os
-import shutil
 import tempfile
 import time
 from collections.abc import Sequence
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
 import pandas as pd
 import torch
+from hydra.core.config_store import ConfigStore
 from mlflow.entities import Metric, Param
 from mlflow.tracking import MlflowClient
+from omegaconf import OmegaConf
 
 from . import report
-from .bundle_format import (ACTOR, CALIBRATION, FORMAT, MANIFEST, METRICS, RUN_FILE, TEMP,
-                            VERSION, BadBundle, BundledRun, find_run, read_json, scan_runs)
-from .bundle_format import read_manifest as _read_manifest
-from .config import PROJECT_ROOT, AttackProtocolConfig
+from .algorithms import REGISTRY, get_algorithm, user_actor_for
+from .bundle_format import (ACTOR, CALIBRATION, FORMAT, MANIFEST, METRICS, RUN_FILE,
+                            BadBundle, BundledRun, find_run, open_run, read_json,
+                            read_manifest, read_runs, read_table, scan_runs)
+from .bundle_write import (LAYOUT, METRIC_PARQUET, PARQUET, PRIVATE_KEYS, atomic_parquet,
+                           atomic_write, bundle_lock, check_study, default_bundle_dir,
+                           disk_error, public_info, rewritten, run_dir, sweep_temporaries,
+                           write_manifest, write_run_info)
+from .checkpoint import _short_of_space
+from .config import AttackProtocolConfig
 from .config import tracking_uri as default_tracking_uri
+from .envs import make_env
 from .errors import ConfigError, bad_value
-from .evaluation import PROTOCOLS
+from .files import remove, swap_in, temporary_name
+from .evaluation import PROTOCOLS, calibration_costs
+from .evaluation.attack import CONDITIONS, AttackResult, add_family
+from .progress import Progress
 from .provenance import environment, git_commit, public_command
-#: parquet, zstd: float64 kept exactly, about half the size of gzipped CSV
-PARQUET = {"compression": "zstd", "index": False}
-#: metric histories: steps and timestamps delta-encoded (a third smaller than plain)
-METRIC_PARQUET = {**PARQUET, "use_dictionary": ["key"],
-                  "column_encoding": {"step": "DELTA_BINARY_PACKED",
-                                      "timestamp": "DELTA_BINARY_PACKED"}}
-
-LAYOUT = {
-    MANIFEST: "format, version, study, this layout, one entry per run",
-    "runs/<env>/<algo>/seed<seed>/" + RUN_FILE: (
-        "run_id, experiment, status, start/end time (ms), tags, params, commit and where it "
-        "came from, the resolved training config, the training counters, exported_at"),
-    "runs/<env>/<algo>/seed<seed>/<protocol>.parquet": (
-        "the run's eval/<protocol>.csv: one row per configuration (configuration columns, "
-        "mean_cost, std_cost, episodes)"),
-    "runs/<env>/<algo>/seed<seed>/<protocol>_episodes.parquet": (
-        "the run's eval/<protocol>_episodes.csv: one row per evaluation episode"),
-    "runs/<env>/<algo>/seed<seed>/" + METRICS: (
-        "every metric history of the run: key, step, timestamp (ms), value"),
-    "runs/<env>/<algo>/seed<seed>/" + ACTOR: (
-        "the final user actor's state dict (tensors only; torch.load(weights_only=True))"),
-    "runs/<env>/<algo>/seed<seed>/" + CALIBRATION: (
-        "the final user actor on SPEC §6's reference episodes (nominal, no force, reset "
-        "seeds 10000 + i, the episodes of SB3 DDPG's numbers): episode, reset_seed, "
-        "discounted_cost"),
-    "runs/<env>/<algo>/seed<seed>/attack.parquet": (
-        "only for a run evaluated on the attack protocol: its eval/attack.csv, one row per "
-        "bound and condition (nominal, random, attacker): mean, std, std_attacker_seeds, rise"),
-    "runs/<env>/<algo>/seed<seed>/attack_episodes.parquet": (
-        "with attack.parquet: eval/attack_episodes.csv, one row per evaluation episode"),
-    "runs/<env>/<algo>/seed<seed>/attack_training.parquet": (
-        "with attack.parquet: eval/attack_training.csv, each attacker's training episodes"),
-}
-
-
-def default_bundle_dir(study: str) -> Path:
-    return PROJECT_ROOT / "results" / study
-
-
-def run_dir(bundle: Path, env: str, algo: str, seed: int) -> Path:
-    return Path(bundle) / "runs" / env / algo / f"seed{int(seed)}"
-
-
-# =========================================================================== manifest
-def read_runs(bundle: str | Path) -> list[dict]:
-    """Every bundled run's ``run.json`` (env, algo, seed order), found by the layout and
-    checked (``bundle_format.scan_runs``)."""
-    return [r.info for r in scan_runs(bundle)]
-
-
-def read_manifest(bundle: str | Path) -> dict:
-    """``manifest.json`` of ``bundle``, checked; a clear error if it is not a bundle of this
-    format."""
-    return _read_manifest(bundle)
-
-
-@contextmanager
-def bundle_lock(bundle: Path):
-    """An exclusive lock on the bundle directory (no lock file to commit): held while a
-    process rewrites the manifest or sweeps what a dead writer left."""
-    import fcntl
-
-    fd = os.open(bundle, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX)
-        yield
-    finally:
-        os.close(fd)  # releases the lock
-
-
-def write_manifest(bundle: Path, study: str) -> dict:
-    """Rebuild ``manifest.json`` from the run directories (no timestamps: a re-export that
-    changes nothing leaves it byte-identical). Under ``bundle_lock``: two study processes
-    exporting their batches at once must not write back a stale list."""
-    with bundle_lock(Path(bundle)):
-        return _write_manifest(Path(bundle), study)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def sweep_temporaries(bundle: Path) -> list[Path]:
-    """Remove what export, attack or calibrate left mid-write (``.seedN.<pid>.tmp`` and
-    ``.old`` directories, ``.<file>.<pid>.tmp`` files) when the process that wrote it is gone
-    (an error, SIGKILL). Under ``bundle_lock``; returns what was removed."""
-    runs = Path(bundle) / "runs"
-    gone = []
-    if not runs.is_dir() or runs.is_symlink():
-        return gone
-    with bundle_lock(Path(bundle)):
-        for path in list(runs.glob("*/*/.*")) + list(runs.glob("*/*/seed*/.*")):
-            m = TEMP.fullmatch(path.name)
-            if m is None or _alive(int(m.group(3))) and int(m.group(3)) != os.getpid():
-                continue
-            if path.is_dir() and not path.is_symlink():
-                shutil.rmtree(path, ignore_errors=True)
-            else:
-                path.unlink(missing_ok=True)
-            gone.append(path)
-    return gone
-
-
-def _manifest_entry(run: BundledRun) -> dict:
-    from .study import ATTACK_TAG
-
-    r = run.info
-    entry = {"env": r["env"], "algo": r["algo"], "seed": r["seed"], "run_id": r["run_id"],
-             "path": run_dir(Path("."), r["env"], r["algo"], r["seed"]).as_posix(),
-             "commit": r["commit"], "total_steps": r["params"].get("total_steps"),
-             "eval_episodes": r["tags"].get("eval_episodes")}
-    files = [f"{stem}.parquet" for stem in report.ATTACK_FILES if run.has(f"{stem}.parquet")]
-    if files:  # only then: a bundle without attack results keeps its manifest
-        entry["attack"] = {"files": files, "settings": r["tags"].get(ATTACK_TAG)}
-    if run.has(CALIBRATION):
-        entry["calibration"] = CALIBRATION
-    return entry
-
-
-def _write_manifest(bundle: Path, study: str) -> dict:
-    manifest = {
-        "format": FORMAT, "version": VERSION, "study": study, "layout": LAYOUT,
-        "lower_is_better": "every cost is a discounted cost (sum of 0.99^k c): lower is better",
-        # who wrote this manifest last (versions and CPU, no paths, no time: a rewrite by
-        # the same setup is byte-identical)
-        "written_with": environment(),
-        "runs": [_manifest_entry(r) for r in scan_runs(bundle)],
-    }
-    _atomic_write(bundle / MANIFEST, json.dumps(manifest, indent=1) + "\n")
-    return manifest
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise _disk_error(exc, path, f"{path.name} is as it was") from None
-
-
-def _disk_error(exc: OSError, path: Path, kept: str) -> ConfigError:
-    """An ``OSError`` while writing ``path`` (disk full, read-only, permissions) in one line:
-    the path, the reason and what was kept."""
-    why = exc.strerror or str(exc) or type(exc).__name__
-    return ConfigError(f"cannot write {getattr(exc, 'filename', None) or path}: {why}; {kept}")
-
-
-def _check_study(bundle: Path, study: str) -> None:
-    if os.path.lexists(bundle / MANIFEST):
-        have = read_manifest(bundle)["study"]
-        if have != study:
-            raise bad_value("study", study, f"the study of bundle {bundle}, {have!r} "
-                            "(one bundle holds one study)")
-
-
+from .run_evaluation import (attack_results, attack_settings, forget_attack_results,
+                             resolve_policy, write_attack)
+from .run_tags import (ATTACK_TAG, ATTACKED_TOGETHER_TAG, attack_current, attack_stamp,
+                       attack_tag, bundled_attack_metrics)
+from .tracking import _PARAMS_PER_CALL, ensure_experiment, retry
 # =========================================================================== export
 def _commit(tags: dict, params: dict) -> tuple[str, str]:
     """The code's commit: recorded by the run if it was, else the exporting checkout's."""
@@ -227,8 +79,6 @@ def _commit(tags: dict, params: dict) -> tuple[str, str]:
 def _user_actor_state(uri: str, run_id: str) -> tuple[dict, dict]:
     """The trained user actor's state dict and its checkpoint's config and counters, from
     the run's final (else latest complete) checkpoint artifact, as evaluation finds it."""
-    from .run_evaluation import resolve_policy
-
     actor, meta = resolve_policy(run_id=run_id, uri=uri)
     state = {k: v.detach().clone().contiguous() for k, v in actor.state_dict().items()}
     return state, {"config": meta["config"], "counters": meta["counters"]}
@@ -250,8 +100,6 @@ def _paper_protocols(tags: dict) -> set[str]:
 def _is_current(path: Path, run) -> bool:
     """The bundled copy is of this run and of its latest evaluation. A bundled attack that
     the store's run does not have (attacked in the bundle, ``attack_bundle``) is kept."""
-    from .study import ATTACK_TAG
-
     if not os.path.lexists(path / RUN_FILE):
         return False
     try:
@@ -308,7 +156,7 @@ def export_study(bundle: str | Path | None = None, *, study: str,
     if not isinstance(study, str) or not study:
         raise bad_value("study", study, "a study name (the runs' study tag)")
     root = Path(bundle) if bundle is not None else default_bundle_dir(study)
-    _check_study(root, study)
+    check_study(root, study)
     found = report.load_study(tracking_uri, experiment=experiment, study=study,
                               cache_dir=cache_dir)
     runs = found.runs
@@ -327,7 +175,7 @@ def export_study(bundle: str | Path | None = None, *, study: str,
     try:
         root.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise _disk_error(exc, root, "nothing was exported") from None
+        raise disk_error(exc, root, "nothing was exported") from None
     sweep_temporaries(root)
     for _, row in runs.iterrows():
         run = client.get_run(row["run_id"])
@@ -342,52 +190,28 @@ def export_study(bundle: str | Path | None = None, *, study: str,
     return result
 
 
-#: what a run records of the machine it ran on: its store, its checkpoint directory, the
-#: checkpoints it resumed from (absolute paths, of no use elsewhere): never published
-PRIVATE_KEYS = ("checkpoint_dir", "mlflow.tracking_uri", "resume")
-_PRIVATE_TOP = ("exported_from",)
-
-
-def public_info(info: dict) -> dict:
-    """``info`` (a ``run.json``) without the machine's paths (``PRIVATE_KEYS`` in its tags,
-    params and config; where it was exported from). Numbers are untouched."""
-    out = {k: v for k, v in info.items() if k not in _PRIVATE_TOP}
-    for key in ("tags", "params"):
-        if isinstance(out.get(key), dict):
-            out[key] = {k: v for k, v in out[key].items() if k not in PRIVATE_KEYS}
-    cfg = out.get("config")
-    if isinstance(cfg, dict):
-        cfg = {k: v for k, v in cfg.items() if k not in PRIVATE_KEYS}
-        if isinstance(cfg.get("mlflow"), dict):
-            cfg["mlflow"] = {k: v for k, v in cfg["mlflow"].items() if k != "tracking_uri"}
-        out["config"] = cfg
-    return out
-
-
 def _export_run(client: MlflowClient, run, found: report.Study, row, dst: Path) -> None:
     """Write one run's directory under a temporary name, then swap it in; a write that fails
     (disk full) removes the temporary directory and leaves the bundled copy as it was."""
-    tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
-    from .checkpoint import _short_of_space
-
+    tmp = temporary_name(dst)
     try:
         _write_run(client, run, found, row, dst, tmp)
     except BaseException as exc:  # torch.save says "unexpected pos" for ENOSPC
         full = _short_of_space(dst.parent)
-        shutil.rmtree(tmp, ignore_errors=True)  # whatever stopped it: no half-written run
+        remove(tmp)  # whatever stopped it: no half-written run
         if not isinstance(exc, (OSError, RuntimeError, ConfigError)) or (
                 not isinstance(exc, OSError) and not full):
             raise
         if full:
             exc = OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(tmp))
         kept = (f"{dst} is as it was" if dst.exists() else f"{dst} was not created")
-        raise _disk_error(exc, tmp, kept + "; the runs exported before it are kept (export "
+        raise disk_error(exc, tmp, kept + "; the runs exported before it are kept (export "
                           "again to finish)") from None
 
 
 def _write_run(client: MlflowClient, run, found: report.Study, row, dst: Path,
                tmp: Path) -> None:
-    shutil.rmtree(tmp, ignore_errors=True)
+    remove(tmp)
     tmp.mkdir(parents=True)
     tags, params = dict(run.data.tags), dict(run.data.params)
     commit, source = _commit(tags, params)
@@ -399,11 +223,11 @@ def _write_run(client: MlflowClient, run, found: report.Study, row, dst: Path,
             if src.exists():
                 report.read_table(src).to_parquet(tmp / f"{protocol}{suffix}.parquet", **PARQUET)
     arts = {a.path: a for a in client.list_artifacts(run.info.run_id, "eval")}
-    stamp = report.attack_stamp(run.data.metrics)
+    stamp = attack_stamp(run.data.metrics)
     for stem in report.ATTACK_FILES:
         art = arts.get(f"eval/{stem}.csv")
         if art is not None:
-            src = report._fetch(client, run.info.run_id, art, found.cache_dir, stamp)
+            src = report.fetch(client, run.info.run_id, art, found.cache_dir, stamp)
             report.read_table(src).to_parquet(tmp / f"{stem}.parquet", **PARQUET)
     _metric_history(client, run).to_parquet(tmp / METRICS, **METRIC_PARQUET)
     info = {
@@ -418,13 +242,9 @@ def _write_run(client: MlflowClient, run, found: report.Study, row, dst: Path,
         # recorded them, are in its tags) and its command, without paths
         "exported_with": {**environment(), "command": public_command()},
     }
-    (tmp / RUN_FILE).write_text(json.dumps(public_info(info), indent=1, sort_keys=True) + "\n")
+    write_run_info(tmp, info)
     write_calibration(tmp)
-    old = dst.with_name(f".{dst.name}.{os.getpid()}.old")
-    if dst.exists():
-        os.replace(dst, old)
-    os.replace(tmp, dst)
-    shutil.rmtree(old, ignore_errors=True)
+    swap_in(tmp, dst)
 
 
 # =========================================================================== read
@@ -485,18 +305,11 @@ def run_table(bundle: str | Path, env: str, algo: str, seed: int, name: str) -> 
 def checked_table(path: str | Path, env: str) -> pd.DataFrame:
     """A bundled run's parquet table at ``path`` (a run directory ``scan_runs`` found),
     read without following a link and checked (``bundle_format.read_table``)."""
-    from .bundle_format import read_table
-
     return read_table(path, env)
 
 
 def _actor_in(run: BundledRun):
     """``(user_actor, run_info)`` of the bundled run ``run``."""
-    from omegaconf import OmegaConf
-
-    from .algorithms import REGISTRY, get_algorithm, user_actor_for
-    from .envs import make_env
-
     info = run.info
     where = run.path / RUN_FILE
     cfg = info["config"]
@@ -534,32 +347,18 @@ def write_calibration(run: BundledRun | Path) -> pd.DataFrame:
     """The run's user actor on SPEC §6's reference episodes, written to its
     ``calibration_episodes.parquet`` (a fraction of a second per run); ``run``: a bundled
     run, or a run directory export is writing."""
-    from .evaluation import calibration_costs
-
     if isinstance(run, Path):
         run = _written_run(run)
     actor, info = _actor_in(run)
     costs = calibration_costs(actor, info["env"], physics_threads=1)
-    _atomic_parquet(costs, run.path / CALIBRATION)
+    atomic_parquet(costs, run.path / CALIBRATION)
     return costs
 
 
 def _written_run(d: Path) -> BundledRun:
     """The run directory export is writing (under a temporary name), read back checked."""
-    from .bundle_format import _run
-
     info = read_json(d / RUN_FILE)
-    return _run(d, info["env"], info["algo"], info["seed"])
-
-
-def _atomic_parquet(frame: pd.DataFrame, path: Path, options: dict = PARQUET) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        frame.to_parquet(tmp, **options)
-        os.replace(tmp, path)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise _disk_error(exc, path, f"{path.name} is as it was") from None
+    return open_run(d, info["env"], info["algo"], info["seed"])
 
 
 def calibrate_bundle(bundle: str | Path, *, envs: Sequence[str] | None = None,
@@ -624,8 +423,6 @@ def _in_store(client: MlflowClient, ids: set[str]) -> tuple[set[str], list]:
 
 
 def retry_call(fn, *args, **kwargs):
-    from .tracking import retry
-
     return retry(fn, *args, **kwargs)
 
 
@@ -668,9 +465,6 @@ def import_bundle(bundle: str | Path, *, tracking_uri: str | None = None,
     from) is skipped, so importing twice, or a grown bundle, adds only what is new. Returns
     ``{"imported": [...], "skipped": [...]}`` of ``env/algo/seedN`` names.
     """
-    from .progress import Progress
-    from .tracking import _PARAMS_PER_CALL, ensure_experiment, retry
-
     root = Path(bundle)
     manifest = read_manifest(root)
     study = manifest["study"]
@@ -789,7 +583,7 @@ def _import_run(client: MlflowClient, exp_id: str, parent: str, root: Path, prep
               f"{_one_line(exc)}; a later import replaces this run")
         retry(client.set_terminated, rid, "FAILED")
         if isinstance(exc, OSError):
-            raise _disk_error(exc, Path(exc.filename or root), f"run {prep.run.name} is "
+            raise disk_error(exc, Path(exc.filename or root), f"run {prep.run.name} is "
                               "FAILED in the store (a later import replaces it); the runs "
                               "imported before it are kept") from None
         raise
@@ -805,17 +599,13 @@ def attack_bundle(bundle: str | Path, *, attack: dict | None = None,
     the bundle, only the user actors).
 
     ``attack`` is ``recipes/evaluate.py``'s ``attack`` node (missing keys: its defaults).
-    Each selected run that is not yet attacked at these settings (``study.attack_current``)
+    Each selected run that is not yet attacked at these settings (``run_tags.attack_current``)
     gets its attack tables, ``eval/attack/...`` metrics (in ``metrics.parquet`` and its
     ``eval_summary``) and the tags an attack evaluation in the store would give it
     (``eval_protocols`` with ``attack``, ``eval_attack``), as a store run attacked by the
     study would be exported. Returns ``{"attacked": [...], "current": [...]}`` of
     ``env/algo/seedN`` names.
     """
-    from .run_evaluation import (attack_results, attack_settings, forget_attack_results,
-                                 write_attack)
-    from .study import attack_current, bundled_attack_metrics
-
     root = Path(bundle)
     study = read_manifest(root)["study"]
     attack = dict(attack or {})
@@ -842,7 +632,7 @@ def attack_bundle(bundle: str | Path, *, attack: dict | None = None,
         for k, (run, (_, info)) in enumerate(zip(group, loaded)):
             seed = run.seed
             # run.path comes from the layout: inside the bundle, no link on the way
-            with _rewritten(run.path) as tmp:
+            with rewritten(run.path) as tmp:
                 _write_run_attack(tmp, run, results, k, env, algo, attack, head, dirty,
                                   together, info, write_attack)
             out["attacked"].append(f"{env}/{algo}/seed{seed}")
@@ -855,8 +645,6 @@ def _write_run_attack(tmp: Path, run: BundledRun, results, k: int, env: str, alg
                       attack, head, dirty, together: str, info: dict, write_attack) -> None:
     """One run's part of ``attack_bundle``, written into its directory's copy ``tmp``: the
     attack tables, the metrics, tags and ``run.json``."""
-    from .study import ATTACK_TAG, ATTACKED_TOGETHER_TAG, attack_tag  # study imports bundle
-
     metrics = _attack_tables(tmp, results, k, env, f"{algo} seed {run.seed}", write_attack,
                              report.ATTACK_FILES)
     now = int(time.time() * 1000)
@@ -876,8 +664,7 @@ def _write_run_attack(tmp: Path, run: BundledRun, results, k: int, env: str, alg
     info["attacked_in_bundle"] = {
         "at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "commit": head or "unknown", "dirty": bool(dirty)}
-    (tmp / RUN_FILE).write_text(json.dumps(public_info(info), indent=1,
-                                           sort_keys=True) + "\n")
+    write_run_info(tmp, info)
 
 
 def attack_family_bundle(bundle: str | Path, *, envs: Sequence[str] | None = None,
@@ -892,10 +679,6 @@ def attack_family_bundle(bundle: str | Path, *, envs: Sequence[str] | None = Non
     ``metrics.parquet``, ``eval_summary`` and ``eval_attack`` tag the new ``eval/attack/...``
     entries; ``attack_training.parquet`` is untouched. The nominal costs are played again
     and must equal the published ones. Returns ``{"updated": [...], "skipped": [...]}``."""
-    from .evaluation.attack import CONDITIONS, AttackResult, add_family
-    from .run_evaluation import write_attack
-    from .study import ATTACK_TAG, ATTACKED_TOGETHER_TAG
-
     root = Path(bundle)
     study = read_manifest(root)["study"]
     runs = _selected(root, envs, algos, None)
@@ -947,8 +730,6 @@ def published_rows_first(episodes: pd.DataFrame) -> pd.DataFrame:
     first, in their order, then the family's and the worst case's: the rows a bundle
     published before the family keep their row numbers (``replay`` and its tests address
     rows by number)."""
-    from .evaluation.attack import CONDITIONS
-
     base = episodes["condition"].isin(CONDITIONS).to_numpy()
     return pd.concat([episodes[base], episodes[~base]], ignore_index=True)
 
@@ -957,7 +738,7 @@ def _write_family(run: BundledRun, info: dict, results, k: int, env: str, algo: 
                   head, dirty, write_attack, attack_tag_key: str) -> None:
     """One run's part of ``attack_family_bundle``: its attack tables and metrics, swapped in
     as a whole directory (a kill leaves the old one or the new one)."""
-    with _rewritten(run.path) as tmp:
+    with rewritten(run.path) as tmp:
         metrics = _attack_tables(tmp, results, k, env, f"{algo} seed {run.seed}",
                                  write_attack, ("attack", "attack_episodes"),
                                  reorder=published_rows_first)
@@ -984,26 +765,11 @@ def _family_metrics_and_tags(tmp: Path, run: BundledRun, info: dict, metrics: di
     tags = info["tags"]
     old = tags.get(attack_tag_key) or ""
     tags[attack_tag_key] = (old.rsplit("; results ", 1)[0] + "; results "
-                            + report.attack_stamp(metrics))
+                            + attack_stamp(metrics))
     info["eval_summary"] = {**(info.get("eval_summary") or {}), "attack": metrics}
     info["family_in_bundle"] = {"at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                                 "commit": head or "unknown", "dirty": bool(dirty)}
-    (tmp / RUN_FILE).write_text(json.dumps(public_info(info), indent=1, sort_keys=True) + "\n")
-
-
-@contextmanager
-def _rewritten(dst: Path):
-    """A copy of run directory ``dst`` to change, swapped in as a whole when the block ends:
-    a kill leaves the old directory or the new one, never half of either (a copy left by an
-    error is swept under the run's lock)."""
-    tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    shutil.copytree(dst, tmp, symlinks=True)
-    yield tmp
-    old = dst.with_name(f".{dst.name}.{os.getpid()}.old")
-    os.replace(dst, old)
-    os.replace(tmp, dst)
-    shutil.rmtree(old, ignore_errors=True)
+    write_run_info(tmp, info)
 
 
 def _attack_tables(tmp: Path, results, k: int, env: str, label: str, write_attack,
@@ -1048,8 +814,6 @@ class BundleConfig:
 
 
 def register_bundle_config() -> None:
-    from hydra.core.config_store import ConfigStore
-
     ConfigStore.instance().store(name="bundle_schema", node=BundleConfig)
 
 
@@ -1082,8 +846,6 @@ def run_bundle_command(cfg) -> str:
                 f"{exp!r} of {default_tracking_uri(cfg.mlflow.tracking_uri)} in "
                 f"{time.time() - start:.0f} s, {len(res['skipped'])} already there")
     if cfg.action == "attack":
-        from omegaconf import OmegaConf
-
         root = _given_bundle(cfg, "attack")
         res = attack_bundle(root, attack=OmegaConf.to_container(cfg.attack), envs=cfg.envs,
                             algos=cfg.algos, seeds=cfg.get("seeds"), progress=True)
@@ -1116,15 +878,15 @@ def scrub_bundle(bundle: str | Path) -> list[str]:
             old = read_json(path)
             new = public_info(old)
             if new != old:
-                _atomic_write(path, json.dumps(new, indent=1, sort_keys=True) + "\n")
+                atomic_write(path, json.dumps(new, indent=1, sort_keys=True) + "\n")
                 changed.append(run.name)
     return changed
 
 
-__all__ = ["BadBundle", "BundleConfig", "ExportResult", "attack_bundle", "attack_family_bundle",
-           "bundle_lock",
-           "calibrate_bundle", "checked_table", "default_bundle_dir", "export_study",
-           "import_bundle", "import_experiment", "load_bundle", "load_user_actor",
-           "public_info", "read_manifest", "read_runs", "register_bundle_config",
-           "run_bundle_command", "run_table", "scrub_bundle", "sweep_temporaries",
-           "write_calibration", "write_manifest"]
+__all__ = ["ACTOR", "BadBundle", "BundleConfig", "CALIBRATION", "ExportResult", "FORMAT",
+           "LAYOUT", "MANIFEST", "METRICS", "PRIVATE_KEYS", "RUN_FILE", "attack_bundle",
+           "attack_family_bundle", "bundle_lock", "calibrate_bundle", "checked_table",
+           "default_bundle_dir", "export_study", "import_bundle", "import_experiment",
+           "load_bundle", "load_user_actor", "public_info", "read_manifest", "read_runs",
+           "register_bundle_config", "run_bundle_command", "run_dir", "run_table",
+           "scrub_bundle", "sweep_temporaries", "write_calibration", "write_manifest"]

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from .envs import TASKS
 from .errors import ConfigError
 from .evaluation import PROTOCOLS, config_columns
 
@@ -43,6 +44,8 @@ RUN_FILE = "run.json"
 METRICS = "metrics.parquet"
 ACTOR = "user_actor.pt"
 CALIBRATION = "calibration_episodes.parquet"
+#: the record of the bundle's re-evaluations (``replay.reevaluate``)
+REEVALUATED = "reevaluated.json"
 #: a paper run's run.json is ~5 kB and the paper's manifest ~60 kB: far above both, far
 #: below what would hurt
 MAX_JSON = 8 << 20
@@ -307,8 +310,6 @@ def _layout_dir(entry: os.DirEntry, pattern: re.Pattern, what: str) -> None:
 def scan_runs(bundle: str | Path) -> list[BundledRun]:
     """Every run of ``bundle`` (env, algo, seed order), found and checked as the module
     docstring says; none when it has no ``runs/``."""
-    from .envs import TASKS
-
     root = Path(bundle)
     _check_root(root)
     runs_dir = root / "runs"
@@ -328,7 +329,7 @@ def scan_runs(bundle: str | Path) -> list[BundledRun]:
                 if TEMP.fullmatch(seed.name):
                     continue  # a write in progress (or left by a crash): not a run
                 _layout_dir(seed, SEED_DIR, "seed<k>, k = 0, 1, ... without leading zeros")
-                run = _run(Path(seed.path), env.name, algo.name, int(seed.name[4:]))
+                run = open_run(Path(seed.path), env.name, algo.name, int(seed.name[4:]))
                 other = ids.setdefault(run.info["run_id"], run.name)
                 if other != run.name:
                     raise _refuse(run.path / RUN_FILE, f"run_id {run.info['run_id']} is also "
@@ -337,7 +338,9 @@ def scan_runs(bundle: str | Path) -> list[BundledRun]:
     return sorted(out, key=lambda r: (r.env, r.algo, r.seed))
 
 
-def _run(path: Path, env: str, algo: str, seed: int) -> BundledRun:
+def open_run(path: Path, env: str, algo: str, seed: int) -> BundledRun:
+    """The run directory ``path`` of ``env/algo/seed<seed>``, its files and ``run.json``
+    checked (``scan_runs`` finds them; export checks the one it is writing)."""
     files = set()
     for f in _entries(path):
         if TEMP.fullmatch(f.name):
@@ -372,6 +375,28 @@ def find_run(bundle: str | Path, env: str, algo: str, seed: int) -> BundledRun:
             return r
     raise ConfigError(f"run={env}/{algo}/seed{seed!r} is not allowed: a run of bundle "
                       f"{bundle}: {[r.name for r in runs]}")
+
+
+def read_runs(bundle: str | Path) -> list[dict]:
+    """Every bundled run's ``run.json`` (env, algo, seed order), found by the layout and
+    checked (``scan_runs``)."""
+    return [r.info for r in scan_runs(bundle)]
+
+
+def versions_of(bundle: str | Path) -> dict:
+    """What the bundle records of the installs that made it: ``trained`` (each distinct
+    ``versions`` of its runs' ``run.json``, with the runs; runs that record none are under
+    ``"not recorded"``) and ``reevaluated`` (the entries of ``reevaluated.json``)."""
+    root = Path(bundle)
+    trained: dict[str, list[str]] = {}
+    for r in read_runs(root):
+        v = r.get("versions")
+        key = (", ".join(f"{k} {v[k]}" for k in v) if isinstance(v, dict) and v
+               else "not recorded")
+        trained.setdefault(key, []).append(f"{r['env']}/{r['algo']}/seed{r['seed']}")
+    path = root / REEVALUATED
+    reeval = read_json(path)["entries"] if os.path.lexists(path) else []
+    return {"trained": trained, "reevaluated": reeval}
 
 
 # --------------------------------------------------------------------------- manifest

@@ -33,10 +33,16 @@ from typing import Optional
 
 import numpy as np
 import pandas as pd
+from hydra.core.config_store import ConfigStore
 from mlflow.tracking import MlflowClient
+from scipy import stats
 
 from .checkpoint import META, checkpoint_steps, load_user_policy
 from .errors import ConfigError, bad_value
+from .evaluation import calibration_costs
+from .plots import plt, save  # plots first: the Agg backend
+from .report import ENV_ORDER, ordered, search_runs
+from .tracking import retry
 
 #: SPEC §6: SB3 DDPG's discounted cost, mean and std over its training seeds, per budget
 SB3_DDPG = {
@@ -62,8 +68,6 @@ def checkpoint_at(root: Path, budget: int) -> Path:
 
 def study_runs(client: MlflowClient, experiment: str, study: str) -> list:
     """The study's finished DDPG runs, newest of each (env, seed)."""
-    from .report import search_runs
-
     exp = client.get_experiment_by_name(experiment)
     if exp is None:
         raise bad_value("mlflow.experiment", experiment, "an experiment of the store")
@@ -80,9 +84,6 @@ def calibrate_study(tracking_uri: str, experiment: str, study: str,
     """Step 2: every run of ``study`` not yet played at a budget is played on SB3's
     episodes from its checkpoint there; ``{"played": [...], "done": [...]}`` of
     ``env/seedN@budget`` names."""
-    from .evaluation import calibration_costs
-    from .tracking import retry
-
     client = MlflowClient(tracking_uri=tracking_uri)
     runs = study_runs(client, experiment, study)
     if not runs:
@@ -122,8 +123,6 @@ def calibration_table(tracking_uri: str, experiment: str, study: str) -> pd.Data
 
 def welch(mean_a, std_a, n_a, mean_b, std_b, n_b, confidence=0.95) -> tuple[float, float, float]:
     """``(difference, low, high)`` of means a − b: Welch's t-interval from summaries."""
-    from scipy import stats
-
     va, vb = std_a ** 2 / n_a, std_b ** 2 / n_b
     se = math.sqrt(va + vb)
     dof = (va + vb) ** 2 / (va ** 2 / (n_a - 1) + vb ** 2 / (n_b - 1))
@@ -135,10 +134,8 @@ def welch(mean_a, std_a, n_a, mean_b, std_b, n_b, confidence=0.95) -> tuple[floa
 def compare(table: pd.DataFrame) -> pd.DataFrame:
     """Per (env, budget): our mean, std and seeds, SB3's, the difference's interval, the
     relation (``WITHIN``, ``LOWER``, ``HIGHER``; empty where SB3 has no number)."""
-    from .report import ENV_ORDER, _ordered
-
     rows = []
-    order = {env: i for i, env in enumerate(_ordered(table["env"].unique(), ENV_ORDER))}
+    order = {env: i for i, env in enumerate(ordered(table["env"].unique(), ENV_ORDER))}
     groups = table.groupby(["env", "budget"], sort=True)
     for (env, budget), g in sorted(groups, key=lambda kv: (order[kv[0][0]], kv[0][1])):
         x = g["discounted_cost"].to_numpy()
@@ -155,10 +152,6 @@ def compare(table: pd.DataFrame) -> pd.DataFrame:
 
 def figure(table: pd.DataFrame, env: str):
     """Cost against budget: each of our seeds, our mean ± std, SB3's mean ± std."""
-    import matplotlib.pyplot as plt
-
-    from . import plots  # noqa: F401  (the Agg backend)
-
     t = table[table["env"] == env]
     summary = compare(t)
     fig, ax = plt.subplots(figsize=(6, 4))
@@ -205,16 +198,12 @@ def markdown(table: pd.DataFrame, study: str) -> str:
 def write_calibration_report(table: pd.DataFrame, out: str | Path, study: str) -> list[Path]:
     """``calibration.md``, ``calibration.csv`` (the per-seed table: the report again from
     it with ``from_csv=``) and a figure per env (PNG, SVG) under ``out``."""
-    from .plots import save
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     files = [out / "calibration.md", out / "calibration.csv"]
     files[0].write_text(markdown(table, study))
     table.to_csv(files[1], index=False, float_format="%.17g")
-    from .report import ENV_ORDER, _ordered
-
-    for env in _ordered(table["env"].unique(), ENV_ORDER):
+    for env in ordered(table["env"].unique(), ENV_ORDER):
         files += [Path(p) for p in save(figure(table, env), out / f"calibration_{env}")]
     return files
 
@@ -277,8 +266,6 @@ def train_arguments(cfg) -> list[str]:
 
 
 def register_calibration_config() -> None:
-    from hydra.core.config_store import ConfigStore
-
     ConfigStore.instance().store(name="calibration_schema", node=CalibrationConfig)
 
 

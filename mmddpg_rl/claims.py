@@ -49,10 +49,13 @@ from typing import Optional
 
 import numpy as np
 import pandas as pd
+from hydra.core.config_store import ConfigStore
 
 from . import report
 from .bundle import CALIBRATION, checked_table, load_bundle, read_runs, run_dir
+from .bundle_format import versions_of
 from .calibration import SB3_DDPG, SB3_SEEDS
+from .envs import task_spec
 from .errors import ConfigError, bad_value
 from .evaluation import CALIBRATION_RESET_SEED, protocol_grid
 
@@ -141,7 +144,7 @@ class Stat:
     mc_high: float = 0.0  # ... of ``high``
 
     def text(self, digits: int = 3) -> str:
-        f = report._num
+        f = report.fmt_num
         return f"{f(self.value, digits)} [{f(self.low, digits)}, {f(self.high, digits)}]"
 
     @property
@@ -188,7 +191,7 @@ REFINE = 10
 
 
 class Bootstrap:
-    """Seed bootstrap with one generator per named statistic (``report._rng``), drawn in
+    """Seed bootstrap with one generator per named statistic (``report.named_rng``), drawn in
     chunks of ``CHUNK`` replicates (one chunk: the draws of a single call)."""
 
     def __init__(self, reps: int, seed: int, confidence: float):
@@ -204,11 +207,11 @@ class Bootstrap:
         return [fn(report.resample_seeds(m, k, rng)) for k in self._chunks()]
 
     def one(self, fn: Callable, m: np.ndarray, *names: str) -> Stat:
-        boot = self._replicates(fn, m, report._rng(self.seed, *names))
+        boot = self._replicates(fn, m, report.named_rng(self.seed, *names))
         return Stat(float(fn(m)), *_ci(np.concatenate(boot), self.confidence))
 
     def _pair(self, fn, a, b, names) -> tuple[np.ndarray, np.ndarray]:
-        ra, rb = report._rng(self.seed, "a", *names), report._rng(self.seed, "b", *names)
+        ra, rb = report.named_rng(self.seed, "a", *names), report.named_rng(self.seed, "b", *names)
         return (np.concatenate(self._replicates(fn, a, ra)),
                 np.concatenate(self._replicates(fn, b, rb)))
 
@@ -224,7 +227,7 @@ class Bootstrap:
         return Stat(point, *_ci(boot, self.confidence))
 
     def improvement(self, a, b, *names) -> Stat:
-        rng = report._rng(self.seed, "poi", *names)
+        rng = report.named_rng(self.seed, "poi", *names)
         parts = [report.improvement_samples(a, b, reps=k, rng=rng) for k in self._chunks()]
         # linear quantiles, as the report's table of P(lower) has them
         samples = np.concatenate([p[1] for p in parts])
@@ -641,8 +644,6 @@ def claim_c3(ev: Evidence) -> list[Claim]:
 def adversary_end_state(bundle: Path, env: str, algo: str) -> pd.DataFrame | None:
     """Per seed, the adversary's mean saturation and mean force norm (as a fraction of the
     largest possible norm) over the last ``FINAL_PHASE`` of its logged training steps."""
-    from .envs import task_spec
-
     spec = task_spec(env)
     largest = spec.force_bound * np.sqrt(spec.force_dim)
     rows = []
@@ -927,8 +928,6 @@ def _mc_line(res: ClaimsResult) -> str:
 def _versions_lines(bundle: Path) -> list[str]:
     """What the bundle records of the installs behind its numbers (no invented provenance:
     a run that records none says so)."""
-    from .replay import versions_of
-
     v = versions_of(bundle)
     lines = ["## Versions", ""]
     for what, runs in v["trained"].items():
@@ -947,7 +946,7 @@ def _versions_lines(bundle: Path) -> list[str]:
 
 def markdown(res: ClaimsResult) -> str:
     conf = f"{100 * res.boot.confidence:g}%"
-    md = report._md_table
+    md = report.md_table
     lines = [f"# The paper's claims, checked: study `{res.study}`", "",
              f"From the results bundle `{res.bundle}` by `python recipes/claims.py "
              f"bundle={res.bundle}` (mmddpg_rl/claims.py). Costs are discounted costs: lower "
@@ -996,7 +995,7 @@ def markdown(res: ClaimsResult) -> str:
     lines += md(["env", "protocol", "algorithm", "nominal", f"mean shift from nominal [{conf} CI]",
                  f"worst configuration's shift [{conf} CI]", "range over grid",
                  "protocol separates?"],
-                [[r["env"], r["protocol"], report.algo_label(r["algo"]), report._num(r["nominal"], 3),
+                [[r["env"], r["protocol"], report.algo_label(r["algo"]), report.fmt_num(r["nominal"], 3),
                   r["sensitivity"].text(), r["worst"].text(), f"{r['range']:.3g}",
                   f"no (range < {FLAT_TOL:g})" if r["flat"] else "yes"]
                  for r in res.sensitivity])
@@ -1014,7 +1013,7 @@ def markdown(res: ClaimsResult) -> str:
     for r in res.nominal:
         ref = r.get("reference")
         rows.append([r["env"], report.algo_label(r["algo"]), r["seeds"], r["stat"].text(),
-                     report._num(r["std"], 3),
+                     report.fmt_num(r["std"], 3),
                      f"{ref.mean} ± {ref.std} (n={ref.seeds}); ours on {ref.on} "
                      f"{ref.ours.text()}; diff {ref.diff.text()}" if ref else "",
                      f"{ref.verdict}: {ref.relation}" if ref else ""])
@@ -1040,8 +1039,6 @@ class ClaimsConfig:
 
 
 def register_claims_config() -> None:
-    from hydra.core.config_store import ConfigStore
-
     ConfigStore.instance().store(name="claims_schema", node=ClaimsConfig)
 
 

@@ -41,13 +41,21 @@ import torch
 
 from . import bundle as bundle_io
 from . import report
+# versions_of and REEVALUATED: the bundle's format, kept importable from here
+from .bundle_format import REEVALUATED, versions_of  # noqa: F401
+from .bundle_write import METRIC_PARQUET, PARQUET
 from .envs import task_spec
 from .errors import bad_value
 from .evaluation import (GAMMA, LockstepRunner, discounted_cost, episode_draws, episode_frame,
                          evaluate, plan_episodes)
+from .evaluation.attack import EVAL_ROWS, _actor_net, _Stack
 from .evaluation.physics import BatchedMujoco
 from .evaluation.rollout import policy_mode
 from .evaluation.sampling import episode_rng
+from .files import atomic_path, atomic_write_text
+from .provenance import environment, git_commit
+from .run_evaluation import summary_metrics
+from .run_tags import ATTACK_TAG, ATTACKED_TOGETHER_TAG
 
 #: What a replay can play: the paper's protocols, SPEC §6's reference episodes, and the
 #: attack protocol's conditions without a trained attacker.
@@ -56,8 +64,6 @@ REPLAYABLE_CONDITIONS = ("nominal", "random")
 #: The training's end-of-run evaluation seed (``trainer._evaluate_at_end``) and the attack
 #: protocol's (``run_evaluation.attack_settings(..., seed=0)``): every published table's.
 EVAL_SEED = 0
-#: Where a bundle records which of its tables were played again, under what (``reevaluate``).
-REEVALUATED = "reevaluated.json"
 
 
 def _table(protocol: str) -> str:
@@ -141,9 +147,6 @@ def _replay_attack(actor, task, info: dict, table: pd.DataFrame,
                    picked: pd.DataFrame) -> np.ndarray:
     # the attack protocol's own forward (stacked weights under vmap), not the protocols':
     # its numbers are the published ones only through the same matrix products
-    from .evaluation.attack import EVAL_ROWS, _actor_net, _Stack
-    from .study import ATTACK_TAG, ATTACKED_TOGETHER_TAG
-
     bad = sorted(set(picked["condition"]) - set(REPLAYABLE_CONDITIONS))
     if bad:
         raise bad_value("rows", f"<rows of condition {bad}>",
@@ -235,9 +238,8 @@ def _write_table(frame: pd.DataFrame, path: Path, tmp_dir: Path) -> None:
     exactly, to zstd parquet; swapped in whole."""
     csv = tmp_dir / f"{path.stem}.csv"
     frame.to_csv(csv, index=False)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    report.read_table(csv).to_parquet(tmp, **bundle_io.PARQUET)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        report.read_table(csv).to_parquet(tmp, **PARQUET)
 
 
 def reevaluate(bundle: str | Path, env: str, protocols: Sequence[str], *,
@@ -251,9 +253,6 @@ def reevaluate(bundle: str | Path, env: str, protocols: Sequence[str], *,
     they changed. Records what it did and under which versions in the bundle's
     ``reevaluated.json`` and returns that record's entry: per protocol, the runs played,
     the episodes whose cost moved by more than 1e-6 and the largest move."""
-    from .provenance import environment, git_commit
-    from .run_evaluation import summary_metrics
-
     root = Path(bundle)
     study = bundle_io.read_manifest(root)["study"]
     for p in protocols:
@@ -309,9 +308,7 @@ def reevaluate(bundle: str | Path, env: str, protocols: Sequence[str], *,
               else {"entries": []})
     record["entries"] = [e for e in record["entries"]
                          if not (e["env"] == env and e["protocols"] == list(protocols))] + [entry]
-    tmp = record_path.with_name(f".{record_path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(record, indent=1, sort_keys=True) + "\n")
-    os.replace(tmp, record_path)
+    atomic_write_text(record_path, json.dumps(record, indent=1, sort_keys=True) + "\n")
     bundle_io.write_manifest(root, study)
     return entry
 
@@ -329,25 +326,8 @@ def _append_metrics(path: Path, metrics: dict[str, float], step: int) -> None:
     m = pd.concat([m, pd.DataFrame({"key": list(add), "step": step, "timestamp": now,
                                     "value": list(add.values())})], ignore_index=True)
     m = m.sort_values(["key", "step", "timestamp"], kind="stable").reset_index(drop=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    m.to_parquet(tmp, **bundle_io.METRIC_PARQUET)
-    os.replace(tmp, path)
-
-
-def versions_of(bundle: str | Path) -> dict:
-    """What the bundle records of the installs that made it: ``trained`` (each distinct
-    ``versions`` of its runs' ``run.json``, with the runs; runs that record none are under
-    ``"not recorded"``) and ``reevaluated`` (the entries of ``reevaluated.json``)."""
-    root = Path(bundle)
-    trained: dict[str, list[str]] = {}
-    for r in bundle_io.read_runs(root):
-        v = r.get("versions")
-        key = (", ".join(f"{k} {v[k]}" for k in v) if isinstance(v, dict) and v
-               else "not recorded")
-        trained.setdefault(key, []).append(f"{r['env']}/{r['algo']}/seed{r['seed']}")
-    path = root / REEVALUATED
-    reeval = bundle_io.read_json(path)["entries"] if os.path.lexists(path) else []
-    return {"trained": trained, "reevaluated": reeval}
+    with atomic_path(path) as tmp:
+        m.to_parquet(tmp, **METRIC_PARQUET)
 
 
 def main(argv: Sequence[str]) -> str:

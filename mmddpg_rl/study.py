@@ -48,23 +48,28 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Optional
 
+from hydra.core.config_store import ConfigStore
 from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 
+from .algorithms import REGISTRY
+from .bundle import export_study
+from .bundle_format import read_manifest, read_runs
+from .bundle_write import default_bundle_dir
 from .checkpoint import resolve_checkpoint
 from .config import PROJECT_ROOT, StudyConfig, tracking_uri
+from .envs import TASKS
 from .errors import ConfigError, bad_value
 from .evaluation import PAPER_PROTOCOLS as _PAPER
+from .run_evaluation import attack_settings
+# the run tags a study sets, re-exported for the callers that import them from here
+from .run_tags import (ATTACK_TAG, ATTACKED_TOGETHER_TAG, attack_current, attack_tag,
+                       bundled_attack_metrics, study_parent)
 from .runtime import check_torch_threads, resolve_torch_threads
 from .tracking import ensure_experiment, retry
 
 RECIPES = PROJECT_ROOT / "recipes"
 PAPER_PROTOCOLS = _PAPER  # the paper's two; "attack" is the optional third
-#: the run tag that says at which settings a run was attacked, and with which results
-ATTACK_TAG = "eval_attack"
-#: The seeds of an (env, algo) whose policies were attacked as one batch (an attack
-#: instance's randomness depends on its batch, as a seed's training does on its batch mates).
-ATTACKED_TOGETHER_TAG = "attacked_together"
 
 
 @dataclass
@@ -114,9 +119,6 @@ def together(jobs: list[Job], batch_seeds: int | None = None) -> list[Job]:
 
 
 def validate_study(cfg) -> None:
-    from .algorithms import REGISTRY
-    from .envs import TASKS
-
     for key in ("envs", "algos"):
         if not cfg[key]:
             raise bad_value(key, list(cfg[key] or []), "a non-empty list of names")
@@ -156,8 +158,6 @@ def validate_study(cfg) -> None:
                         "or [disturbance, mismatch, attack] (with the trained attacker, "
                         "docs/attack.md)")
     if attacking(cfg):
-        from .run_evaluation import attack_settings
-
         attack_settings(attack_node(cfg), 0)  # one line for a bad setting
 
 
@@ -177,34 +177,6 @@ def attack_node(cfg) -> dict:
     return dict(OmegaConf.to_container(node) if node is not None else {})
 
 
-def attack_tag(attack: Mapping, env: str, metrics: Mapping) -> str:
-    """The ``eval_attack`` tag of a run attacked at ``attack`` (an ``attack`` node) whose
-    metrics are ``metrics``: every setting, the task's default bounds written out (so a
-    change of the defaults is a change of settings), and a fingerprint of the run's
-    ``eval/attack/...`` results, so that attacking the run again by hand at other settings
-    makes the tag stale instead of wrong."""
-    from .evaluation.attack import default_bounds
-    from .report import attack_stamp
-    from .run_evaluation import attack_settings
-
-    bounds, s = attack_settings(attack, 0)
-    bounds = bounds or default_bounds(env)
-    return (f"bounds={','.join(f'{b:g}' for b in bounds)} steps={s.steps} "
-            f"learning_starts={s.learning_starts} batch_size={s.batch_size} "
-            f"hidden={','.join(map(str, s.hidden))} "
-            f"attacker_seeds={','.join(map(str, s.attacker_seeds))} episodes={s.episodes}; "
-            f"results {attack_stamp(metrics)}")
-
-
-def attack_current(tags: Mapping, metrics: Mapping, attack: Mapping, env: str) -> bool:
-    """The run was attacked at these settings, and its attack results are those tagged."""
-    from .report import attack_stamp
-
-    done = set((tags.get("eval_protocols") or "").split(","))
-    return ("attack" in done and attack_stamp(metrics) != "none"
-            and tags.get(ATTACK_TAG) == attack_tag(attack, env, metrics))
-
-
 def missing_protocols(tags: Mapping, metrics: Mapping, cfg, env: str) -> tuple[str, ...]:
     """What an evaluated run still lacks for this study: the paper's two (with the study's
     episode count), and the attack at the study's settings when the study has it."""
@@ -212,14 +184,6 @@ def missing_protocols(tags: Mapping, metrics: Mapping, cfg, env: str) -> tuple[s
     if attacking(cfg) and not attack_current(tags, metrics, attack_node(cfg), env):
         out += ("attack",)
     return out
-
-
-def study_parent(client: MlflowClient, exp_id: str, name: str) -> str:
-    found = client.search_runs([exp_id], f"tags.study = '{name}' and tags.study_parent = 'true'")
-    if found:
-        return found[0].info.run_id
-    return retry(client.create_run, exp_id, run_name=f"study {name}",
-                  tags={"study": name, "study_parent": "true"}).info.run_id
 
 
 @dataclass
@@ -235,8 +199,6 @@ class StudyRunConfig(StudyConfig):
 
 
 def register_study_config() -> None:
-    from hydra.core.config_store import ConfigStore
-
     ConfigStore.instance().store(name="study_run_schema", node=StudyRunConfig)
 
 
@@ -245,8 +207,6 @@ def resolve_bundle(cfg) -> Path | None:
     if value is None:
         return None
     if value == "auto":
-        from .bundle import default_bundle_dir
-
         auto = default_bundle_dir(cfg.name)
         return auto if auto.is_dir() else None
     return Path(value)
@@ -258,8 +218,6 @@ def bundled(bundle: Path | None, cfg) -> dict[tuple[str, str, str], dict]:
     manifest = None if bundle is None else bundle / "manifest.json"
     if manifest is None or not (manifest.exists() or manifest.is_symlink()):  # a link: refused
         return {}
-    from .bundle import read_manifest, read_runs
-
     have = read_manifest(bundle)["study"]
     if have != cfg.name:
         raise bad_value("bundle", str(bundle), f"a bundle of study {cfg.name!r} (it holds "
@@ -267,11 +225,6 @@ def bundled(bundle: Path | None, cfg) -> dict[tuple[str, str, str], dict]:
     return {(r["env"], r["algo"], str(r["seed"])): r for r in read_runs(bundle)
             if r["params"].get("total_steps") == str(cfg.total_steps)
             and _full_eval(r["tags"], cfg)}
-
-
-def bundled_attack_metrics(run: dict) -> dict:
-    """A bundled run's ``eval/attack/...`` results, as its ``run.json`` holds them."""
-    return dict((run.get("eval_summary") or {}).get("attack") or {})
 
 
 def plan(client: MlflowClient, exp_id: str, cfg, in_bundle: dict | None = None) -> list[Job]:
@@ -507,8 +460,6 @@ def _exporter(bundle: Path | None, cfg, uri: str, client: MlflowClient, exp_id: 
     def export(env: str, algo: str) -> None:
         if bundle is None:
             return
-        from .bundle import export_study
-
         piece = OmegaConf.merge(cfg, {"envs": [env], "algos": [algo]})
         with lock:
             done = [j.run_id for j in plan(client, exp_id, piece) if j.action == "done"]

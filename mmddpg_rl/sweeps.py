@@ -12,7 +12,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from hydra.core.hydra_config import HydraConfig
 from hydra.experimental.callback import Callback
+from hydra.types import RunMode
+from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig
 
 from .config import tracking_uri
@@ -27,8 +30,6 @@ def sweep_id(sweep_dir: str | Path) -> str:
 
 class SweepCallback(Callback):
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
-        from mlflow.tracking import MlflowClient
-
         uri = tracking_uri(config.mlflow.tracking_uri)
         exp_id = ensure_experiment(uri, config.mlflow.experiment)
         sweep_dir = Path(config.hydra.sweep.dir)
@@ -42,8 +43,6 @@ class SweepCallback(Callback):
             {"parent_run_id": run.info.run_id, "tracking_uri": uri, "sweep": sweep_id(sweep_dir)}))
 
     def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
-        from mlflow.tracking import MlflowClient
-
         path = Path(config.hydra.sweep.dir) / SWEEP_FILE
         if path.exists():
             info = json.loads(path.read_text())
@@ -53,9 +52,6 @@ class SweepCallback(Callback):
 
 def job_tags() -> dict[str, str]:
     """Tags for the current Hydra job: its sweep and parent run, when it is a multirun job."""
-    from hydra.core.hydra_config import HydraConfig
-    from hydra.types import RunMode
-
     hc = HydraConfig.get()
     if hc.mode != RunMode.MULTIRUN:
         return {}

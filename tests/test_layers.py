@@ -1,6 +1,7 @@
 """The library's imports follow the layers of docs/design.md ("Where things live"): each
-module imports only from its own layer or the layers below. Read from the source (ast), so
-lazy imports inside functions count too, except where the table says otherwise."""
+module imports only from its own layer or the layers below, no import circle closes
+anywhere (imports inside functions included: they hide a circle, they do not remove it), and
+an import inside a function is one of an optional dependency. Read from the source (ast)."""
 
 from __future__ import annotations
 
@@ -10,22 +11,47 @@ from pathlib import Path
 from conftest import ROOT
 
 LAYERS = [
-    {"errors", "interrupts", "runtime", "progress"},
-    {"envs", "models", "exploration"},
+    {"errors", "interrupts", "runtime", "progress", "files"},
+    {"envs", "models", "exploration", "storage"},
     {"config", "provenance", "tracking", "ui"},
     {"objectives"},
     {"algorithms"},
     {"seed_batch", "checkpoint", "resume", "run_set", "tracked_run"},
     {"trainer"},
     {"evaluation", "run_evaluation", "plots"},
-    {"report", "bundle", "bundle_format", "claims", "calibration", "study", "ablation", "ablation_results",
-     "sweeps", "requeue", "replay"},
+    # the floor under the study's tools: the tags a study puts on its runs, the bundle's reader
+    {"run_tags", "bundle_format"},
+    {"bundle_write", "report"},
+    {"bundle", "calibration"},
+    {"replay", "claims"},
+    {"study", "sweeps", "requeue"},
+    {"ablation", "ablation_results"},
 ]
 #: Imports the table allows across layers, each with its reason.
 ALLOWED = {
     ("config", "algorithms"),  # schemas and checks read from the registry, at call time
     ("checkpoint", "algorithms"),  # rebuilds a user policy from a checkpoint's config
     ("trainer", "run_evaluation"),  # evaluate_at_end
+}
+#: The one circle left, until issue 34's item 2 (one home for config) gives the schemas and
+#: the registry a module of their own: config reads the registry, the algorithms config.
+KNOWN_CIRCLES = [{"config", "algorithms"}]
+#: What may be imported inside a function: dependencies the project does not require.
+OPTIONAL = {
+    "platformdirs",  # the report's cache directory; ~/.cache without it
+    "imageio", "PIL",  # videos (evaluation/video.py): not in the project's dependencies
+    # MLflow's SQL store internals: the bundle's bulk import, log_batch where they differ
+    "mlflow.store.tracking.dbmodels.models", "mlflow.store.tracking.sqlalchemy_store",
+    "mlflow.store.artifact.artifact_repository_registry",
+}
+#: Modules whose imports inside functions are not yet moved up (issue 34, outside the
+#: change that added this check); the check holds for every other module, new ones included.
+NOT_YET = {
+    "algorithms/base.py", "algorithms/mmddpg.py", "checkpoint.py", "config.py",
+    "envs/__init__.py", "envs/specs.py", "evaluation/api.py", "evaluation/attack_scan.py",
+    "evaluation/rollout.py", "evaluation/sampling.py", "evaluation/video.py", "models.py",
+    "progress.py", "provenance.py", "run_evaluation.py", "run_set.py", "runtime.py",
+    "tracking.py", "trainer.py", "ui.py",
 }
 PACKAGE = ROOT / "mmddpg_rl"
 
@@ -37,35 +63,136 @@ def _layer(name: str) -> int:
     raise AssertionError(f"mmddpg_rl.{name} is in no layer of docs/design.md")
 
 
-def _imports(path: Path) -> set[str]:
-    """Top-level mmddpg_rl modules this file imports (relative or absolute)."""
-    rel = path.relative_to(PACKAGE).parts
-    depth = len(rel) - 1  # package depth of this file
+def _module(path: Path) -> str:
+    parts = list(path.relative_to(PACKAGE.parent).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+MODULES = {_module(p): p for p in sorted(PACKAGE.rglob("*.py"))}
+
+
+def _targets(path: Path, node: ast.AST) -> set[str]:
+    """The library's modules an import statement loads: ``from pkg import name`` loads the
+    submodule ``pkg.name`` where there is one, else ``pkg`` itself."""
+    if isinstance(node, ast.Import):
+        names = [a.name for a in node.names]
+    elif node.level:
+        package = _module(path).split(".")
+        if path.name != "__init__.py":
+            package = package[:-1]
+        base = ".".join(package[:len(package) - node.level + 1] + [node.module or ""]).strip(".")
+        names = [f"{base}.{a.name}" if f"{base}.{a.name}" in MODULES else base
+                 for a in node.names]
+    else:
+        base = node.module or ""
+        names = [f"{base}.{a.name}" if f"{base}.{a.name}" in MODULES else base
+                 for a in node.names]
     out = set()
-    for node in ast.walk(ast.parse(path.read_text())):
-        if isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = list(rel[:depth - node.level + 1]) if node.level <= depth else []
-                parts = base + (node.module.split(".") if node.module else [])
-                if not parts:  # "from . import x" at the top: x are modules
-                    out |= {a.name for a in node.names}
-                else:
-                    out.add(parts[0])
-            elif node.module and node.module.startswith("mmddpg_rl."):
-                out.add(node.module.split(".")[1])
-        elif isinstance(node, ast.Import):
-            out |= {a.name.split(".")[1] for a in node.names if a.name.startswith("mmddpg_rl.")}
+    for name in names:
+        while name and name not in MODULES:  # mmddpg_rl.x.y.Name -> mmddpg_rl.x.y
+            name = name.rpartition(".")[0]
+        if name.startswith("mmddpg_rl"):
+            out.add(name)
+    return out
+
+
+def _import_nodes(path: Path):
+    """``(node, inside_a_function)`` for every import statement of the file."""
+    tree = ast.parse(path.read_text())
+    inside = set()
+    for fn in ast.walk(tree):
+        if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            inside |= {id(n) for n in ast.walk(fn) if isinstance(n, (ast.Import, ast.ImportFrom))}
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            yield node, id(node) in inside
+
+
+def _graph() -> dict[str, set[str]]:
+    """Module -> the library's modules it imports, anywhere in the file."""
+    return {name: set().union(*(_targets(path, n) for n, _ in _import_nodes(path))) - {name}
+            for name, path in MODULES.items()}
+
+
+def _top(module: str) -> str:
+    return module.split(".")[1] if "." in module else module
+
+
+def _circles(graph: dict[str, set[str]]) -> list[set[str]]:
+    """The strongly connected components of more than one module (Tarjan, iterative)."""
+    index, low, on, stack, out, counter = {}, {}, set(), [], [], [0]
+    for root in graph:
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph[root])))]
+        index[root] = low[root] = counter[0]
+        counter[0] += 1
+        stack.append(root)
+        on.add(root)
+        while work:
+            v, children = work[-1]
+            for w in children:
+                if w not in index:
+                    index[w] = low[w] = counter[0]
+                    counter[0] += 1
+                    stack.append(w)
+                    on.add(w)
+                    work.append((w, iter(sorted(graph[w]))))
+                    break
+                if w in on:
+                    low[v] = min(low[v], index[w])
+            else:
+                work.pop()
+                if work:
+                    low[work[-1][0]] = min(low[work[-1][0]], low[v])
+                if low[v] == index[v]:
+                    comp = set()
+                    while True:
+                        w = stack.pop()
+                        on.discard(w)
+                        comp.add(w)
+                        if w == v:
+                            break
+                    if len(comp) > 1:
+                        out.append(comp)
     return out
 
 
 def test_every_module_imports_only_its_layer_or_below():
     bad = []
-    for path in sorted(PACKAGE.rglob("*.py")):
-        rel = path.relative_to(PACKAGE).parts
-        me = rel[0].removesuffix(".py")
-        if me == "__init__":
+    for name, others in _graph().items():
+        me = _top(name)
+        if me == "mmddpg_rl":
             continue
-        for other in _imports(path) - {me}:
+        for other in {_top(o) for o in others} - {me, "mmddpg_rl"}:
             if _layer(other) > _layer(me) and (me, other) not in ALLOWED:
-                bad.append(f"{'/'.join(rel)} imports {other}")
+                bad.append(f"{name} imports mmddpg_rl.{other}")
+    assert not bad, bad
+
+
+def test_no_import_circle():
+    circles = [sorted(c) for c in _circles(_graph())
+               if {_top(m) for m in c} not in KNOWN_CIRCLES]
+    assert not circles, f"import circles (imports inside functions included): {circles}"
+
+
+def test_the_check_finds_a_circle_hidden_in_a_function():
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
+    assert _circles(graph) == [{"a", "b", "c"}]
+
+
+def test_imports_inside_functions_are_of_optional_dependencies():
+    bad = []
+    for path in MODULES.values():
+        rel = path.relative_to(PACKAGE).as_posix()
+        if rel in NOT_YET:
+            continue
+        for node, inside in _import_nodes(path):
+            if not inside:
+                continue
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else ["." * node.level + (node.module or "")])
+            for name in names:
+                if not any(name == o or name.startswith(o + ".") for o in OPTIONAL):
+                    bad.append(f"{rel}:{node.lineno} imports {name} inside a function")
     assert not bad, bad

@@ -16,6 +16,7 @@ from conftest import (ROOT, TinyStudy, built_once, compose, kept_unchanged, run_
 from mmddpg_rl import report
 from mmddpg_rl.algorithms import paper_algorithms
 from mmddpg_rl.errors import ConfigError
+from mmddpg_rl.files import sha256
 from mmddpg_rl.trainer import train
 
 REPS = 200
@@ -197,12 +198,12 @@ def test_vectorised_bootstrap_statistics_equal_rliable():
     x = rng.integers(0, 4, size=(5, 7)).astype(float)  # many ties
     y = rng.integers(0, 4, size=(3, 7)).astype(float)
     y[:, 0] = x[:3, 0]
-    assert report._improvement(x, y) == pytest.approx(rly.probability_of_improvement(x, y))
+    assert report.improvement(x, y) == pytest.approx(rly.probability_of_improvement(x, y))
     boot = report.resample_seeds(x, 50, rng)
     assert boot.shape == (50, 5, 7)
     for b in boot:  # every replicate is whole seeds (rows) of x: one draw for all columns
         assert all((x == row).all(axis=1).any() for row in b)
-    batch = report._improvement(boot, report.resample_seeds(y, 50, rng))
+    batch = report.improvement(boot, report.resample_seeds(y, 50, rng))
     assert batch.shape == (50,) and ((0 <= batch) & (batch <= 1)).all()
 
 
@@ -284,7 +285,7 @@ def synthetic_study(seeds=3, algos=PAPER, envs=("reacher", "pusher")):
                     grid = pd.DataFrame(protocol_grid(env, protocol))
                     f = grid.assign(mean_cost=10 + a + rng.normal(size=len(grid)),
                                     std_cost=1.0, episodes=5)
-                    f = report._check_grid(env, protocol, f, rid)
+                    f = report.check_grid(env, protocol, f, rid)
                     f = pd.concat([pd.DataFrame(dict(env=env, algo=algo, seed=s, run_id=rid),
                                                 index=f.index), f], axis=1)
                     tables.setdefault((env, protocol), []).append(f)
@@ -368,7 +369,7 @@ def test_report_cache_is_per_user_and_checked_against_the_store(report_study, tm
     side = f.with_name(f.name + ".json")
     meta = json.loads(side.read_text())
     f.write_bytes(bad)
-    side.write_text(json.dumps({**meta, "sha256": report._sha256(f), "stamp": 1.5}))
+    side.write_text(json.dumps({**meta, "sha256": sha256(f), "stamp": 1.5}))
     again = report.load_study(uri, study="tiny").tables[("reacher", "mismatch")]
     assert f.read_bytes() == good
     pd.testing.assert_frame_equal(t, again)

@@ -18,36 +18,30 @@ so the probability of improvement is computed on negated costs, i.e.
 """
 
 from .common import (ALGO_LABELS, ALGO_ORDER, ALL_CONFIG_COLUMNS, CURVE_METRIC, DEFAULT_EXPERIMENT,
-                     ENV_ORDER, REFERENCE, _ordered, algo_label, config_label)
+                     ENV_ORDER, REFERENCE, algo_label, config_label, ordered)
 from .loading import (ATTACK_COLUMNS, ATTACK_CONDITIONS, ATTACK_FILES, CURVE_COLUMNS, Study,
-                      _check_grid, _default_cache_dir, _fetch, _sha256, assemble_study,
-                      attack_metrics, attack_run_table, attack_stamp, curve_frame, load_study,
-                      read_table, run_table, search_runs, user_cache_root)
-from .render import (_ci, _md_table, _num, _pm, attack_figure, log_report, make_figures,
-                     markdown, write_report)
+                      assemble_study, attack_metrics, attack_run_table, attack_stamp, check_grid,
+                      curve_frame, fetch, load_study, read_table, run_table, search_runs,
+                      user_cache_root)
+from .render import (attack_figure, fmt_ci, fmt_num, log_report, make_figures, markdown,
+                     md_table, write_report)
 from .schema import ReportConfig, ReportMlflowConfig, register_report_config
-from .statistics import (ATTACK_STATS, Tables, _improvement, _percentile_ci, _rng,
-                         attack_matrix, attack_summary, compute_tables, improvement_interval,
-                         improvement_samples,
-                         iqm_interval, learning_curve, resample_seeds, score_matrix)
+from .statistics import (ATTACK_STATS, Tables, attack_matrix, attack_summary, bootstrap_ci,
+                         compute_tables, improvement, improvement_interval, improvement_samples,
+                         iqm_interval, learning_curve, named_rng, resample_seeds, score_matrix)
 
+#: What other modules use: loading (``load_study``, ``read_table``, ``fetch``, ...), the
+#: statistics (``bootstrap_ci``, ``named_rng``, ``resample_seeds``, ...) and the formatting
+#: (``fmt_num``, ``fmt_ci``, ``md_table``) that the claims share with the report.
 __all__ = [
-    "ALGO_LABELS",
-    "ALGO_ORDER",
-    "ReportConfig",
-    "Study",
-    "Tables",
-    "attack_summary",
-    "compute_tables",
-    "improvement_interval",
-    "improvement_samples",
-    "iqm_interval",
-    "resample_seeds",
-    "learning_curve",
-    "load_study",
-    "log_report",
-    "make_figures",
-    "markdown",
-    "register_report_config",
-    "write_report",
+    "ALGO_LABELS", "ALGO_ORDER", "ALL_CONFIG_COLUMNS", "ATTACK_COLUMNS", "ATTACK_CONDITIONS",
+    "ATTACK_FILES", "ATTACK_STATS", "CURVE_COLUMNS", "CURVE_METRIC", "DEFAULT_EXPERIMENT",
+    "ENV_ORDER", "REFERENCE", "ReportConfig", "ReportMlflowConfig", "Study", "Tables",
+    "algo_label", "assemble_study", "attack_figure", "attack_matrix", "attack_metrics",
+    "attack_run_table", "attack_stamp", "attack_summary", "bootstrap_ci", "check_grid",
+    "compute_tables", "config_label", "curve_frame", "fetch", "fmt_ci", "fmt_num",
+    "improvement", "improvement_interval", "improvement_samples", "iqm_interval",
+    "learning_curve", "load_study", "log_report", "make_figures", "markdown", "md_table",
+    "named_rng", "ordered", "read_table", "register_report_config", "resample_seeds",
+    "run_table", "score_matrix", "search_runs", "user_cache_root", "write_report",
 ]

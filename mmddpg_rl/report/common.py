@@ -22,7 +22,7 @@ def algo_label(algo: str) -> str:
     return ALGO_LABELS.get(algo, algo)
 
 
-def _ordered(names, order) -> list[str]:
+def ordered(names, order) -> list[str]:
     names = set(names)
     return [n for n in order if n in names] + sorted(names - set(order))
 

@@ -17,12 +17,16 @@ import numpy as np
 import pandas as pd
 from mlflow.tracking import MlflowClient
 
+from ..bundle_format import read_table as read_bundled
 from ..config import tracking_uri as default_tracking_uri
+from ..envs import TASKS
 from ..errors import ConfigError, bad_value
 from ..evaluation import PROTOCOLS, across_seeds, config_columns, protocol_grid
 from ..evaluation.attack import CONDITIONS, OUTPUT_TABLES
 from ..evaluation.attack_family import WORST
-from .common import ALGO_ORDER, CURVE_METRIC, DEFAULT_EXPERIMENT, ENV_ORDER, _ordered, config_label
+from ..files import atomic_write_text, sha256, swap_in
+from ..run_tags import attack_metrics, attack_stamp
+from .common import ALGO_ORDER, CURVE_METRIC, DEFAULT_EXPERIMENT, ENV_ORDER, ordered, config_label
 
 
 @dataclass
@@ -70,10 +74,10 @@ class Study:
 
     @property
     def envs(self) -> list[str]:
-        return _ordered(self.runs["env"].unique(), ENV_ORDER)
+        return ordered(self.runs["env"].unique(), ENV_ORDER)
 
     def algos(self, env: str) -> list[str]:
-        return _ordered(self.runs.loc[self.runs["env"] == env, "algo"].unique(), ALGO_ORDER)
+        return ordered(self.runs.loc[self.runs["env"] == env, "algo"].unique(), ALGO_ORDER)
 
     def protocols(self, env: str) -> list[str]:
         return [p for p in PROTOCOLS if (env, p) in self.tables]
@@ -101,8 +105,6 @@ class Study:
                 self.cache_dir / r["run_id"] / "eval" / f"{protocol}_episodes.csv")
             if path.exists():
                 if path.suffix == ".parquet":  # a bundle's: read as a stranger's file
-                    from ..bundle_format import read_table as read_bundled
-
                     f = read_bundled(path, env)
                 else:
                     f = read_table(path)
@@ -128,29 +130,12 @@ _NAME_CHARS = set("abcdefghijklmnopqrstuvwxyz0123456789_")
 ATTACK_RUN_COLUMNS = ["env", "algo", "seed", "run_id", *ATTACK_COLUMNS, "worst_of"]
 
 
-def attack_metrics(metrics: dict) -> dict[str, float]:
-    """The ``eval/attack/...`` entries of a run's metrics (they change when it is attacked
-    again)."""
-    return {k: float(v) for k, v in sorted(metrics.items()) if k.startswith("eval/attack/")}
-
-
-def attack_stamp(metrics: dict) -> str:
-    """A short fingerprint of a run's attack results (``attack_metrics``), ``none`` without
-    any: what a study's ``eval_attack`` tag and the report's cache tie the files to."""
-    found = attack_metrics(metrics)
-    if not found:
-        return "none"
-    return hashlib.sha1(json.dumps(found, sort_keys=True).encode()).hexdigest()[:12]
-
-
 def attack_run_table(raw: pd.DataFrame, env: str, algo: str, seed: int,
                      run_id: str) -> pd.DataFrame:
     """One run's ``eval/attack.csv`` as a row block of ``Study.attack``."""
     missing = [c for c in ATTACK_COLUMNS if c not in raw]
     if missing:
         raise ConfigError(f"run {run_id}: eval/attack.csv lacks columns {missing}")
-    from ..envs import TASKS
-
     task = TASKS.get(env)  # a task of its own config (env=mujoco): its family is its own
     family = [m.name for m in task.family] if task is not None else None
     known = set(ATTACK_CONDITIONS) | {WORST}
@@ -209,11 +194,7 @@ def _default_cache_dir(uri: str) -> Path:
     return user_cache_root() / "report" / key
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
-def _fetch(client: MlflowClient, run_id: str, artifact, cache_dir: Path, stamp=None) -> Path:
+def fetch(client: MlflowClient, run_id: str, artifact, cache_dir: Path, stamp=None) -> Path:
     """The cached copy of one artifact file, downloaded again unless the cached copy is
     what the store holds now.
 
@@ -232,7 +213,7 @@ def _fetch(client: MlflowClient, run_id: str, artifact, cache_dir: Path, stamp=N
         size = dst.stat().st_size
         if (meta.get("stamp") == stamp and meta.get("size") == size
                 and (artifact.file_size is None or artifact.file_size == size)
-                and meta.get("sha256") == _sha256(dst)):
+                and meta.get("sha256") == sha256(dst)):
             return dst
     dst.parent.mkdir(parents=True, exist_ok=True)
     # no tqdm bar per file (MLflow reads this variable at each download); a user's own
@@ -244,11 +225,9 @@ def _fetch(client: MlflowClient, run_id: str, artifact, cache_dir: Path, stamp=N
     try:
         with tempfile.TemporaryDirectory(dir=dst.parent) as tmp:
             local = Path(client.download_artifacts(run_id, artifact.path, tmp))
-            info = {"size": local.stat().st_size, "sha256": _sha256(local), "stamp": stamp}
-            os.replace(local, dst)  # atomic: concurrent readers never see half a file
-            tmp_side = Path(tmp) / "side.json"
-            tmp_side.write_text(json.dumps(info))
-            os.replace(tmp_side, side)
+            info = {"size": local.stat().st_size, "sha256": sha256(local), "stamp": stamp}
+            swap_in(local, dst)  # atomic: concurrent readers never see half a file
+        atomic_write_text(side, json.dumps(info))
     finally:
         if ours:
             os.environ.pop(var, None)
@@ -269,7 +248,7 @@ def search_runs(client: MlflowClient, exp_id: str | list[str], filter_string: st
             return runs
 
 
-def _check_grid(env: str, protocol: str, frame: pd.DataFrame, run_id: str) -> pd.DataFrame:
+def check_grid(env: str, protocol: str, frame: pd.DataFrame, run_id: str) -> pd.DataFrame:
     """Attach ``config``/``config_label``; refuse a table that is not the SPEC §4 grid."""
     cols = config_columns(env, protocol)
     grid = pd.DataFrame(protocol_grid(env, protocol))[cols]
@@ -290,7 +269,7 @@ def _check_grid(env: str, protocol: str, frame: pd.DataFrame, run_id: str) -> pd
 def run_table(env: str, protocol: str, raw: pd.DataFrame, run_id: str, algo: str,
               seed: int) -> pd.DataFrame:
     """One run's ``eval/<protocol>.csv`` as a row block of ``Study.tables``."""
-    frame = _check_grid(env, protocol, raw, run_id)
+    frame = check_grid(env, protocol, raw, run_id)
     for col, value in (("run_id", run_id), ("seed", seed), ("algo", algo), ("env", env)):
         frame.insert(0, col, value)
     return frame
@@ -333,7 +312,7 @@ def load_study(tracking_uri: str | None = None, *, experiment: str = DEFAULT_EXP
     share an (env, algo, seed), the most recent one is kept and the others are named in
     ``Study.notes``. The ``eval/*.csv`` artifacts are cached under ``cache_dir`` (default: a
     per-store folder in this user's cache dir, ``user_cache_root()/report``; a cached file
-    is used only while it is what the store holds, see ``_fetch``).
+    is used only while it is what the store holds, see ``fetch``).
 
     Raises:
         ConfigError: the experiment does not exist, or no run matches (the message names the
@@ -390,19 +369,19 @@ def load_study(tracking_uri: str | None = None, *, experiment: str = DEFAULT_EXP
             if art is None:
                 continue
             stamp = r.data.metrics.get(f"eval/{protocol}/mean_cost")
-            raw = read_table(_fetch(client, run_id, art, cache, stamp))
+            raw = read_table(fetch(client, run_id, art, cache, stamp))
             tables.setdefault((env, protocol), []).append(
                 run_table(env, protocol, raw, run_id, algo, seed))
             have.append(protocol)
             ep = arts.get(f"eval/{protocol}_episodes.csv")
             if ep is not None:
-                episode_files[(run_id, protocol)] = _fetch(client, run_id, ep, cache, stamp)
+                episode_files[(run_id, protocol)] = fetch(client, run_id, ep, cache, stamp)
         if not have:
             notes.append(f"run {run_id}: tagged evaluated but has no eval/<protocol>.csv, left out")
             continue
         art = arts.get("eval/attack.csv")
         if art is not None:
-            raw = read_table(_fetch(client, run_id, art, cache, attack_stamp(r.data.metrics)))
+            raw = read_table(fetch(client, run_id, art, cache, attack_stamp(r.data.metrics)))
             attack.append(attack_run_table(raw, env, algo, seed, run_id))
         # an imported run keeps the id it had where it was trained (mmddpg_rl.bundle)
         rows.append({"env": env, "algo": algo, "seed": seed, "run_id": run_id,

@@ -11,11 +11,15 @@ import pandas as pd
 from mlflow.tracking import MlflowClient
 
 from .. import plots
+from ..bundle_format import versions_of
 from ..config import tracking_uri as default_tracking_uri
+from ..envs import TASKS
 from ..evaluation import across_seeds
-from .common import ALGO_ORDER, DEFAULT_EXPERIMENT, _ordered, algo_label, config_label
+from ..plots import plt
+from ..tracking import ensure_experiment, retry
+from .common import ALGO_ORDER, DEFAULT_EXPERIMENT, ordered, algo_label, config_label
 from .loading import ATTACK_CONDITIONS, Study, search_runs
-from .statistics import Tables, compute_tables
+from .statistics import Tables, compute_tables, score_matrix
 
 
 def attack_figure(tables: Tables, env: str):
@@ -49,13 +53,11 @@ def worst_figure(tables: Tables, env: str):
     """The env's worst case: one panel per bound, one group per algorithm, one bar per
     attacker (the trained attacker, each family member, the worst case), the rise in %
     (mean ± 1 std over seeds); ``None`` without a worst case."""
-    import matplotlib.pyplot as plt
-
     w = tables.worst[tables.worst["env"] == env] if len(tables.worst) else tables.worst
     if w.empty:
         return None
     bounds = sorted(w["bound"].unique())
-    algos = _ordered(w["algo"].unique(), ALGO_ORDER)
+    algos = ordered(w["algo"].unique(), ALGO_ORDER)
     conditions = list(dict.fromkeys(w["condition"]))
     x = np.arange(len(algos))
     width = 0.8 / len(conditions)
@@ -102,15 +104,13 @@ def change_from_nominal(study: Study, env: str) -> dict[str, pd.DataFrame] | Non
     no-force one, per seed (the same seed's policy, the same reset seeds), then mean and std
     over seeds: ``config``, ``mean_cost``, ``std_cost``, ``nominal`` (the across-seed mean
     no-force cost) and the configuration columns. ``None`` without a no-force cell."""
-    from .statistics import score_matrix
-
     c0 = nominal_config(study, env)
     if c0 is None:
         return None
     t = study.tables[(env, "disturbance")]
     grid = t.drop_duplicates("config").sort_values("config").reset_index(drop=True)
     out = {}
-    for algo in _ordered(t["algo"].unique(), ALGO_ORDER):
+    for algo in ordered(t["algo"].unique(), ALGO_ORDER):
         m = score_matrix(study, env, "disturbance", algo)
         d = m - m[:, [c0]]
         f = grid[["config", *_force_columns(grid)]].copy()
@@ -151,7 +151,7 @@ def make_figures(study: Study, tables: Tables) -> dict[str, object]:
     for env in study.envs:
         for protocol in study.protocols(env):
             sub = a[(a["env"] == env) & (a["protocol"] == protocol)]
-            algos = _ordered(sub["algo"].unique(), ALGO_ORDER)
+            algos = ordered(sub["algo"].unique(), ALGO_ORDER)
             per_algo = {algo_label(al): sub[sub["algo"] == al].sort_values("config")
                         for al in algos}
             seeds = sorted({int(s) for s in sub["seeds"]})
@@ -187,7 +187,7 @@ def make_figures(study: Study, tables: Tables) -> dict[str, object]:
         c = c[c["env"] == env]
         if len(c):
             curves = {algo_label(al): c[c["algo"] == al]
-                      for al in _ordered(c["algo"].unique(), ALGO_ORDER)}
+                      for al in ordered(c["algo"].unique(), ALGO_ORDER)}
             fig = plots.learning_curves(curves, env,
                                         metric="training-episode discounted cost")
             fig.axes[0].set_title(f"{env}: training episodes (exploration and the "
@@ -248,7 +248,7 @@ def figure_captions(study: Study, tables: Tables) -> dict[str, str]:
         if len(c):
             nominal = _nominal_eval(tables, env)
             ratios = []
-            for algo in _ordered(c["algo"].unique(), ALGO_ORDER):
+            for algo in ordered(c["algo"].unique(), ALGO_ORDER):
                 last = c[c["algo"] == algo].sort_values("step")["mean"].dropna()
                 if len(last) and nominal.get(algo):
                     ratios.append(f"{algo_label(algo)} {last.iloc[-1] / nominal[algo]:.2g}×")
@@ -285,8 +285,6 @@ def figure_captions(study: Study, tables: Tables) -> dict[str, str]:
 
 
 def _family(env: str):
-    from ..envs import TASKS
-
     task = TASKS.get(env)
     return task.family if task is not None else ()
 
@@ -295,8 +293,6 @@ def _versions_lines(study: Study) -> list[str]:
     """What a bundle records of the installs behind its numbers (nothing for a store)."""
     if not str(study.tracking_uri).startswith("bundle:"):
         return []
-    from ..replay import versions_of
-
     v = versions_of(Path(str(study.tracking_uri)[len("bundle:"):]))
     lines = ["## Versions", ""]
     for what, runs in v["trained"].items():
@@ -314,19 +310,19 @@ def _versions_lines(study: Study) -> list[str]:
 
 
 # =========================================================================== markdown
-def _num(v, digits: int = 2) -> str:
+def fmt_num(v, digits: int = 2) -> str:
     return "—" if v is None or not np.isfinite(v) else f"{v:.{digits}f}"
 
 
 def _pm(m, s) -> str:
-    return _num(m) if s is None or not np.isfinite(s) else f"{_num(m)} ± {_num(s)}"
+    return fmt_num(m) if s is None or not np.isfinite(s) else f"{fmt_num(m)} ± {fmt_num(s)}"
 
 
-def _ci(v, lo, hi, digits: int = 2) -> str:
-    return f"{_num(v, digits)} [{_num(lo, digits)}, {_num(hi, digits)}]"
+def fmt_ci(v, lo, hi, digits: int = 2) -> str:
+    return f"{fmt_num(v, digits)} [{fmt_num(lo, digits)}, {fmt_num(hi, digits)}]"
 
 
-def _md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+def md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
     out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
     return out + [""]
@@ -370,7 +366,7 @@ def markdown(study: Study, tables: Tables, figures: Sequence[str] = (),
     lines += _versions_lines(study)
     runs = study.runs
     lines += ["## Runs", ""]
-    lines += _md_table(["env", "algorithm", "seeds"], [
+    lines += md_table(["env", "algorithm", "seeds"], [
         [env, algo_label(algo), ", ".join(map(str, sorted(
             runs.loc[(runs["env"] == env) & (runs["algo"] == algo), "seed"])))]
         for env in study.envs for algo in study.algos(env)])
@@ -386,9 +382,9 @@ def markdown(study: Study, tables: Tables, figures: Sequence[str] = (),
                          f"{_pm(r['worst_mean_cost'], r['worst_std_cost'])} "
                          f"({r['worst_config_label']})",
                          _pm(r["seed_worst_mean"], r["seed_worst_std"]),
-                         _ci(iq["iqm"], iq["ci_low"], iq["ci_high"])])
+                         fmt_ci(iq["iqm"], iq["ci_low"], iq["ci_high"])])
         lines += ["### Summary", ""]
-        lines += _md_table(["protocol", "algorithm", "seeds", "grid mean ± std",
+        lines += md_table(["protocol", "algorithm", "seeds", "grid mean ± std",
                             "worst configuration: mean ± std (config)",
                             "per-seed worst case: mean ± std", f"IQM [{conf} CI]"], rows)
         notes = [n for protocol in study.protocols(env)
@@ -397,12 +393,12 @@ def markdown(study: Study, tables: Tables, figures: Sequence[str] = (),
         p = tables.improvement[tables.improvement["env"] == env]
         lines += ["### P(MMDDPG better)", ""]
         if len(p):
-            lines += _md_table(
+            lines += md_table(
                 ["protocol", "baseline", "seeds (MMDDPG / baseline)",
                  f"P(cost MMDDPG < cost baseline) [{conf} CI]"],
                 [[r["protocol"], algo_label(r["baseline"]),
                   f"{r['seeds']} / {r['baseline_seeds']}",
-                  _ci(r["probability"], r["ci_low"], r["ci_high"], 3)]
+                  fmt_ci(r["probability"], r["ci_low"], r["ci_high"], 3)]
                  for _, r in p.iterrows()])
         else:
             lines += ["Skipped: needs MMDDPG and at least one baseline on the same protocol.", ""]
@@ -411,7 +407,7 @@ def markdown(study: Study, tables: Tables, figures: Sequence[str] = (),
         a = tables.across_seeds[tables.across_seeds["env"] == env]
         for protocol in study.protocols(env):
             sub = a[a["protocol"] == protocol]
-            algos = _ordered(sub["algo"].unique(), ALGO_ORDER)
+            algos = ordered(sub["algo"].unique(), ALGO_ORDER)
             by = {al: sub[sub["algo"] == al].set_index("config") for al in algos}
             lines += [f"### {protocol}: mean ± std across seeds per configuration", ""]
             rows = []
@@ -419,7 +415,7 @@ def markdown(study: Study, tables: Tables, figures: Sequence[str] = (),
                 rows.append([by[algos[0]].loc[c, "config_label"]]
                             + [_pm(by[al].loc[c, "mean_cost"], by[al].loc[c, "std_cost"])
                                if c in by[al].index else "—" for al in algos])
-            lines += _md_table(["configuration", *map(algo_label, algos)], rows)
+            lines += md_table(["configuration", *map(algo_label, algos)], rows)
         for name in figures:
             if name.endswith(f"_{env}.png"):
                 lines += [f"![{name}]({name})", ""]
@@ -428,7 +424,7 @@ def markdown(study: Study, tables: Tables, figures: Sequence[str] = (),
     if study.notes:
         lines += ["## Runs left out", ""] + [f"- {n}" for n in study.notes] + [""]
     lines += ["## Run ids", ""]
-    lines += _md_table(["env", "algorithm", "seed", "run id"],
+    lines += md_table(["env", "algorithm", "seed", "run id"],
                        [[r["env"], algo_label(r["algo"]), r["seed"],
                          f"`{r.get('source_run_id', r['run_id'])}`"]
                         for env in study.envs for algo in study.algos(env)
@@ -443,7 +439,7 @@ def _attack_lines(tables: Tables, env: str, conf: str) -> list[str]:
         return []
 
     def ci(r, stat, scale=1.0, digits=2):
-        return _ci(scale * r[stat], scale * r[f"{stat}_ci_low"], scale * r[f"{stat}_ci_high"],
+        return fmt_ci(scale * r[stat], scale * r[f"{stat}_ci_low"], scale * r[f"{stat}_ci_high"],
                    digits)
 
     rows = [[f"{r['bound']:g} N", algo_label(r["algo"]), r["seeds"],
@@ -452,7 +448,7 @@ def _attack_lines(tables: Tables, env: str, conf: str) -> list[str]:
              _pm(r["attacker_cost"], r["attacker_cost_std"]),
              ci(r, "attacker_cost"), ci(r, "attacker_rise", 100, 1), ci(r, "random_rise", 100, 1)]
             for _, r in t.iterrows()]
-    return ["### Trained attacker", ""] + _md_table(
+    return ["### Trained attacker", ""] + md_table(
         ["bound", "algorithm", "seeds", "nominal: mean ± std", "random force: mean ± std",
          "trained attacker: mean ± std", f"attacker cost [{conf} CI]",
          f"attacker rise % [{conf} CI]", f"random-force rise % [{conf} CI]"], rows)
@@ -469,10 +465,10 @@ def _worst_lines(tables: Tables, env: str, conf: str) -> list[str]:
         by = g.set_index("condition")
         r = by.loc["worst"]
         rows.append([f"{bound:g} N", algo_label(algo), int(r["seeds"]),
-                     _ci(100 * by.loc["attacker", "rise"], 100 * by.loc["attacker", "rise_ci_low"],
+                     fmt_ci(100 * by.loc["attacker", "rise"], 100 * by.loc["attacker", "rise_ci_low"],
                          100 * by.loc["attacker", "rise_ci_high"], 1)]
-                    + [_num(100 * by.loc[c, "rise"], 1) for c in family]
-                    + [_ci(100 * r["rise"], 100 * r["rise_ci_low"], 100 * r["rise_ci_high"], 1),
+                    + [fmt_num(100 * by.loc[c, "rise"], 1) for c in family]
+                    + [fmt_ci(100 * r["rise"], 100 * r["rise_ci_low"], 100 * r["rise_ci_high"], 1),
                        ", ".join(f"{_condition_label(env, c)} {int(by.loc[c, 'worst_seeds'])}"
                                  for c in conditions[:-1] if by.loc[c, "worst_seeds"])])
     total = w[w["condition"] != "worst"]
@@ -484,7 +480,7 @@ def _worst_lines(tables: Tables, env: str, conf: str) -> list[str]:
             + "; ".join(f"*{m.name.replace('_', ' ')}*: {m.note}" for m in _family(env))
             + f". A family member is the worst case in {beaten} of the {cells} (policy, "
             "bound) cells; the last column says which attacker was each seed's worst case.",
-            ""] + _md_table(
+            ""] + md_table(
         ["bound", "algorithm", "seeds", f"trained attacker [{conf} CI]",
          *[c.replace("_", " ") for c in family], f"worst case [{conf} CI]",
          "worst case is (seeds)"], rows)
@@ -517,8 +513,6 @@ def log_report(files: Sequence[str | Path], *, tracking_uri: str | None = None,
                experiment: str = DEFAULT_EXPERIMENT, name: str = "all") -> str:
     """Log ``files`` under ``report/`` of the run tagged ``study_report=<name>`` (created on
     first use, reused after, so one study has one report run); returns its run id."""
-    from ..tracking import ensure_experiment, retry
-
     uri = default_tracking_uri(tracking_uri)
     client = MlflowClient(tracking_uri=uri)
     exp_id = ensure_experiment(uri, experiment)
@@ -538,7 +532,5 @@ def log_report(files: Sequence[str | Path], *, tracking_uri: str | None = None,
 
 def _axes_of(env: str) -> str:
     """The force components of ``env``'s grid, as its ``std_*`` columns name them."""
-    from ..envs import TASKS
-
     task = TASKS.get(env)
     return ", ".join(task.axis_names) if task is not None else "…"

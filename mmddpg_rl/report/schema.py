@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from typing import Optional
 
 from hydra.core.config_store import ConfigStore
+from omegaconf import OmegaConf
 
 from .common import DEFAULT_EXPERIMENT
 
@@ -36,8 +37,6 @@ class ReportConfig:
 def register_report_config() -> None:
     """The ``report_schema`` node of ``conf/report.yaml``, and its ``study_label`` resolver
     (``${study_label:${study}}``: the study name, ``all`` for null)."""
-    from omegaconf import OmegaConf
-
     ConfigStore.instance().store(name="report_schema", node=ReportConfig)
     OmegaConf.register_new_resolver("study_label", lambda s: "all" if s is None else str(s),
                                     replace=True)

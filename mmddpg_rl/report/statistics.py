@@ -13,19 +13,29 @@ import scipy.stats
 from rliable import metrics as rly
 
 from ..errors import bad_value
+from ..envs import TASKS
 from ..evaluation import across_seeds
-from .common import ALGO_ORDER, ALL_CONFIG_COLUMNS, ENV_ORDER, REFERENCE, _ordered, config_label
+from ..evaluation.attack_family import WORST
+from .common import ALGO_ORDER, ALL_CONFIG_COLUMNS, ENV_ORDER, REFERENCE, ordered, config_label
 from .loading import Study
 
 
-def _rng(seed: int, *names: str) -> np.random.Generator:
+def named_rng(seed: int, *names: str) -> np.random.Generator:
     """A generator that depends on ``seed`` and the names only (not on what else is computed)."""
     key = [zlib.crc32(n.encode()) for n in names]
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
 
 
-def _percentile_ci(samples: np.ndarray, confidence: float) -> tuple[float, float]:
-    lo, hi = np.percentile(samples, [50 * (1 - confidence), 50 * (1 + confidence)])
+def bootstrap_ci(samples: np.ndarray, confidence: float,
+                 method: str = "linear") -> tuple[float, float]:
+    """The central ``confidence`` interval of bootstrap replicates ``samples``: their
+    quantiles at (1 ∓ confidence) / 2, by numpy's quantile ``method`` (``linear``, numpy's
+    default, for the report; the claims pick replicate values, ``inverted_cdf``). The one
+    CI helper of the project. The levels go through ``np.percentile`` in percent, the way
+    the report's published intervals were computed; at every usual confidence (0.95
+    included) they are the same floats as ``(1 ∓ confidence) / 2``."""
+    lo, hi = np.percentile(samples, [50 * (1 - confidence), 50 * (1 + confidence)],
+                           method=method)
     return float(lo), float(hi)
 
 
@@ -50,10 +60,10 @@ def iqm_interval(costs: np.ndarray, *, reps: int, rng: np.random.Generator,
     boot = resample_seeds(costs, reps, rng).reshape(reps, -1)
     # the same 25 % trimmed mean as aggregate_iqm, over every replicate at once
     samples = scipy.stats.trim_mean(boot, proportiontocut=0.25, axis=1)
-    return (point, *_percentile_ci(samples, confidence))
+    return (point, *bootstrap_ci(samples, confidence))
 
 
-def _improvement(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+def improvement(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """``P(X > Y)`` (ties ½) per task, averaged over tasks, for ``[..., runs, tasks]`` batches.
 
     Equal to ``rliable.metrics.probability_of_improvement`` (Mann–Whitney U / (n_x n_y)).
@@ -74,7 +84,7 @@ def improvement_interval(costs_x: np.ndarray, costs_y: np.ndarray, *, reps: int,
     training runs), each jointly across configurations (``resample_seeds``).
     """
     point, samples = improvement_samples(costs_x, costs_y, reps=reps, rng=rng)
-    return (point, *_percentile_ci(samples, confidence))
+    return (point, *bootstrap_ci(samples, confidence))
 
 
 def improvement_samples(costs_x: np.ndarray, costs_y: np.ndarray, *, reps: int,
@@ -86,7 +96,7 @@ def improvement_samples(costs_x: np.ndarray, costs_y: np.ndarray, *, reps: int,
     bx = resample_seeds(sx, reps, rng)
     by = resample_seeds(sy, reps, rng)
     # in blocks: the pairwise comparison is [block, seeds_x, seeds_y, configurations]
-    samples = np.concatenate([_improvement(bx[i:i + 250], by[i:i + 250])
+    samples = np.concatenate([improvement(bx[i:i + 250], by[i:i + 250])
                               for i in range(0, reps, 250)])
     return point, samples
 
@@ -231,16 +241,16 @@ def attack_summary(study: Study, *, reps: int, seed: int, confidence: float) -> 
     replicate: one seed's policy played all three conditions)."""
     a = study.attack
     rows = []
-    for env in _ordered(a["env"].unique(), ENV_ORDER):
+    for env in ordered(a["env"].unique(), ENV_ORDER):
         e = a[a["env"] == env]
         for bound in sorted(e["bound"].unique()):  # bound by bound, algorithms side by side
-            for algo in _ordered(e.loc[e["bound"] == bound, "algo"].unique(), ALGO_ORDER):
+            for algo in ordered(e.loc[e["bound"] == bound, "algo"].unique(), ALGO_ORDER):
                 m = attack_matrix(study, env, algo, bound)
-                boot = resample_seeds(m, reps, _rng(seed, "attack", env, algo, f"{bound:g}"))
+                boot = resample_seeds(m, reps, named_rng(seed, "attack", env, algo, f"{bound:g}"))
                 boot = boot.mean(axis=1)  # [reps, stats]
                 row = {"env": env, "algo": algo, "bound": float(bound), "seeds": len(m)}
                 for j, stat in enumerate(ATTACK_STATS):
-                    lo, hi = _percentile_ci(boot[:, j], confidence)
+                    lo, hi = bootstrap_ci(boot[:, j], confidence)
                     row.update({stat: float(m[:, j].mean()),
                                 f"{stat}_std": (float(m[:, j].std(ddof=1)) if len(m) > 1
                                                 else np.nan),
@@ -259,9 +269,6 @@ WORST_SUMMARY_COLUMNS = ["env", "algo", "bound", "condition", "seeds", "rise", "
 def worst_conditions(study: Study, env: str) -> list[str]:
     """The env's attackers in the report's order: the trained attacker, the task's family
     members (the definition's order), the worst case."""
-    from ..envs import TASKS
-    from ..evaluation.attack_family import WORST
-
     a = study.attack[study.attack["env"] == env]
     have = set(a["condition"])
     task = TASKS.get(env)
@@ -275,29 +282,27 @@ def worst_summary(study: Study, *, reps: int, seed: int, confidence: float) -> p
     attacker's rise (``worst_conditions``): mean over seeds, std, a seed-bootstrap percentile
     CI (seeds resampled jointly across the attackers: one policy played them all) and how
     many seeds' worst case it is."""
-    from ..evaluation.attack_family import WORST
-
     a = study.attack
     rows = []
-    for env in _ordered(a["env"].unique(), ENV_ORDER):
+    for env in ordered(a["env"].unique(), ENV_ORDER):
         e = a[a["env"] == env]
         if not (e["condition"] == WORST).any():
             continue
         conditions = worst_conditions(study, env)
         for bound in sorted(e["bound"].unique()):
-            for algo in _ordered(e.loc[e["bound"] == bound, "algo"].unique(), ALGO_ORDER):
+            for algo in ordered(e.loc[e["bound"] == bound, "algo"].unique(), ALGO_ORDER):
                 g = e[(e["bound"] == bound) & (e["algo"] == algo)]
                 if not (g["condition"] == WORST).any():
                     continue
                 rise = g.pivot_table(index="seed", columns="condition", values="rise")
                 cost = g.pivot_table(index="seed", columns="condition", values="mean")
                 m = rise[conditions].to_numpy(np.float64)
-                boot = resample_seeds(m, reps, _rng(seed, "worst", env, algo, f"{bound:g}"))
+                boot = resample_seeds(m, reps, named_rng(seed, "worst", env, algo, f"{bound:g}"))
                 boot = boot.mean(axis=1)
                 source = g[g["condition"] == WORST].set_index("seed")["worst_of"]
                 source = source.where(~source.str.startswith("attacker_seed"), "attacker")
                 for j, c in enumerate(conditions):
-                    lo, hi = _percentile_ci(boot[:, j], confidence)
+                    lo, hi = bootstrap_ci(boot[:, j], confidence)
                     rows.append({"env": env, "algo": algo, "bound": float(bound),
                                  "condition": c, "seeds": len(m), "rise": float(m[:, j].mean()),
                                  "rise_std": (float(m[:, j].std(ddof=1)) if len(m) > 1
@@ -356,7 +361,7 @@ def compute_tables(study: Study, *, reps: int = 2000, seed: int = 0, confidence:
     across, worst, iqm, imp, curves = [], [], [], [], []
     for env in study.envs:
         for protocol in study.protocols(env):
-            algos = _ordered(study.tables[(env, protocol)]["algo"].unique(), ALGO_ORDER)
+            algos = ordered(study.tables[(env, protocol)]["algo"].unique(), ALGO_ORDER)
             labels = study.tables[(env, protocol)].drop_duplicates("config").set_index("config")
             labels = labels["config_label"]
             matrices = {}
@@ -386,7 +391,7 @@ def compute_tables(study: Study, *, reps: int = 2000, seed: int = 0, confidence:
                     "grid_std": float(grid.std(ddof=ddof)) if ddof else np.nan,
                     "seeds": len(m)})
                 point, lo, hi = iqm_interval(m, reps=reps, confidence=confidence,
-                                             rng=_rng(seed, "iqm", env, protocol, algo))
+                                             rng=named_rng(seed, "iqm", env, protocol, algo))
                 iqm.append({"env": env, "protocol": protocol, "algo": algo, "iqm": point,
                             "ci_low": lo, "ci_high": hi, "seeds": len(m),
                             "configs": m.shape[1]})
@@ -396,7 +401,7 @@ def compute_tables(study: Study, *, reps: int = 2000, seed: int = 0, confidence:
                         continue
                     point, lo, hi = improvement_interval(
                         matrices[reference], matrices[base], reps=reps, confidence=confidence,
-                        rng=_rng(seed, "poi", env, protocol, reference, base))
+                        rng=named_rng(seed, "poi", env, protocol, reference, base))
                     imp.append({"env": env, "protocol": protocol, "algo": reference,
                                 "baseline": base, "probability": point, "ci_low": lo,
                                 "ci_high": hi, "seeds": len(matrices[reference]),
