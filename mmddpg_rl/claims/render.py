@@ -1,0 +1,151 @@
+"""CLAIMS.md: the claims' summary, their statements with CIs and verdicts, the evidence's
+tables, the versions behind the numbers and the rule; and its Hydra schema."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+from hydra.core.config_store import ConfigStore
+
+from .. import report
+from ..bundle_format import CALIBRATION, versions_of
+from ..evaluation import CALIBRATION_RESET_SEED
+from .paper import QUOTES, ClaimsResult, check_claims
+from .rule import AT_THRESHOLD, AT_Z, FLAT_TOL, LEANING, RULE
+from .statistics import DEFAULT_REPS
+
+def _mc_line(res: ClaimsResult) -> str:
+    """How large the bootstrap's Monte Carlo errors are, over every statement's bounds."""
+    stats = [v for c in res.claims for s in c.statements for _, v in s.stats]
+    if not stats:
+        return ""
+    worst = max(stats, key=lambda v: v.mc)
+    width = [v.mc / (v.high - v.low) for v in stats
+             if np.isfinite(v.mc) and np.isfinite(v.high - v.low) and v.high > v.low]
+    at = sum(s.verdict == AT_THRESHOLD for c in res.claims for s in c.statements)
+    return (f"Monte Carlo error of the CI bounds (each bound's standard error over bootstrap "
+            f"draws, from the replicates' order statistics around it; column *MC error*): at "
+            f"most {worst.mc:.2g}, and at most {100 * max(width, default=0):.2g} % of its "
+            f"CI's width. A verdict that a bound moved by {AT_Z:g} such errors would change "
+            f"is marked *{AT_THRESHOLD}* ({at} statement{'' if at == 1 else 's'}); no other "
+            "mark depends on the bootstrap's seed.")
+
+
+def _versions_lines(bundle: Path) -> list[str]:
+    """What the bundle records of the installs behind its numbers (no invented provenance:
+    a run that records none says so)."""
+    v = versions_of(bundle)
+    lines = ["## Versions", ""]
+    for what, runs in v["trained"].items():
+        lines.append(f"- trained and evaluated under: {what} ({len(runs)} runs)"
+                     if what != "not recorded" else
+                     f"- trained and evaluated under: not recorded by the runs ({len(runs)} "
+                     "runs; they were exported before runs recorded their versions)")
+    for e in v["reevaluated"]:
+        ver = ", ".join(f"{k} {x}" for k, x in e["versions"].items())
+        lines.append(f"- {e['env']} {' and '.join(e['protocols'])} tables re-evaluated under "
+                     f"the lock (requirements/lock.txt): {ver}; commit {e['commit'][:12]} "
+                     f"(`{e['command']}`, {len(next(iter(e['changes'].values()))['runs'])} "
+                     "runs)")
+    return lines + [""]
+
+
+def markdown(res: ClaimsResult) -> str:
+    conf = f"{100 * res.boot.confidence:g}%"
+    md = report.md_table
+    lines = [f"# The paper's claims, checked: study `{res.study}`", "",
+             f"From the results bundle `{res.bundle}` by `python recipes/claims.py "
+             f"bundle={res.bundle}` (mmddpg_rl/claims.py). Costs are discounted costs: lower "
+             f"is better. Every value has a {conf} bootstrap CI over training seeds "
+             f"({res.boot.reps} replicates, seed {res.boot.seed}; seeds resampled jointly "
+             "across configurations, each algorithm's independently). Error bar: mean over "
+             "configurations of the across-seed std of per-seed mean costs (the paper's "
+             "error bars). Sensitivity: the mean change of cost from the nominal cost (no force, "
+             "nominal gear and damping), each episode paired with the nominal episode of the "
+             "same reset seed, per seed.", "", _mc_line(res), "",
+             *_versions_lines(res.bundle), "## Verdict rule", "", RULE, "", LEANING, "",
+             "## Summary", ""]
+    lines += md(["claim", "what", "verdict",
+                 "statements: held / contradicted / not resolved / at the threshold"],
+                [[c.key, c.title, f"**{c.verdict}**", c.tally() if c.statements else ""]
+                 for c in res.claims]
+                + [[f"nominal {r['env']}", "our DDPG's nominal cost no worse than SB3 "
+                    "DDPG's (SPEC §6) beyond seed noise", f"**{r['reference'].verdict}**", ""]
+                   for r in res.nominal if r.get("reference")])
+    for c in res.claims:
+        lines += [f"## {c.key}: {c.title}", "", f"> {c.quote}", "",
+                  f"Verdict: **{c.verdict}**", ""]
+        if c.missing:
+            lines += [f"**Not evaluated:** {c.missing}.", ""]
+        if c.flat:
+            lines += [f"**No verdict:** {c.flat}. The statements below compare costs that "
+                      "the grid does not move; they measure nominal performance, not "
+                      "robustness.", ""]
+        lines += [f"- {n}" for n in c.notes] + ([""] if c.notes else [])
+        if c.statements:
+            lines += md(["statement", "statistic", f"value [{conf} CI]", "MC error",
+                         "verdict"],
+                        [[s.text, s.statistic, "; ".join(f"{n} = {v.text()}" for n, v in s.stats),
+                          " ; ".join(f"{v.mc:.1g}" for _, v in s.stats),
+                          s.verdict + (f" ({s.lean})" if s.lean else "")
+                          + (" (" + " or ".join(sorted(s.possible)) + " by the draws)"
+                             if s.verdict == AT_THRESHOLD else "")]
+                         for s in c.statements])
+    lines += ["## Sensitivity per protocol", "",
+              "How far each protocol moves each algorithm's cost from its nominal cost, "
+              "paired by episode (mean over seeds of the grid's mean shift, and of the worst "
+              "configuration's shift; only the episodes whose reset seeds the nominal cell also "
+              "played count: its first 100); range: max − min over configurations of the "
+              "across-seed mean cost. The last column is the protocol's, not the row's: it "
+              f"separates when any algorithm's range reaches {FLAT_TOL:g}.", ""]
+    lines += md(["env", "protocol", "algorithm", "nominal", f"mean shift from nominal [{conf} CI]",
+                 f"worst configuration's shift [{conf} CI]", "range over grid",
+                 "protocol separates?"],
+                [[r["env"], r["protocol"], report.algo_label(r["algo"]), report.fmt_num(r["nominal"], 3),
+                  r["sensitivity"].text(), r["worst"].text(), f"{r['range']:.3g}",
+                  f"no (range < {FLAT_TOL:g})" if r["flat"] else "yes"]
+                 for r in res.sensitivity])
+    lines += ["## Nominal performance vs SB3 DDPG (SPEC §6)", "", f"> {QUOTES['nominal']}",
+              "", "Nominal cost: the mismatch grid's gear = damping = 1 cell (no force). SB3 "
+              "DDPG reference: 50k steps, 5 seeds, 50 episodes (SPEC §6); ours: the study's "
+              "budget, so the check is one-sided: more training may lower the cost. Our DDPG "
+              "is compared on the same episodes as SB3's (nominal, no force, reset seeds "
+              f"{CALIBRATION_RESET_SEED} + i: each run's `{CALIBRATION}`, `recipes/bundle.py calibrate`) where "
+              "the bundle has them, else on the nominal cell's (other reset seeds; the table "
+              "says which). It holds when the CI of our mean minus the reference, widened by "
+              "the reference's own 95 % half-width, does not lie above 0 (higher, worse, is "
+              "contradicted).", ""]
+    rows = []
+    for r in res.nominal:
+        ref = r.get("reference")
+        rows.append([r["env"], report.algo_label(r["algo"]), r["seeds"], r["stat"].text(),
+                     report.fmt_num(r["std"], 3),
+                     f"{ref.mean} ± {ref.std} (n={ref.seeds}); ours on {ref.on} "
+                     f"{ref.ours.text()}; diff {ref.diff.text()}" if ref else "",
+                     f"{ref.verdict}: {ref.relation}" if ref else ""])
+    lines += md(["env", "algorithm", "seeds", f"nominal cost [{conf} CI]", "std over seeds",
+                 "SB3 DDPG 50k", "no worse"], rows)
+    return "\n".join(lines)
+
+
+def write_claims(bundle: str | Path, out: str | Path | None = None, **kwargs) -> Path:
+    res = check_claims(bundle, **kwargs)
+    path = Path(out) if out is not None else Path(bundle) / "CLAIMS.md"
+    path.write_text(markdown(res) + "\n")
+    return path
+
+
+@dataclass
+class ClaimsConfig:
+    bundle: Optional[str] = None  # the results bundle (required)
+    output: Optional[str] = None  # None: <bundle>/CLAIMS.md
+    bootstrap_reps: int = DEFAULT_REPS
+    bootstrap_seed: int = 0
+    confidence: float = 0.95
+
+
+def register_claims_config() -> None:
+    ConfigStore.instance().store(name="claims_schema", node=ClaimsConfig)
