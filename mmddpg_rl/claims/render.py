@@ -11,7 +11,7 @@ import numpy as np
 from hydra.core.config_store import ConfigStore
 
 from .. import report
-from ..bundle_format import CALIBRATION, versions_of
+from ..bundle_format import CALIBRATION
 from ..evaluation import CALIBRATION_RESET_SEED
 from .paper import QUOTES, ClaimsResult, check_claims
 from .rule import AT_THRESHOLD, AT_Z, FLAT_TOL, LEANING, RULE
@@ -35,22 +35,12 @@ def _mc_line(res: ClaimsResult) -> str:
 
 
 def _versions_lines(bundle: Path) -> list[str]:
-    """What the bundle records of the installs behind its numbers (no invented provenance:
-    a run that records none says so)."""
-    v = versions_of(bundle)
-    lines = ["## Versions", ""]
-    for what, runs in v["trained"].items():
-        lines.append(f"- trained and evaluated under: {what} ({len(runs)} runs)"
-                     if what != "not recorded" else
-                     f"- trained and evaluated under: not recorded by the runs ({len(runs)} "
-                     "runs; they were exported before runs recorded their versions)")
-    for e in v["reevaluated"]:
-        ver = ", ".join(f"{k} {x}" for k, x in e["versions"].items())
-        lines.append(f"- {e['env']} {' and '.join(e['protocols'])} tables re-evaluated under "
-                     f"the lock (requirements/lock.txt): {ver}; commit {e['commit'][:12]} "
-                     f"(`{e['command']}`, {len(next(iter(e['changes'].values()))['runs'])} "
-                     "runs)")
-    return lines + [""]
+    """What the bundle records of the installs behind its numbers, in CLAIMS.md's words."""
+    return report.versions_lines(
+        bundle, "runs; they were exported before runs recorded their versions",
+        lambda e, ver, n: (f"- {e['env']} {' and '.join(e['protocols'])} tables re-evaluated "
+                           f"under the lock (requirements/lock.txt): {ver}; commit "
+                           f"{e['commit'][:12]} (`{e['command']}`, {n} runs)"))
 
 
 def markdown(res: ClaimsResult) -> str:

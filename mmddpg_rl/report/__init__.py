@@ -24,7 +24,7 @@ from .loading import (ATTACK_COLUMNS, ATTACK_CONDITIONS, ATTACK_FILES, CURVE_COL
                       curve_frame, fetch, load_study, read_table, run_table, search_runs,
                       user_cache_root)
 from .render import (attack_figure, fmt_ci, fmt_num, log_report, make_figures, markdown,
-                     md_table, write_report)
+                     md_table, versions_lines, write_report)
 from .schema import ReportConfig, ReportMlflowConfig, register_report_config
 from .statistics import (ATTACK_STATS, Tables, attack_matrix, attack_summary, bootstrap_ci,
                          compute_tables, improvement, improvement_interval, improvement_samples,
@@ -43,5 +43,6 @@ __all__ = [
     "improvement", "improvement_interval", "improvement_samples", "iqm_interval",
     "learning_curve", "load_study", "log_report", "make_figures", "markdown", "md_table",
     "named_rng", "ordered", "read_table", "register_report_config", "resample_seeds",
-    "run_table", "score_matrix", "search_runs", "user_cache_root", "write_report",
+    "run_table", "score_matrix", "search_runs", "user_cache_root", "versions_lines",
+    "write_report",
 ]

@@ -3,7 +3,7 @@ MLflow."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -289,24 +289,35 @@ def _family(env: str):
     return task.family if task is not None else ()
 
 
-def _versions_lines(study: Study) -> list[str]:
-    """What a bundle records of the installs behind its numbers (nothing for a store)."""
-    if not str(study.tracking_uri).startswith("bundle:"):
-        return []
-    v = versions_of(Path(str(study.tracking_uri)[len("bundle:"):]))
+def versions_lines(bundle: Path, unrecorded: str, reevaluated: Callable[[dict, str, int], str]
+                   ) -> list[str]:
+    """``## Versions``: what ``bundle`` records of the installs behind its numbers, no
+    invented provenance (runs that record none: ``(<n> <unrecorded>)``); each re-evaluation
+    worded by ``reevaluated(entry, versions, runs)``. The report and CLAIMS.md were
+    published with their own wording, which this keeps."""
+    v = versions_of(bundle)
     lines = ["## Versions", ""]
     for what, runs in v["trained"].items():
         lines.append(f"- trained and evaluated under: {what} ({len(runs)} runs)"
                      if what != "not recorded" else
                      f"- trained and evaluated under: not recorded by the runs ({len(runs)} "
-                     "runs, exported before runs recorded their versions)")
+                     f"{unrecorded})")
     for e in v["reevaluated"]:
         ver = ", ".join(f"{k} {x}" for k, x in e["versions"].items())
-        n = len(next(iter(e["changes"].values()))["runs"])
-        lines.append(f"- {e['env']} {' and '.join(e['protocols'])} tables re-evaluated "
-                     f"({n} runs) under the lock (requirements/lock.txt): {ver}; commit "
-                     f"{e['commit'][:12]}, `{e['command']}`")
+        lines.append(reevaluated(e, ver, len(next(iter(e["changes"].values()))["runs"])))
     return lines + [""]
+
+
+def _versions_lines(study: Study) -> list[str]:
+    """What a bundle records of the installs behind its numbers (nothing for a store)."""
+    if not str(study.tracking_uri).startswith("bundle:"):
+        return []
+    return versions_lines(
+        Path(str(study.tracking_uri)[len("bundle:"):]),
+        "runs, exported before runs recorded their versions",
+        lambda e, ver, n: (f"- {e['env']} {' and '.join(e['protocols'])} tables re-evaluated "
+                           f"({n} runs) under the lock (requirements/lock.txt): {ver}; commit "
+                           f"{e['commit'][:12]}, `{e['command']}`"))
 
 
 # =========================================================================== markdown
