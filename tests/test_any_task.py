@@ -160,6 +160,51 @@ def test_tasks_without_a_kernel_evaluate_on_plain_gymnasium_and_stop_at_terminat
         evaluate(actor, "hopper", "wind")
 
 
+def test_the_trained_attacker_and_the_family_play_a_task_without_a_kernel():
+    """Hopper: no kernel, episodes that terminate, a positive reward. The attacker trains
+    through early ends (the bootstrap masked at termination only), its evaluation episodes
+    stop where they end (as the plain runner's), and the worst case is at least every
+    member's and the attacker's cost."""
+    from mmddpg_rl.evaluation.attack import AttackSettings, attack, attack_table, td_target
+    from mmddpg_rl.evaluation.physics import GymnasiumBatch, make_physics
+
+    task = TASKS["hopper"]
+    assert isinstance(make_physics(task, 2), GymnasiumBatch)
+    torch.manual_seed(0)
+    env = make_gym_env(task)
+    actor = make_actor(env.observation_space.shape[0], env.action_space.low,
+                       env.action_space.high, out_key=("user", "action"), hidden=(32, 32))
+    s = AttackSettings(steps=300, learning_starts=100, batch_size=16, episodes=3,
+                       attacker_seeds=(0,), hidden=(32, 32))
+    r = attack("hopper", [actor], bound=5.0, settings=s)
+    again = attack("hopper", [actor], bound=5.0, settings=s)
+    assert r.episodes.equals(again.episodes)  # same arguments, same numbers
+    ends = r.train_curve["step"].to_numpy()
+    assert len(ends) > 1 and np.all(np.diff(ends) > 0)
+    assert np.any(np.diff(np.concatenate([[0], ends])) < task.max_episode_steps)
+    e = r.episodes
+    nominal = e[e.condition == "nominal"].sort_values("episode")
+    for i, row in enumerate(nominal.itertuples()):  # the protocol's episodes, played by hand
+        want, _ = _hand_episode(actor, task, int(row.reset_seed), 1.0, 1.0)
+        assert row.cost == pytest.approx(want, abs=1e-6), i
+    worst = e[e.condition == "worst"].groupby("policy")["cost"].mean()
+    for cond in ["attacker", *(m.name for m in task.family)]:
+        assert worst[0] >= e[e.condition == cond]["cost"].mean() - 1e-12, cond
+    table = attack_table([r])
+    assert (table[table.condition == "worst"]["rise"] >= table[table.condition == "attacker"]
+            ["rise"].to_numpy() - 1e-12).all()  # a rise means more cost here too (cost < 0)
+
+    # the bootstrap stops at termination, hand-computed: y = c + γ·(1 − terminated)·Q'
+    from tensordict import TensorDict
+
+    b = TensorDict({"cost": torch.tensor([1.0, 2.0]),
+                    "terminated": torch.tensor([True, False])}, batch_size=[2])
+    y = td_target(b, torch.tensor([10.0, 10.0]), 0.5)
+    assert torch.equal(y, torch.tensor([1.0, 7.0]))
+    assert torch.equal(td_target(b.exclude("terminated"), torch.tensor([10.0, 10.0]), 0.5),
+                       torch.tensor([6.0, 7.0]))  # Reacher, Pusher: no termination stored
+
+
 def test_mmddpg_divides_by_the_size_of_the_cost_mean_where_rewards_are_positive():
     from mmddpg_rl.algorithms.mmddpg import denominator
 

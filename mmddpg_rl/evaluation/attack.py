@@ -8,8 +8,8 @@ user's discounted cost while the user policy stays frozen and deterministic, the
 user against μ's deterministic, state-dependent force.
 
 The attacker is the adversary half of RARL (SPEC §3) with the user fixed: a critic
-``Q(s, w)`` on the user's cost, ``y = c + γ·Q'(s', μ'(s'))`` (the tasks never terminate; a
-time limit keeps bootstrapping, as in training), ½·MSE; the actor ascends ``Q(s, μ(s))``
+``Q(s, w)`` on the user's cost, ``y = c + γ·(1 − terminated)·Q'(s', μ'(s'))`` (a time
+limit keeps bootstrapping, as in training; Reacher and Pusher never terminate), ½·MSE; the actor ascends ``Q(s, μ(s))``
 through the frozen critic; OU exploration in units of the bound; soft targets. Rates, τ, γ,
 activations and the OU settings are the paper's (``AlgoConfig``, Table II): critic 1e-3,
 attacker 1e-4 (the paper's adversary rate), τ = 0.005, γ = 0.99. The networks are [128,
@@ -22,7 +22,11 @@ process: their networks are stacked (``TensorDict.from_modules``) and run under
 buffer holds every instance's transitions side by side (a minibatch draws the same time
 indices for every instance; the instances' data differ, so their updates are still their
 own). Nothing of a user policy is trained or changed: its parameters are copied, detached,
-into the stack and read only.
+into the stack and read only. A task without a batched kernel (``physics.has_kernel``:
+several pushed bodies, early termination, another model) is stepped by
+``physics.GymnasiumBatch``, one Gymnasium instance per simulation (slower, the same
+protocol); there an instance whose episode terminates restarts at the next step, and an
+evaluation episode that terminates scores its discounted cost up to the step it ended.
 
 Evaluation: ``episodes`` episodes per instance with the reset seeds of the robustness
 protocols' scheme (``sampling.episode_draws(seed, episodes)``), played three ways on the
@@ -62,7 +66,7 @@ from ..files import atomic_path
 from ..models import functional_forward, linear_weight_keys, make_actor, make_critic
 from ..seed_batch import network_view, seed_stack
 from .grids import GAMMA
-from .physics import BatchedMujoco
+from .physics import has_kernel, make_physics
 from .rollout import discounted_cost
 from .sampling import check_seed, episode_draws, episode_rng
 from .attack_family import WORST, FamilyForces, family_conditions, with_worst
@@ -88,12 +92,20 @@ def default_bounds(env) -> tuple[float, ...]:
 
 def attack_table(results: Sequence["AttackResult"]) -> pd.DataFrame:
     """One row per (bound, policy, condition) of several attacks of the same policies, with
-    ``rise``: the condition's mean cost over the policy's nominal mean cost, minus one."""
+    ``rise``: the condition's mean cost over the policy's nominal mean cost, minus one.
+    Where the nominal cost is negative (a task whose rewards are positive: cost = −reward)
+    it is the change over ``|nominal|``, so that a rise still means more cost."""
     table = pd.concat([r.summary() for r in results], ignore_index=True)
     nominal = table[table.condition == "nominal"].set_index(["bound", "policy"])["mean"]
-    table["rise"] = [row["mean"] / nominal[(row.bound, row.policy)] - 1
+    table["rise"] = [_rise(row["mean"], nominal[(row.bound, row.policy)])
                      for _, row in table.iterrows()]
     return table
+
+
+def _rise(mean: float, nominal: float) -> float:
+    if nominal > 0:
+        return mean / nominal - 1  # the published tables' own arithmetic
+    return (mean - nominal) / abs(nominal)
 
 
 @dataclass(frozen=True)
@@ -352,18 +364,29 @@ def _attack(task, user_nets, obs_dim: int, bound: float, s: AttackSettings, prog
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(s.steps), batch_size=s.batch_size)
     rng = np.random.default_rng([*s.attacker_seeds, P])  # training resets, random phase
     torch.manual_seed(int(rng.integers(2**31)))  # the OU draws and the buffer's sampling
-    physics = BatchedMujoco(task, n, nthread=physics_threads)
+    physics = make_physics(task, n, nthread=physics_threads)
     T = task.max_episode_steps
 
     def user_actions(obs: torch.Tensor) -> np.ndarray:
         with torch.no_grad():
             return users_stack(users_stack.params, obs.unsqueeze(1)).squeeze(1).numpy()
 
+    # Each instance's episode ends at the time limit or, on a task that terminates, when it
+    # terminates; it restarts at the next step. On the kernel tasks nothing terminates, so
+    # every episode ends at T together and all restart on one draw (the published attacks).
     curve, ep_costs, obs, ou_state = [], np.zeros((n, T)), None, {}
+    elapsed, episode_no = np.zeros(n, np.int64), np.zeros(n, np.int64)
+    done, last = np.ones(n, bool), np.full(n, np.nan)
+    rows_n = np.arange(n)
     for step in range(s.steps):
-        t = step % T
-        if t == 0:
+        fresh = done
+        if done.all():
             obs = physics.reset(rng.integers(0, 2**31, size=n), None, np.ones(n), np.ones(n))
+        elif done.any():
+            which = np.flatnonzero(done)
+            obs = physics.reset_some(which, rng.integers(0, 2**31, size=len(which)))
+        elapsed[fresh] = 0
+        ep_costs[fresh] = 0.0
         o = torch.from_numpy(obs.astype(np.float32))
         if step < s.learning_starts:
             w = torch.from_numpy(rng.uniform(-bound, bound, size=(n, d)).astype(np.float32))
@@ -371,33 +394,56 @@ def _attack(task, user_nets, obs_dim: int, bound: float, s: AttackSettings, prog
             with torch.no_grad():
                 mu = actor(actor.params, o.unsqueeze(1)).squeeze(1)
             td = TensorDict({"observation": o, ADVERSARY_ACTION: mu, **ou_state,
-                             "is_init": torch.full((n, 1), t == 0)}, batch_size=[n])
+                             "is_init": torch.from_numpy(fresh.copy()).unsqueeze(-1)},
+                            batch_size=[n])
             td = noise(td)  # the OU state travels from step to step, as in a collector
             ou_state = {k: td.get(k) for k in noise.state_keys}
             w = td.get(ADVERSARY_ACTION)
         physics.set_forces(w.numpy().astype(np.float64))
         next_obs, cost = physics.step(user_actions(o))
-        ep_costs[:, t] = cost
-        buffer.extend(TensorDict({
-            "observation": o, "force": w, "cost": torch.from_numpy(cost.astype(np.float32)),
-            "next_observation": torch.from_numpy(next_obs.astype(np.float32)),
-        }, batch_size=[n]).unsqueeze(0))
+        terminated = getattr(physics, "terminated", None)  # BatchedMujoco: never
+        terminated = np.zeros(n, bool) if terminated is None else terminated[:n].copy()
+        ep_costs[rows_n, elapsed] = cost
+        elapsed += 1
+        row = {"observation": o, "force": w, "cost": torch.from_numpy(cost.astype(np.float32)),
+               "next_observation": torch.from_numpy(next_obs.astype(np.float32))}
+        if task.terminates:  # the bootstrap stops at termination, never at the time limit
+            row["terminated"] = torch.from_numpy(terminated)
+        buffer.extend(TensorDict(row, batch_size=[n]).unsqueeze(0))
         obs = next_obs
-        if t == T - 1:
-            curve.append(discounted_cost(ep_costs, a.gamma))
+        done = terminated | (elapsed >= T)
+        if done.all():
+            ended = discounted_cost(ep_costs, a.gamma)
+            curve += [(i, int(episode_no[i]), step + 1, ended[i]) for i in range(n)]
+            last[:] = ended
+        elif done.any():
+            for i in np.flatnonzero(done):
+                c = float(discounted_cost(ep_costs[i:i + 1], a.gamma)[0])
+                curve.append((int(i), int(episode_no[i]), step + 1, c))
+                last[i] = c
+        episode_no[done] += 1
         if step >= s.learning_starts:
             _update(buffer.sample().transpose(0, 1), actor, critic, targets,
                     opt_actor, opt_critic, a)
         if progress is not None and (step + 1) % 1000 == 0 and curve:
-            progress(step + 1, float(np.mean(curve[-1])))
+            progress(step + 1, float(np.nanmean(last)))
 
     train_curve = pd.DataFrame([
         {"instance": i, "policy": i // S, "attacker_seed": s.attacker_seeds[i % S],
-         "episode": k, "step": (k + 1) * T, "cost": c[i]}
-        for k, c in enumerate(curve) for i in range(n)])
+         "episode": k, "step": at, "cost": c}
+        for i, k, at, c in curve])
     episodes = _evaluate(task, user_nets, users_stack, actor, n, S, bound, s,
                          physics_threads)
     return AttackResult(task.name, bound, episodes, train_curve, attacker=actor)
+
+
+def td_target(b: TensorDict, q_next: torch.Tensor, gamma: float) -> torch.Tensor:
+    """``y = c + γ·(1 − terminated)·Q'(s', μ'(s'))``: the bootstrap stops at termination and
+    never at the time limit. Rows without ``terminated`` (Reacher and Pusher, which never
+    terminate, store none) take ``c + γ·Q'``, the published attacks' arithmetic."""
+    if "terminated" in b.keys():
+        q_next = q_next * (~b["terminated"]).to(q_next.dtype)
+    return b["cost"] + gamma * q_next
 
 
 def _update(b: TensorDict, actor: _Stack, critic: _Stack, targets: dict, opt_actor,
@@ -408,7 +454,7 @@ def _update(b: TensorDict, actor: _Stack, critic: _Stack, targets: dict, opt_act
     obs, w, nobs = b["observation"], b["force"], b["next_observation"]
     with torch.no_grad():
         q_next = critic(targets["critic"], nobs, actor(targets["actor"], nobs)).squeeze(-1)
-        y = b["cost"] + a.gamma * q_next  # no termination in these tasks
+        y = td_target(b, q_next, a.gamma)
     q = critic(critic.params, obs, w).squeeze(-1)
     loss_critic = 0.5 * (q - y).pow(2).mean(-1).sum()
     opt_critic.zero_grad(set_to_none=True)
@@ -424,8 +470,10 @@ def _update(b: TensorDict, actor: _Stack, critic: _Stack, targets: dict, opt_act
         targets["actor"].lerp_(actor.params.data, a.tau)
 
 
-#: Most simulations one evaluation engine steps at once (the rows of one chunk of episodes).
+#: Most simulations one evaluation engine steps at once (the rows of one chunk of episodes);
+#: on a task without a kernel, one Gymnasium instance each, so fewer.
 EVAL_ROWS = 1024
+GYM_ROWS = 64
 
 
 def _evaluate(task, user_nets, users_stack: _Stack, actor: _Stack, n: int, S: int,
@@ -528,8 +576,9 @@ def _play(task, users: _Stack, k: int, force, reset_seeds: np.ndarray,
     ``force(obs [k, chunk, obs], episode indices, t, physics)`` gives the forces of every
     row (``physics``: the engine, for a force computed from its state)."""
     episodes, T = len(reset_seeds), task.max_episode_steps
-    chunk = max(1, min(episodes, EVAL_ROWS // k))
-    physics = BatchedMujoco(task, k * chunk, nthread=physics_threads)
+    chunk = max(1, min(episodes, (EVAL_ROWS if has_kernel(task) else GYM_ROWS) // k))
+    # an episode that terminates early scores 0 from then on (GymnasiumBatch.step)
+    physics = make_physics(task, k * chunk, nthread=physics_threads)
     out = np.empty((k, episodes))
     for start in range(0, episodes, chunk):
         eps = np.arange(start, min(start + chunk, episodes))

@@ -59,7 +59,6 @@ class FamilyForces:
                               body_id(m, m.body) if m.body else -1) for m in self.members}
         self.axes = [list(site.axis_ids) for site in task.forces]
         self.force_dim = task.force_dim
-        self._xpos = physics.batch.bind("xpos")
         self.physics = physics
         self._prev: np.ndarray | None = None
 
@@ -87,7 +86,7 @@ class FamilyForces:
         if t == 0:
             self._prev = None
             return np.zeros((n, self.force_dim))  # no state observed through the engine yet
-        xpos = np.array(self._xpos[:n])
+        xpos = np.array(self.physics.body_positions())
         d = self.direction(member, xpos)
         self._prev = xpos
         return np.concatenate([bound * np.sign(d[:, ax]) for ax in self.axes], axis=1)

@@ -186,6 +186,10 @@ class BatchedMujoco:
         """Episodes started by the last ``reset`` (simulations ``0..running-1``)."""
         return self._n
 
+    def body_positions(self) -> np.ndarray:
+        """``xpos`` of the running episodes, ``[running, nbody, 3]`` (a view)."""
+        return self._xpos[: self._n]
+
     @property
     def xfrc_applied(self) -> np.ndarray:
         """The ``[num_envs, nbody, 6]`` applied wrenches of the batch (read only here)."""
@@ -242,3 +246,104 @@ class BatchedMujoco:
         obs = self.kernel.observe(self._qpos[:n], self._qvel[:n], xpos)
         # SPEC §1 / the env layer: cost = -reward
         return obs, -self.kernel.reward(xpos, action)
+
+
+class GymnasiumBatch:
+    """``BatchedMujoco``'s interface (``reset``, ``set_forces``, ``step``, ``running``,
+    ``model``) over one ``make_gym_env`` instance per simulation, stepped in a Python loop:
+    the engine of a task without a batched kernel (slower by about the engine's speed-up).
+
+    It plays what the kernel tasks never do: several pushed bodies (the force vector is the
+    task's ``force_dim`` components across its sites, as the env's ``step`` takes it) and
+    episodes that end early. ``terminated`` (``[running]``) says which episodes have ended;
+    an ended episode is not stepped again and its later costs are 0, so a discounted sum
+    over the steps stops where the episode did. ``reset_some`` restarts chosen episodes.
+    """
+
+    def __init__(self, task: TaskSpec, num_envs: int, *, nthread: int | None = None):
+        self.task = task
+        self.num_envs = num_envs
+        self.envs = [make_gym_env(task) for _ in range(num_envs)]
+        first = self.envs[0]
+        self.force_dim = task.force_dim
+        self.obs_dim = first.observation_space.shape[0]
+        self.act_dim = first.action_space.shape[0]
+        self._forces = np.zeros((num_envs, self.force_dim))
+        self._obs = np.zeros((num_envs, self.obs_dim))
+        self.terminated = np.zeros(num_envs, bool)
+        self._n = 0
+
+    def model(self, i: int) -> mujoco.MjModel:
+        return self.envs[i].unwrapped.model
+
+    @property
+    def running(self) -> int:
+        return self._n
+
+    def _reset_one(self, i: int, seed: int, scales=(1.0, 1.0, 1.0, 1.0)) -> None:
+        env = self.envs[i]
+        env.set_mismatch(scales[0], scales[1], mass_scale=scales[2], friction_scale=scales[3])
+        self._obs[i] = env.reset(seed=int(seed))[0]
+        self.terminated[i] = False
+
+    def reset(self, reset_seeds, forces, gear_scales, damping_scales, mass_scales=None,
+              friction_scales=None) -> np.ndarray:
+        n = len(reset_seeds)
+        if not 1 <= n <= self.num_envs:
+            raise ValueError(f"{n} episodes do not fit {self.num_envs} envs")
+        ones = np.ones(n)
+        scales = [np.asarray(v if v is not None else ones, np.float64)
+                  for v in (gear_scales, damping_scales, mass_scales, friction_scales)]
+        for i in range(n):
+            self._reset_one(i, reset_seeds[i], tuple(float(v[i]) for v in scales))
+        self._forces[:] = 0.0
+        if forces is not None:
+            self._forces[:n] = forces
+        self._n = n
+        return self._obs[:n].copy()
+
+    def reset_some(self, which: np.ndarray, reset_seeds) -> np.ndarray:
+        """Restart episodes ``which`` (nominal model, no force) with ``reset_seeds``; the
+        observations of every running episode."""
+        for i, seed in zip(which, reset_seeds):
+            self._reset_one(int(i), seed)
+            self._forces[i] = 0.0
+        return self._obs[: self._n].copy()
+
+    def set_forces(self, forces: np.ndarray) -> None:
+        self._forces[: self._n] = forces
+
+    def body_positions(self) -> np.ndarray:
+        """``xpos`` of the running episodes, ``[running, nbody, 3]``."""
+        return np.stack([env.unwrapped.data.xpos for env in self.envs[: self._n]])
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n = self._n
+        cost = np.zeros(n)
+        for i in range(n):
+            if self.terminated[i]:
+                continue
+            obs, reward, terminated, _, _ = self.envs[i].step(action[i], self._forces[i])
+            self._obs[i], cost[i] = obs, -reward
+            self.terminated[i] = terminated
+        return self._obs[:n].copy(), cost
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
+def has_kernel(task: TaskSpec) -> bool:
+    """Whether ``BatchedMujoco`` can play ``task``: a kernel for its model, one pushed body
+    whose axes start at x (the engine writes ``xfrc_applied[body, :d]``), no termination."""
+    site = task.forces[0]
+    return (task.gym_id in _TASK_KERNELS and len(task.forces) == 1 and not task.terminates
+            and "xyz".startswith(site.axes))
+
+
+def make_physics(task: TaskSpec, num_envs: int, *, nthread: int | None = None):
+    """The batched engine where ``task`` has a kernel (:func:`has_kernel`), else the
+    plain-Gymnasium one; both have ``BatchedMujoco``'s interface."""
+    if has_kernel(task):
+        return BatchedMujoco(task, num_envs, nthread=nthread)
+    return GymnasiumBatch(task, num_envs, nthread=nthread)

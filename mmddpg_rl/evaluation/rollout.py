@@ -22,7 +22,7 @@ from tensordict.nn import InteractionType, set_interaction_type
 from ..envs import USER_ACTION, TaskSpec, make_gym_env
 from ..errors import ConfigError
 from .grids import GAMMA
-from .physics import BatchedMujoco
+from .physics import BatchedMujoco, has_kernel  # noqa: F401  (has_kernel: public here too)
 
 
 def discounted_cost(costs, gamma: float = GAMMA) -> np.ndarray:
@@ -227,16 +227,6 @@ class GymnasiumRunner:
                 obs[i], costs[i, t] = o, -reward
                 alive[i] = not terminated
         return costs
-
-
-def has_kernel(task: TaskSpec) -> bool:
-    """Whether ``BatchedMujoco`` can play ``task``: a kernel for its model, one pushed body
-    whose axes start at x (the engine writes ``xfrc_applied[body, :d]``), no termination."""
-    from .physics import _TASK_KERNELS
-
-    site = task.forces[0]
-    return (task.gym_id in _TASK_KERNELS and len(task.forces) == 1 and not task.terminates
-            and "xyz".startswith(site.axes))
 
 
 def make_runner(task: TaskSpec, num_envs: int, *, adversary_force: bool,
