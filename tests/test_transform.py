@@ -3,8 +3,8 @@
 
 Same seed, same user actions and forces: the two paths must give the same observations,
 rewards, costs and done flags bit for bit (Reacher, Pusher, and Hopper's early termination);
-the published policies' calibration episodes replayed on the transform path give the bundled
-costs. Everything runs on CPU in seconds.
+the published policies' calibration, force-grid and mismatch episodes replayed on the
+transform path give the bundled costs. Everything runs on CPU in seconds.
 """
 
 from __future__ import annotations
@@ -432,3 +432,47 @@ def test_a_pickled_env_finds_its_own_model_and_applies_the_mismatch_once():
     assert theirs.gym_env.model is not ours.gym_env.model
     np.testing.assert_array_equal(theirs.gym_env.model.actuator_gear[:, 0], [400.0, 400.0])
     np.testing.assert_array_equal(ours.gym_env.model.actuator_gear[:, 0], [400.0, 400.0])
+
+
+@pytest.mark.parametrize("protocol", ["disturbance", "mismatch"])
+@pytest.mark.parametrize("name", PAPER)
+def test_published_force_and_mismatch_episodes_replay_on_transform_path(name, protocol):
+    """The paper protocols' episodes of a published policy, played on the transform path:
+    the planned force as the adversary's action on every step (the batched engine writes it
+    once at the reset; nothing else writes ``xfrc_applied``, so both apply it on every
+    step), the planned gear and damping scales as the transform's mismatch. A few rows per
+    table, the bundled costs to 1e-6."""
+    from mmddpg_rl.bundle import load_user_actor, run_table
+    from mmddpg_rl.evaluation import plan_episodes
+    from mmddpg_rl.evaluation.rollout import _act, policy_mode
+
+    task = task_spec(name)
+    actor, _ = load_user_actor("results/paper", name, "ddpg", 0)
+    table = run_table("results/paper", name, "ddpg", 0, f"{protocol}_episodes.parquet")
+    plan = plan_episodes(name, protocol, episodes=int(table["episode"].max()) + 1, seed=0)
+    plan = plan.set_index(["config", "episode"])
+    cols = ["force_x", "force_y", "force_z"][:task.force_dim]
+    cpu = torch.device("cpu")
+
+    def policy(td):
+        td.set(USER_ACTION, torch.from_numpy(_act(actor, td["observation"][None], cpu)[0]))
+        if protocol == "disturbance":
+            td.set(ADVERSARY_ACTION, force)
+        return td
+
+    rows = np.linspace(0, len(table) - 1, 3).astype(int)
+    with policy_mode(actor, 1):
+        for i in rows:
+            row = table.iloc[i]
+            p = plan.loc[(row.config, row.episode)]
+            assert p.reset_seed == row.reset_seed
+            force = torch.tensor([float(p[c]) for c in cols], dtype=torch.float64)
+            env = make_transform_env(task, adversary_force=protocol == "disturbance",
+                                     gear_scale=float(p.gear_scale),
+                                     damping_scale=float(p.damping_scale))
+            td = env.reset(seed=int(row.reset_seed))
+            r = env.rollout(10_000, policy, tensordict=td, auto_reset=False)
+            env.close()
+            c = r["next", "cost"].squeeze(-1).double().numpy()
+            cost = float((c * 0.99 ** np.arange(len(c))).sum())
+            assert abs(cost - row.discounted_cost) < 1e-6, (i, cost, row.discounted_cost)
