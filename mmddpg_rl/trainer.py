@@ -16,7 +16,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 from pathlib import Path
 
@@ -128,8 +128,8 @@ def _train(runs: LoneRun | SeedBatch, hook: LoopHook | None = None,
                     for m, (state, meta, rows) in zip(
                         members, runs.checkpoints(loss, optimizer, env, buffer, device))]
 
-        _drive(cfg, env, learner, members, counters, checkpoint, first, stop,
-               member_actor=lambda i: runs.member_actor(algo, loss, i), hook=hook)
+        _drive(_Session(cfg, learner, members, counters, checkpoint, stop, hook), env, first,
+               member_actor=lambda i: runs.member_actor(algo, loss, i))
     except Terminated as exc:
         stop.outcome = str(exc)  # said before a handed-on signal's handler exits
         raise
@@ -179,9 +179,10 @@ class Learner:
                           seeds=self.seeds)
 
 
-def _drive(cfg, env, learner: Learner, members: list[Member], counters: Counters, checkpoint,
-           resume_state, stop: "_StopRequest", member_actor,
-           hook: LoopHook | None = None) -> None:
+def _drive(s: "_Session", env, resume_state, member_actor) -> None:
+    """Collect and update until ``total_steps``, then the final checkpoint, the evaluation
+    at the end (if asked) and the runs' end; every way out ends every member's run."""
+    cfg, learner, members, counters = s.cfg, s.learner, s.members, s.counters
     remaining = cfg.total_steps - counters.step
     seeds = ",".join(str(m.cfg.seed) for m in members)
     progress = Progress(cfg.total_steps, counters.step, cfg.progress,
@@ -191,6 +192,7 @@ def _drive(cfg, env, learner: Learner, members: list[Member], counters: Counters
     # a GPU run: policy and replay on the GPU, the env's TensorDicts moved there by the env
     placement = {} if device.type == "cpu" else dict(device=device, storing_device=device)
     guard = FiniteGuard(learner, members, cfg)
+    checkpoint, stop = s.checkpoint, s.stop
 
     def finite_checkpoint(final: bool = False) -> list[Path]:
         guard.check_parameters(counters)  # a non-finite network never reaches a checkpoint
@@ -208,8 +210,7 @@ def _drive(cfg, env, learner: Learner, members: list[Member], counters: Counters
             )
             if resume_state is not None:
                 set_rng_state(resume_state, device)
-            _loop(cfg, learner, collector, members, counters, progress, finite_checkpoint,
-                  guard, stop, hook)
+            _loop(replace(s, checkpoint=finite_checkpoint), collector, progress, guard)
             collector.shutdown()
         if device.type == "cuda":
             # the collector runs the loop on a side stream: the last update's kernels must
@@ -463,103 +464,156 @@ def progress_bar(cfg) -> bool:
     return cfg.progress == "bar" or (cfg.progress == "auto" and sys.stderr.isatty())
 
 
-def _loop(cfg, learner: Learner, collector, members: list[Member], counters: Counters,
-          progress, checkpoint, guard: FiniteGuard, stop: _StopRequest,
-          hook: LoopHook | None = None) -> None:
-    k = len(members)
-    logs: list[TensorDict] = []
-    first_update = counters.updates  # the update logs[0] is of
+@dataclass
+class _Session:
+    """What one training loop drives: the run set's learner and members (one per seed),
+    their counters, how they checkpoint, the stop request, the optional hook."""
 
-    def checked() -> TensorDictBase:  # the interval's entries, stacked, their losses finite
-        stacked = torch.stack(logs)
-        guard.check_losses(stacked, first_update)
+    cfg: DictConfig
+    learner: Learner
+    members: list[Member]
+    counters: Counters
+    checkpoint: Callable[..., list[Path]]
+    stop: "_StopRequest"
+    hook: LoopHook | None = None
+
+
+@dataclass(frozen=True)
+class _Every:
+    """The loop's schedule as plain ints: reading a DictConfig costs ~35 µs, four times per
+    step."""
+
+    learning_starts: int
+    updates_per_step: int
+    log_every: int
+    checkpoint_every: int
+    total_steps: int
+
+    @classmethod
+    def of(cls, cfg) -> "_Every":
+        return cls(int(cfg.learning_starts), int(cfg.updates_per_step), int(cfg.log_every),
+                   int(cfg.checkpoint_every), int(cfg.total_steps))
+
+
+class _Interval:
+    """One logging interval's update entries (checked finite when read) and its rate."""
+
+    def __init__(self, s: _Session, guard: FiniteGuard):
+        self.s, self.guard = s, guard
+        self.logs: list[TensorDict] = []
+        self.first_update = s.counters.updates  # the update logs[0] is of
+        self.t_last, self.step_last = time.perf_counter(), s.counters.step
+
+    def checked(self) -> TensorDictBase:  # the interval's entries, stacked, losses finite
+        stacked = torch.stack(self.logs)
+        self.guard.check_losses(stacked, self.first_update)
         return stacked
 
-    pending_checkpoint = False
-    t_last, step_last = time.perf_counter(), counters.step
-    # plain ints: reading a DictConfig costs ~35 µs, four times per step
-    learning_starts, updates_per_step = int(cfg.learning_starts), int(cfg.updates_per_step)
-    log_every, checkpoint_every = int(cfg.log_every), int(cfg.checkpoint_every)
-    total_steps = int(cfg.total_steps)
-    # how far the executed action is from the user's own (the algorithm says; 0 without)
-    action_gap = learner.parts.action_gap
-    # A seed batch's episodes end together only on tasks that never terminate; elsewhere a
-    # due checkpoint truncates all of them at the next step (envs.DisturbedMujocoEnv)
+    def update(self, n: int) -> None:
+        """``n`` gradient steps, their entries kept for the interval's means."""
+        s, counters = self.s, self.s.counters
+        for _ in range(n):
+            if s.hook is None:
+                self.logs.append(s.learner.update(counters.updates))
+            else:
+                self.logs.append(s.hook.update(partial(s.learner.update, counters.updates)))
+            counters.updates += 1
+
+    def log(self, progress) -> None:
+        """The interval's rate and update means to every member's run, and the progress."""
+        s, counters, k = self.s, self.s.counters, len(self.s.members)
+        now = time.perf_counter()
+        rate = (counters.step - self.step_last) / (now - self.t_last)
+        means = {}
+        if self.logs:
+            means = {key: v.reshape(-1).expand(k).tolist()
+                     for key, v in interval_means(self.checked()).items()}
+            self.logs, self.first_update = [], counters.updates
+        for i, m in enumerate(s.members):
+            metrics = {"train/steps_per_second": rate, "train/episodes": counters.episodes,
+                       "train/updates": counters.updates,
+                       **{f"train/{key}": v[i] for key, v in means.items()}}
+            m.tracker.log_metrics(metrics, counters.step)
+            m.tracker.flush()
+        recent = [sum(m.stats.recent) / max(len(m.stats.recent), 1) for m in s.members]
+        info = {"steps/s": rate, "ep_disc_cost": sum(recent) / k}
+        if k > 1:
+            info["seed_steps/s"] = rate * k
+        progress.report(counters.step, info)
+        self.t_last, self.step_last = now, counters.step
+
+
+def _record(s: _Session, step: TensorDictBase, learning_starts: int) -> list[bool]:
+    """Store the step (``[K]``) and add it to each member's episode stats; its dones."""
+    k, counters = len(s.members), s.counters
+    s.learner.store(step)
+    counters.step += 1
+    nxt = step.get("next")
+    costs = nxt.get("cost").reshape(k).tolist()
+    forces = nxt.get("disturbance_cost").reshape(k).tolist()
+    dones = nxt.get("done").reshape(k).tolist()
+    gaps = [0.0] * k
+    # how far the executed action is from the user's own (the algorithm says; 0 without).
+    # Warm-up steps execute a random action, and the collector's reused output still holds
+    # a stale policy action then: no perturbation to measure before the policy acts
+    action_gap = s.learner.parts.action_gap
+    if action_gap is not None and counters.step > learning_starts:
+        gaps = action_gap(step).reshape(k, -1).mean(-1).tolist()
+    for m, cost, force, gap in zip(s.members, costs, forces, gaps):
+        m.stats.add(cost, force, gap)
+    return dones
+
+
+def _aligner(collector, k: int):
+    """A seed batch's episodes end together only on tasks that never terminate; elsewhere a
+    due checkpoint truncates all of them at the next step (``envs.DisturbedMujocoEnv``):
+    the env's ``truncate_at_next_step``, or None where nothing needs aligning."""
     base_env = getattr(collector.env, "base_env", collector.env)
-    align = getattr(base_env, "truncate_at_next_step", None) if k > 1 and getattr(
-        getattr(base_env, "task", None), "terminates", False) else None
-    align_asked = False
+    if k > 1 and getattr(getattr(base_env, "task", None), "terminates", False):
+        return getattr(base_env, "truncate_at_next_step", None)
+    return None
+
+
+def _loop(s: _Session, collector, progress, guard: FiniteGuard) -> None:
+    k, counters, stop = len(s.members), s.counters, s.stop
+    every = _Every.of(s.cfg)
+    interval = _Interval(s, guard)
+    align, align_asked, pending_checkpoint = _aligner(collector, k), False, False
     stop.in_loop = True
     for data in collector:
         # one env step of each seed: [1] alone (already), [K, 1] together
         step = data if data.batch_size == (k,) else data.reshape(k)
-        learner.store(step)
-        counters.step += 1
-        nxt = step.get("next")
-        costs = nxt.get("cost").reshape(k).tolist()
-        forces = nxt.get("disturbance_cost").reshape(k).tolist()
-        dones = nxt.get("done").reshape(k).tolist()
-        gaps = [0.0] * k
-        # warm-up steps execute a random action, and the collector's reused output still
-        # holds a stale policy action then: no perturbation to measure before the policy acts
-        if action_gap is not None and counters.step > learning_starts:
-            gaps = action_gap(step).reshape(k, -1).mean(-1).tolist()
-        for m, cost, force, gap in zip(members, costs, forces, gaps):
-            m.stats.add(cost, force, gap)
-
-        if counters.step > learning_starts:
-            for _ in range(updates_per_step):
-                if hook is None:
-                    logs.append(learner.update(counters.updates))
-                else:
-                    logs.append(hook.update(partial(learner.update, counters.updates)))
-                counters.updates += 1
-
-        for m, done in zip(members, dones):
+        dones = _record(s, step, every.learning_starts)
+        if counters.step > every.learning_starts:
+            interval.update(every.updates_per_step)
+        for m, done in zip(s.members, dones):
             if done:
                 m.tracker.log_metrics(m.stats.finish(), counters.step)
         done = all(dones)  # lockstep: fixed-length episodes end together
         if done:
             counters.episodes += 1
         progress.update()
-        if hook is not None:
-            hook.step(counters.step)
-        if counters.step % log_every == 0:
-            now = time.perf_counter()
-            rate = (counters.step - step_last) / (now - t_last)
-            means = {}
-            if logs:
-                means = {key: v.reshape(-1).expand(k).tolist()
-                         for key, v in interval_means(checked()).items()}
-                logs, first_update = [], counters.updates
-            for i, m in enumerate(members):
-                metrics = {"train/steps_per_second": rate, "train/episodes": counters.episodes,
-                           "train/updates": counters.updates,
-                           **{f"train/{key}": v[i] for key, v in means.items()}}
-                m.tracker.log_metrics(metrics, counters.step)
-                m.tracker.flush()
-            recent = [sum(m.stats.recent) / max(len(m.stats.recent), 1) for m in members]
-            info = {"steps/s": rate, "ep_disc_cost": sum(recent) / k}
-            if k > 1:
-                info["seed_steps/s"] = rate * k
-            progress.report(counters.step, info)
-            t_last, step_last = now, counters.step
-        if counters.step % checkpoint_every == 0:
+        if s.hook is not None:
+            s.hook.step(counters.step)
+        if counters.step % every.log_every == 0:
+            interval.log(progress)
+        if counters.step % every.checkpoint_every == 0:
             pending_checkpoint = True
         # Checkpoints wait for an episode boundary so that resuming restarts the env exactly.
-        due = (pending_checkpoint or stop.signum is not None) and counters.step < total_steps
+        due = (pending_checkpoint or stop.signum is not None) and \
+            counters.step < every.total_steps
         if due and not done and align is not None and not align_asked:
             align()
             align_asked = True
         if due and done:
             align_asked = False
-            if logs:
-                checked()
-            paths = checkpoint()
+            if interval.logs:
+                interval.checked()
+            paths = s.checkpoint()
             pending_checkpoint = False
             if stop.signum is not None:
                 raise terminated(stop.signum, f"stopped by {signal.Signals(stop.signum).name} "
                                  f"at env step {counters.step}",
                                  resume=[p.parent for p in paths])
-    if logs:  # the last interval's updates, before the final checkpoint
-        checked()
+    if interval.logs:  # the last interval's updates, before the final checkpoint
+        interval.checked()
