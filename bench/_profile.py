@@ -14,7 +14,7 @@ step time; what no region covers is the loop's own glue. Generic helpers (``Tens
 
 Two more passes over the same window: ``cProfile`` (Python's own time per package; its
 per-call overhead inflates Python-heavy code, so read it as proportions) and
-``torch.profiler`` for the number of ATen ops a step dispatches, against the floor's.
+``torch.profiler`` for the number of ATen ops a step dispatches, against the plain reference's.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from pathlib import Path
 
 import torch
 
-import _floor
+import _plain
 from _timing import Stores, compose, ours_overrides
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -334,7 +334,7 @@ def profile_one(env, algo, *, threads, learning_starts, warmup=100, steps=400) -
     site = str(Path(torch.__file__).resolve().parent.parent) + "/"
     top = buf.getvalue().replace(site, "").replace(str(ROOT) + "/", "")
 
-    # 3. ATen ops per step (torch.profiler), ours vs the floor
+    # 3. ATen ops per step (torch.profiler), ours vs the plain reference
     from torch.profiler import ProfilerActivity, profile
 
     prof3 = {"p": None}
@@ -349,12 +349,12 @@ def profile_one(env, algo, *, threads, learning_starts, warmup=100, steps=400) -
     n3 = min(steps, 100)
     _train(env, algo, window=Window(start, n3, on, off), **{**kw, "steps": n3})
     ours_ops = _count_top_aten(prof3["p"]) / n3
-    floor_ops = _floor_aten_ops(algo, env, n3)
+    plain_ops = _plain_aten_ops(algo, env, n3)
 
     return dict(env=env, algo=algo, total_us=total_us, excl=excl_us, calls=calls,
                 grouped=grouped,
                 cprofile_us=win2.seconds / steps * 1e6,
-                by_pkg=by_pkg, top=top, ours_ops=ours_ops, floor_ops=floor_ops,
+                by_pkg=by_pkg, top=top, ours_ops=ours_ops, plain_ops=plain_ops,
                 log_every=log_every, steps=steps)
 
 
@@ -364,19 +364,19 @@ def _count_top_aten(prof) -> int:
                (e.cpu_parent is None or not e.cpu_parent.name.startswith("aten::")))
 
 
-def _floor_aten_ops(algo, env, n) -> float:
+def _plain_aten_ops(algo, env, n) -> float:
     from torch.profiler import ProfilerActivity, profile
 
-    s = _floor.make_setup(algo, env)
-    replay = _floor.Replay(s, 10_000, 128)
-    acting = _floor.Acting(s)
+    s = _plain.make_setup(algo, env)
+    replay = _plain.Replay(s, 10_000, 128)
+    acting = _plain.Acting(s)
     for _ in range(20):
         acting.step(acting.act())
-        _floor.update(s, replay.sample())
+        _plain.update(s, replay.sample())
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         for _ in range(n):
             acting.step(acting.act())
-            _floor.update(s, replay.sample())
+            _plain.update(s, replay.sample())
     acting.close()
     return _count_top_aten(prof) / n
 
@@ -395,7 +395,7 @@ def report(results: list[dict], threads: int) -> str:
             lines.append(f"| {name} | {us:.0f} | {100 * us / total:.1f}% |")
         lines.append("")
         lines.append(f"ATen ops dispatched per step (top level, torch.profiler): ours "
-                     f"{r['ours_ops']:.0f}, floor {r['floor_ops']:.0f}.")
+                     f"{r['ours_ops']:.0f}, plain {r['plain_ops']:.0f}.")
         lines.append("")
         lines.append(f"cProfile, self time per package (µs / step; cProfile's own overhead "
                      f"makes the step {r['cprofile_us']:.0f} µs):")

@@ -1,4 +1,4 @@
-"""Training speed, side by side: our trainer, SB3 DDPG, the eager floor and the FLOP ceiling.
+"""Training speed, side by side: our trainer, SB3 DDPG, the plain-PyTorch reference and the FLOP ceiling.
 
     python bench/train_speed.py                      # 5 algos x 2 envs, ~5-10 min on 2 cores
     python bench/train_speed.py --quick              # ~2 min: reacher, shorter windows
@@ -11,7 +11,7 @@ All at batch 128, [256, 256] networks, one update per env step. The header names
 (model, the SIMD flags that decide matmul speed: AVX2, AVX-512, AMX) and the cores this
 process may use. Threads: ours at ``--threads`` (default ``auto``, the project's default:
 every core of this process's affinity; an integer: that many; several: each measured), the
-floor at ours' count, SB3 twice: at its defaults (torch's default thread count, which SB3
+plain reference at ours' count, SB3 twice: at its defaults (torch's default thread count, which SB3
 leaves alone) and at 1 thread.
 
 - **ours**: ``mmddpg_rl.trainer.train`` on a composed config (a fresh SQLite store in a temp
@@ -27,15 +27,15 @@ leaves alone) and at 1 thread.
   default threads and at 1 thread. SB3 has only DDPG; every algorithm's ratio is against
   it. (SB3 uses one activation for both networks,
   ReLU, where our actors use tanh; and plain, not fused, Adam: its default.)
-- **floor**: ``bench/_floor.py``, the same update written in plain PyTorch (no TorchRL, no
+- **plain**: ``bench/_plain.py``, the same update written in plain PyTorch (no TorchRL, no
   TensorDict) plus one raw Gymnasium env step, one replay sample and one acting forward per
-  update: floor steps/s = 1 / (env + sample + act + update); "update ms" is the update alone.
+  update: plain steps/s = 1 / (env + sample + act + update); "update ms" is the update alone.
 - **FLOP ceiling**: the update's FLOPs (``FlopCounterMode``) and the measured time of
   exactly the update's matmuls (every mm/addmm it runs, replayed with its shapes and strides):
   updates/s if only the FLOPs cost time. "% of ceiling" = ours steps/s / ceiling.
 
-"overhead over floor" = how much longer our step takes than the floor's (floor/ours − 1).
-Measurements interleave (SB3, then per algorithm ours and floor) so that a change in machine
+"overhead over plain" = how much longer our step takes than the plain one's (plain/ours − 1).
+Measurements interleave (SB3, then per algorithm ours and plain) so that a change in machine
 load hits all columns alike; the header prints the load average before and after.
 """
 
@@ -55,7 +55,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import _floor  # noqa: E402
+import _plain  # noqa: E402
 from _timing import Stores, compose, ours_overrides, plan  # noqa: E402,F401
 
 from mmddpg_rl.config import AlgoConfig  # noqa: E402  (the shared defaults, paper Table II)
@@ -63,7 +63,7 @@ from mmddpg_rl.config import AlgoConfig  # noqa: E402  (the shared defaults, pap
 ROOT = Path(__file__).resolve().parent.parent
 #: torch's own thread count in this process, before anything sets one: SB3 at its defaults
 TORCH_DEFAULT_THREADS = torch.get_num_threads()
-ALGOS = _floor.ALGOS
+ALGOS = _plain.ALGOS
 ENVS = ("reacher", "pusher")
 GYM_IDS = {"reacher": "Reacher-v5", "pusher": "Pusher-v5"}
 
@@ -221,7 +221,7 @@ def fmt_range(x) -> str:
 
 HEADER = ["algo (ours' threads)", "ours steps/s (min / med / max)",
           "SB3 DDPG, its defaults (T threads)", "SB3 DDPG, 1 thread", "ours / SB3 defaults",
-          "ours / SB3 1 thread", "floor steps/s", "overhead over floor", "update ms (floor)",
+          "ours / SB3 1 thread", "plain steps/s", "overhead over plain", "update ms (plain)",
           "GFLOP / update", "FLOP ceiling updates/s", "% of FLOP ceiling"]
 
 
@@ -237,7 +237,7 @@ def table_rows(env, results) -> list[list[str]]:
             continue
         _, algo, label = key
         ours = float(np.median(r["ours"]))
-        floor, ceil = r["floor"], r["ceiling"]
+        plain, ceil = r["plain"], r["ceiling"]
         rows.append([
             f"{algo} ({label})",
             fmt_range(r["ours"]),
@@ -245,9 +245,9 @@ def table_rows(env, results) -> list[list[str]]:
             fmt_range(sb3_one) if sb3_one else "-",
             _ratio(ours, sb3),
             _ratio(ours, sb3_one),
-            f"{floor.steps_per_s:.0f}",
-            f"{(floor.steps_per_s / ours - 1) * 100:+.0f}%",
-            f"{floor.update_ms:.2f}",
+            f"{plain.steps_per_s:.0f}",
+            f"{(plain.steps_per_s / ours - 1) * 100:+.0f}%",
+            f"{plain.update_ms:.2f}",
             f"{ceil.gflop:.3f}",
             f"{ceil.updates_per_s:.0f}",
             f"{100 * ours / ceil.updates_per_s:.0f}%",
@@ -274,9 +274,9 @@ def detail_lines(env, results) -> list[str]:
         if len(key) != 3 or key[0] != env:
             continue
         _, algo, label = key
-        p, c = r["floor"].phase_us, r["ceiling"]
+        p, c = r["plain"].phase_us, r["ceiling"]
         lines.append(
-            f"{algo} ({label}): floor µs/step env {p['env']:.0f}, sample {p['sample']:.0f}, act "
+            f"{algo} ({label}): plain µs/step env {p['env']:.0f}, sample {p['sample']:.0f}, act "
             f"{p['act']:.0f}, loss fwd {p['loss_forward']:.0f}, backward {p['backward']:.0f}, "
             f"Adam {p['optimizer']:.0f}, lerp {p['lerp']:.0f}; {c.n_matmuls} matmuls at "
             f"{c.rate:.0f} GFLOP/s = {c.matmul_s * 1e3:.2f} ms")
@@ -304,7 +304,7 @@ def main(argv=None) -> int:
     ap.add_argument("--learning-starts", type=int, help="(500)")
     ap.add_argument("--threads", nargs="+", default=["auto"],
                     help="ours' torch_threads, each measured: auto (the project's default: "
-                         "this process's cores) or an integer; the floor runs at ours' count")
+                         "this process's cores) or an integer; the plain reference runs at ours' count")
     ap.add_argument("--quick", action="store_true",
                     help="~1-2 min: reacher only; window 250, 2 repeats, L=250 unless given")
     ap.add_argument("--no-sb3", action="store_true", help="skip the SB3 columns")
@@ -359,14 +359,14 @@ def main(argv=None) -> int:
     print(f"window {args.window}, repeats {args.repeats}, learning_starts "
           f"{args.learning_starts}; load average at start {load()}", flush=True)
 
-    # the floor computes our losses: same weights, same batch -> same values
+    # the plain update computes our losses: same weights, same batch -> same values
     diffs = [d for env in args.envs for algo in args.algos
-             for d in _floor.check_against_ours(algo, env)]
-    check = (f"floor check: both phases' losses equal ours on the same weights and batch "
+             for d in _plain.check_against_ours(algo, env)]
+    check = (f"plain check: both phases' losses equal ours on the same weights and batch "
              f"(largest relative difference {max(diffs):.1e})")
     print(check, flush=True)
     if max(diffs) > 1e-5:
-        raise SystemExit("the floor's losses differ from ours: bench/_floor.py is out of date")
+        raise SystemExit("the plain losses differ from ours: bench/_plain.py is out of date")
 
     results: dict = {}
     caches: dict = {}  # per thread count: the matmul rates
@@ -391,12 +391,12 @@ def main(argv=None) -> int:
                     t = time.perf_counter()
                     ours = run_ours(env, algo, stores, threads=value, **kw)
                     torch.set_num_threads(count)
-                    floor = _floor.run_floor(algo, env, window=args.window,
+                    plain = _plain.run_plain(algo, env, window=args.window,
                                              repeats=args.repeats)
-                    ceiling = _floor.matmul_ceiling(algo, env, caches.setdefault(count, {}))
-                    results[(env, algo, label)] = dict(ours=ours, floor=floor, ceiling=ceiling)
-                    print(f"  {env:8} {algo:9} ({label}) ours {fmt_range(ours)}, floor "
-                          f"{floor.steps_per_s:.0f} steps/s ({time.perf_counter() - t:.0f} s, "
+                    ceiling = _plain.matmul_ceiling(algo, env, caches.setdefault(count, {}))
+                    results[(env, algo, label)] = dict(ours=ours, plain=plain, ceiling=ceiling)
+                    print(f"  {env:8} {algo:9} ({label}) ours {fmt_range(ours)}, plain "
+                          f"{plain.steps_per_s:.0f} steps/s ({time.perf_counter() - t:.0f} s, "
                           f"load {load()})", flush=True)
             if not args.no_sb3:
                 sb3(env, "sb3_1", 1, kw)

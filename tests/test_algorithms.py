@@ -80,17 +80,19 @@ def test_declared_losses_are_what_each_loss_returns(algo):
     env.close()
 
 
-@pytest.mark.parametrize("algo", sorted(a for a, s in REGISTRY.items() if s.floor is not None))
-def test_the_bench_floor_computes_each_algorithms_losses(algo):
-    """bench/_floor.py runs each algorithm's registered plain-PyTorch update; on the loss's
-    own weights and one batch it gives the loss's values."""
+@pytest.mark.parametrize("algo", ["ddpg", "mmddpg", "rarl", "pr_ddpg", "nr_ddpg", "td3"])
+def test_the_plain_reference_computes_each_algorithms_losses(algo):
+    """bench/_plain.py runs each algorithm's plain-PyTorch update (bench/_plain_losses.py);
+    on the loss's own weights and one batch it gives the loss's values. Every paper
+    algorithm has one: the speed bench compares them all."""
     import sys
 
     sys.path.insert(0, str(ROOT / "bench"))
-    import _floor
+    import _plain
 
-    assert algo in _floor.ALGOS
-    critic, actor = _floor.check_against_ours(algo, "reacher")
+    assert {a for a, spec in REGISTRY.items() if spec.paper} <= set(_plain.ALGOS)
+    assert algo in _plain.ALGOS
+    critic, actor = _plain.check_against_ours(algo, "reacher")
     assert critic < 1e-5 and actor < 1e-5
 
 

@@ -15,8 +15,7 @@ from ..envs import ADVERSARY_ACTION, USER_ACTION
 from ..errors import check_args, check_number
 from ..objectives import ActionRobustLoss, ActionRobustMixing
 from ..objectives.action_robust import ARGS, USER_POLICY_ACTION
-from ..objectives.common import half_mse
-from .base import (Algorithm, Floor, Parts, action_spec, adversary_actor_for, critic_for,
+from .base import (Algorithm, Parts, action_spec, adversary_actor_for, critic_for,
                    every_nth, ou, player_parts, register, user_actor_for)
 
 
@@ -70,42 +69,9 @@ def executed_action_gap(step) -> torch.Tensor:
     return (step.get(USER_ACTION) - step.get(USER_POLICY_ACTION)).norm(dim=-1)
 
 
-def floor_critic_loss(n, b, a, mode: str):
-    q, pi, mu, alpha = n["critic"], n["user_actor"], n["adversary_actor"], a.alpha
-    nobs = b["next_obs"]
-    with torch.no_grad():
-        pi_n, mu_n = pi.tgt(nobs), mu.tgt(nobs)
-        if mode == "nr":
-            next_q = q.tgt(nobs, (1 - alpha) * pi_n + alpha * mu_n)
-        else:
-            next_q = (1 - alpha) * q.tgt(nobs, pi_n) + alpha * q.tgt(nobs, mu_n)
-        y = b["cost"] + a.gamma * (1.0 - b["terminated"]) * next_q.squeeze(-1)
-    return half_mse(q(b["obs"], b["action"]).squeeze(-1), y)
-
-
-def floor_actor_loss(n, b, a, mode: str):
-    q, alpha, obs = n["critic"], a.alpha, b["obs"]
-    pi, mu = n["user_actor"](obs), n["adversary_actor"](obs)
-    if mode == "nr":
-        user_q = q.frozen(obs, (1 - alpha) * pi + alpha * mu.detach())
-        adv_q = q.frozen(obs, (1 - alpha) * pi.detach() + alpha * mu)
-    else:
-        user_q, adv_q = q.frozen(obs, pi), q.frozen(obs, mu)
-    return user_q.mean() - adv_q.mean()
-
-
-def floor_execute(a, user_action, mu, rng, mode: str):
-    """What :class:`ActionRobustMixing` executes, on numpy arrays."""
-    if mode == "nr":
-        return (1 - a.alpha) * user_action + a.alpha * mu
-    return mu if rng.random() < a.alpha else user_action
-
-
 def _register(name: str, mode: str, label: str) -> Algorithm:
-    floor = Floor(partial(floor_critic_loss, mode=mode), partial(floor_actor_loss, mode=mode),
-                  partial(floor_execute, mode=mode))
     return register(Algorithm(name, partial(build, mode=mode), ActionRobustConfig,
-                              uses_force=False, label=label, floor=floor))
+                              uses_force=False, label=label))
 
 
 PR_DDPG = _register("pr_ddpg", "pr", "PR-DDPG")

@@ -6,7 +6,7 @@ everything the training loop needs: the loss, the exploration policy the collect
 the user policy that evaluation runs alone, which parameters each learning rate applies to,
 which optimiser group each ``loss_*`` entry trains, and which entries take a step at a given
 update. Every list of algorithms in the project (Hydra's store, the study's default, the
-report's labels and order, the bench floor, tests) is read from :data:`REGISTRY`.
+report's labels and order, the speed bench's plain-PyTorch reference, tests) is read from :data:`REGISTRY`.
 """
 
 from __future__ import annotations
@@ -70,25 +70,6 @@ class Parts:
 
 
 @dataclass(frozen=True)
-class Floor:
-    """The algorithm's update on plain tensors, for the eager floor (``bench/_floor.py``):
-    the same arithmetic as its loss, without TorchRL or TensorDict.
-
-    ``critic_loss(nets, b, a)`` and ``actor_loss(nets, b, a)`` return each phase's summed
-    loss. ``nets`` maps the loss's network names to plain networks (``net(*inputs)``,
-    ``net.tgt(*inputs)`` with the target parameters, ``net.frozen(*inputs)`` with detached
-    ones); ``b`` holds plain tensors ``obs``, ``next_obs``, ``action``, ``cost``,
-    ``terminated`` (and, with a force, ``force``, ``disturbance_cost``); ``a`` is the
-    algorithm's config. ``execute(a, user_action, mu, rng)`` gives the executed action (numpy)
-    when the adversary acts through the user's (``None``: the user's own is executed).
-    """
-
-    critic_loss: Callable
-    actor_loss: Callable
-    execute: Callable | None = None
-
-
-@dataclass(frozen=True)
 class Algorithm:
     name: str
     build: Callable[..., Parts]
@@ -97,7 +78,6 @@ class Algorithm:
     label: str  # how tables and figures name it
     paper: bool = True  # one of the paper's algorithms (the study's default list)
     proposed: bool = False  # the paper's own method (listed first in reports)
-    floor: Floor | None = None  # its update in plain PyTorch, for the speed bench
 
 
 # --------------------------------------------------------------------------- registry

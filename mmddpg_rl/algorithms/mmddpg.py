@@ -4,15 +4,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import torch
 from omegaconf import MISSING
 
 from ..config import AlgoConfig
 from ..envs import ADVERSARY_ACTION, USER_ACTION
 from ..errors import bad_value, check_args
 from ..objectives import FractionalMinimaxLoss
-from ..objectives.common import half_mse
-from .base import Algorithm, Floor, Parts, critic_for, force_players, player_parts, register
+from .base import Algorithm, Parts, critic_for, force_players, player_parts, register
 
 
 @dataclass
@@ -60,35 +58,5 @@ def build(cfg, env) -> Parts:
     return player_parts(loss, a, policy, user, ("cost_critic", "disturbance_critic"))
 
 
-def floor_critic_loss(n, b, a):
-    q1, q2 = n["cost_critic"], n["disturbance_critic"]
-    pi, mu = n["user_actor"], n["adversary_actor"]
-    obs, nobs, w = b["obs"], b["next_obs"], b["force"]
-    with torch.no_grad():
-        pi_n, mu_n = pi.tgt(nobs), mu.tgt(nobs)
-        y1 = b["cost"] + a.gamma * (1.0 - b["terminated"]) * q1.tgt(nobs, pi_n, mu_n).squeeze(-1)
-        y2 = b["disturbance_cost"] + a.gamma * (1.0 - b["terminated"]) * q2.tgt(
-            nobs, mu_n).squeeze(-1)
-    return (half_mse(q1(obs, b["action"], w).squeeze(-1), y1)
-            + half_mse(q2(obs, w).squeeze(-1), y2))
-
-
-def floor_actor_loss(n, b, a):
-    q1, q2 = n["cost_critic"], n["disturbance_critic"]
-    pi, mu = n["user_actor"], n["adversary_actor"]
-    obs = b["obs"]
-    with torch.no_grad():  # normalisers at the buffer actions, after the critic step
-        m1 = q1(obs, b["action"], b["force"]).mean()
-        m2 = q2(obs, b["force"]).mean()
-        scale = a.floor / (1 - a.gamma)
-        d1 = torch.maximum(m1, scale * b["cost"].mean()) + a.eps
-        d2 = torch.maximum(m2, scale * b["disturbance_cost"].mean()) + a.eps
-    pi_s, mu_s = pi(obs), mu(obs)
-    # one pass of Q1, μ through a gradient reversal (FractionalMinimaxLoss._one_pass)
-    q1_over_d1 = q1.frozen(obs, pi_s, 2 * mu_s.detach() - mu_s) / d1
-    objective = q1_over_d1.detach() - q2.frozen(obs, mu_s) / d2
-    return q1_over_d1.mean() - objective.mean()
-
-
 ALGORITHM = register(Algorithm("mmddpg", build, MMDDPGConfig, uses_force=True, label="MMDDPG",
-                               proposed=True, floor=Floor(floor_critic_loss, floor_actor_loss)))
+                               proposed=True))

@@ -6,15 +6,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import partial
 
-import torch
 from omegaconf import MISSING
 
 from ..config import AlgoConfig
 from ..envs import ADVERSARY_ACTION, USER_ACTION
 from ..errors import check_number
 from ..objectives import RARLLoss
-from ..objectives.common import half_mse
-from .base import (Algorithm, Floor, Parts, alternating, critic_for, force_players, player_parts,
+from .base import (Algorithm, Parts, alternating, critic_for, force_players, player_parts,
                    register)
 
 
@@ -47,22 +45,4 @@ def build(cfg, env) -> Parts:
                         schedule=schedule)
 
 
-def floor_critic_loss(n, b, a):
-    q1, q2 = n["user_critic"], n["adversary_critic"]
-    pi, mu = n["user_actor"], n["adversary_actor"]
-    obs, nobs, not_term = b["obs"], b["next_obs"], 1.0 - b["terminated"]
-    with torch.no_grad():
-        y1 = b["cost"] + a.gamma * not_term * q1.tgt(nobs, pi.tgt(nobs)).squeeze(-1)
-        y2 = b["cost"] + a.gamma * not_term * q2.tgt(nobs, mu.tgt(nobs)).squeeze(-1)
-    return (half_mse(q1(obs, b["action"]).squeeze(-1), y1)
-            + half_mse(q2(obs, b["force"]).squeeze(-1), y2))
-
-
-def floor_actor_loss(n, b, a):
-    obs = b["obs"]
-    return (n["user_critic"].frozen(obs, n["user_actor"](obs)).mean()
-            - n["adversary_critic"].frozen(obs, n["adversary_actor"](obs)).mean())
-
-
-ALGORITHM = register(Algorithm("rarl", build, RARLConfig, uses_force=True, label="RARL",
-                               floor=Floor(floor_critic_loss, floor_actor_loss)))
+ALGORITHM = register(Algorithm("rarl", build, RARLConfig, uses_force=True, label="RARL"))

@@ -7,15 +7,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import partial
 
-import torch
 from omegaconf import MISSING
 
 from ..config import AlgoConfig
 from ..envs import USER_ACTION
 from ..errors import check_args, check_number
 from ..objectives import TD3CostLoss
-from ..objectives.common import half_mse
-from .base import (Algorithm, Floor, Parts, action_spec, critic_for, player_parts, register,
+from .base import (Algorithm, Parts, action_spec, critic_for, player_parts, register,
                    user_actor_for, user_policy)
 
 
@@ -65,25 +63,5 @@ def build(cfg, env) -> Parts:
     return parts
 
 
-# --------------------------------------------------------------------------- bench floor
-def floor_critic_loss(n, b, a):
-    q1, q2, pi = n["critic1"], n["critic2"], n["user_actor"]
-    nobs = b["next_obs"]
-    with torch.no_grad():
-        pi_n = pi.tgt(nobs)
-        noise = (torch.randn_like(pi_n) * a.policy_noise).clamp(-a.noise_clip, a.noise_clip)
-        bound = pi.scale  # the actor maps onto [loc - scale, loc + scale], the action bounds
-        smoothed = torch.maximum(torch.minimum(pi_n + noise * bound, pi.loc + bound),
-                                 pi.loc - bound)
-        next_q = torch.maximum(q1.tgt(nobs, smoothed), q2.tgt(nobs, smoothed)).squeeze(-1)
-        y = b["cost"] + a.gamma * (1.0 - b["terminated"]) * next_q
-    return (half_mse(q1(b["obs"], b["action"]).squeeze(-1), y)
-            + half_mse(q2(b["obs"], b["action"]).squeeze(-1), y))
-
-
-def floor_actor_loss(n, b, a):
-    return n["critic1"].frozen(b["obs"], n["user_actor"](b["obs"])).mean()
-
-
 ALGORITHM = register(Algorithm("td3", build, TD3Config, uses_force=False, label="TD3",
-                               paper=False, floor=Floor(floor_critic_loss, floor_actor_loss)))
+                               paper=False))

@@ -1,4 +1,5 @@
-"""The eager floor of one training step: plain PyTorch, no TorchRL, no TensorDict.
+"""The plain-PyTorch reference of one training step: no TorchRL, no TensorDict (called the
+"floor" before issue 34, a word MMDDPG's normaliser also uses).
 
 For each algorithm of SPEC §3 this module holds the same networks as ``mmddpg_rl.models``
 (``nn.Linear`` stacks: actors ``obs -> 256 -> 256 -> act`` with tanh hidden layers and a
@@ -6,16 +7,16 @@ For each algorithm of SPEC §3 this module holds the same networks as ``mmddpg_r
 functions of flat parameter lists so that a critic can be evaluated with detached
 ("frozen") parameters exactly as the losses do, and the exact update of the algorithm:
 
-- the same ops as ``mmddpg_rl/objectives/*.py`` (targets under ``no_grad``, the stop-gradients
+- the same ops as ``mmddpg_rl/objectives/*.py`` (``_plain_losses.PLAIN``) (targets under ``no_grad``, the stop-gradients
   of each player's term), minus the diagnostics the losses also return;
 - the trainer's way of stepping (``mmddpg_rl.trainer.update``): the critics' losses summed,
   one ``backward``, one step of the one fused Adam (one param group per learning rate, Table
   II); then the players' losses against the updated critics, ``backward``, the same Adam
   (groups without gradients are skipped); then one ``torch._foreach_lerp_`` of every target.
 
-A step of the floor is: one env step of a raw Gymnasium env, one replay sample (``randint``
+A step of the reference is: one env step of a raw Gymnasium env, one replay sample (``randint``
 into a preallocated tensor of random transitions), one acting forward (user actor, plus the
-adversary where there is one, with OU noise in numpy), one update. ``run_floor`` times each
+adversary where there is one, with OU noise in numpy), one update. ``run_plain`` times each
 phase; ``update_flops`` counts the update's FLOPs (``FlopCounterMode``) and
 ``matmul_ceiling`` replays every matmul the update runs, with its exact shapes and strides,
 to measure this machine's rate on them.
@@ -35,16 +36,17 @@ from torch import nn
 from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils.flop_counter import FlopCounterMode
 
+from _plain_losses import PLAIN
 from mmddpg_rl.envs import task_spec
 
 ACTIVATIONS = {nn.Tanh: torch.tanh, nn.ReLU: torch.relu, nn.ELU: F.elu}
 
 
 def algorithms() -> tuple[str, ...]:
-    """Every registered algorithm that supplies its floor (``Algorithm.floor``)."""
+    """Every registered algorithm that has a plain update (``_plain_losses.PLAIN``)."""
     from mmddpg_rl.algorithms import REGISTRY
 
-    return tuple(name for name, a in REGISTRY.items() if a.floor is not None)
+    return tuple(name for name in REGISTRY if name in PLAIN)
 
 
 ALGOS = algorithms()
@@ -93,7 +95,7 @@ def _weights(params) -> list[torch.Tensor]:
 class Setup:
     algo: str
     env: str
-    cfg: object  # the run's config (``cfg.algo`` is what the floor's losses read)
+    cfg: object  # the run's config (``cfg.algo`` is what the plain losses read)
     spec: object  # the registry's Algorithm
     obs_dim: int
     act_dim: int
@@ -118,7 +120,7 @@ class Setup:
 
 def make_setup(algo: str, env: str) -> Setup:
     """The algorithm's networks as its registry entry builds them (same shapes, same initial
-    weights for a seed), one fused Adam over its learning-rate groups, its floor losses."""
+    weights for a seed), one fused Adam over its learning-rate groups, its plain losses."""
     from torchrl.objectives.utils import ValueEstimators
 
     from _timing import compose
@@ -160,12 +162,12 @@ def make_setup(algo: str, env: str) -> Setup:
 
 def critic_loss(s: Setup, b: dict) -> torch.Tensor:
     """Phase 1, the sum of the critics' losses (targets under ``no_grad``)."""
-    return s.spec.floor.critic_loss(s.nets, b, s.cfg.algo)
+    return PLAIN[s.algo].critic_loss(s.nets, b, s.cfg.algo)
 
 
 def actor_loss(s: Setup, b: dict) -> torch.Tensor:
     """Phase 2, the sum of the players' losses against the (updated) critics, frozen."""
-    return s.spec.floor.actor_loss(s.nets, b, s.cfg.algo)
+    return PLAIN[s.algo].actor_loss(s.nets, b, s.cfg.algo)
 
 
 # --------------------------------------------------------------------------- replay
@@ -251,8 +253,8 @@ class Acting:
                 if s.force:
                     w = mu + self._ou(self.noise_w, s.adv_bound)
                     self.w = np.clip(w, -s.adv_bound, s.adv_bound)
-                elif s.spec.floor.execute is not None:
-                    a = s.spec.floor.execute(s.cfg.algo, a, mu, self.rng)
+                elif PLAIN[s.algo].execute is not None:
+                    a = PLAIN[s.algo].execute(s.cfg.algo, a, mu, self.rng)
         return a
 
     def step(self, a) -> None:
@@ -269,10 +271,10 @@ class Acting:
 
 
 @dataclass
-class FloorResult:
+class PlainResult:
     algo: str
     env: str
-    step_us: list[float]  # per repeat: mean µs of one full floor step
+    step_us: list[float]  # per repeat: mean µs of one full plain step
     phase_us: dict[str, float]  # medians over repeats of each phase's mean µs
 
     @property
@@ -284,9 +286,9 @@ class FloorResult:
         return self.phase_us["update"] / 1e3
 
 
-def run_floor(algo: str, env: str, *, window: int = 500, repeats: int = 3,
+def run_plain(algo: str, env: str, *, window: int = 500, repeats: int = 3,
               buffer: int = 100_000, batch: int = 128, warmup: int = 50,
-              seed: int = 0) -> FloorResult:
+              seed: int = 0) -> PlainResult:
     torch.manual_seed(seed)
     s = make_setup(algo, env)
     replay = Replay(s, buffer, batch)
@@ -318,7 +320,7 @@ def run_floor(algo: str, env: str, *, window: int = 500, repeats: int = 3,
     med = np.median(np.asarray(rows), axis=0)
     phases_med = dict(zip(names, med.tolist()))
     phases_med["update"] = float(sum(med[3:]))
-    return FloorResult(algo, env, per_repeat, phases_med)
+    return PlainResult(algo, env, per_repeat, phases_med)
 
 
 # --------------------------------------------------------------------------- FLOPs
@@ -437,8 +439,8 @@ def matmul_ceiling(algo: str, env: str, cache: dict | None = None) -> Ceiling:
 
 # --------------------------------------------------------------------------- check
 def check_against_ours(algo: str, env: str) -> tuple[float, float]:
-    """Both phases' losses of the floor and of our loss module on one batch, same weights
-    (the floor's networks are copies of the loss's).
+    """Both phases' losses of the plain update and of our loss module on one batch, same
+    weights (the plain networks are copies of the loss's).
 
     Returns the largest relative differences (critic phase, actor phase).
     """
@@ -469,9 +471,9 @@ def check_against_ours(algo: str, env: str) -> tuple[float, float]:
             return phase(*args)
 
     out = []
-    for floor_phase, our_phase in ((critic_loss, loss.critic_losses),
+    for plain_phase, our_phase in ((critic_loss, loss.critic_losses),
                                    (actor_loss, loss.actor_losses)):
-        mine, theirs = same_draws(floor_phase, s, b), same_draws(our_phase, td.clone())
+        mine, theirs = same_draws(plain_phase, s, b), same_draws(our_phase, td.clone())
         ref = sum(v for k, v in theirs.items() if k.startswith("loss_"))
         out.append(float(((mine - ref).abs() / ref.abs().clamp_min(1e-8)).detach()))
     return tuple(out)
