@@ -55,7 +55,7 @@ import numpy as np
 import pandas as pd
 import torch
 from tensordict import TensorDict, TensorDictParams
-from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data import Bounded, TensorDictReplayBuffer
 
 from ..config import AlgoConfig
 from ..envs import ADVERSARY_ACTION, ForceSite, make_gym_env
@@ -65,6 +65,7 @@ from ..exploration import PlayerOUNoise
 from ..files import atomic_path
 from ..models import functional_forward, linear_weight_keys, make_actor, make_critic
 from ..seed_batch import network_view, seed_stack
+from ..storage import RowStorage
 from .grids import GAMMA
 from .physics import has_kernel, make_physics
 from .rollout import discounted_cost
@@ -339,102 +340,144 @@ def attack(env: str, users, *, bound: float, settings: AttackSettings | None = N
 
 def _attack(task, user_nets, obs_dim: int, bound: float, s: AttackSettings, progress,
             physics_threads) -> AttackResult:
-    a = s.algo
     P, S = len(user_nets), len(s.attacker_seeds)
     n = P * S  # instance i: policy i // S against attacker seed s.attacker_seeds[i % S]
-    d = task.force_dim
-
     users_stack = _Stack([user_nets[i // S] for i in range(n)], trainable=False)
-    low, high = -bound * torch.ones(d), bound * torch.ones(d)
-    seeds = [s.attacker_seeds[i % S] * 100_003 + i // S for i in range(n)]
-    actor = _Stack(_instance_init(lambda: _actor_net(make_actor(
-        obs_dim, low, high, out_key=ADVERSARY_ACTION, hidden=s.hidden,
-        hidden_activation=a.actor_activation)), seeds), trainable=True)
-    critic = _Stack(_instance_init(lambda: make_critic(
-        ["observation", ADVERSARY_ACTION], obs_dim + d, out_key="attack_value",
-        hidden=s.hidden, hidden_activation=a.critic_activation).module,
-        [x + 7 for x in seeds]), trainable=True)
-    targets = {"actor": actor.params.data.clone(), "critic": critic.params.data.clone()}
-    opt_actor = torch.optim.Adam(actor.weights(), lr=a.adversary_lr, fused=True)
-    opt_critic = torch.optim.Adam(critic.weights(), lr=a.critic_lr, fused=True)
-    ex = a.exploration
-    noise = PlayerOUNoise("adversary", Bounded(low.expand(n, d), high.expand(n, d), (n, d)),
-                          sigma=ex.sigma, theta=ex.theta, dt=ex.dt)
-
-    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(s.steps), batch_size=s.batch_size)
+    learner = _Attackers(obs_dim, task.force_dim, bound, n, s)
     rng = np.random.default_rng([*s.attacker_seeds, P])  # training resets, random phase
     torch.manual_seed(int(rng.integers(2**31)))  # the OU draws and the buffer's sampling
-    physics = make_physics(task, n, nthread=physics_threads)
-    T = task.max_episode_steps
-
-    def user_actions(obs: torch.Tensor) -> np.ndarray:
-        with torch.no_grad():
-            return users_stack(users_stack.params, obs.unsqueeze(1)).squeeze(1).numpy()
-
-    # Each instance's episode ends at the time limit or, on a task that terminates, when it
-    # terminates; it restarts at the next step. On the kernel tasks nothing terminates, so
-    # every episode ends at T together and all restart on one draw (the published attacks).
-    curve, ep_costs, obs, ou_state = [], np.zeros((n, T)), None, {}
-    elapsed, episode_no = np.zeros(n, np.int64), np.zeros(n, np.int64)
-    done, last = np.ones(n, bool), np.full(n, np.nan)
-    rows_n = np.arange(n)
-    for step in range(s.steps):
-        fresh = done
-        if done.all():
-            obs = physics.reset(rng.integers(0, 2**31, size=n), None, np.ones(n), np.ones(n))
-        elif done.any():
-            which = np.flatnonzero(done)
-            obs = physics.reset_some(which, rng.integers(0, 2**31, size=len(which)))
-        elapsed[fresh] = 0
-        ep_costs[fresh] = 0.0
-        o = torch.from_numpy(obs.astype(np.float32))
-        if step < s.learning_starts:
-            w = torch.from_numpy(rng.uniform(-bound, bound, size=(n, d)).astype(np.float32))
-        else:
-            with torch.no_grad():
-                mu = actor(actor.params, o.unsqueeze(1)).squeeze(1)
-            td = TensorDict({"observation": o, ADVERSARY_ACTION: mu, **ou_state,
-                             "is_init": torch.from_numpy(fresh.copy()).unsqueeze(-1)},
-                            batch_size=[n])
-            td = noise(td)  # the OU state travels from step to step, as in a collector
-            ou_state = {k: td.get(k) for k in noise.state_keys}
-            w = td.get(ADVERSARY_ACTION)
-        physics.set_forces(w.numpy().astype(np.float64))
-        next_obs, cost = physics.step(user_actions(o))
-        terminated = getattr(physics, "terminated", None)  # BatchedMujoco: never
-        terminated = np.zeros(n, bool) if terminated is None else terminated[:n].copy()
-        ep_costs[rows_n, elapsed] = cost
-        elapsed += 1
-        row = {"observation": o, "force": w, "cost": torch.from_numpy(cost.astype(np.float32)),
-               "next_observation": torch.from_numpy(next_obs.astype(np.float32))}
-        if task.terminates:  # the bootstrap stops at termination, never at the time limit
-            row["terminated"] = torch.from_numpy(terminated)
-        buffer.extend(TensorDict(row, batch_size=[n]).unsqueeze(0))
-        obs = next_obs
-        done = terminated | (elapsed >= T)
-        if done.all():
-            ended = discounted_cost(ep_costs, a.gamma)
-            curve += [(i, int(episode_no[i]), step + 1, ended[i]) for i in range(n)]
-            last[:] = ended
-        elif done.any():
-            for i in np.flatnonzero(done):
-                c = float(discounted_cost(ep_costs[i:i + 1], a.gamma)[0])
-                curve.append((int(i), int(episode_no[i]), step + 1, c))
-                last[i] = c
-        episode_no[done] += 1
-        if step >= s.learning_starts:
-            _update(buffer.sample().transpose(0, 1), actor, critic, targets,
-                    opt_actor, opt_critic, a)
-        if progress is not None and (step + 1) % 1000 == 0 and curve:
-            progress(step + 1, float(np.nanmean(last)))
-
+    curve = _train(task, users_stack, learner, rng, s, progress, physics_threads)
     train_curve = pd.DataFrame([
         {"instance": i, "policy": i // S, "attacker_seed": s.attacker_seeds[i % S],
          "episode": k, "step": at, "cost": c}
         for i, k, at, c in curve])
-    episodes = _evaluate(task, user_nets, users_stack, actor, n, S, bound, s,
+    episodes = _evaluate(task, user_nets, users_stack, learner.actor, n, S, bound, s,
                          physics_threads)
-    return AttackResult(task.name, bound, episodes, train_curve, attacker=actor)
+    return AttackResult(task.name, bound, episodes, train_curve, attacker=learner.actor)
+
+
+class _Attackers:
+    """Every instance's attacker: stacked actor and critic (each instance initialised from
+    its own seed), their targets and fused Adams, the OU noise in units of the bound, and
+    the replay buffer that holds every instance's transitions side by side."""
+
+    def __init__(self, obs_dim: int, d: int, bound: float, n: int, s: AttackSettings):
+        a = self.algo = s.algo
+        S = len(s.attacker_seeds)
+        self.n, self.d, self.bound, self.learning_starts = n, d, bound, s.learning_starts
+        low, high = -bound * torch.ones(d), bound * torch.ones(d)
+        seeds = [s.attacker_seeds[i % S] * 100_003 + i // S for i in range(n)]
+        self.actor = _Stack(_instance_init(lambda: _actor_net(make_actor(
+            obs_dim, low, high, out_key=ADVERSARY_ACTION, hidden=s.hidden,
+            hidden_activation=a.actor_activation)), seeds), trainable=True)
+        self.critic = _Stack(_instance_init(lambda: make_critic(
+            ["observation", ADVERSARY_ACTION], obs_dim + d, out_key="attack_value",
+            hidden=s.hidden, hidden_activation=a.critic_activation).module,
+            [x + 7 for x in seeds]), trainable=True)
+        self.targets = {"actor": self.actor.params.data.clone(),
+                        "critic": self.critic.params.data.clone()}
+        self.opt_actor = torch.optim.Adam(self.actor.weights(), lr=a.adversary_lr, fused=True)
+        self.opt_critic = torch.optim.Adam(self.critic.weights(), lr=a.critic_lr, fused=True)
+        ex = a.exploration
+        self.noise = PlayerOUNoise("adversary", Bounded(low.expand(n, d), high.expand(n, d),
+                                                        (n, d)),
+                                   sigma=ex.sigma, theta=ex.theta, dt=ex.dt)
+        self.buffer = TensorDictReplayBuffer(storage=RowStorage(s.steps),
+                                             batch_size=s.batch_size)
+        self._ou: dict = {}
+
+    def forces(self, step: int, obs: torch.Tensor, fresh: np.ndarray,
+               rng: np.random.Generator) -> torch.Tensor:
+        """The forces ``[n, d]`` of this step: uniform in the random phase, then the actors'
+        with OU noise (its state travels from step to step, as in a collector)."""
+        n, d, bound = self.n, self.d, self.bound
+        if step < self.learning_starts:
+            return torch.from_numpy(rng.uniform(-bound, bound, size=(n, d)).astype(np.float32))
+        with torch.no_grad():
+            mu = self.actor(self.actor.params, obs.unsqueeze(1)).squeeze(1)
+        td = TensorDict({"observation": obs, ADVERSARY_ACTION: mu, **self._ou,
+                         "is_init": torch.from_numpy(fresh.copy()).unsqueeze(-1)},
+                        batch_size=[n])
+        td = self.noise(td)
+        self._ou = {k: td.get(k) for k in self.noise.state_keys}
+        return td.get(ADVERSARY_ACTION)
+
+    def update(self) -> None:
+        _update(self.buffer.sample().transpose(0, 1), self.actor, self.critic, self.targets,
+                self.opt_actor, self.opt_critic, self.algo)
+
+
+class _Episodes:
+    """Each instance's training episode: its costs so far, its length, its number. An
+    episode ends at the time limit or, on a task that terminates, when it terminates, and
+    its instance restarts at the next step. On the kernel tasks nothing terminates, so every
+    episode ends at T together and all restart on one draw (the published attacks)."""
+
+    def __init__(self, n: int, T: int, gamma: float):
+        self.n, self.T, self.gamma = n, T, gamma
+        self.costs = np.zeros((n, T))
+        self.elapsed, self.number = np.zeros(n, np.int64), np.zeros(n, np.int64)
+        self.done, self.last = np.ones(n, bool), np.full(n, np.nan)
+        self.curve: list[tuple[int, int, int, float]] = []  # (instance, episode, step, cost)
+
+    def start(self, physics, rng: np.random.Generator, obs: np.ndarray | None):
+        """Restart the ended episodes; ``(observations, which restarted)``."""
+        n, fresh = self.n, self.done
+        if fresh.all():
+            obs = physics.reset(rng.integers(0, 2**31, size=n), None, np.ones(n), np.ones(n))
+        elif fresh.any():
+            which = np.flatnonzero(fresh)
+            obs = physics.reset_some(which, rng.integers(0, 2**31, size=len(which)))
+        self.elapsed[fresh] = 0
+        self.costs[fresh] = 0.0
+        return obs, fresh
+
+    def record(self, step: int, cost: np.ndarray, terminated: np.ndarray) -> None:
+        self.costs[np.arange(self.n), self.elapsed] = cost
+        self.elapsed += 1
+        done = self.done = terminated | (self.elapsed >= self.T)
+        if done.all():
+            ended = discounted_cost(self.costs, self.gamma)
+            self.curve += [(i, int(self.number[i]), step + 1, ended[i]) for i in range(self.n)]
+            self.last[:] = ended
+        elif done.any():
+            for i in np.flatnonzero(done):
+                c = float(discounted_cost(self.costs[i:i + 1], self.gamma)[0])
+                self.curve.append((int(i), int(self.number[i]), step + 1, c))
+                self.last[i] = c
+        self.number[done] += 1
+
+
+def _train(task, users_stack: _Stack, learner: _Attackers, rng: np.random.Generator,
+           s: AttackSettings, progress, physics_threads) -> list[tuple]:
+    """Train every instance's attacker for ``s.steps`` env steps; the finished training
+    episodes ``(instance, episode, step, discounted cost)``."""
+    n = learner.n
+    physics = make_physics(task, n, nthread=physics_threads)
+    episodes = _Episodes(n, task.max_episode_steps, s.algo.gamma)
+    obs = None
+    for step in range(s.steps):
+        obs, fresh = episodes.start(physics, rng, obs)
+        o = torch.from_numpy(obs.astype(np.float32))
+        w = learner.forces(step, o, fresh, rng)
+        physics.set_forces(w.numpy().astype(np.float64))
+        with torch.no_grad():
+            u = users_stack(users_stack.params, o.unsqueeze(1)).squeeze(1).numpy()
+        next_obs, cost = physics.step(u)
+        terminated = getattr(physics, "terminated", None)  # BatchedMujoco: never
+        terminated = np.zeros(n, bool) if terminated is None else terminated[:n].copy()
+        row = {"observation": o, "force": w, "cost": torch.from_numpy(cost.astype(np.float32)),
+               "next_observation": torch.from_numpy(next_obs.astype(np.float32))}
+        if task.terminates:  # the bootstrap stops at termination, never at the time limit
+            row["terminated"] = torch.from_numpy(terminated)
+        learner.buffer.extend(TensorDict(row, batch_size=[n]).unsqueeze(0))
+        obs = next_obs
+        episodes.record(step, cost, terminated)
+        if step >= s.learning_starts:
+            learner.update()
+        if progress is not None and (step + 1) % 1000 == 0 and episodes.curve:
+            progress(step + 1, float(np.nanmean(episodes.last)))
+    return episodes.curve
 
 
 def td_target(b: TensorDict, q_next: torch.Tensor, gamma: float) -> torch.Tensor:
