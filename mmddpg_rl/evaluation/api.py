@@ -159,7 +159,21 @@ def evaluate(
 
     plan = plan_episodes(task, protocol, episodes=episodes, seed=seed)
     grid = protocol_grid(task, protocol)
-    cols = config_columns(task, protocol)
+    bar = tqdm(total=len(grid), desc=f"{task.name}/{protocol}", unit="config",
+               disable=not progress)
+    try:
+        scores = _play_plan(policy, task, protocol, plan, num_envs, gamma, torch_threads,
+                            physics_threads, lambda done: bar.update(done // episodes - bar.n))
+    finally:
+        bar.close()
+    return _result(task, protocol, grid, scores.reshape(len(grid), episodes), seed, gamma)
+
+
+def _play_plan(policy, task, protocol: str, plan: pd.DataFrame, num_envs: int, gamma: float,
+               torch_threads, physics_threads, done) -> np.ndarray:
+    """Every planned episode's discounted cost, in plan order, in equal chunks of at most
+    ``num_envs`` episodes (at most one padded instance per chunk); ``done(episodes played)``
+    after each chunk."""
     total = len(plan)
     n_chunks = -(-total // num_envs)
     lockstep = -(-total // n_chunks)  # equal chunks: at most n_chunks - 1 padded instances
@@ -167,10 +181,7 @@ def evaluate(
     reset_seeds = plan["reset_seed"].to_numpy()
     forces = plan[force_columns(task)].to_numpy() if disturbed else None
     scales = {k: plan[k].to_numpy() for k in MODEL_SCALES if k in plan}
-
     scores = np.empty(total, np.float64)
-    bar = tqdm(total=len(grid), desc=f"{task.name}/{protocol}", unit="config",
-               disable=not progress)
     runner = make_runner(task, lockstep, adversary_force=disturbed,
                          physics_threads=physics_threads)
     try:
@@ -184,13 +195,18 @@ def evaluate(
                     **{f"{k}s": v[sl] for k, v in scales.items()},
                 )
                 scores[sl] = discounted_cost(costs, gamma)
-                done = sl.stop // episodes
-                bar.update(done - bar.n)
+                done(sl.stop)
     finally:
         runner.close()
-        bar.close()
+    return scores
 
-    per_config = scores.reshape(len(grid), episodes)
+
+def _result(task, protocol: str, grid, per_config: np.ndarray, seed: int,
+            gamma: float) -> pd.DataFrame:
+    """One row per configuration (its columns, the mean and std of its episodes' costs);
+    the episodes themselves in ``attrs`` (``evaluate``'s docstring)."""
+    cols = config_columns(task, protocol)
+    episodes = per_config.shape[1]
     result = pd.DataFrame(grid)[cols]
     result["mean_cost"] = per_config.mean(axis=1)
     result["std_cost"] = per_config.std(axis=1)
