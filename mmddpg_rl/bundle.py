@@ -15,6 +15,11 @@ and nothing in it is trusted: every reader goes through :mod:`mmddpg_rl.bundle_f
 (the layout decides env, algo and seed; no links followed; sizes, keys, columns, types and
 finite numbers checked). No machine's paths are published: a run's store, checkpoint
 directory and resume paths are left out of ``run.json`` (``public_info``).
+
+This module syncs bundles with MLflow and acts on them; the format lies below it:
+:mod:`mmddpg_rl.bundle_format` reads a bundle's files and :mod:`mmddpg_rl.bundle_write`
+writes them (layout, manifest, ``run.json``, whole run directories). The names callers
+import from here (``read_manifest``, ``write_manifest``, ``run_dir``, ...) still are.
 """
 
 from __future__ import annotations
@@ -51,9 +56,9 @@ from .config import AttackProtocolConfig
 from .config import tracking_uri as default_tracking_uri
 from .envs import make_env
 from .errors import ConfigError, bad_value
-from .files import remove, swap_in, temporary_name
 from .evaluation import PROTOCOLS, calibration_costs
 from .evaluation.attack import CONDITIONS, AttackResult, add_family
+from .files import remove, swap_in, temporary_name
 from .progress import Progress
 from .provenance import environment, git_commit, public_command
 from .run_evaluation import (attack_results, attack_settings, forget_attack_results,
@@ -61,6 +66,8 @@ from .run_evaluation import (attack_results, attack_settings, forget_attack_resu
 from .run_tags import (ATTACK_TAG, ATTACKED_TOGETHER_TAG, attack_current, attack_stamp,
                        attack_tag, bundled_attack_metrics)
 from .tracking import _PARAMS_PER_CALL, ensure_experiment, retry
+
+
 # =========================================================================== export
 def _commit(tags: dict, params: dict) -> tuple[str, str]:
     """The code's commit: recorded by the run if it was, else the exporting checkout's."""

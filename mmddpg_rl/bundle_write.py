@@ -23,7 +23,7 @@ from .bundle_format import (ACTOR, CALIBRATION, FORMAT, MANIFEST, METRICS, RUN_F
 from .config import PROJECT_ROOT
 from .errors import ConfigError, bad_value
 from .evaluation.attack import OUTPUT_TABLES
-from .files import atomic_path, atomic_write_text
+from .files import atomic_path, atomic_write_text, remove
 from .provenance import environment
 from .run_tags import ATTACK_TAG
 
@@ -113,10 +113,7 @@ def sweep_temporaries(bundle: Path) -> list[Path]:
             m = TEMP.fullmatch(path.name)
             if m is None or _alive(int(m.group(3))) and int(m.group(3)) != os.getpid():
                 continue
-            if path.is_dir() and not path.is_symlink():
-                shutil.rmtree(path, ignore_errors=True)
-            else:
-                path.unlink(missing_ok=True)
+            remove(path)
             gone.append(path)
     return gone
 

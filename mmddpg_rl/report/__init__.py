@@ -17,12 +17,12 @@ so the probability of improvement is computed on negated costs, i.e.
 ``P(MMDDPG) = P(cost_MMDDPG < cost_baseline)`` (ties count one half).
 """
 
+from ..run_tags import attack_metrics, attack_stamp  # the report's cache keys on them
 from .common import (ALGO_LABELS, ALGO_ORDER, ALL_CONFIG_COLUMNS, CURVE_METRIC, DEFAULT_EXPERIMENT,
                      ENV_ORDER, REFERENCE, algo_label, config_label, ordered)
 from .loading import (ATTACK_COLUMNS, ATTACK_CONDITIONS, ATTACK_FILES, CURVE_COLUMNS, Study,
-                      assemble_study, attack_metrics, attack_run_table, attack_stamp, check_grid,
-                      curve_frame, fetch, load_study, read_table, run_table, search_runs,
-                      user_cache_root)
+                      assemble_study, attack_run_table, check_grid, curve_frame, fetch,
+                      load_study, read_table, run_table, search_runs, user_cache_root)
 from .render import (attack_figure, fmt_ci, fmt_num, log_report, make_figures, markdown,
                      md_table, versions_lines, write_report)
 from .schema import ReportConfig, ReportMlflowConfig, register_report_config

@@ -25,7 +25,7 @@ from ..evaluation import PROTOCOLS, across_seeds, config_columns, protocol_grid
 from ..evaluation.attack import CONDITIONS, OUTPUT_TABLES
 from ..evaluation.attack_family import WORST
 from ..files import atomic_write_text, sha256, swap_in
-from ..run_tags import attack_metrics, attack_stamp
+from ..run_tags import attack_stamp
 from .common import ALGO_ORDER, CURVE_METRIC, DEFAULT_EXPERIMENT, ENV_ORDER, ordered, config_label
 
 
