@@ -1,5 +1,5 @@
 # The paper's claims checked against a results bundle: `python recipes/claims.py bundle=results/<name>`
-# writes <bundle>/CLAIMS.md (verdict rule: mmddpg_rl/claims.py, repeated in the file).
+# writes <bundle>/CLAIMS.md (verdict rule: mmddpg_rl/claims/rule.py, repeated in the file).
 defaults:
   - claims_schema
   - _self_

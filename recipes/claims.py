@@ -1,6 +1,6 @@
 """The paper's claims, checked: `python recipes/claims.py bundle=results/<name>` writes
 <bundle>/CLAIMS.md (each claim quoted, its statistics with seed-bootstrap CIs, a verdict by
-the rule in mmddpg_rl/claims.py)."""
+the rule in mmddpg_rl/claims/rule.py)."""
 
 import sys
 

@@ -1,0 +1,44 @@
+"""The published files regenerate byte for byte from the committed bundle: results/paper's
+report (results.md, its tables and figures) and CLAIMS.md, and results/calibration's
+report. A refactoring of the report, the claims or the bundle reader that moves a single
+byte of what they print fails here (issue 34), and so does a dependency that changes a
+figure or a bootstrap (issue 32's lock)."""
+
+from __future__ import annotations
+
+import os
+
+import pandas as pd
+import pytest
+
+from conftest import ROOT
+
+pytestmark = pytest.mark.slow  # ~45 s: every bootstrap of the report and the claims
+
+
+def _differ(made, published_dir) -> list[str]:
+    return [p.name for p in made if p.read_bytes() != (published_dir / p.name).read_bytes()]
+
+
+def test_the_paper_report_and_claims_regenerate_byte_for_byte(tmp_path, monkeypatch):
+    from mmddpg_rl.bundle import load_bundle
+    from mmddpg_rl.claims import write_claims
+    from mmddpg_rl.report import write_report
+
+    monkeypatch.chdir(ROOT)  # the files print the bundle's path as given: results/paper
+    paper = ROOT / "results" / "paper"
+    made = write_report(load_bundle(os.path.relpath(paper)), tmp_path / "paper")
+    assert len(made) > 10
+    assert _differ(made, paper) == []
+    claims = write_claims(os.path.relpath(paper), tmp_path / "CLAIMS.md")
+    assert claims.read_bytes() == (paper / "CLAIMS.md").read_bytes()
+
+
+def test_the_calibration_report_regenerates_byte_for_byte(tmp_path, monkeypatch):
+    from mmddpg_rl.calibration import write_calibration_report
+
+    monkeypatch.chdir(ROOT)
+    cal = ROOT / "results" / "calibration"
+    made = write_calibration_report(pd.read_csv(cal / "calibration.csv"), tmp_path / "cal",
+                                    "calibration")
+    assert made and _differ(made, cal) == []
