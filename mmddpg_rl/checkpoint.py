@@ -53,6 +53,9 @@ from tensordict import TensorDict, TensorDictBase
 
 from .errors import ConfigError
 from .files import sha256
+from omegaconf import OmegaConf
+from .algorithms import get_algorithm
+from .envs import make_env
 
 STATE = "state.pt"
 META = "meta.json"
@@ -429,10 +432,7 @@ def load_user_policy(path: str | Path, key: str = "checkpoint", label: str | Non
     Networks are rebuilt from the stored config and filled from tensors only. A checkpoint
     whose parameters are not all finite (a diverged run) is refused.
     """
-    from omegaconf import OmegaConf
 
-    from .algorithms import get_algorithm
-    from .envs import make_env
 
     label = label or f"{key}={str(path)!r}"
     state, meta, where = load_checkpoint(path, buffer=False, label=label)

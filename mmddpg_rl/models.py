@@ -10,6 +10,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.modules import MLP
 from tensordict.utils import NestedKey
+from .errors import bad_value
 
 
 class ScaledTanh(nn.Module):
@@ -46,7 +47,6 @@ _ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
 
 
 def activation(name: str) -> type[nn.Module]:
-    from .errors import bad_value
 
     try:
         return _ACTIVATIONS[name]

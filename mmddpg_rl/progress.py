@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 import time
+from tqdm import tqdm
 
 
 class Progress:
@@ -15,7 +16,6 @@ class Progress:
         self.desc = desc
         self._bar = None
         if mode == "bar":
-            from tqdm import tqdm
 
             self._bar = tqdm(total=total, initial=initial, desc=desc, unit="step",
                              dynamic_ncols=True, smoothing=0.05)

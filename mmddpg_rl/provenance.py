@@ -6,6 +6,11 @@ import subprocess
 from functools import lru_cache
 
 from .config import PROJECT_ROOT
+import platform
+from importlib.metadata import PackageNotFoundError, version
+import re
+import sys
+from pathlib import Path
 
 
 @lru_cache(maxsize=1)
@@ -37,7 +42,6 @@ PACKAGES = ("torch", "torchrl", "tensordict", "gymnasium", "mujoco", "numpy")
 @lru_cache(maxsize=1)
 def cpu_model() -> str:
     """The CPU's model name (``/proc/cpuinfo`` on Linux, else ``platform``), or ``unknown``."""
-    import platform
 
     try:
         with open("/proc/cpuinfo") as f:
@@ -54,8 +58,6 @@ def environment() -> dict[str, str]:
     """What ran the code besides the code itself: Python's and each of ``PACKAGES``'
     versions (``unknown`` for one not installed) and the CPU model. No paths: published
     files carry it (``run.json``, a bundle's manifest)."""
-    import platform
-    from importlib.metadata import PackageNotFoundError, version
 
     out = {"python": platform.python_version()}
     for name in PACKAGES:
@@ -72,9 +74,6 @@ def public_command(argv: list[str] | None = None) -> str:
     (an argument, a value, a path inside a URI or a list) replaced by its path relative to
     the project, or ``<path>`` outside it, so no machine's directories travel with a result
     (``sqlite:////home/me/mlflow.db`` becomes ``sqlite:<path>``)."""
-    import re
-    import sys
-    from pathlib import Path
 
     argv = list(sys.argv if argv is None else argv)
     root = PROJECT_ROOT.resolve()

@@ -27,6 +27,8 @@ from .resume import merge_batch_resume, merge_resume_config, one_seed
 from .runtime import rng_state
 from .seed_batch import SeedBatchLoss, SeedLayout, make_buffer, sample, stack_parts
 from .storage import RowStorage
+import numpy as np
+from omegaconf import OmegaConf
 
 
 def run_set(cfg: DictConfig, explicit=()) -> "LoneRun | SeedBatch":
@@ -217,7 +219,6 @@ class SeedBatch:
 
 def batch_seed(seeds: list[int]) -> int:
     """The torch seed of a batch's shared stream: a function of all its seeds."""
-    import numpy as np
 
     return int(np.random.SeedSequence(seeds).generate_state(1)[0])
 
@@ -250,7 +251,6 @@ def check_replay_memory(cfg, env, device: torch.device) -> None:
 
 def run_task(cfg):
     """The task of the run's ``env`` config (its definition, with the run's overrides)."""
-    from omegaconf import OmegaConf
 
     env = cfg.env
     return task_from_config(OmegaConf.to_container(env, resolve=True)

@@ -27,6 +27,7 @@ from contextlib import contextmanager
 import torch
 
 from .errors import bad_value
+from hydra.types import RunMode
 
 MATMUL_PRECISIONS = ("highest", "high", "medium")
 
@@ -102,7 +103,6 @@ def sweep_share(hydra_cfg) -> tuple[int, int]:
     after another) and launchers that give each job its own CPUs (Slurm's
     ``cpus_per_task``, Ray's ``num_cpus``) are one job; the joblib launcher runs ``n_jobs``
     at once (negative: ``cores + 1 + n_jobs``, as joblib counts)."""
-    from hydra.types import RunMode
 
     cores = available_cores()
     if hydra_cfg is None or hydra_cfg.get("mode") != RunMode.MULTIRUN:

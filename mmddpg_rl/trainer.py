@@ -38,6 +38,8 @@ from .run_set import LoneRun, SeedBatch, buffer_keys, run_set
 from .runtime import (apply_torch_threads, contention_note, matmul_precision, resolve_device,
                       set_rng_state, use_device)
 from .tracked_run import Member, announce, ended, finish, open_run, write_checkpoint
+import json
+from .run_evaluation import evaluate_tracked_run
 
 
 @dataclass
@@ -448,9 +450,7 @@ def interval_means(logs: list[TensorDict] | TensorDictBase) -> dict[str, torch.T
 
 
 def _evaluate_at_end(cfg, user_actor, final: Path, tracker) -> None:
-    import json
 
-    from .run_evaluation import evaluate_tracked_run
 
     tracker.flush()
     meta = json.loads((final / "meta.json").read_text())
@@ -459,7 +459,6 @@ def _evaluate_at_end(cfg, user_actor, final: Path, tracker) -> None:
 
 
 def progress_bar(cfg) -> bool:
-    import sys
 
     return cfg.progress == "bar" or (cfg.progress == "auto" and sys.stderr.isatty())
 

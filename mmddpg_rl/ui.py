@@ -32,6 +32,7 @@ from collections.abc import Iterable
 from urllib.parse import quote
 
 from .config import tracking_uri
+from .tracking import open_store, retry
 
 #: where ``make ui`` serves a database store (loopback only)
 LOCAL_UI = "http://127.0.0.1:5000"
@@ -115,7 +116,6 @@ def views(uri: str | None = None) -> list[str]:
     """Ready-made views of the store's runs, one line each: per experiment and env, every
     run's curves as charts, the algorithms' learning curves (a shared view this writes into
     the experiment's tags), and one run's learning curve."""
-    from .tracking import open_store, retry
 
     client = open_store(tracking_uri(uri))
     lines = []

@@ -47,11 +47,8 @@ OPTIONAL = {
 #: Modules whose imports inside functions are not yet moved up (issue 34, outside the
 #: change that added this check); the check holds for every other module, new ones included.
 NOT_YET = {
-    "algorithms/base.py", "algorithms/mmddpg.py", "checkpoint.py", "config.py",
-    "envs/__init__.py", "envs/specs.py", "evaluation/api.py", "evaluation/attack_scan.py",
-    "evaluation/rollout.py", "evaluation/sampling.py", "evaluation/video.py", "models.py",
-    "progress.py", "provenance.py", "run_evaluation.py", "run_set.py", "runtime.py",
-    "tracking.py", "trainer.py", "ui.py",
+    "config.py", "evaluation/attack_scan.py", "evaluation/sampling.py", "evaluation/video.py",
+    "run_evaluation.py", "tracking.py",
 }
 PACKAGE = ROOT / "mmddpg_rl"
 

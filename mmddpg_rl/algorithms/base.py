@@ -24,6 +24,7 @@ from ..envs import ADVERSARY_ACTION, USER_ACTION
 from ..exploration import PlayerOUNoise
 from ..models import make_actor, make_critic
 from ..objectives import CostLoss
+from ..errors import bad_value
 
 
 @dataclass
@@ -92,7 +93,6 @@ def register(algo: Algorithm) -> Algorithm:
 
 
 def get_algorithm(name: str) -> Algorithm:
-    from ..errors import bad_value
 
     try:
         return REGISTRY[name]

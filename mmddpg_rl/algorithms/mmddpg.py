@@ -11,6 +11,8 @@ from ..envs import ADVERSARY_ACTION, USER_ACTION
 from ..errors import bad_value, check_args
 from ..objectives import FractionalMinimaxLoss
 from .base import Algorithm, Parts, critic_for, force_players, player_parts, register
+from omegaconf import OmegaConf
+from ..envs import task_from_config
 
 
 @dataclass
@@ -38,9 +40,7 @@ def denominator(cfg) -> str:
     choice = cfg.algo.get("denominator", "auto")
     if choice != "auto":
         return choice
-    from omegaconf import OmegaConf
 
-    from ..envs import task_from_config
 
     env = cfg.env
     env = OmegaConf.to_container(env, resolve=True) if OmegaConf.is_config(env) else env

@@ -12,6 +12,8 @@ from .disturbance import ForceDisturbance, check_task, make_gym_env
 from .specs import TASKS, ForceSite, TaskSpec, task_from_config, task_spec
 from .torchrl_env import ADVERSARY_ACTION, USER_ACTION, DisturbedMujocoEnv
 from .transform import TwoPlayerForce, find_two_player, make_transform_env
+from omegaconf import OmegaConf
+from ..errors import ConfigError
 
 __all__ = [
     "ADVERSARY_ACTION",
@@ -36,9 +38,7 @@ __all__ = [
 def check_env_config(env_cfg) -> TaskSpec:
     """The task of a run's ``env`` config, every name in it checked against the MuJoCo
     model; a bad value raises one ``ConfigError`` line before any work starts."""
-    from omegaconf import OmegaConf
 
-    from ..errors import ConfigError
 
     if OmegaConf.is_config(env_cfg):
         for key in ("name", "id", "bodies", "force_bound"):

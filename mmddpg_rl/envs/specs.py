@@ -16,6 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ConfigError, bad_value
+import gymnasium as gym
+from omegaconf import OmegaConf
 
 #: Where the task definitions live: the Hydra ``env`` group.
 TASK_DIR = Path(__file__).resolve().parents[2] / "conf" / "env"
@@ -308,7 +310,6 @@ def task_from_definition(name: str, d: Mapping[str, Any]) -> TaskSpec:
 
 
 def _registered_steps(gym_id: str) -> int:
-    import gymnasium as gym
 
     try:
         spec = gym.spec(gym_id)
@@ -320,7 +321,6 @@ def _registered_steps(gym_id: str) -> int:
 
 
 def _unknown_id(gym_id: str) -> ConfigError:
-    import gymnasium as gym
 
     mujoco_ids = sorted(k for k, s in gym.registry.items()
                         if "mujoco" in str(s.entry_point) and k.endswith("-v5"))
@@ -328,7 +328,6 @@ def _unknown_id(gym_id: str) -> ConfigError:
 
 
 def _load_definitions() -> dict[str, dict[str, Any]]:
-    from omegaconf import OmegaConf
 
     out = {}
     for path in sorted(TASK_DIR.glob("*.yaml")):

@@ -15,6 +15,7 @@ from .grids import (GAMMA, MODEL_SCALES, DEFAULT_EPISODES, CALIBRATION_EPISODES,
                     force_columns, protocol_grid)
 from .rollout import discounted_cost, make_runner, policy_mode
 from .sampling import check_seed, episode_draws, forces_from_draws
+from ..envs import TASKS
 
 #: Default most episodes stepped in lockstep (one ``BatchedMujoco`` of this many
 #: simulations). Measured on the 2-core machine: env steps/s rise with the width up to about
@@ -306,7 +307,6 @@ def episode_frame(result: pd.DataFrame) -> pd.DataFrame:
 
 
 def _named_tasks():
-    from ..envs import TASKS
 
     return TASKS
 
