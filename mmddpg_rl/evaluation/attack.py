@@ -464,8 +464,7 @@ def _train(task, users_stack: _Stack, learner: _Attackers, rng: np.random.Genera
         with torch.no_grad():
             u = users_stack(users_stack.params, o.unsqueeze(1)).squeeze(1).numpy()
         next_obs, cost = physics.step(u)
-        terminated = getattr(physics, "terminated", None)  # BatchedMujoco: never
-        terminated = np.zeros(n, bool) if terminated is None else terminated[:n].copy()
+        terminated = physics.terminated[:n].copy()
         row = {"observation": o, "force": w, "cost": torch.from_numpy(cost.astype(np.float32)),
                "next_observation": torch.from_numpy(next_obs.astype(np.float32))}
         if task.terminates:  # the bootstrap stops at termination, never at the time limit

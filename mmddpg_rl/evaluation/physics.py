@@ -167,6 +167,8 @@ class BatchedMujoco:
         self._xpos = self.batch.bind("xpos")
         self._ids: np.ndarray | None = None
         self._n = 0
+        # the kernel tasks never terminate (has_kernel): the interface GymnasiumBatch shares
+        self.terminated = np.zeros(num_envs, bool)
 
     def _cell(self, gear: float, damping: float, mass: float = 1.0, friction: float = 1.0):
         """The ``make_gym_env`` instance of one mismatch cell (made once, then reused)."""

@@ -22,7 +22,7 @@ from tensordict.nn import InteractionType, set_interaction_type
 from ..envs import USER_ACTION, TaskSpec, make_gym_env
 from ..errors import ConfigError
 from .grids import GAMMA
-from .physics import BatchedMujoco, has_kernel  # noqa: F401  (has_kernel: public here too)
+from .physics import BatchedMujoco, GymnasiumBatch, has_kernel  # noqa: F401  (has_kernel: public here too)
 
 
 def discounted_cost(costs, gamma: float = GAMMA) -> np.ndarray:
@@ -175,22 +175,23 @@ class LockstepRunner:
 
 class GymnasiumRunner:
     """The plain-Gymnasium fallback for a task without a batched kernel (slower: one
-    ``make_gym_env`` instance per episode slot, stepped in a Python loop), with the same
-    ``run`` as ``LockstepRunner``. Episodes may end early (``terminated``): an ended
-    episode's later costs are zero, so the discounted sum stops where the episode did."""
+    ``make_gym_env`` instance per episode slot, stepped in a Python loop,
+    ``physics.GymnasiumBatch``), with the same ``run`` as ``LockstepRunner``. Episodes may
+    end early (``terminated``): an ended episode's later costs are zero, so the discounted
+    sum stops where the episode did; the policy then acts for the running episodes only."""
 
     def __init__(self, task: TaskSpec, num_envs: int, *, adversary_force: bool,
                  physics_threads: int | None = None):
         self.task = task
         self.num_envs = num_envs
         self.adversary_force = adversary_force
-        self.envs = [make_gym_env(task) for _ in range(num_envs)]
-        self.obs_dim = self.envs[0].observation_space.shape[0]
+        self.physics = GymnasiumBatch(task, num_envs)
+        self.obs_dim = self.physics.obs_dim
 
     def close(self) -> None:
-        for env in self.envs:
-            env.close()
-        self.envs = []
+        if self.physics is not None:
+            self.physics.close()
+        self.physics = None
 
     def __enter__(self):
         return self
@@ -209,23 +210,17 @@ class GymnasiumRunner:
                   (gear_scales, damping_scales, mass_scales, friction_scales)]
         force = (np.zeros((n, d)) if forces is None or not self.adversary_force
                  else np.asarray(forces, np.float64).reshape(n, d))
-        obs = np.empty((n, self.obs_dim), np.float64)
-        for i, env in enumerate(self.envs[:n]):
-            g, dm, m, f = (float(v[i]) for v in scales)
-            env.set_mismatch(g, dm, mass_scale=m, friction_scale=f)
-            obs[i] = env.reset(seed=int(reset_seeds[i]))[0]
+        physics = self.physics
+        obs = physics.reset(reset_seeds, force, *scales)
         device = _policy_device(policy)
         costs = np.zeros((n, steps), np.float64)
-        alive = np.ones(n, bool)
+        action = np.zeros((n, physics.act_dim), np.float32)
         for t in range(steps):
-            live = np.flatnonzero(alive)
+            live = np.flatnonzero(~physics.terminated[:n])
             if not len(live):
                 break
-            action = _act(policy, torch.from_numpy(obs[live].astype(np.float32)), device)
-            for j, i in enumerate(live):
-                o, reward, terminated, _, _ = self.envs[i].step(action[j], force[i])
-                obs[i], costs[i, t] = o, -reward
-                alive[i] = not terminated
+            action[live] = _act(policy, torch.from_numpy(obs[live].astype(np.float32)), device)
+            obs, costs[:, t] = physics.step(action)
         return costs
 
 
