@@ -14,11 +14,10 @@ from .. import plots
 from ..bundle_format import versions_of
 from ..config import tracking_uri as default_tracking_uri
 from ..envs import TASKS
-from ..evaluation import across_seeds
 from ..plots import plt
 from ..tracking import ensure_experiment, retry
-from .common import ALGO_ORDER, DEFAULT_EXPERIMENT, ordered, algo_label, config_label
-from .loading import ATTACK_CONDITIONS, Study, search_runs
+from .common import ALGO_ORDER, DEFAULT_EXPERIMENT, ordered, algo_label
+from .loading import ATTACK_CONDITIONS, Study
 from .statistics import Tables, compute_tables, score_matrix
 
 
@@ -220,68 +219,101 @@ def figure_captions(study: Study, tables: Tables) -> dict[str, str]:
     for env in study.envs:
         seeds = "/".join(map(str, sorted({int(x) for x in tables.across_seeds.loc[
             tables.across_seeds["env"] == env, "seeds"]})))
-        change = change_from_nominal(study, env)
-        if change is not None:
-            share = max(float((f["mean_cost"].abs() / f["nominal"]).max())
-                        for f in change.values())
-            out[f"disturbance_{env}"] = (
-                f"{env}, force grid: each configuration's change of discounted cost from the "
-                "no-force configuration (m = 0, σ = 0), per training seed (the same policy on "
-                f"the same reset seeds), mean ± 1 std over {seeds} seeds. x: the constant "
-                "force held for the whole episode, mean magnitude m (N, direction uniform) "
-                f"and isotropic std σ (N). Every mean change is within {100 * share:.2g} % "
-                "of the no-force cost: this grid hardly moves any policy's cost, so the "
-                "bars rank nothing.")
-        elif (env, "disturbance") in study.tables:
-            out[f"disturbance_{env}"] = (
-                f"{env}, force grid: mean discounted cost per configuration (lower is "
-                "better), mean ± 1 std over seeds of each seed's mean over its episodes. x: "
-                "the constant force drawn once per episode, zero mean, per-axis std σ = "
-                f"[{_axes_of(env)}] (N).")
-        if (env, "mismatch") in study.tables:
-            out[f"mismatch_{env}"] = (
-                f"{env}, model mismatch: mean discounted cost over {seeds} seeds per "
-                "(actuator gear scale, arm joint damping scale), both × the nominal model's "
-                "value, no force; the number in a cell is its mean; one colour scale for "
-                "all algorithms. Lower is better.")
-        c = tables.curves[tables.curves["env"] == env]
-        if len(c):
-            nominal = _nominal_eval(tables, env)
-            ratios = []
-            for algo in ordered(c["algo"].unique(), ALGO_ORDER):
-                last = c[c["algo"] == algo].sort_values("step")["mean"].dropna()
-                if len(last) and nominal.get(algo):
-                    ratios.append(f"{algo_label(algo)} {last.iloc[-1] / nominal[algo]:.2g}×")
-            out[f"learning_{env}"] = (
-                f"{env}, learning curves: the discounted cost of the training episodes, mean "
-                "± 1 std over seeds against env steps. These episodes are played with "
-                "exploration noise and with the algorithm's own adversary acting (RARL's and "
-                "MMDDPG's force, PR-DDPG's and NR-DDPG's action perturbation), so they are "
-                "not the evaluation's costs and a curve above another is no ranking"
-                + (": the last training cost is " + ", ".join(ratios) + " the algorithm's "
-                   "nominal evaluation cost (no force, no noise). PR-DDPG's curve sits "
-                   "highest because its adversary perturbs the executed action throughout "
-                   "training." if ratios else "."))
-        if not tables.attack.empty and (tables.attack["env"] == env).any():
-            out[f"attack_{env}"] = (
-                f"{env}, trained attacker (docs/attack.md): per bound b (N per force axis; "
-                "the force lies in [−b, b] on each axis, every step), each algorithm's mean "
-                "discounted cost with no force, with a uniform random force each step, and "
-                "against a DDPG attacker trained on the frozen policy; mean ± 1 std over "
-                "seeds. Lower is better.")
-        if len(tables.worst) and (tables.worst["env"] == env).any():
-            out[f"worst_{env}"] = (
-                f"{env}, worst case (docs/attack.md, \"The worst case\"): per bound, each "
-                "algorithm's rise of cost over nominal (the attacker's mean cost ÷ the "
-                "nominal one − 1, in %) under the trained attacker (mean over its 2 seeds), "
-                "under each simple state-feedback attacker of the task's family (each step "
-                "the full bound along the sign of a direction from the current state: "
-                + "; ".join(f"{m.name.replace('_', ' ')}: {m.note}" for m in _family(env))
-                + "), and under the worst case (black: per policy the strongest of the "
-                "trained attacker's seeds and the family, by mean cost over the same 100 "
-                "episodes); mean ± 1 std over seeds. Panels have their own scales. Claim A "
-                "is judged on the worst case.")
+        captions = {"disturbance": _disturbance_caption(study, env, seeds),
+                    "mismatch": _mismatch_caption(study, env, seeds),
+                    "learning": _learning_caption(tables, env),
+                    "attack": _attack_caption(tables, env),
+                    "worst": _worst_caption(tables, env)}
+        out.update({f"{kind}_{env}": text for kind, text in captions.items() if text is not None})
     return out
+
+
+def _disturbance_caption(study: Study, env: str, seeds: str) -> str | None:
+    change = change_from_nominal(study, env)
+    if change is not None:
+        share = max(float((f["mean_cost"].abs() / f["nominal"]).max())
+                    for f in change.values())
+        return (
+            f"{env}, force grid: each configuration's change of discounted cost from the "
+            "no-force configuration (m = 0, σ = 0), per training seed (the same policy on "
+            f"the same reset seeds), mean ± 1 std over {seeds} seeds. x: the constant "
+            "force held for the whole episode, mean magnitude m (N, direction uniform) "
+            f"and isotropic std σ (N). Every mean change is within {100 * share:.2g} % "
+            "of the no-force cost: this grid hardly moves any policy's cost, so the "
+            "bars rank nothing.")
+    if (env, "disturbance") in study.tables:
+        return (
+            f"{env}, force grid: mean discounted cost per configuration (lower is "
+            "better), mean ± 1 std over seeds of each seed's mean over its episodes. x: "
+            "the constant force drawn once per episode, zero mean, per-axis std σ = "
+            f"[{_axes_of(env)}] (N).")
+    return None
+
+
+def _mismatch_caption(study: Study, env: str, seeds: str) -> str | None:
+    if (env, "mismatch") not in study.tables:
+        return None
+    return (
+        f"{env}, model mismatch: mean discounted cost over {seeds} seeds per "
+        "(actuator gear scale, arm joint damping scale), both × the nominal model's "
+        "value, no force; the number in a cell is its mean; one colour scale for "
+        "all algorithms. Lower is better.")
+
+
+def _last_training_ratios(tables: Tables, env: str, c: pd.DataFrame) -> list[str]:
+    """Per algorithm, its last training cost ÷ its nominal evaluation cost: how far the
+    training episodes' costs are from the evaluation's."""
+    nominal = _nominal_eval(tables, env)
+    ratios = []
+    for algo in ordered(c["algo"].unique(), ALGO_ORDER):
+        last = c[c["algo"] == algo].sort_values("step")["mean"].dropna()
+        if len(last) and nominal.get(algo):
+            ratios.append(f"{algo_label(algo)} {last.iloc[-1] / nominal[algo]:.2g}×")
+    return ratios
+
+
+def _learning_caption(tables: Tables, env: str) -> str | None:
+    c = tables.curves[tables.curves["env"] == env]
+    if not len(c):
+        return None
+    ratios = _last_training_ratios(tables, env, c)
+    return (
+        f"{env}, learning curves: the discounted cost of the training episodes, mean "
+        "± 1 std over seeds against env steps. These episodes are played with "
+        "exploration noise and with the algorithm's own adversary acting (RARL's and "
+        "MMDDPG's force, PR-DDPG's and NR-DDPG's action perturbation), so they are "
+        "not the evaluation's costs and a curve above another is no ranking"
+        + (": the last training cost is " + ", ".join(ratios) + " the algorithm's "
+           "nominal evaluation cost (no force, no noise). PR-DDPG's curve sits "
+           "highest because its adversary perturbs the executed action throughout "
+           "training." if ratios else "."))
+
+
+def _attack_caption(tables: Tables, env: str) -> str | None:
+    if tables.attack.empty or not (tables.attack["env"] == env).any():
+        return None
+    return (
+        f"{env}, trained attacker (docs/attack.md): per bound b (N per force axis; "
+        "the force lies in [−b, b] on each axis, every step), each algorithm's mean "
+        "discounted cost with no force, with a uniform random force each step, and "
+        "against a DDPG attacker trained on the frozen policy; mean ± 1 std over "
+        "seeds. Lower is better.")
+
+
+def _worst_caption(tables: Tables, env: str) -> str | None:
+    if not len(tables.worst) or not (tables.worst["env"] == env).any():
+        return None
+    return (
+        f"{env}, worst case (docs/attack.md, \"The worst case\"): per bound, each "
+        "algorithm's rise of cost over nominal (the attacker's mean cost ÷ the "
+        "nominal one − 1, in %) under the trained attacker (mean over its 2 seeds), "
+        "under each simple state-feedback attacker of the task's family (each step "
+        "the full bound along the sign of a direction from the current state: "
+        + "; ".join(f"{m.name.replace('_', ' ')}: {m.note}" for m in _family(env))
+        + "), and under the worst case (black: per policy the strongest of the "
+        "trained attacker's seeds and the family, by mean cost over the same 100 "
+        "episodes); mean ± 1 std over seeds. Panels have their own scales. Claim A "
+        "is judged on the worst case.")
 
 
 def _family(env: str):
@@ -345,6 +377,21 @@ def markdown(study: Study, tables: Tables, figures: Sequence[str] = (),
     with its caption from ``captions``, by file stem), runs."""
     captions = captions or {}
     conf = f"{100 * tables.confidence:g}%"
+    lines = _preamble_lines(study, tables, conf) + _versions_lines(study) + _runs_lines(study)
+    for env in study.envs:
+        lines += [f"## {env}", ""]
+        lines += _summary_lines(study, tables, env, conf)
+        lines += _improvement_lines(tables, env, conf)
+        lines += _attack_lines(tables, env, conf)
+        lines += _worst_lines(tables, env, conf)
+        lines += _configuration_lines(study, tables, env)
+        lines += _figure_lines(env, figures, captions)
+    lines += _run_id_lines(study)
+    return "\n".join(lines)
+
+
+def _preamble_lines(study: Study, tables: Tables, conf: str) -> list[str]:
+    """The title, where the runs are from and what every number of the report means."""
     where = study.source or f"Store `{study.tracking_uri}`, experiment `{study.experiment}`"
     lines = [f"# Study report: {study.label}", "",
              f"{where}, study tag `{study.label}`: {len(study.runs)} finished, evaluated "
@@ -374,74 +421,101 @@ def markdown(study: Study, tables: Tables, figures: Sequence[str] = (),
                   "a bound is the strongest attacker by mean cost: one of the trained "
                   "attacker's seeds or a family member. Claim A (CLAIMS.md) is judged on "
                   "the worst case.", ""]
-    lines += _versions_lines(study)
+    return lines
+
+
+def _runs_lines(study: Study) -> list[str]:
+    """``## Runs``: the seeds of each (env, algorithm)."""
     runs = study.runs
-    lines += ["## Runs", ""]
-    lines += md_table(["env", "algorithm", "seeds"], [
+    return ["## Runs", ""] + md_table(["env", "algorithm", "seeds"], [
         [env, algo_label(algo), ", ".join(map(str, sorted(
             runs.loc[(runs["env"] == env) & (runs["algo"] == algo), "seed"])))]
         for env in study.envs for algo in study.algos(env)])
-    for env in study.envs:
-        lines += [f"## {env}", ""]
-        w = tables.worst_case[tables.worst_case["env"] == env]
-        q = tables.iqm[tables.iqm["env"] == env]
+
+
+def _summary_lines(study: Study, tables: Tables, env: str, conf: str) -> list[str]:
+    """The env's ``### Summary``: per (protocol, algorithm) the grid mean, the worst
+    configuration, the per-seed worst case and the IQM; then a note per grid too flat to
+    have a worst configuration."""
+    w = tables.worst_case[tables.worst_case["env"] == env]
+    q = tables.iqm[tables.iqm["env"] == env]
+    rows = []
+    for _, r in w.iterrows():
+        iq = q[(q["protocol"] == r["protocol"]) & (q["algo"] == r["algo"])].iloc[0]
+        rows.append([r["protocol"], algo_label(r["algo"]), r["seeds"],
+                     _pm(r["grid_mean"], r["grid_std"]),
+                     f"{_pm(r['worst_mean_cost'], r['worst_std_cost'])} "
+                     f"({r['worst_config_label']})",
+                     _pm(r["seed_worst_mean"], r["seed_worst_std"]),
+                     fmt_ci(iq["iqm"], iq["ci_low"], iq["ci_high"])])
+    lines = ["### Summary", ""]
+    lines += md_table(["protocol", "algorithm", "seeds", "grid mean ± std",
+                       "worst configuration: mean ± std (config)",
+                       "per-seed worst case: mean ± std", f"IQM [{conf} CI]"], rows)
+    notes = [n for protocol in study.protocols(env)
+             if (n := flat_grid_note(study, tables, env, protocol))]
+    return lines + [f"Note: {n}" for n in notes] + ([""] if notes else [])
+
+
+def _improvement_lines(tables: Tables, env: str, conf: str) -> list[str]:
+    """The env's ``### P(MMDDPG better)``, one row per (protocol, baseline)."""
+    p = tables.improvement[tables.improvement["env"] == env]
+    lines = ["### P(MMDDPG better)", ""]
+    if not len(p):
+        return lines + ["Skipped: needs MMDDPG and at least one baseline on the same protocol.",
+                        ""]
+    return lines + md_table(
+        ["protocol", "baseline", "seeds (MMDDPG / baseline)",
+         f"P(cost MMDDPG < cost baseline) [{conf} CI]"],
+        [[r["protocol"], algo_label(r["baseline"]), f"{r['seeds']} / {r['baseline_seeds']}",
+          fmt_ci(r["probability"], r["ci_low"], r["ci_high"], 3)]
+         for _, r in p.iterrows()])
+
+
+def _configuration_lines(study: Study, tables: Tables, env: str) -> list[str]:
+    """Per protocol of the env, every configuration's mean ± std across seeds, one column
+    per algorithm."""
+    a = tables.across_seeds[tables.across_seeds["env"] == env]
+    lines = []
+    for protocol in study.protocols(env):
+        sub = a[a["protocol"] == protocol]
+        algos = ordered(sub["algo"].unique(), ALGO_ORDER)
+        by = {al: sub[sub["algo"] == al].set_index("config") for al in algos}
+        lines += [f"### {protocol}: mean ± std across seeds per configuration", ""]
         rows = []
-        for _, r in w.iterrows():
-            iq = q[(q["protocol"] == r["protocol"]) & (q["algo"] == r["algo"])].iloc[0]
-            rows.append([r["protocol"], algo_label(r["algo"]), r["seeds"],
-                         _pm(r["grid_mean"], r["grid_std"]),
-                         f"{_pm(r['worst_mean_cost'], r['worst_std_cost'])} "
-                         f"({r['worst_config_label']})",
-                         _pm(r["seed_worst_mean"], r["seed_worst_std"]),
-                         fmt_ci(iq["iqm"], iq["ci_low"], iq["ci_high"])])
-        lines += ["### Summary", ""]
-        lines += md_table(["protocol", "algorithm", "seeds", "grid mean ± std",
-                            "worst configuration: mean ± std (config)",
-                            "per-seed worst case: mean ± std", f"IQM [{conf} CI]"], rows)
-        notes = [n for protocol in study.protocols(env)
-                 if (n := flat_grid_note(study, tables, env, protocol))]
-        lines += [f"Note: {n}" for n in notes] + ([""] if notes else [])
-        p = tables.improvement[tables.improvement["env"] == env]
-        lines += ["### P(MMDDPG better)", ""]
-        if len(p):
-            lines += md_table(
-                ["protocol", "baseline", "seeds (MMDDPG / baseline)",
-                 f"P(cost MMDDPG < cost baseline) [{conf} CI]"],
-                [[r["protocol"], algo_label(r["baseline"]),
-                  f"{r['seeds']} / {r['baseline_seeds']}",
-                  fmt_ci(r["probability"], r["ci_low"], r["ci_high"], 3)]
-                 for _, r in p.iterrows()])
-        else:
-            lines += ["Skipped: needs MMDDPG and at least one baseline on the same protocol.", ""]
-        lines += _attack_lines(tables, env, conf)
-        lines += _worst_lines(tables, env, conf)
-        a = tables.across_seeds[tables.across_seeds["env"] == env]
-        for protocol in study.protocols(env):
-            sub = a[a["protocol"] == protocol]
-            algos = ordered(sub["algo"].unique(), ALGO_ORDER)
-            by = {al: sub[sub["algo"] == al].set_index("config") for al in algos}
-            lines += [f"### {protocol}: mean ± std across seeds per configuration", ""]
-            rows = []
-            for c in sorted(sub["config"].unique()):
-                rows.append([by[algos[0]].loc[c, "config_label"]]
-                            + [_pm(by[al].loc[c, "mean_cost"], by[al].loc[c, "std_cost"])
-                               if c in by[al].index else "—" for al in algos])
-            lines += md_table(["configuration", *map(algo_label, algos)], rows)
-        for name in figures:
-            if name.endswith(f"_{env}.png"):
-                lines += [f"![{name}]({name})", ""]
-                if Path(name).stem in captions:
-                    lines += [f"*{captions[Path(name).stem]}*", ""]
+        for c in sorted(sub["config"].unique()):
+            rows.append([by[algos[0]].loc[c, "config_label"]]
+                        + [_pm(by[al].loc[c, "mean_cost"], by[al].loc[c, "std_cost"])
+                           if c in by[al].index else "—" for al in algos])
+        lines += md_table(["configuration", *map(algo_label, algos)], rows)
+    return lines
+
+
+def _figure_lines(env: str, figures: Sequence[str], captions: dict[str, str]) -> list[str]:
+    """The env's figures (``<kind>_<env>.png``), each with its caption when it has one."""
+    lines = []
+    for name in figures:
+        if name.endswith(f"_{env}.png"):
+            lines += [f"![{name}]({name})", ""]
+            if Path(name).stem in captions:
+                lines += [f"*{captions[Path(name).stem]}*", ""]
+    return lines
+
+
+def _run_id_lines(study: Study) -> list[str]:
+    """The runs left out and why, then every run's id (the id it was trained under, for an
+    imported run)."""
+    runs = study.runs
+    lines = []
     if study.notes:
         lines += ["## Runs left out", ""] + [f"- {n}" for n in study.notes] + [""]
     lines += ["## Run ids", ""]
-    lines += md_table(["env", "algorithm", "seed", "run id"],
-                       [[r["env"], algo_label(r["algo"]), r["seed"],
-                         f"`{r.get('source_run_id', r['run_id'])}`"]
-                        for env in study.envs for algo in study.algos(env)
-                        for _, r in runs[(runs["env"] == env) & (runs["algo"] == algo)]
-                        .sort_values("seed").iterrows()])
-    return "\n".join(lines)
+    return lines + md_table(["env", "algorithm", "seed", "run id"],
+                            [[r["env"], algo_label(r["algo"]), r["seed"],
+                              f"`{r.get('source_run_id', r['run_id'])}`"]
+                             for env in study.envs for algo in study.algos(env)
+                             for _, r in runs[(runs["env"] == env) & (runs["algo"] == algo)]
+                             .sort_values("seed").iterrows()])
 
 
 def _attack_lines(tables: Tables, env: str, conf: str) -> list[str]:
