@@ -16,7 +16,7 @@ from ..errors import bad_value
 from ..envs import TASKS
 from ..evaluation import across_seeds
 from ..evaluation.attack_family import WORST
-from .common import ALGO_ORDER, ALL_CONFIG_COLUMNS, ENV_ORDER, REFERENCE, ordered, config_label
+from .common import ALGO_ORDER, ALL_CONFIG_COLUMNS, ENV_ORDER, REFERENCE, ordered
 from .loading import Study
 
 
@@ -155,66 +155,84 @@ class Tables:
         protocol ``attack``) also ``bound``, after the configuration columns (a report of
         the paper's two protocols keeps the columns it always had).
         """
-        parts = []
+        parts = [
+            *_long(self.across_seeds.rename(columns={"config_label": "config_name"}),
+                   "across_seeds", ["mean_cost", "std_cost"], lower_is_better=True),
+            *_long(self.worst_case.rename(columns={"worst_config_label": "config_name"}),
+                   "worst_case", ["worst_mean_cost", "worst_std_cost", "seed_worst_mean",
+                                  "seed_worst_std", "grid_mean", "grid_std"],
+                   lower_is_better=True),
+            *_long(self.iqm, "iqm", ["iqm"], lower_is_better=True),
+            *_long(self.improvement, "probability_of_improvement", ["probability"],
+                   lower_is_better=False),
+            *_long(self.curves, "learning_curve", ["mean", "std"], protocol="train",
+                   lower_is_better=True),
+            *_attack_long(self.attack), *_worst_long(self.worst)]
+        return _tidy_columns(pd.concat(parts, ignore_index=True), len(self.attack) > 0)
 
-        def add(frame, table, stats, **fixed):
-            for stat in stats:
-                f = frame.copy()
-                f["table"] = table
-                f["statistic"] = stat
-                f["value"] = frame[stat]
-                for k, v in fixed.items():
-                    f[k] = v
-                parts.append(f)
 
-        a = self.across_seeds.rename(columns={"config_label": "config_name"})
-        add(a, "across_seeds", ["mean_cost", "std_cost"], lower_is_better=True)
-        w = self.worst_case.rename(columns={"worst_config_label": "config_name"})
-        add(w, "worst_case", ["worst_mean_cost", "worst_std_cost", "seed_worst_mean",
-                              "seed_worst_std", "grid_mean", "grid_std"], lower_is_better=True)
-        i = self.iqm.copy()
-        add(i, "iqm", ["iqm"], lower_is_better=True)
-        p = self.improvement.copy()
-        add(p, "probability_of_improvement", ["probability"], lower_is_better=False)
-        c = self.curves.copy()
-        add(c, "learning_curve", ["mean", "std"], protocol="train", lower_is_better=True)
-        attacked = len(self.attack) > 0
-        if attacked:
-            base = self.attack[["env", "algo", "bound", "seeds"]]
-            for stat in ATTACK_STATS:
-                for name in (stat, f"{stat}_std"):
-                    f = base.assign(table="attack", protocol="attack", statistic=name,
-                                    value=self.attack[name], lower_is_better=True,
-                                    config_name=[f"{b:g} N" for b in base["bound"]])
-                    if name == stat:  # the mean over seeds carries its bootstrap CI
-                        f = f.assign(ci_low=self.attack[f"{stat}_ci_low"],
-                                     ci_high=self.attack[f"{stat}_ci_high"])
-                    parts.append(f)
-        if len(self.worst):
-            w = self.worst
-            for stat, ci in (("rise", True), ("rise_std", False), ("cost", False)):
-                parts.append(w[["env", "algo", "bound", "seeds"]].assign(
-                    table="attack_worst", protocol="attack",
-                    statistic=[f"{c}_{stat}" for c in w["condition"]], value=w[stat],
-                    lower_is_better=True, config_name=[f"{b:g} N" for b in w["bound"]],
-                    **({"ci_low": w["rise_ci_low"], "ci_high": w["rise_ci_high"]} if ci
-                       else {})))
-        out = pd.concat(parts, ignore_index=True)
-        cols = ["table", "env", "protocol", "algo", "baseline", "config", "config_name",
-                *ALL_CONFIG_COLUMNS, *(["bound"] if attacked else []), "step", "statistic",
-                "value", "ci_low", "ci_high", "seeds", "lower_is_better"]
-        for col in cols:
-            if col not in out:
-                out[col] = np.nan
-        # a CI belongs to its point estimate only
-        point = (out["statistic"].isin(["iqm", "probability"])
-                 | out["table"].isin(["attack", "attack_worst"]))
-        for col in ("ci_low", "ci_high"):
-            out.loc[~point, col] = np.nan
-        out = out[cols].reset_index(drop=True)
-        for col in ("config", "seeds"):
-            out[col] = out[col].astype("Int64")
-        return out
+def _long(frame: pd.DataFrame, table: str, stats, **fixed) -> list[pd.DataFrame]:
+    """``frame`` once per statistic of ``stats``, that statistic as ``value``."""
+    parts = []
+    for stat in stats:
+        f = frame.copy()
+        f["table"] = table
+        f["statistic"] = stat
+        f["value"] = frame[stat]
+        for k, v in fixed.items():
+            f[k] = v
+        parts.append(f)
+    return parts
+
+
+def _attack_long(attack: pd.DataFrame) -> list[pd.DataFrame]:
+    """The attack summary, long: each statistic's mean over seeds and its std."""
+    if not len(attack):
+        return []
+    parts = []
+    base = attack[["env", "algo", "bound", "seeds"]]
+    for stat in ATTACK_STATS:
+        for name in (stat, f"{stat}_std"):
+            f = base.assign(table="attack", protocol="attack", statistic=name,
+                            value=attack[name], lower_is_better=True,
+                            config_name=[f"{b:g} N" for b in base["bound"]])
+            if name == stat:  # the mean over seeds carries its bootstrap CI
+                f = f.assign(ci_low=attack[f"{stat}_ci_low"],
+                             ci_high=attack[f"{stat}_ci_high"])
+            parts.append(f)
+    return parts
+
+
+def _worst_long(w: pd.DataFrame) -> list[pd.DataFrame]:
+    """The worst-case summary, long: per attacker its rise (with its CI), the rise's std
+    and the cost."""
+    if not len(w):
+        return []
+    return [w[["env", "algo", "bound", "seeds"]].assign(
+        table="attack_worst", protocol="attack",
+        statistic=[f"{c}_{stat}" for c in w["condition"]], value=w[stat],
+        lower_is_better=True, config_name=[f"{b:g} N" for b in w["bound"]],
+        **({"ci_low": w["rise_ci_low"], "ci_high": w["rise_ci_high"]} if ci else {}))
+        for stat, ci in (("rise", True), ("rise_std", False), ("cost", False))]
+
+
+def _tidy_columns(out: pd.DataFrame, attacked: bool) -> pd.DataFrame:
+    """``results.csv``'s columns in their order, a CI only on a point estimate."""
+    cols = ["table", "env", "protocol", "algo", "baseline", "config", "config_name",
+            *ALL_CONFIG_COLUMNS, *(["bound"] if attacked else []), "step", "statistic",
+            "value", "ci_low", "ci_high", "seeds", "lower_is_better"]
+    for col in cols:
+        if col not in out:
+            out[col] = np.nan
+    # a CI belongs to its point estimate only
+    point = (out["statistic"].isin(["iqm", "probability"])
+             | out["table"].isin(["attack", "attack_worst"]))
+    for col in ("ci_low", "ci_high"):
+        out.loc[~point, col] = np.nan
+    out = out[cols].reset_index(drop=True)
+    for col in ("config", "seeds"):
+        out[col] = out[col].astype("Int64")
+    return out
 
 
 #: The attack protocol's per-seed statistics: each condition's mean cost, and the rise of
@@ -350,6 +368,32 @@ def compute_tables(study: Study, *, reps: int = 2000, seed: int = 0, confidence:
     Comparisons that need ``reference`` or a baseline absent from an (env, protocol) are
     skipped.
     """
+    _check_settings(reps, seed, confidence, curve_points)
+    boot = _Bootstrap(reps, seed, confidence)
+    rows = _Rows()
+    for env in study.envs:
+        for protocol in study.protocols(env):
+            _protocol_rows(study, env, protocol, boot, reference, rows)
+        rows.curves += _curves(study, env, curve_points)
+    return Tables(
+        across_seeds=_frame(rows.across, ["env", "protocol", "algo", "config", "config_label",
+                                          "mean_cost", "std_cost", "seeds"]),
+        worst_case=_frame(rows.worst, ["env", "protocol", "algo", "config",
+                                       "worst_config_label", "worst_mean_cost",
+                                       "worst_std_cost", "seed_worst_mean", "seed_worst_std",
+                                       "grid_mean", "grid_std", "seeds"]),
+        iqm=_frame(rows.iqm, ["env", "protocol", "algo", "iqm", "ci_low", "ci_high", "seeds",
+                              "configs"]),
+        improvement=_frame(rows.improvement, ["env", "protocol", "algo", "baseline",
+                                              "probability", "ci_low", "ci_high", "seeds",
+                                              "baseline_seeds"]),
+        curves=_frame(rows.curves, ["env", "algo", "step", "mean", "std", "seeds"]),
+        reps=int(reps), seed=int(seed), confidence=float(confidence),
+        attack=attack_summary(study, reps=reps, seed=seed, confidence=confidence),
+        worst=worst_summary(study, reps=reps, seed=seed, confidence=confidence))
+
+
+def _check_settings(reps, seed, confidence, curve_points) -> None:
     if isinstance(reps, bool) or not isinstance(reps, (int, np.integer)) or reps < 1:
         raise bad_value("bootstrap_reps", reps, "an integer >= 1")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -358,82 +402,120 @@ def compute_tables(study: Study, *, reps: int = 2000, seed: int = 0, confidence:
         raise bad_value("confidence", confidence, "a number in (0, 1)")
     if isinstance(curve_points, bool) or not isinstance(curve_points, int) or curve_points < 1:
         raise bad_value("curve_points", curve_points, "an integer >= 1")
-    across, worst, iqm, imp, curves = [], [], [], [], []
-    for env in study.envs:
-        for protocol in study.protocols(env):
-            algos = ordered(study.tables[(env, protocol)]["algo"].unique(), ALGO_ORDER)
-            labels = study.tables[(env, protocol)].drop_duplicates("config").set_index("config")
-            labels = labels["config_label"]
-            matrices = {}
-            for algo in algos:
-                frames = study.per_seed(env, protocol, algo)
-                a = across_seeds(frames)
-                a.insert(0, "config", np.arange(len(a)))
-                a.insert(1, "config_label", labels.loc[a["config"]].to_numpy())
-                a.insert(0, "algo", algo)
-                a.insert(0, "protocol", protocol)
-                a.insert(0, "env", env)
-                across.append(a)
-                m = score_matrix(study, env, protocol, algo)
-                matrices[algo] = m
-                w = a.loc[a["mean_cost"].idxmax()]
-                seed_worst = m.max(axis=1)
-                grid = m.mean(axis=1)
-                ddof = 1 if len(m) > 1 else 0
-                worst.append({
-                    "env": env, "protocol": protocol, "algo": algo,
-                    "config": int(w["config"]), "worst_config_label": w["config_label"],
-                    "worst_mean_cost": float(w["mean_cost"]),
-                    "worst_std_cost": float(w["std_cost"]),
-                    "seed_worst_mean": float(seed_worst.mean()),
-                    "seed_worst_std": float(seed_worst.std(ddof=ddof)) if ddof else np.nan,
-                    "grid_mean": float(grid.mean()),
-                    "grid_std": float(grid.std(ddof=ddof)) if ddof else np.nan,
-                    "seeds": len(m)})
-                point, lo, hi = iqm_interval(m, reps=reps, confidence=confidence,
-                                             rng=named_rng(seed, "iqm", env, protocol, algo))
-                iqm.append({"env": env, "protocol": protocol, "algo": algo, "iqm": point,
-                            "ci_low": lo, "ci_high": hi, "seeds": len(m),
-                            "configs": m.shape[1]})
-            if reference in matrices:
-                for base in algos:
-                    if base == reference:
-                        continue
-                    point, lo, hi = improvement_interval(
-                        matrices[reference], matrices[base], reps=reps, confidence=confidence,
-                        rng=named_rng(seed, "poi", env, protocol, reference, base))
-                    imp.append({"env": env, "protocol": protocol, "algo": reference,
-                                "baseline": base, "probability": point, "ci_low": lo,
-                                "ci_high": hi, "seeds": len(matrices[reference]),
-                                "baseline_seeds": len(matrices[base])})
-        for algo in study.algos(env):
-            c = learning_curve(study, env, algo, points=curve_points)
-            if len(c):
-                c.insert(0, "algo", algo)
-                c.insert(0, "env", env)
-                curves.append(c)
 
-    def frame(rows, columns):
-        if not rows:
-            return pd.DataFrame(columns=columns)
-        if isinstance(rows[0], pd.DataFrame):
-            return pd.concat(rows, ignore_index=True)
-        return pd.DataFrame(rows)
 
-    return Tables(
-        across_seeds=frame(across, ["env", "protocol", "algo", "config", "config_label",
-                                    "mean_cost", "std_cost", "seeds"]),
-        worst_case=frame(worst, ["env", "protocol", "algo", "config", "worst_config_label",
-                                 "worst_mean_cost", "worst_std_cost", "seed_worst_mean",
-                                 "seed_worst_std", "grid_mean", "grid_std", "seeds"]),
-        iqm=frame(iqm, ["env", "protocol", "algo", "iqm", "ci_low", "ci_high", "seeds",
-                        "configs"]),
-        improvement=frame(imp, ["env", "protocol", "algo", "baseline", "probability", "ci_low",
-                                "ci_high", "seeds", "baseline_seeds"]),
-        curves=frame(curves, ["env", "algo", "step", "mean", "std", "seeds"]),
-        reps=int(reps), seed=int(seed), confidence=float(confidence),
-        attack=attack_summary(study, reps=reps, seed=seed, confidence=confidence),
-        worst=worst_summary(study, reps=reps, seed=seed, confidence=confidence))
+@dataclass(frozen=True)
+class _Bootstrap:
+    """The report's bootstrap: ``reps`` replicates, each entry's generator named from
+    ``seed`` (``named_rng``), percentile CIs at ``confidence``."""
+
+    reps: int
+    seed: int
+    confidence: float
+
+    def rng(self, *names: str) -> np.random.Generator:
+        return named_rng(self.seed, *names)
+
+
+@dataclass
+class _Rows:
+    """The tables' rows as ``compute_tables`` gathers them (frames or dicts, per table)."""
+
+    across: list[pd.DataFrame] = field(default_factory=list)
+    worst: list[dict] = field(default_factory=list)
+    iqm: list[dict] = field(default_factory=list)
+    improvement: list[dict] = field(default_factory=list)
+    curves: list[pd.DataFrame] = field(default_factory=list)
+
+
+def _protocol_rows(study: Study, env: str, protocol: str, boot: _Bootstrap, reference: str,
+                   rows: _Rows) -> None:
+    """One (env, protocol): per algorithm its across-seed table, worst case and IQM, then
+    ``reference`` against each baseline, into ``rows``."""
+    t = study.tables[(env, protocol)]
+    algos = ordered(t["algo"].unique(), ALGO_ORDER)
+    labels = t.drop_duplicates("config").set_index("config")["config_label"]
+    matrices = {}
+    for algo in algos:
+        a = _across(study, env, protocol, algo, labels)
+        rows.across.append(a)
+        m = score_matrix(study, env, protocol, algo)
+        matrices[algo] = m
+        rows.worst.append({"env": env, "protocol": protocol, "algo": algo,
+                           **_worst_case(a, m)})
+        point, lo, hi = iqm_interval(m, reps=boot.reps, confidence=boot.confidence,
+                                     rng=boot.rng("iqm", env, protocol, algo))
+        rows.iqm.append({"env": env, "protocol": protocol, "algo": algo, "iqm": point,
+                         "ci_low": lo, "ci_high": hi, "seeds": len(m), "configs": m.shape[1]})
+    if reference in matrices:
+        rows.improvement += _improvement_rows(env, protocol, matrices, reference, boot)
+
+
+def _across(study: Study, env: str, protocol: str, algo: str,
+            labels: pd.Series) -> pd.DataFrame:
+    """The algorithm's mean ± std across seeds per configuration, with the row's names."""
+    a = across_seeds(study.per_seed(env, protocol, algo))
+    a.insert(0, "config", np.arange(len(a)))
+    a.insert(1, "config_label", labels.loc[a["config"]].to_numpy())
+    a.insert(0, "algo", algo)
+    a.insert(0, "protocol", protocol)
+    a.insert(0, "env", env)
+    return a
+
+
+def _worst_case(a: pd.DataFrame, m: np.ndarray) -> dict:
+    """The configuration of highest across-seed mean (``a``), and over the seeds of ``m``
+    (``[seeds, configurations]``) each seed's worst configuration and grid mean."""
+    w = a.loc[a["mean_cost"].idxmax()]
+    seed_worst = m.max(axis=1)
+    grid = m.mean(axis=1)
+    ddof = 1 if len(m) > 1 else 0
+    return {"config": int(w["config"]), "worst_config_label": w["config_label"],
+            "worst_mean_cost": float(w["mean_cost"]),
+            "worst_std_cost": float(w["std_cost"]),
+            "seed_worst_mean": float(seed_worst.mean()),
+            "seed_worst_std": float(seed_worst.std(ddof=ddof)) if ddof else np.nan,
+            "grid_mean": float(grid.mean()),
+            "grid_std": float(grid.std(ddof=ddof)) if ddof else np.nan,
+            "seeds": len(m)}
+
+
+def _improvement_rows(env: str, protocol: str, matrices: dict[str, np.ndarray],
+                      reference: str, boot: _Bootstrap) -> list[dict]:
+    """P(``reference`` has the lower cost) against each other algorithm of ``matrices``."""
+    rows = []
+    for base in matrices:
+        if base == reference:
+            continue
+        point, lo, hi = improvement_interval(
+            matrices[reference], matrices[base], reps=boot.reps, confidence=boot.confidence,
+            rng=boot.rng("poi", env, protocol, reference, base))
+        rows.append({"env": env, "protocol": protocol, "algo": reference,
+                     "baseline": base, "probability": point, "ci_low": lo,
+                     "ci_high": hi, "seeds": len(matrices[reference]),
+                     "baseline_seeds": len(matrices[base])})
+    return rows
+
+
+def _curves(study: Study, env: str, points: int) -> list[pd.DataFrame]:
+    """Each algorithm's learning curve of the env (``learning_curve``), those with points."""
+    out = []
+    for algo in study.algos(env):
+        c = learning_curve(study, env, algo, points=points)
+        if len(c):
+            c.insert(0, "algo", algo)
+            c.insert(0, "env", env)
+            out.append(c)
+    return out
+
+
+def _frame(rows, columns) -> pd.DataFrame:
+    """One table from its rows (frames or dicts); ``columns`` name an empty one's."""
+    if not rows:
+        return pd.DataFrame(columns=columns)
+    if isinstance(rows[0], pd.DataFrame):
+        return pd.concat(rows, ignore_index=True)
+    return pd.DataFrame(rows)
 
 
 # =========================================================================== figures
