@@ -21,7 +21,7 @@ from ..bundle_format import read_table as read_bundled
 from ..config import tracking_uri as default_tracking_uri
 from ..envs import TASKS
 from ..errors import ConfigError, bad_value
-from ..evaluation import PROTOCOLS, across_seeds, config_columns, protocol_grid
+from ..evaluation import PROTOCOLS, config_columns, protocol_grid
 from ..evaluation.attack import CONDITIONS, OUTPUT_TABLES
 from ..evaluation.attack_family import WORST
 from ..files import atomic_write_text, sha256, swap_in
@@ -323,6 +323,25 @@ def load_study(tracking_uri: str | None = None, *, experiment: str = DEFAULT_EXP
         if not isinstance(study, str) or not study or "'" in study or '"' in study:
             raise bad_value("study", study, "a non-empty study name without quotes, or None")
     client = MlflowClient(tracking_uri=uri)
+    exp = _experiment(client, uri, experiment)
+    found, filt = _evaluated_runs(client, exp, uri, experiment, study)
+    cache = Path(cache_dir) if cache_dir is not None else _default_cache_dir(uri)
+    kept, notes = _newest_per_seed(found)
+    read = _Read(notes=notes)
+    for key, r in sorted(kept.items()):
+        _read_run(client, r, key, cache, metric, read)
+    if not read.rows:
+        raise ConfigError(f"the {len(found)} evaluated runs matching {filt!r} in {uri} have no "
+                          "eval/<protocol>.csv artifacts")
+    return assemble_study(name=study, tracking_uri=uri, experiment=experiment, rows=read.rows,
+                          tables=read.tables, curves=read.curves, metric=metric,
+                          cache_dir=cache, notes=read.notes, episode_files=read.episode_files,
+                          attack=read.attack)
+
+
+def _experiment(client: MlflowClient, uri: str, experiment: str):
+    """The store's experiment named ``experiment``; a ConfigError naming the ones it has
+    when there is none."""
     try:
         exp = client.get_experiment_by_name(experiment)
     except Exception as exc:
@@ -331,6 +350,13 @@ def load_study(tracking_uri: str | None = None, *, experiment: str = DEFAULT_EXP
         names = [e.name for e in client.search_experiments()]
         raise ConfigError(f"experiment={experiment!r} is not in the tracking store {uri} "
                           f"(it has {names})")
+    return exp
+
+
+def _evaluated_runs(client: MlflowClient, exp, uri: str, experiment: str,
+                    study: str | None) -> tuple[list, str]:
+    """The experiment's finished, evaluated runs of ``study`` (newest first) and the filter
+    that found them; a ConfigError naming the studies that do have such runs when none."""
     base = "attributes.status = 'FINISHED' and tags.evaluated = 'true'"
     filt = base + (f" and tags.study = '{study}'" if study is not None else "")
     found = search_runs(client, exp.experiment_id, filt)
@@ -342,11 +368,15 @@ def load_study(tracking_uri: str | None = None, *, experiment: str = DEFAULT_EXP
             f"no finished, evaluated runs (status FINISHED, tag evaluated=true) of {what} in "
             f"experiment {experiment!r} of {uri}; studies with evaluated runs there: "
             f"{studies or 'none'}")
+    return found, filt
 
-    cache = Path(cache_dir) if cache_dir is not None else _default_cache_dir(uri)
+
+def _newest_per_seed(found: list) -> tuple[dict[tuple[str, str, int], object], list[str]]:
+    """``found`` (newest first) down to one run per (env, algo, seed), the newest, and a
+    note for each run left out."""
     notes: list[str] = []
     kept: dict[tuple[str, str, int], object] = {}
-    for r in found:  # newest first
+    for r in found:
         tags = r.data.tags
         try:
             key = (tags["env"], tags["algo"], int(tags["seed"]))
@@ -358,44 +388,65 @@ def load_study(tracking_uri: str | None = None, *, experiment: str = DEFAULT_EXP
                          f"run {kept[key].info.run_id} is used")
             continue
         kept[key] = r
+    return kept, notes
 
-    rows, tables, curves, episode_files, attack = [], {}, [], {}, []
-    for (env, algo, seed), r in sorted(kept.items()):
-        run_id = r.info.run_id
-        arts = {a.path: a for a in client.list_artifacts(run_id, "eval")}
-        have = []
-        for protocol in PROTOCOLS:
-            art = arts.get(f"eval/{protocol}.csv")
-            if art is None:
-                continue
-            stamp = r.data.metrics.get(f"eval/{protocol}/mean_cost")
-            raw = read_table(fetch(client, run_id, art, cache, stamp))
-            tables.setdefault((env, protocol), []).append(
-                run_table(env, protocol, raw, run_id, algo, seed))
-            have.append(protocol)
-            ep = arts.get(f"eval/{protocol}_episodes.csv")
-            if ep is not None:
-                episode_files[(run_id, protocol)] = fetch(client, run_id, ep, cache, stamp)
-        if not have:
-            notes.append(f"run {run_id}: tagged evaluated but has no eval/<protocol>.csv, left out")
+
+@dataclass
+class _Read:
+    """What ``load_study`` gathers run by run, in ``assemble_study``'s terms."""
+
+    notes: list[str] = field(default_factory=list)
+    rows: list[dict] = field(default_factory=list)
+    tables: dict[tuple[str, str], list[pd.DataFrame]] = field(default_factory=dict)
+    curves: list[pd.DataFrame] = field(default_factory=list)
+    episode_files: dict[tuple[str, str], Path] = field(default_factory=dict)
+    attack: list[pd.DataFrame] = field(default_factory=list)
+
+
+def _read_run(client: MlflowClient, r, key: tuple[str, str, int], cache: Path, metric: str,
+              read: _Read) -> None:
+    """One kept run's tables, row and learning curve into ``read``; a note instead when it
+    has no ``eval/<protocol>.csv``."""
+    env, algo, seed = key
+    run_id = r.info.run_id
+    arts = {a.path: a for a in client.list_artifacts(run_id, "eval")}
+    if not _read_protocols(client, r, key, arts, cache, read):
+        read.notes.append(f"run {run_id}: tagged evaluated but has no eval/<protocol>.csv, "
+                          "left out")
+        return
+    art = arts.get("eval/attack.csv")
+    if art is not None:
+        raw = read_table(fetch(client, run_id, art, cache, attack_stamp(r.data.metrics)))
+        read.attack.append(attack_run_table(raw, env, algo, seed, run_id))
+    # an imported run keeps the id it had where it was trained (mmddpg_rl.bundle)
+    read.rows.append({"env": env, "algo": algo, "seed": seed, "run_id": run_id,
+                      "start_time": r.info.start_time, "study": r.data.tags.get("study"),
+                      "source_run_id": r.data.tags.get("source_run_id", run_id)})
+    hist = client.get_metric_history(run_id, metric)
+    read.curves.append(curve_frame(env, algo, seed, run_id, [m.step for m in hist],
+                                   [m.value for m in hist]))
+
+
+def _read_protocols(client: MlflowClient, r, key: tuple[str, str, int], arts: dict,
+                    cache: Path, read: _Read) -> bool:
+    """The run's per-protocol tables (and its cached per-episode ones) into ``read``;
+    whether it has any."""
+    env, algo, seed = key
+    run_id = r.info.run_id
+    have = False
+    for protocol in PROTOCOLS:
+        art = arts.get(f"eval/{protocol}.csv")
+        if art is None:
             continue
-        art = arts.get("eval/attack.csv")
-        if art is not None:
-            raw = read_table(fetch(client, run_id, art, cache, attack_stamp(r.data.metrics)))
-            attack.append(attack_run_table(raw, env, algo, seed, run_id))
-        # an imported run keeps the id it had where it was trained (mmddpg_rl.bundle)
-        rows.append({"env": env, "algo": algo, "seed": seed, "run_id": run_id,
-                     "start_time": r.info.start_time, "study": r.data.tags.get("study"),
-                     "source_run_id": r.data.tags.get("source_run_id", run_id)})
-        hist = client.get_metric_history(run_id, metric)
-        curves.append(curve_frame(env, algo, seed, run_id, [m.step for m in hist],
-                                  [m.value for m in hist]))
-    if not rows:
-        raise ConfigError(f"the {len(found)} evaluated runs matching {filt!r} in {uri} have no "
-                          "eval/<protocol>.csv artifacts")
-    return assemble_study(name=study, tracking_uri=uri, experiment=experiment, rows=rows,
-                          tables=tables, curves=curves, metric=metric, cache_dir=cache,
-                          notes=notes, episode_files=episode_files, attack=attack)
+        stamp = r.data.metrics.get(f"eval/{protocol}/mean_cost")
+        raw = read_table(fetch(client, run_id, art, cache, stamp))
+        read.tables.setdefault((env, protocol), []).append(
+            run_table(env, protocol, raw, run_id, algo, seed))
+        have = True
+        ep = arts.get(f"eval/{protocol}_episodes.csv")
+        if ep is not None:
+            read.episode_files[(run_id, protocol)] = fetch(client, run_id, ep, cache, stamp)
+    return have
 
 
 # =========================================================================== statistics
