@@ -263,38 +263,66 @@ def reevaluate(bundle: str | Path, env: str, protocols: Sequence[str], *,
             and (algos is None or r["algo"] in algos) and (seeds is None or r["seed"] in seeds)]
     if not runs:
         raise bad_value("env", env, f"an env with runs in {root} (algos={algos}, seeds={seeds})")
-    head, dirty = git_commit()
+    commit = git_commit()
     changes = {p: {"runs": [], "episodes": 0, "episodes_moved": 0, "max_abs_move": 0.0}
                for p in protocols}
     for r in runs:
-        name = f"{r['env']}/{r['algo']}/seed{r['seed']}"
-        d = bundle_io.run_dir(root, r["env"], r["algo"], r["seed"])
-        actor, info = bundle_io.load_user_actor(root, r["env"], r["algo"], r["seed"])
-        new_metrics = {}
-        with tempfile.TemporaryDirectory() as tmp:
-            for protocol in protocols:
-                old = bundle_io.checked_table(d / f"{protocol}_episodes.parquet", env)
-                episodes = int(old["episode"].max()) + 1
-                t0 = time.time()
-                result = evaluate(actor, env, protocol, episodes=episodes, seed=EVAL_SEED,
-                                  progress=False, physics_threads=1)
-                frame = episode_frame(result)
-                move = np.abs(frame["discounted_cost"].to_numpy()
-                              - old["discounted_cost"].to_numpy())
-                c = changes[protocol]
-                c["runs"].append(name)
-                c["episodes"] += len(move)
-                c["episodes_moved"] += int((move > 1e-6).sum())
-                c["max_abs_move"] = max(c["max_abs_move"], float(move.max()))
-                _write_table(result, d / f"{protocol}.parquet", Path(tmp))
-                _write_table(frame, d / f"{protocol}_episodes.parquet", Path(tmp))
-                new_metrics.update(summary_metrics(result, env, protocol))
-                if progress:
-                    print(f"{name} {protocol}: {int((move > 1e-6).sum())}/{len(move)} episodes "
-                          f"moved, at most {move.max():.3g} ({time.time() - t0:.0f} s)",
-                          flush=True)
-        _append_metrics(d / bundle_io.METRICS, new_metrics, int(info["counters"]["step"]))
-    entry = {"env": env, "protocols": list(protocols), "why": (
+        _reevaluate_run(root, r, protocols, changes, progress)
+    entry = _reevaluated_entry(bundle, env, protocols, changes, commit)
+    _record_reevaluation(root, entry)
+    bundle_io.write_manifest(root, study)
+    return entry
+
+
+def _reevaluate_run(root: Path, r: dict, protocols: Sequence[str], changes: dict,
+                    progress: bool) -> None:
+    """One run's ``protocols`` played again: its tables rewritten, its changed metrics
+    appended, how far its episodes moved added to ``changes``."""
+    env = r["env"]
+    name = f"{r['env']}/{r['algo']}/seed{r['seed']}"
+    d = bundle_io.run_dir(root, r["env"], r["algo"], r["seed"])
+    actor, info = bundle_io.load_user_actor(root, r["env"], r["algo"], r["seed"])
+    new_metrics = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for protocol in protocols:
+            old = bundle_io.checked_table(d / f"{protocol}_episodes.parquet", env)
+            t0 = time.time()
+            result, frame, move = _play_again(actor, env, protocol, old)
+            _count_moves(changes[protocol], name, move)
+            _write_table(result, d / f"{protocol}.parquet", Path(tmp))
+            _write_table(frame, d / f"{protocol}_episodes.parquet", Path(tmp))
+            new_metrics.update(summary_metrics(result, env, protocol))
+            if progress:
+                print(f"{name} {protocol}: {int((move > 1e-6).sum())}/{len(move)} episodes "
+                      f"moved, at most {move.max():.3g} ({time.time() - t0:.0f} s)",
+                      flush=True)
+    _append_metrics(d / bundle_io.METRICS, new_metrics, int(info["counters"]["step"]))
+
+
+def _play_again(actor, env: str, protocol: str, old: pd.DataFrame):
+    """The protocol evaluated again with as many episodes as ``old`` (the published
+    per-episode table) has: the table, its per-episode frame and each episode's move."""
+    episodes = int(old["episode"].max()) + 1
+    result = evaluate(actor, env, protocol, episodes=episodes, seed=EVAL_SEED,
+                      progress=False, physics_threads=1)
+    frame = episode_frame(result)
+    move = np.abs(frame["discounted_cost"].to_numpy() - old["discounted_cost"].to_numpy())
+    return result, frame, move
+
+
+def _count_moves(change: dict, name: str, move: np.ndarray) -> None:
+    change["runs"].append(name)
+    change["episodes"] += len(move)
+    change["episodes_moved"] += int((move > 1e-6).sum())
+    change["max_abs_move"] = max(change["max_abs_move"], float(move.max()))
+
+
+def _reevaluated_entry(bundle: str | Path, env: str, protocols: Sequence[str], changes: dict,
+                       commit: tuple) -> dict:
+    """The ``reevaluated.json`` entry: why, under which commit and versions, by which
+    command, and what moved."""
+    head, dirty = commit
+    return {"env": env, "protocols": list(protocols), "why": (
         "the tables were made under another install than the lock's "
         "(requirements/lock.txt); played again from the published user actors, "
         "evaluation only"),
@@ -303,14 +331,18 @@ def reevaluate(bundle: str | Path, env: str, protocols: Sequence[str], *,
                    f"{bundle if not Path(bundle).is_absolute() else '<bundle>'} env={env} "
                    f"protocols={','.join(protocols)}",
         "changes": changes}
+
+
+def _record_reevaluation(root: Path, entry: dict) -> None:
+    """``entry`` into the bundle's ``reevaluated.json``, in place of an earlier entry of the
+    same env and protocols."""
     record_path = root / REEVALUATED
     record = (bundle_io.read_json(record_path) if os.path.lexists(record_path)
               else {"entries": []})
     record["entries"] = [e for e in record["entries"]
-                         if not (e["env"] == env and e["protocols"] == list(protocols))] + [entry]
+                         if not (e["env"] == entry["env"]
+                                 and e["protocols"] == entry["protocols"])] + [entry]
     atomic_write_text(record_path, json.dumps(record, indent=1, sort_keys=True) + "\n")
-    bundle_io.write_manifest(root, study)
-    return entry
 
 
 def _append_metrics(path: Path, metrics: dict[str, float], step: int) -> None:
