@@ -185,49 +185,22 @@ def _drive(s: "_Session", env, resume_state, member_actor) -> None:
     """Collect and update until ``total_steps``, then the final checkpoint, the evaluation
     at the end (if asked) and the runs' end; every way out ends every member's run."""
     cfg, learner, members, counters = s.cfg, s.learner, s.members, s.counters
-    remaining = cfg.total_steps - counters.step
     seeds = ",".join(str(m.cfg.seed) for m in members)
     progress = Progress(cfg.total_steps, counters.step, cfg.progress,
                         desc=f"{cfg.env.name}/{cfg.algo.name}/s{seeds}")
-    k = len(members)
-    device = learner.device
-    # a GPU run: policy and replay on the GPU, the env's TensorDicts moved there by the env
-    placement = {} if device.type == "cpu" else dict(device=device, storing_device=device)
     guard = FiniteGuard(learner, members, cfg)
-    checkpoint, stop = s.checkpoint, s.stop
+    checkpoint = s.checkpoint
 
     def finite_checkpoint(final: bool = False) -> list[Path]:
         guard.check_parameters(counters)  # a non-finite network never reaches a checkpoint
         return checkpoint(final)
 
     try:
-        if remaining > 0:
-            collector = Collector(
-                env, learner.parts.policy, frames_per_batch=k, total_frames=remaining * k,
-                init_random_frames=max(0, cfg.learning_starts - counters.step) * k,
-                # each step is read and copied into the replay buffer before the next one:
-                # no trajectory ids, no fresh output TensorDict per step (~15 % of collection)
-                track_traj_ids=False, return_same_td=True,
-                **placement,
-            )
-            if resume_state is not None:
-                set_rng_state(resume_state, device)
-            _loop(replace(s, checkpoint=finite_checkpoint), collector, progress, guard)
-            collector.shutdown()
-        if device.type == "cuda":
-            # the collector runs the loop on a side stream: the last update's kernels must
-            # be done before the final checkpoint reads the parameters
-            torch.cuda.synchronize(device)
-        stop.in_loop = False
+        _collect(replace(s, checkpoint=finite_checkpoint), env, resume_state, progress, guard)
+        s.stop.in_loop = False
         finals = finite_checkpoint(final=True)
         if cfg.evaluate_at_end:
-            for i, (m, final) in enumerate(zip(members, finals)):
-                actor = member_actor(i)
-                if actor is None:
-                    actor = learner.parts.user_actor
-                if device.type != "cpu":  # evaluate on the CPU, as a re-evaluation from the
-                    actor = copy.deepcopy(actor).to("cpu")  # checkpoint does: same numbers
-                _evaluate_at_end(m.cfg, actor, final, m.tracker)
+            _evaluate_members(s, finals, member_actor)
         finish(members, "FINISHED")
     except KeyboardInterrupt:
         finish(members, "KILLED")
@@ -245,6 +218,45 @@ def _drive(s: "_Session", env, resume_state, member_actor) -> None:
     finally:
         progress.close()
         env.close(raise_if_closed=False)
+
+
+def _collect(s: "_Session", env, resume_state, progress, guard: "FiniteGuard") -> None:
+    """The loop over a collector of the steps left (none for a run resumed at its end)."""
+    cfg, counters, device = s.cfg, s.counters, s.learner.device
+    remaining = cfg.total_steps - counters.step
+    k = len(s.members)
+    # a GPU run: policy and replay on the GPU, the env's TensorDicts moved there by the env
+    placement = {} if device.type == "cpu" else dict(device=device, storing_device=device)
+    if remaining > 0:
+        collector = Collector(
+            env, s.learner.parts.policy, frames_per_batch=k, total_frames=remaining * k,
+            init_random_frames=max(0, cfg.learning_starts - counters.step) * k,
+            # each step is read and copied into the replay buffer before the next one:
+            # no trajectory ids, no fresh output TensorDict per step (~15 % of collection)
+            track_traj_ids=False, return_same_td=True,
+            **placement,
+        )
+        if resume_state is not None:
+            set_rng_state(resume_state, device)
+        _loop(s, collector, progress, guard)
+        collector.shutdown()
+    if device.type == "cuda":
+        # the collector runs the loop on a side stream: the last update's kernels must
+        # be done before the final checkpoint reads the parameters
+        torch.cuda.synchronize(device)
+
+
+def _evaluate_members(s: "_Session", finals: list[Path], member_actor) -> None:
+    """Each member's user actor evaluated from its final checkpoint (``finals``) into its
+    run."""
+    device = s.learner.device
+    for i, (m, final) in enumerate(zip(s.members, finals)):
+        actor = member_actor(i)
+        if actor is None:
+            actor = s.learner.parts.user_actor
+        if device.type != "cpu":  # evaluate on the CPU, as a re-evaluation from the
+            actor = copy.deepcopy(actor).to("cpu")  # checkpoint does: same numbers
+        _evaluate_at_end(m.cfg, actor, final, m.tracker)
 
 
 #: Slurm's advance warning (``sbatch --signal=USR2@<seconds>``), submitit's preemption signal.
