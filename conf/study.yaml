@@ -3,7 +3,7 @@
 # results bundle (bundle=results/<name>), is skipped; each finished batch is exported to it.
 # Quick look: `python recipes/study.py name=quick seeds=2 total_steps=20000 eval_episodes=50`
 defaults:
-  - study_run_schema
+  - study_schema
   - _self_
 
 name: paper

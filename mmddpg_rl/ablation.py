@@ -17,13 +17,13 @@ from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 
 from .algorithms import REGISTRY
-from .config import PROJECT_ROOT, tracking_uri
+from .config import PROJECT_ROOT
 from .envs import TASKS
 from .errors import bad_value
 from .run_tags import study_parent
 from .runtime import check_torch_threads, resolve_torch_threads
 from .study import run_study
-from .tracking import ensure_experiment
+from .tracking import ensure_experiment, tracking_uri
 
 
 def study_name(cfg, variant: str) -> str:

@@ -35,7 +35,7 @@ from tensordict.nn import TensorDictModule
 
 from . import plots
 from .ablation import results_dir, study_name
-from .config import tracking_uri
+from .tracking import tracking_uri
 from .envs import USER_ACTION, task_spec
 from .errors import ConfigError
 from .evaluation import evaluate

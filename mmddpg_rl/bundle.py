@@ -33,11 +33,9 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional
 
 import pandas as pd
 import torch
-from hydra.core.config_store import ConfigStore
 from mlflow.entities import Metric, Param
 from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
@@ -52,8 +50,7 @@ from .bundle_write import (LAYOUT, METRIC_PARQUET, PARQUET, PRIVATE_KEYS, atomic
                            disk_error, public_info, rewritten, run_dir, sweep_temporaries,
                            write_manifest, write_run_info)
 from .checkpoint import _short_of_space
-from .config import AttackProtocolConfig
-from .config import tracking_uri as default_tracking_uri
+from .tracking import tracking_uri as default_tracking_uri
 from .envs import make_env
 from .errors import ConfigError, bad_value
 from .evaluation import PROTOCOLS, calibration_costs
@@ -793,37 +790,6 @@ def _attack_tables(tmp: Path, results, k: int, env: str, label: str, write_attac
     return report.attack_metrics(metrics)
 
 
-# =========================================================================== config
-@dataclass
-class BundleMlflowConfig:
-    tracking_uri: Optional[str] = None  # None: $MLFLOW_TRACKING_URI, else the project store
-    # export: where the study's runs are (None: the project's experiment); import: where
-    # the bundle goes (None: its own, bundle-<study>)
-    experiment: Optional[str] = None
-
-
-@dataclass
-class BundleConfig:
-    # export (store -> bundle) | import (bundle -> store) | attack (the attack protocol on
-    # bundled policies, written into the bundle) | calibrate (SPEC §6's reference episodes
-    # of bundled policies, for a bundle exported before export wrote them) | scrub (remove
-    # the machine paths older exports wrote into run.json; nothing else changes)
-    action: str = "export"
-    study: Optional[str] = None  # export: the runs' study tag (required)
-    bundle: Optional[str] = None  # None: results/<study> under the project root
-    envs: Optional[list[str]] = None  # export only these envs (None: all)
-    algos: Optional[list[str]] = None  # export only these algorithms (None: all)
-    seeds: Optional[list[int]] = None  # attack / calibrate only these seeds (None: all)
-    # attack: recipes/evaluate.py's attack node (docs/attack.md)
-    attack: AttackProtocolConfig = field(default_factory=AttackProtocolConfig)
-    cache_dir: Optional[str] = None  # downloaded eval CSVs (None: the report's user cache)
-    mlflow: BundleMlflowConfig = field(default_factory=BundleMlflowConfig)
-
-
-def register_bundle_config() -> None:
-    ConfigStore.instance().store(name="bundle_schema", node=BundleConfig)
-
-
 def _given_bundle(cfg, action: str) -> Path:
     """The bundle ``recipes/bundle.py <action>`` works on: ``bundle=``, or ``study=<name>``'s."""
     if cfg.bundle is None and not cfg.study:
@@ -890,10 +856,10 @@ def scrub_bundle(bundle: str | Path) -> list[str]:
     return changed
 
 
-__all__ = ["ACTOR", "BadBundle", "BundleConfig", "CALIBRATION", "ExportResult", "FORMAT",
+__all__ = ["ACTOR", "BadBundle", "CALIBRATION", "ExportResult", "FORMAT",
            "LAYOUT", "MANIFEST", "METRICS", "PRIVATE_KEYS", "RUN_FILE", "attack_bundle",
            "attack_family_bundle", "bundle_lock", "calibrate_bundle", "checked_table",
            "default_bundle_dir", "export_study", "import_bundle", "import_experiment",
            "load_bundle", "load_user_actor", "public_info", "read_manifest", "read_runs",
-           "register_bundle_config", "run_bundle_command", "run_dir", "run_table",
+           "run_bundle_command", "run_dir", "run_table",
            "scrub_bundle", "sweep_temporaries", "write_calibration", "write_manifest"]

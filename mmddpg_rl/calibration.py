@@ -27,13 +27,10 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 import pandas as pd
-from hydra.core.config_store import ConfigStore
 from mlflow.tracking import MlflowClient
 from scipy import stats
 
@@ -208,26 +205,6 @@ def write_calibration_report(table: pd.DataFrame, out: str | Path, study: str) -
     return files
 
 
-@dataclass
-class CalibrationMlflowConfig:
-    tracking_uri: Optional[str] = None  # None: $MLFLOW_TRACKING_URI, else the project store
-    experiment: str = "mmddpg_rl"
-
-
-@dataclass
-class CalibrationConfig:
-    name: str = "calibration"  # the study's name (its runs' study tag)
-    envs: list[str] = field(default_factory=lambda: ["reacher", "pusher"])
-    seeds: int = SB3_SEEDS  # seeds 0..seeds-1, as SB3's 0-4
-    budgets: list[int] = field(default_factory=lambda: list(SB3_BUDGETS))
-    steps: list[str] = field(default_factory=lambda: ["train", "evaluate", "report"])
-    jobs: int = 2  # the study's parallel batches (one per env on 2 cores)
-    train_overrides: list[str] = field(default_factory=list)  # extra recipes/train.py args
-    output_dir: str = "results/calibration"
-    from_csv: Optional[str] = None  # report step: this calibration.csv instead of the store
-    mlflow: CalibrationMlflowConfig = field(default_factory=CalibrationMlflowConfig)
-
-
 STEPS = ("train", "evaluate", "report")
 
 
@@ -265,10 +242,5 @@ def train_arguments(cfg) -> list[str]:
     return args + [f"mlflow.experiment={cfg.mlflow.experiment}"]
 
 
-def register_calibration_config() -> None:
-    ConfigStore.instance().store(name="calibration_schema", node=CalibrationConfig)
-
-
-__all__ = ["SB3_DDPG", "CalibrationConfig", "calibrate_study", "calibration_table",
-           "check_config", "checkpoint_at", "compare", "register_calibration_config",
-           "train_arguments", "write_calibration_report"]
+__all__ = ["SB3_DDPG", "calibrate_study", "calibration_table",
+           "check_config", "checkpoint_at", "compare", "train_arguments", "write_calibration_report"]

@@ -1,24 +1,28 @@
-"""Typed schemas behind the Hydra config tree, and the checks run before any work.
+"""Every typed schema behind the Hydra config tree, in one module.
 
-Each config group (``env``, ``algo``) is backed by a dataclass in Hydra's ConfigStore, so a
-misspelt key is a composition error rather than a silently ignored value. The ``algo``
-schemas come from the algorithm registry (:mod:`mmddpg_rl.algorithms`): adding an algorithm
-is one module there and one YAML under ``conf/algo``.
+Each config (``conf/<recipe>.yaml``) and config group (``env``, ``algo``) is backed by a
+dataclass here, so a misspelt key is a composition error rather than a silently ignored
+value. An algorithm's own keys are a subclass of :class:`AlgoConfig` in its module
+(:mod:`mmddpg_rl.algorithms`). This module holds schemas and their defaults only: Hydra
+registration is :func:`mmddpg_rl.config_store.register_configs` (one call), the train
+config's checks are :mod:`mmddpg_rl.validation`, and tracking URIs are resolved and checked
+in :mod:`mmddpg_rl.tracking`.
 """
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
-from hydra.core.config_store import ConfigStore
-from omegaconf import ListConfig, MISSING
+from omegaconf import MISSING
 
-from .errors import ConfigError, bad_value, check_number
+from .errors import bad_value, check_positive
+from .models import ACTIVATIONS
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
+#: the MLflow experiment every recipe writes to and reads from unless told otherwise
+DEFAULT_EXPERIMENT = "mmddpg_rl"
 
 
 @dataclass
@@ -88,10 +92,8 @@ class AlgoConfig:
     def check(cls, a) -> None:
         """Raise ``ConfigError`` for a value of ``a`` (this schema's keys) that cannot work.
         Subclasses check their own keys after ``super().check(a)``."""
-        from .models import _ACTIVATIONS
-
         for key in ("critic_lr", "user_lr", "adversary_lr", "tau", "gamma"):
-            _positive(f"algo.{key}", a[key])
+            check_positive(f"algo.{key}", a[key])
         for key in ("tau", "gamma"):
             if a[key] > 1:
                 raise bad_value(f"algo.{key}", a[key], "a number in (0, 1]")
@@ -99,11 +101,11 @@ class AlgoConfig:
             if len(a[key]) == 0 or any(not isinstance(h, int) or h <= 0 for h in a[key]):
                 raise bad_value(f"algo.{key}", list(a[key]), "a non-empty list of integers > 0")
         for key in ("actor_activation", "critic_activation"):
-            if a[key] not in _ACTIVATIONS:
-                raise bad_value(f"algo.{key}", a[key], f"one of {sorted(_ACTIVATIONS)}")
+            if a[key] not in ACTIVATIONS:
+                raise bad_value(f"algo.{key}", a[key], f"one of {sorted(ACTIVATIONS)}")
         ex = a.exploration
         for key in ("theta", "dt"):
-            _positive(f"algo.exploration.{key}", ex[key])
+            check_positive(f"algo.exploration.{key}", ex[key])
         if not isinstance(ex.sigma, (int, float)) or ex.sigma < 0:
             raise bad_value("algo.exploration.sigma", ex.sigma, "a number >= 0")
 
@@ -112,7 +114,7 @@ class AlgoConfig:
 class MlflowConfig:
     # None: $MLFLOW_TRACKING_URI if set, else sqlite:///<project>/mlflow.db
     tracking_uri: Optional[str] = None
-    experiment: str = "mmddpg_rl"
+    experiment: str = DEFAULT_EXPERIMENT
     run_name: Optional[str] = None
     # tags added to the run (e.g. sweep ids); values must be strings
     tags: dict[str, str] = field(default_factory=dict)
@@ -194,14 +196,29 @@ class EvaluateConfig:
 
 
 @dataclass
+class StoreConfig:
+    """The MLflow store a reading recipe (report, calibration) works on."""
+
+    tracking_uri: Optional[str] = None  # None: $MLFLOW_TRACKING_URI, else the project store
+    experiment: str = DEFAULT_EXPERIMENT
+
+
+# --------------------------------------------------------------------------- studies
+@dataclass
 class StudyConfig:
-    """The paper's grid: every (env, algo, seed), trained then evaluated."""
+    """``conf/study.yaml`` (:mod:`mmddpg_rl.study`): every (env, algo, seed) of the grid,
+    trained then evaluated, and where its results bundle is."""
 
     name: str = "paper"
     envs: list[str] = field(default_factory=lambda: ["reacher", "pusher"])
-    algos: list[str] = field(default_factory=lambda: _paper_algorithms())
+    # the schema Hydra composes (config_store) has the registry's paper algorithms here
+    algos: list[str] = field(default_factory=list)
     seeds: int = 10  # seeds 0 .. seeds-1
     seeds_together: bool = True  # train an (env, algo)'s new seeds in one process
+    # seeds together in blocks of this many (seed // batch_seeds), not all of an (env, algo)'s
+    batch_seeds: Optional[int] = None
+    # this invocation's piece: only these of the seeds 0 .. seeds-1 (None: all of them)
+    only_seeds: Optional[list[int]] = None
     total_steps: int = 100_000
     eval_episodes: Optional[int] = None  # null: the paper's 500 / 100 per configuration
     # the paper's two; add "attack" for the trained attacker too (docs/attack.md), which a
@@ -212,6 +229,8 @@ class StudyConfig:
     torch_threads: Any = "auto"  # per run; auto: cores // jobs (at least 1)
     train_overrides: list[str] = field(default_factory=list)  # extra recipes/train.py args
     dry_run: bool = False  # list what would run, run nothing
+    # a results bundle: path; "auto": results/<name> if it exists; None: no bundle
+    bundle: Optional[str] = "auto"
     mlflow: MlflowConfig = field(default_factory=MlflowConfig)
 
 
@@ -237,147 +256,126 @@ class AblationConfig:
     mlflow: MlflowConfig = field(default_factory=MlflowConfig)
 
 
-def _paper_algorithms() -> list[str]:
-    from .algorithms import paper_algorithms
+@dataclass
+class CalibrationConfig:
+    """``conf/calibration.yaml`` (:mod:`mmddpg_rl.calibration`): our DDPG against SB3's."""
 
-    return paper_algorithms()
-
-
-def register_configs() -> None:
-    cs = ConfigStore.instance()
-    cs.store(name="train_schema", node=TrainConfig)
-    cs.store(name="evaluate_schema", node=EvaluateConfig)
-    cs.store(name="study_schema", node=StudyConfig)
-    cs.store(name="ablation_schema", node=AblationConfig)
-    cs.store(name="attack_scan_schema", node=AttackScanConfig)
-    # The group schemas live outside the groups (the group YAMLs extend them through
-    # `/env_schema@_here_`, `/<algo>_schema@_here_`), so `env=` and `algo=` offer only the
-    # YAML configs, never a schema.
-    cs.store(name="env_schema", node=EnvConfig)
-    from .algorithms import REGISTRY
-
-    for name, algo in REGISTRY.items():
-        cs.store(name=f"{name}_schema", node=algo.config)
+    name: str = "calibration"  # the study's name (its runs' study tag)
+    envs: list[str] = field(default_factory=lambda: ["reacher", "pusher"])
+    seeds: int = 5  # seeds 0..seeds-1, as the SB3 reference's 0-4 (SPEC §6)
+    # the SB3 reference's budgets (SPEC §6)
+    budgets: list[int] = field(default_factory=lambda: [10_000, 25_000, 50_000])
+    steps: list[str] = field(default_factory=lambda: ["train", "evaluate", "report"])
+    jobs: int = 2  # the study's parallel batches (one per env on 2 cores)
+    train_overrides: list[str] = field(default_factory=list)  # extra recipes/train.py args
+    output_dir: str = "results/calibration"
+    from_csv: Optional[str] = None  # report step: this calibration.csv instead of the store
+    mlflow: StoreConfig = field(default_factory=StoreConfig)
 
 
-# --------------------------------------------------------------------------- validation
-def _positive(key: str, value: Any, *, integer: bool = False) -> None:
-    kind = "an integer" if integer else "a finite number"
-    check_number(key, value, f"{kind} > 0", lambda v: v > 0, integer=integer)
+# --------------------------------------------------------------------------- results
+@dataclass
+class ReportConfig:
+    """``conf/report.yaml`` (:mod:`mmddpg_rl.report`)."""
+
+    study: Optional[str] = None  # the runs' `study` tag; None: every evaluated run
+    output_dir: Optional[str] = None  # None: Hydra's job directory
+    bootstrap_reps: int = 2000
+    bootstrap_seed: int = 0
+    confidence: float = 0.95
+    curve_points: int = 100  # bins of the learning curves' step grid
+    cache_dir: Optional[str] = None  # None: a per-store folder in this user's cache dir
+    # a results bundle (mmddpg_rl.bundle) to read instead of the store; the report then goes
+    # into the bundle directory unless output_dir says otherwise, and is not logged
+    bundle: Optional[str] = None
+    log_to_mlflow: bool = True  # log the files under report/ of a run tagged study_report=<name>
+    mlflow: StoreConfig = field(default_factory=StoreConfig)
 
 
-def validate(cfg) -> None:
-    """Raise ``ConfigError`` for any value that cannot work, before anything is built."""
-    from .algorithms import get_algorithm
-    from .envs import check_env_config
-    from .runtime import check_matmul_precision, check_torch_threads, resolve_device
+@dataclass
+class ClaimsConfig:
+    """``conf/claims.yaml`` (:mod:`mmddpg_rl.claims`)."""
 
-    check_env_config(cfg.env)
-    algo = get_algorithm(cfg.algo.name)
-    for key in ("total_steps", "batch_size", "buffer_size", "checkpoint_every", "log_every",
-                "updates_per_step", "keep_checkpoints"):
-        _positive(key, cfg[key], integer=True)
-    if not isinstance(cfg.learning_starts, int) or cfg.learning_starts < 0:
-        raise bad_value("learning_starts", cfg.learning_starts, "an integer >= 0")
-    if cfg.learning_starts > cfg.total_steps:
-        raise bad_value("learning_starts", cfg.learning_starts,
-                        f"at most total_steps={cfg.total_steps}")
-    if cfg.batch_size > cfg.buffer_size:
-        raise bad_value("batch_size", cfg.batch_size, f"at most buffer_size={cfg.buffer_size}")
-    if not isinstance(cfg.seed, int) or cfg.seed < 0:
-        raise bad_value("seed", cfg.seed, "an integer >= 0")
-    if cfg.get("seeds") is not None:
-        seeds = list(cfg.seeds)
-        if not seeds or any(not isinstance(s, int) or s < 0 for s in seeds) or (
-                len(set(seeds)) != len(seeds)):
-            raise bad_value("seeds", seeds, "a non-empty list of distinct integers >= 0")
-        if cfg.resume is not None and not isinstance(cfg.resume, ListConfig | list):
-            raise bad_value("seeds", seeds, "null with resume= (a checkpoint resumes one seed)")
-    keep = cfg.get("keep_artifact_checkpoints")
-    if keep is not None and (isinstance(keep, bool) or not isinstance(keep, int) or keep < 0):
-        raise bad_value("keep_artifact_checkpoints", keep,
-                        "an integer >= 0 (0: only final), or null (= keep_checkpoints)")
-    check_torch_threads(cfg.torch_threads)
-    if cfg.progress not in ("auto", "bar", "log", "none"):
-        raise bad_value("progress", cfg.progress, "one of auto, bar, log, none")
-    resolve_device(cfg.device)
-    check_matmul_precision(cfg.matmul_precision)
-    check_tracking_uri(tracking_uri(cfg.mlflow.tracking_uri))
-    algo.config.check(cfg.algo)
-    for key in ("gear_scale", "damping_scale", "mass_scale", "friction_scale"):
-        _positive(f"env.{key}", cfg.env.get(key, 1.0))
-    if cfg.eval_episodes is not None:
-        _positive("eval_episodes", cfg.eval_episodes, integer=True)
-    resume = cfg.resume
-    paths = list(resume) if isinstance(resume, ListConfig | list) else [resume]
-    if resume is not None and (not paths or any(
-            not isinstance(p, str) or not Path(p).exists() for p in paths)):
-        raise bad_value("resume", resume if isinstance(resume, str) else list(resume),
-                        "an existing checkpoint directory, or a list of them (seeds trained "
-                        "together)")
+    bundle: Optional[str] = None  # the results bundle (required)
+    output: Optional[str] = None  # None: <bundle>/CLAIMS.md
+    # bootstrap replicates: enough that every bound's Monte Carlo error is small next to the
+    # CIs (CLAIMS.md prints the largest); claims.statistics.DEFAULT_REPS
+    bootstrap_reps: int = 20_000
+    bootstrap_seed: int = 0
+    confidence: float = 0.95
 
 
-#: URI schemes MLflow can track into (``file:`` stores are refused by MLflow 3.13+)
-TRACKING_SCHEMES = ("sqlite", "http", "https", "postgresql", "mysql", "mssql", "databricks")
+@dataclass
+class BundleMlflowConfig:
+    tracking_uri: Optional[str] = None  # None: $MLFLOW_TRACKING_URI, else the project store
+    # export: where the study's runs are (None: the project's experiment); import: where
+    # the bundle goes (None: its own, bundle-<study>)
+    experiment: Optional[str] = None
 
 
-def _uri_key(uri: str) -> str:
-    env = os.environ.get("MLFLOW_TRACKING_URI")
-    return "MLFLOW_TRACKING_URI" if env and uri == env else "mlflow.tracking_uri"
+@dataclass
+class BundleConfig:
+    """``conf/bundle.yaml`` (:mod:`mmddpg_rl.bundle`)."""
+
+    # export (store -> bundle) | import (bundle -> store) | attack (the attack protocol on
+    # bundled policies, written into the bundle) | calibrate (SPEC §6's reference episodes
+    # of bundled policies, for a bundle exported before export wrote them) | scrub (remove
+    # the machine paths older exports wrote into run.json; nothing else changes)
+    action: str = "export"
+    study: Optional[str] = None  # export: the runs' study tag (required)
+    bundle: Optional[str] = None  # None: results/<study> under the project root
+    envs: Optional[list[str]] = None  # export only these envs (None: all)
+    algos: Optional[list[str]] = None  # export only these algorithms (None: all)
+    seeds: Optional[list[int]] = None  # attack / calibrate only these seeds (None: all)
+    # attack: recipes/evaluate.py's attack node (docs/attack.md)
+    attack: AttackProtocolConfig = field(default_factory=AttackProtocolConfig)
+    cache_dir: Optional[str] = None  # downloaded eval CSVs (None: the report's user cache)
+    mlflow: BundleMlflowConfig = field(default_factory=BundleMlflowConfig)
 
 
-def check_tracking_uri(uri: str, key: str | None = None, *, timeout: float = 10.0) -> None:
-    """Refuse, in one line, a tracking URI MLflow cannot use: an unknown scheme, a SQLite
-    path whose directory does not exist (never created for it), a server that does not
-    answer within ``timeout`` seconds."""
-    import socket
-    from urllib.parse import urlparse
-
-    key = key or _uri_key(uri)
-    allowed = ("sqlite:////absolute/path/mlflow.db, http(s)://host:port of an MLflow server, "
-               "or a database URL (postgresql://, mysql://, mssql://)")
-    scheme = uri.split("://", 1)[0].lower() if "://" in uri else ""
-    base = scheme.split("+", 1)[0]
-    if base not in TRACKING_SCHEMES:
-        raise bad_value(key, uri, allowed)
-    if base == "sqlite":
-        path = uri[len("sqlite:///"):] if uri.startswith("sqlite:///") else ""
-        if not path:
-            raise bad_value(key, uri, allowed)
-        if path != ":memory:" and not Path(path).parent.is_dir():
-            raise bad_value(key, uri, f"a database in an existing directory "
-                            f"({Path(path).parent} does not exist; create it first)")
-    elif base in ("http", "https"):
-        parsed = urlparse(uri)
-        try:
-            port = parsed.port or (443 if base == "https" else 80)
-        except ValueError:
-            port = None
-        if not parsed.hostname or port is None:
-            raise bad_value(key, uri, allowed)
-        try:
-            socket.create_connection((parsed.hostname, port), timeout=timeout).close()
-        except OSError as exc:
-            raise bad_value(key, uri, f"a reachable MLflow server (none answers at "
-                            f"{parsed.hostname}:{port}: {exc.strerror or exc})") from None
+@dataclass
+class CameraConfig:
+    distance: float = 4.5
+    elevation: float = -70.0
+    azimuth: float = 90.0
 
 
-def tracking_uri(cfg_uri: str | None) -> str:
-    """Config value, else ``$MLFLOW_TRACKING_URI``, else the project's SQLite store."""
-    if cfg_uri:
-        return cfg_uri
-    env = os.environ.get("MLFLOW_TRACKING_URI")
-    if env:
-        return env
-    return f"sqlite:///{PROJECT_ROOT / 'mlflow.db'}"
+@dataclass
+class WatchAttackConfig:
+    bound: Optional[float] = None
+    steps: int = 20_000
+    learning_starts: int = 5_000
+
+
+@dataclass
+class WatchConfig:
+    """``conf/watch.yaml`` (``recipes/watch.py``)."""
+
+    run_id: Optional[str] = None
+    checkpoint: Optional[str] = None
+    bundle: Optional[str] = None
+    run: Optional[str] = None  # the bundle's run: <env>/<algo>/seed<k>
+    condition: str = "nominal"
+    force: Optional[list[float]] = None
+    gear_scale: float = 1.0
+    damping_scale: float = 1.0
+    attack: WatchAttackConfig = field(default_factory=WatchAttackConfig)
+    episodes: int = 1
+    seed: int = 0
+    max_steps: Optional[int] = None
+    width: int = 320
+    height: int = 240
+    fps: Optional[float] = None
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    output: Optional[str] = None
+    log: bool = True
+    mlflow: MlflowConfig = field(default_factory=MlflowConfig)
 
 
 __all__ = [
-    "AlgoConfig",
-    "ConfigError",
-    "EnvConfig",
-    "TrainConfig",
-    "register_configs",
-    "tracking_uri",
-    "validate",
+    "DEFAULT_EXPERIMENT", "PROJECT_ROOT", "AblationConfig", "AlgoConfig", "AttackProtocolConfig",
+    "AttackScanConfig", "BundleConfig", "BundleMlflowConfig", "CalibrationConfig",
+    "CameraConfig", "ClaimsConfig", "EnvConfig", "EvaluateConfig", "ExplorationConfig",
+    "MlflowConfig", "ReportConfig", "StoreConfig", "StudyConfig", "TrainConfig",
+    "WatchAttackConfig", "WatchConfig",
 ]

@@ -30,6 +30,12 @@ def check_number(key: str, value: Any, expected: str, ok: Callable[[Any], bool],
         raise bad_value(key, value, expected)
 
 
+def check_positive(key: str, value: Any, *, integer: bool = False) -> None:
+    """``value`` must be a finite number > 0 (an integer > 0 with ``integer``)."""
+    kind = "an integer" if integer else "a finite number"
+    check_number(key, value, f"{kind} > 0", lambda v: v > 0, integer=integer)
+
+
 @dataclass(frozen=True)
 class Rule:
     """What a number argument may be: ``allowed`` says it (in the error), ``ok`` tests it.

@@ -43,15 +43,15 @@ class ConcatMLP(nn.Module):
         return self.mlp(torch.cat(inputs, dim=-1))
 
 
-_ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
+ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
 
 
 def activation(name: str) -> type[nn.Module]:
 
     try:
-        return _ACTIVATIONS[name]
+        return ACTIVATIONS[name]
     except KeyError:
-        raise bad_value("activation", name, f"one of {sorted(_ACTIVATIONS)}") from None
+        raise bad_value("activation", name, f"one of {sorted(ACTIVATIONS)}") from None
 
 
 def make_actor(
@@ -132,7 +132,7 @@ def functional_forward(module: nn.Module) -> Forward | None:
         return lambda p, x: F.linear(x, p.get("weight"), p.get("bias"))
     if isinstance(module, ScaledTanh):
         return lambda p, x: p.get("loc") + p.get("scale") * torch.tanh(x)
-    if isinstance(module, tuple(_ACTIVATIONS.values())):
+    if isinstance(module, tuple(ACTIVATIONS.values())):
         return lambda p, x: module(x)
     return None
 

@@ -29,7 +29,7 @@ from pathlib import Path
 from omegaconf import DictConfig, open_dict
 
 from .checkpoint import checkpoint_steps, resolve_checkpoint
-from .config import tracking_uri
+from .tracking import tracking_uri
 from .errors import ConfigError, bad_value
 from .tracking import open_store, retry
 

@@ -8,6 +8,7 @@ episode), a figure (PNG + SVG), and ``eval/<protocol>/...`` metrics in the train
 from __future__ import annotations
 
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -21,16 +22,21 @@ from mlflow.tracking import MlflowClient
 
 from . import plots
 from .checkpoint import META, STATE, load_user_policy
-from .config import PROJECT_ROOT, check_tracking_uri, tracking_uri
+from .config import PROJECT_ROOT
+from .envs import TASKS, task_from_config, task_spec
 from .errors import ConfigError, bad_value
-from .evaluation import PAPER_PROTOCOLS, PROTOCOLS, episode_frame, evaluate, worst_case
-from .tracking import open_store
+from .evaluation import (PAPER_PROTOCOLS, PROTOCOLS, episode_frame, evaluate, protocol_grid,
+                         worst_case)
+from .evaluation.api import nominal_costs
+from .evaluation.attack import (OUTPUT_TABLES, AttackResult, AttackSettings, attack,
+                                attack_key, attack_table, check_bound, default_bounds)
+from .evaluation.sampling import episode_draws
+from .tracking import check_tracking_uri, open_store, retry, tracking_uri
+
 
 def nominal_config(env, protocol: str) -> dict[str, float] | None:
     """The grid's nominal configuration (no force, nominal model), if the grid has one:
     Pusher's force grid, and every ``axis_std`` one, has no zero-force cell."""
-    from .evaluation import protocol_grid
-
     unit = {"mismatch": {"gear_scale": 1.0, "damping_scale": 1.0},
             "mass_friction": {"mass_scale": 1.0, "friction_scale": 1.0},
             "disturbance": {"mean_magnitude": 0.0, "std": 0.0}}[protocol]
@@ -84,9 +90,6 @@ def resolve_policy(*, run_id: str | None = None, checkpoint: str | None = None,
 
 def nominal_cost(actor, env: str, *, episodes: int = 50, seed: int = 0) -> np.ndarray:
     """Discounted cost of ``episodes`` deterministic episodes on the nominal task, no force."""
-    from .envs import task_spec
-    from .evaluation.api import nominal_costs
-    from .evaluation.sampling import episode_draws
 
     return nominal_costs(actor, task_spec(env), episode_draws(seed, episodes)[0])
 
@@ -117,7 +120,6 @@ RUN_PROTOCOLS = (*PROTOCOLS, "attack")
 def attack_settings(attack: Mapping | None, seed: int) -> tuple[list[float] | None, object]:
     """``(bounds or None for the task's defaults, AttackSettings)`` from the ``attack``
     config node (``conf/evaluate.yaml``)."""
-    from .evaluation.attack import AttackSettings, check_bound
 
     a = dict(attack or {})
     bounds = a.pop("bounds", None)
@@ -158,7 +160,6 @@ def _saved_bounds(actors, env: str, bounds: list[float] | None, settings,
                   resume_dir: Path | None | str) -> list[tuple[float, Path | None]]:
     """Each bound of these attacks with the directory its result is saved in (``None``
     when ``resume_dir`` is ``None``; ``"default"``: ``attack_partial_dir()``)."""
-    from .evaluation.attack import attack_key, default_bounds
 
     resume_dir = attack_partial_dir() if resume_dir == "default" else resume_dir
     return [(bound, None if resume_dir is None
@@ -177,7 +178,6 @@ def attack_results(actors, env: str, bounds: list[float] | None, settings, *,
     numbers: ``attack`` is deterministic); ``forget_attack_results`` removes them once the
     caller has stored the results. ``resume_dir``: ``"default"`` for
     ``attack_partial_dir()``, ``None`` to save nothing."""
-    from .evaluation.attack import AttackResult, attack
 
     results = []
     for bound, saved in _saved_bounds(actors, env, bounds, settings, resume_dir):
@@ -201,7 +201,6 @@ def attack_results(actors, env: str, bounds: list[float] | None, settings, *,
 def forget_attack_results(actors, env: str, bounds: list[float] | None, settings, *,
                           resume_dir: Path | None | str = "default") -> None:
     """Remove what ``attack_results`` saved for these attacks (once they are stored)."""
-    import shutil
 
     for _, saved in _saved_bounds(actors, env, bounds, settings, resume_dir):
         if saved is not None:
@@ -213,7 +212,6 @@ def write_attack(results: list, policy: int, env: str, *, out_dir: Path, label: 
     """Policy ``policy``'s part of ``results`` (``attack_results``): ``attack.csv`` (per
     bound and condition), ``attack_episodes.csv``, ``attack_training.csv``, a figure, and
     its ``eval/attack/b<bound>/...`` metrics."""
-    from .evaluation.attack import OUTPUT_TABLES, attack_table
 
     def own(frame: pd.DataFrame) -> pd.DataFrame:
         return frame[frame.policy == policy].drop(columns="policy")
@@ -291,7 +289,6 @@ def evaluate_policy(actor, env: str, *, protocols: Sequence[str] = PAPER_PROTOCO
 def run_env(env_cfg: Mapping):
     """The task a run's protocols play: its name where the name is a task of ``conf/env``,
     else the task its stored config defines (``env=mujoco env.id=...``)."""
-    from .envs import TASKS, task_from_config
 
     name = env_cfg["name"]
     return name if name in TASKS else task_from_config(env_cfg)
@@ -300,7 +297,6 @@ def run_env(env_cfg: Mapping):
 def protocol_body_notes(env_cfg: Mapping) -> list[str]:
     """What differs between a run's training env and the protocols (SPEC §4: the task's own
     disturbed body and arm joints, whatever the run trained against)."""
-    from .envs import TASKS
 
     if env_cfg["name"] not in TASKS:
         return []  # the run's own definition is what the protocols play
@@ -320,7 +316,6 @@ def protocol_body_notes(env_cfg: Mapping) -> list[str]:
 def evaluate_tracked_run(actor, meta: dict, *, uri: str | None, out_dir: str | Path,
                          **kwargs):
     """Evaluate and log tables, figures and ``eval/...`` metrics into the training run."""
-    from .tracking import retry
 
     cfg = meta["config"]
     label = f"{cfg['algo']['name']} seed {cfg['seed']}"

@@ -20,7 +20,7 @@ from torchrl.data import TensorDictReplayBuffer
 
 from .algorithms import Algorithm, Parts
 from .checkpoint import BufferSnapshot, load_buffer, load_checkpoint
-from .config import validate
+from .validation import validate
 from .envs import make_env, task_from_config
 from .errors import bad_value
 from .resume import merge_batch_resume, merge_resume_config, one_seed

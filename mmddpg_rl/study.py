@@ -46,9 +46,7 @@ from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Optional
 
-from hydra.core.config_store import ConfigStore
 from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 
@@ -57,7 +55,7 @@ from .bundle import export_study
 from .bundle_format import read_manifest, read_runs
 from .bundle_write import default_bundle_dir
 from .checkpoint import resolve_checkpoint
-from .config import PROJECT_ROOT, StudyConfig, tracking_uri
+from .config import PROJECT_ROOT
 from .envs import TASKS
 from .errors import ConfigError, bad_value
 from .evaluation import PAPER_PROTOCOLS as _PAPER
@@ -66,7 +64,7 @@ from .run_evaluation import attack_settings
 from .run_tags import (ATTACK_TAG, ATTACKED_TOGETHER_TAG, attack_current, attack_tag,
                        bundled_attack_metrics, study_parent)
 from .runtime import check_torch_threads, resolve_torch_threads
-from .tracking import ensure_experiment, retry
+from .tracking import ensure_experiment, retry, tracking_uri
 
 RECIPES = PROJECT_ROOT / "recipes"
 PAPER_PROTOCOLS = _PAPER  # the paper's two; "attack" is the optional third
@@ -184,22 +182,6 @@ def missing_protocols(tags: Mapping, metrics: Mapping, cfg, env: str) -> tuple[s
     if attacking(cfg) and not attack_current(tags, metrics, attack_node(cfg), env):
         out += ("attack",)
     return out
-
-
-@dataclass
-class StudyRunConfig(StudyConfig):
-    """``conf/study.yaml``: the study, plus where its results bundle is."""
-
-    # a results bundle: path; "auto": results/<name> if it exists; None: no bundle
-    bundle: Optional[str] = "auto"
-    # seeds together in blocks of this many (seed // batch_seeds), not all of an (env, algo)'s
-    batch_seeds: Optional[int] = None
-    # this invocation's piece: only these of the seeds 0 .. seeds-1 (None: all of them)
-    only_seeds: Optional[list[int]] = None
-
-
-def register_study_config() -> None:
-    ConfigStore.instance().store(name="study_run_schema", node=StudyRunConfig)
 
 
 def resolve_bundle(cfg) -> Path | None:

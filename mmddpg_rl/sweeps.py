@@ -18,7 +18,7 @@ from hydra.types import RunMode
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig
 
-from .config import tracking_uri
+from .tracking import tracking_uri
 from .tracking import ensure_experiment, retry
 
 SWEEP_FILE = "mlflow_sweep.json"

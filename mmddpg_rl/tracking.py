@@ -2,7 +2,9 @@
 
 The default store is ``sqlite:///<project>/mlflow.db`` (absolute, so Hydra's per-job working
 directories all write into one database) with artifacts under ``<project>/mlartifacts``;
-``MLFLOW_TRACKING_URI`` or ``mlflow.tracking_uri=`` replaces it.
+``MLFLOW_TRACKING_URI`` or ``mlflow.tracking_uri=`` replaces it (:func:`tracking_uri`
+resolves a config's value; :func:`check_tracking_uri` refuses, in one line, one MLflow cannot
+use).
 
 A new SQLite store is created (MLflow's schema migration) by one process at a time: a
 ``fcntl`` lock on ``<database>.lock`` beside it, taken by every entry point's first client
@@ -13,16 +15,18 @@ from __future__ import annotations
 
 import fcntl
 import os
+import socket
 import time
 from contextlib import contextmanager
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlparse
 
 from mlflow.entities import Metric, Param, RunTag
 from mlflow.tracking import MlflowClient
 
-from .config import PROJECT_ROOT, check_tracking_uri, tracking_uri
+from .config import PROJECT_ROOT
 from .errors import bad_value
 from .interrupts import shielded
 
@@ -30,6 +34,60 @@ _PARAMS_PER_CALL = 100  # MLflow's limit per log_batch call
 _READY: set[str] = set()  # stores this process has opened (checked, schema in place)
 
 
+# --------------------------------------------------------------------------- URIs
+#: URI schemes MLflow can track into (``file:`` stores are refused by MLflow 3.13+)
+TRACKING_SCHEMES = ("sqlite", "http", "https", "postgresql", "mysql", "mssql", "databricks")
+
+
+def _uri_key(uri: str) -> str:
+    env = os.environ.get("MLFLOW_TRACKING_URI")
+    return "MLFLOW_TRACKING_URI" if env and uri == env else "mlflow.tracking_uri"
+
+
+def check_tracking_uri(uri: str, key: str | None = None, *, timeout: float = 10.0) -> None:
+    """Refuse, in one line, a tracking URI MLflow cannot use: an unknown scheme, a SQLite
+    path whose directory does not exist (never created for it), a server that does not
+    answer within ``timeout`` seconds."""
+    key = key or _uri_key(uri)
+    allowed = ("sqlite:////absolute/path/mlflow.db, http(s)://host:port of an MLflow server, "
+               "or a database URL (postgresql://, mysql://, mssql://)")
+    scheme = uri.split("://", 1)[0].lower() if "://" in uri else ""
+    base = scheme.split("+", 1)[0]
+    if base not in TRACKING_SCHEMES:
+        raise bad_value(key, uri, allowed)
+    if base == "sqlite":
+        path = uri[len("sqlite:///"):] if uri.startswith("sqlite:///") else ""
+        if not path:
+            raise bad_value(key, uri, allowed)
+        if path != ":memory:" and not Path(path).parent.is_dir():
+            raise bad_value(key, uri, f"a database in an existing directory "
+                            f"({Path(path).parent} does not exist; create it first)")
+    elif base in ("http", "https"):
+        parsed = urlparse(uri)
+        try:
+            port = parsed.port or (443 if base == "https" else 80)
+        except ValueError:
+            port = None
+        if not parsed.hostname or port is None:
+            raise bad_value(key, uri, allowed)
+        try:
+            socket.create_connection((parsed.hostname, port), timeout=timeout).close()
+        except OSError as exc:
+            raise bad_value(key, uri, f"a reachable MLflow server (none answers at "
+                            f"{parsed.hostname}:{port}: {exc.strerror or exc})") from None
+
+
+def tracking_uri(cfg_uri: str | None) -> str:
+    """Config value, else ``$MLFLOW_TRACKING_URI``, else the project's SQLite store."""
+    if cfg_uri:
+        return cfg_uri
+    env = os.environ.get("MLFLOW_TRACKING_URI")
+    if env:
+        return env
+    return f"sqlite:///{PROJECT_ROOT / 'mlflow.db'}"
+
+
+# --------------------------------------------------------------------------- the store
 @contextmanager
 def _store_lock(uri: str):
     """Held while a SQLite store's schema may be created or migrated (no-op otherwise)."""

@@ -28,7 +28,7 @@ from torchrl.objectives.utils import ValueEstimators
 
 from .algorithms import Parts, get_algorithm
 from .checkpoint import non_finite
-from .config import validate
+from .validation import validate
 from .errors import Terminated, TrainingDiverged
 from .interrupts import shielded, stop_now
 from .objectives import FusedSoftUpdate

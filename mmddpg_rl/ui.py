@@ -31,7 +31,7 @@ import json
 from collections.abc import Iterable
 from urllib.parse import quote
 
-from .config import tracking_uri
+from .tracking import tracking_uri
 from .tracking import open_store, retry
 
 #: where ``make ui`` serves a database store (loopback only)

@@ -13,7 +13,7 @@ from omegaconf import DictConfig
 
 from mmddpg_rl.ablation import run_ablation
 from mmddpg_rl.ablation_results import export, provenance
-from mmddpg_rl.config import register_configs
+from mmddpg_rl.config_store import register_configs
 from mmddpg_rl.errors import ConfigError
 
 register_configs()

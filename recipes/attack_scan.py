@@ -10,7 +10,7 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from mmddpg_rl.bundle import load_user_actor
-from mmddpg_rl.config import register_configs
+from mmddpg_rl.config_store import register_configs
 from mmddpg_rl.errors import ConfigError
 from mmddpg_rl.evaluation.attack_scan import scan_bounds, write_scan
 from mmddpg_rl.run_evaluation import attack_settings

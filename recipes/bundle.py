@@ -13,10 +13,11 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
-from mmddpg_rl.bundle import register_bundle_config, run_bundle_command
+from mmddpg_rl.bundle import run_bundle_command
+from mmddpg_rl.config_store import register_configs
 from mmddpg_rl.errors import ConfigError
 
-register_bundle_config()
+register_configs()
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="bundle")

@@ -14,12 +14,12 @@ import pandas as pd
 from omegaconf import DictConfig
 
 from mmddpg_rl.calibration import (calibrate_study, calibration_table, check_config,
-                                   register_calibration_config, train_arguments,
-                                   write_calibration_report)
-from mmddpg_rl.config import tracking_uri
+                                   train_arguments, write_calibration_report)
+from mmddpg_rl.config_store import register_configs
 from mmddpg_rl.errors import ConfigError
+from mmddpg_rl.tracking import tracking_uri
 
-register_calibration_config()
+register_configs()
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="calibration")

@@ -7,10 +7,11 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
-from mmddpg_rl.claims import register_claims_config, write_claims
+from mmddpg_rl.claims import write_claims
+from mmddpg_rl.config_store import register_configs
 from mmddpg_rl.errors import ConfigError, bad_value
 
-register_claims_config()
+register_configs()
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="claims")

@@ -12,7 +12,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from mmddpg_rl.config import register_configs
+from mmddpg_rl.config_store import register_configs
 from mmddpg_rl.errors import ConfigError
 from mmddpg_rl.run_evaluation import (evaluate_policy, evaluate_tracked_run, resolve_policy,
                                       run_env)

@@ -15,9 +15,10 @@ from omegaconf import DictConfig
 
 from mmddpg_rl.bundle import load_bundle
 from mmddpg_rl.errors import ConfigError
-from mmddpg_rl.report import load_study, log_report, register_report_config, write_report
+from mmddpg_rl.config_store import register_configs
+from mmddpg_rl.report import load_study, log_report, write_report
 
-register_report_config()
+register_configs()
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="report")

@@ -11,12 +11,11 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
-from mmddpg_rl.config import register_configs
+from mmddpg_rl.config_store import register_configs
 from mmddpg_rl.errors import ConfigError
-from mmddpg_rl.study import register_study_config, run_study
+from mmddpg_rl.study import run_study
 
 register_configs()
-register_study_config()
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="study")

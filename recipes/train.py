@@ -15,7 +15,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 
-from mmddpg_rl.config import register_configs
+from mmddpg_rl.config_store import register_configs
 from mmddpg_rl.errors import ConfigError, RunFailed, Terminated
 from mmddpg_rl.requeue import AlreadyFinished, requeued
 from mmddpg_rl.runtime import sweep_share

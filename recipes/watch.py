@@ -18,57 +18,19 @@ import sys
 if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
     os.environ["MUJOCO_GL"] = "egl" if ctypes.util.find_library("EGL") else "osmesa"
 
-from dataclasses import dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
-from typing import Optional  # noqa: E402
 
 import hydra  # noqa: E402
-from hydra.core.config_store import ConfigStore  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
-from mmddpg_rl.config import PROJECT_ROOT, MlflowConfig, tracking_uri  # noqa: E402
+from mmddpg_rl.config import PROJECT_ROOT  # noqa: E402
+from mmddpg_rl.config_store import register_configs  # noqa: E402
 from mmddpg_rl.errors import ConfigError  # noqa: E402
+from mmddpg_rl.tracking import tracking_uri  # noqa: E402
 from published import published  # noqa: E402  (recipes/published.py)
 
 
-@dataclass
-class CameraConfig:
-    distance: float = 4.5
-    elevation: float = -70.0
-    azimuth: float = 90.0
-
-
-@dataclass
-class WatchAttackConfig:
-    bound: Optional[float] = None
-    steps: int = 20_000
-    learning_starts: int = 5_000
-
-
-@dataclass
-class WatchConfig:
-    run_id: Optional[str] = None
-    checkpoint: Optional[str] = None
-    bundle: Optional[str] = None
-    run: Optional[str] = None  # the bundle's run: <env>/<algo>/seed<k>
-    condition: str = "nominal"
-    force: Optional[list[float]] = None
-    gear_scale: float = 1.0
-    damping_scale: float = 1.0
-    attack: WatchAttackConfig = field(default_factory=WatchAttackConfig)
-    episodes: int = 1
-    seed: int = 0
-    max_steps: Optional[int] = None
-    width: int = 320
-    height: int = 240
-    fps: Optional[float] = None
-    camera: CameraConfig = field(default_factory=CameraConfig)
-    output: Optional[str] = None
-    log: bool = True
-    mlflow: MlflowConfig = field(default_factory=MlflowConfig)
-
-
-ConfigStore.instance().store(name="watch_schema", node=WatchConfig)
+register_configs()
 
 
 def resolve(cfg: DictConfig):

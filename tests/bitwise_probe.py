@@ -82,7 +82,7 @@ def main(conf_dir: str, work: str, cases: list[str]) -> None:
     from hydra import compose, initialize_config_dir
     from mlflow.tracking import MlflowClient
 
-    from mmddpg_rl.config import register_configs
+    from mmddpg_rl.config_store import register_configs
     from mmddpg_rl.trainer import train
 
     work_dir = Path(work)

@@ -91,7 +91,7 @@ def compose(overrides: list[str]):
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
 
-    from mmddpg_rl.config import register_configs
+    from mmddpg_rl.config_store import register_configs
 
     register_configs()
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
@@ -165,11 +165,9 @@ def study_config(args: list[str]):
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
 
-    from mmddpg_rl.config import register_configs
-    from mmddpg_rl.study import register_study_config
+    from mmddpg_rl.config_store import register_configs
 
     register_configs()
-    register_study_config()
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         return hydra_compose("study", overrides=args)
 

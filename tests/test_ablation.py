@@ -14,7 +14,7 @@ from mlflow.tracking import MlflowClient
 from conftest import ROOT
 from mmddpg_rl.ablation import run_ablation, validate_ablation
 from mmddpg_rl.ablation_results import decide, diff_interval, export
-from mmddpg_rl.config import register_configs
+from mmddpg_rl.config_store import register_configs
 from mmddpg_rl.errors import ConfigError
 
 

@@ -7,10 +7,9 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from conftest import ROOT, compose
+from conftest import ROOT, compose, study_config
 from mmddpg_rl import report
 from mmddpg_rl.algorithms import REGISTRY, Parts, get_algorithm, paper_algorithms
-from mmddpg_rl.config import StudyConfig
 from mmddpg_rl.envs import make_env
 from mmddpg_rl.trainer import make_optimizer, update
 
@@ -21,7 +20,7 @@ def test_every_algorithm_has_one_yaml_and_every_list_comes_from_the_registry():
     assert set(report.ALGO_ORDER) == set(REGISTRY)
     assert report.ALGO_ORDER[0] == report.REFERENCE == "mmddpg"
     assert {report.algo_label(a) for a in REGISTRY} == {a.label for a in REGISTRY.values()}
-    assert StudyConfig().algos == paper_algorithms()
+    assert list(study_config([]).algos) == paper_algorithms()  # the study's default
     assert {"ddpg", "mmddpg", "rarl", "pr_ddpg", "nr_ddpg"} <= set(paper_algorithms())
     for name, algo in REGISTRY.items():
         assert compose([f"algo={name}"]).algo.name == name
@@ -104,7 +103,7 @@ def test_a_config_key_and_its_loss_argument_are_refused_by_one_rule(algo, key, v
     """Each rule is declared once, by the loss (``ARGS``): the config refuses ``algo.<key>``
     and the loss's constructor refuses ``<key>`` in the same words."""
     from mmddpg_rl import objectives
-    from mmddpg_rl.config import validate
+    from mmddpg_rl.validation import validate
     from mmddpg_rl.errors import ConfigError
 
     rules = getattr(objectives, loss).ARGS

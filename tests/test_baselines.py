@@ -30,7 +30,10 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from mmddpg_rl.algorithms import REGISTRY, get_algorithm
-from mmddpg_rl.config import AlgoConfig, ConfigError, register_configs, validate
+from mmddpg_rl.config import AlgoConfig
+from mmddpg_rl.config_store import register_configs
+from mmddpg_rl.errors import ConfigError
+from mmddpg_rl.validation import validate
 from mmddpg_rl.envs import ADVERSARY_ACTION, USER_ACTION, make_env
 from mmddpg_rl.objectives import ActionRobustLoss, ActionRobustMixing, RARLLoss
 from mmddpg_rl.objectives.action_robust import USER_POLICY_ACTION

@@ -15,6 +15,7 @@ from scipy import stats
 from conftest import run_recipe
 from mmddpg_rl import calibration as cal
 from mmddpg_rl.checkpoint import load_user_policy
+from mmddpg_rl.config import CalibrationConfig
 from mmddpg_rl.errors import ConfigError
 from mmddpg_rl.evaluation import calibration_costs
 
@@ -66,7 +67,7 @@ def test_calibration_trains_plays_each_budget_and_reports(tmp_path, store):
                                         ("envs=[ant]", "env='ant'"),
                                         ("from_csv=x.csv", "from_csv='x.csv'")])
 def test_bad_input_is_named(extra, key):
-    cfg = OmegaConf.merge(OmegaConf.structured(cal.CalibrationConfig),
+    cfg = OmegaConf.merge(OmegaConf.structured(CalibrationConfig),
                           OmegaConf.from_dotlist([extra]))
     with pytest.raises(ConfigError, match=re.escape(key)):
         cal.check_config(cfg)

@@ -453,11 +453,9 @@ def test_bad_experiment_names_and_study_settings_are_refused_in_one_line(tmp_pat
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
 
-    from mmddpg_rl.config import register_configs
-    from mmddpg_rl.study import register_study_config
+    from mmddpg_rl.config_store import register_configs
 
     register_configs()
-    register_study_config()
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         cfg = hydra_compose(config_name="study")
     validate_study(cfg)  # the defaults are fine

@@ -16,6 +16,8 @@ LAYERS = [
     {"config", "provenance", "tracking", "ui"},
     {"objectives"},
     {"algorithms"},
+    # above the registry: the train config's checks, and Hydra's store of every schema
+    {"validation", "config_store"},
     {"seed_batch", "checkpoint", "resume", "run_set", "tracked_run"},
     {"trainer"},
     {"evaluation", "run_evaluation", "plots"},
@@ -29,13 +31,12 @@ LAYERS = [
 ]
 #: Imports the table allows across layers, each with its reason.
 ALLOWED = {
-    ("config", "algorithms"),  # schemas and checks read from the registry, at call time
     ("checkpoint", "algorithms"),  # rebuilds a user policy from a checkpoint's config
     ("trainer", "run_evaluation"),  # evaluate_at_end
 }
-#: The one circle left, until issue 34's item 2 (one home for config) gives the schemas and
-#: the registry a module of their own: config reads the registry, the algorithms config.
-KNOWN_CIRCLES = [{"config", "algorithms"}]
+#: Circles tolerated for now: none (issue 34 item 2 put the schemas below the registry and
+#: the registration and the checks above it). A new one fails the test.
+KNOWN_CIRCLES: list[set[str]] = []
 #: What may be imported inside a function: dependencies the project does not require.
 OPTIONAL = {
     "platformdirs",  # the report's cache directory; ~/.cache without it
@@ -44,12 +45,10 @@ OPTIONAL = {
     "mlflow.store.tracking.dbmodels.models", "mlflow.store.tracking.sqlalchemy_store",
     "mlflow.store.artifact.artifact_repository_registry",
 }
-#: Modules whose imports inside functions are not yet moved up (issue 34, outside the
-#: change that added this check); the check holds for every other module, new ones included.
-NOT_YET = {
-    "config.py", "evaluation/attack_scan.py", "evaluation/sampling.py", "evaluation/video.py",
-    "run_evaluation.py", "tracking.py",
-}
+#: Modules whose imports inside functions are not yet moved up: video imports MuJoCo when it
+#: renders, after the recipe has chosen MuJoCo's OpenGL back end (recipes/watch.py); the
+#: check holds for every other module, new ones included.
+NOT_YET = {"evaluation/video.py"}
 PACKAGE = ROOT / "mmddpg_rl"
 
 

@@ -600,7 +600,7 @@ def test_ddpg_gradient_routing_and_sign():
 def _compose(algo: str):
     from hydra import compose, initialize_config_dir
 
-    from mmddpg_rl.config import register_configs
+    from mmddpg_rl.config_store import register_configs
 
     register_configs()
     with initialize_config_dir(config_dir="/work/main/conf", version_base="1.3"):

@@ -98,7 +98,8 @@ def test_study_pieces_keep_their_batches():
     from omegaconf import OmegaConf
 
     from mmddpg_rl.errors import ConfigError
-    from mmddpg_rl.study import Job, StudyRunConfig, together, validate_study
+    from mmddpg_rl.config import StudyConfig
+    from mmddpg_rl.study import Job, together, validate_study
 
     def train(*seeds):
         return [Job("reacher", "mmddpg", s, "train") for s in seeds]
@@ -108,7 +109,7 @@ def test_study_pieces_keep_their_batches():
     assert [j.seeds for j in together(train(0, 1, 3, 4), 2)] == [(0, 1), (3,), (4,)]
     assert [j.seeds for j in together(train(0, 1, 3, 4))] == [(0, 1, 3, 4)]
 
-    cfg = OmegaConf.structured(StudyRunConfig)
+    cfg = OmegaConf.structured(StudyConfig(algos=["ddpg"]))
     validate_study(OmegaConf.merge(cfg, {"batch_seeds": 4, "only_seeds": [0, 9]}))
     attack = ["disturbance", "mismatch", "attack"]
     for bad, needle in (({"batch_seeds": 0}, "batch_seeds"), ({"only_seeds": [10]}, "only_seeds"),
@@ -126,10 +127,10 @@ def test_study_evaluates_what_a_run_lacks():
     settings; an attacked run is done only at the settings (and results) it was tagged."""
     from omegaconf import OmegaConf
 
-    from mmddpg_rl.study import (Job, StudyRunConfig, attack_tag, command, missing_protocols,
-                                 validate_study)
+    from mmddpg_rl.config import StudyConfig
+    from mmddpg_rl.study import Job, attack_tag, command, missing_protocols, validate_study
 
-    cfg = OmegaConf.merge(OmegaConf.structured(StudyRunConfig), {
+    cfg = OmegaConf.merge(OmegaConf.structured(StudyConfig(algos=["ddpg"])), {
         "protocols": ["disturbance", "mismatch", "attack"], "eval_episodes": 2,
         "attack": {"bounds": [1.0], "steps": 150, "learning_starts": 100}})
     validate_study(cfg)

@@ -60,7 +60,7 @@ def test_cluster_launcher_configs_compose(launcher, target):
     from hydra import initialize_config_dir
 
     from conftest import ROOT
-    from mmddpg_rl.config import register_configs
+    from mmddpg_rl.config_store import register_configs
 
     register_configs()
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):

@@ -12,7 +12,8 @@ from test_losses import (A, A_BOUND, B, GAMMA, HIDDEN, OBS, actor_fn, assert_gra
                          assert_no_grad, critic_fn, make_batch, not_terminated, perturb_targets,
                          trainable)
 from mmddpg_rl.algorithms import get_algorithm
-from mmddpg_rl.config import ConfigError, validate
+from mmddpg_rl.errors import ConfigError
+from mmddpg_rl.validation import validate
 from mmddpg_rl.envs import USER_ACTION, make_env
 from mmddpg_rl.models import make_actor, make_critic
 from mmddpg_rl.objectives import FusedSoftUpdate, TD3CostLoss

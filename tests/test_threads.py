@@ -90,7 +90,7 @@ def test_a_note_when_threads_start_on_busy_cores():
 def test_auto_is_the_default_and_the_old_default_one_override_away(restore_threads,
                                                                    monkeypatch):
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
-    from mmddpg_rl.config import validate
+    from mmddpg_rl.validation import validate
     from mmddpg_rl.trainer import _runtime
 
     cfg = compose([])
@@ -108,7 +108,7 @@ def test_auto_is_the_default_and_the_old_default_one_override_away(restore_threa
 
 @pytest.mark.parametrize("value", ["two", "-1", "1.5"])
 def test_a_bad_override_is_refused_before_anything_is_built(value):
-    from mmddpg_rl.config import validate
+    from mmddpg_rl.validation import validate
 
     with pytest.raises(ConfigError, match=r"^torch_threads=.* is not allowed: auto"):
         validate(compose([f"torch_threads={value}"]))
@@ -146,7 +146,7 @@ def test_the_project_launcher_config_gives_each_job_its_share():
     from hydra.types import RunMode
 
     from conftest import ROOT
-    from mmddpg_rl.config import register_configs
+    from mmddpg_rl.config_store import register_configs
 
     register_configs()
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):

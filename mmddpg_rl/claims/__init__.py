@@ -25,7 +25,7 @@ from .evidence import (FINAL_PHASE, SB3_DDPG_50K, SPREAD_SHARE, Evidence, Refere
 from .paper import (ATTACK_TITLE, ATTACK_UNDER, BASELINES, COLLAPSE_NORM, QUOTES,
                     RUNAWAY_SATURATION, ClaimsResult, check_claims, claim_attack, claim_c1,
                     claim_c2, claim_c3, claim_c4, claims_of, lower_cost, lower_rise, smaller)
-from .render import ClaimsConfig, markdown, register_claims_config, write_claims
+from .render import markdown, write_claims
 from .rule import (AT_THRESHOLD, AT_THRESHOLD_LEAN, AT_Z, CONTRADICTED, FLAT_TOL, HOLDS,
                    LEANING, MIN_SEEDS, NO_VERDICT, NOT_EVALUATED, RULE, UNRESOLVED, Claim,
                    Statement, below, combine, combine_possible, decided, enough_seeds,
@@ -38,12 +38,12 @@ __all__ = [
     "adversary_end_state", "AT_THRESHOLD", "AT_THRESHOLD_LEAN", "AT_Z", "ATTACK_TITLE",
     "ATTACK_UNDER", "BASELINES", "below", "Bootstrap", "cell_spread", "check_claims",
     "CHUNK", "ci", "Claim", "claim_attack", "claim_c1", "claim_c2", "claim_c3",
-    "claim_c4", "claims_of", "ClaimsConfig", "ClaimsResult", "COLLAPSE_NORM", "combine",
+    "claim_c4", "claims_of", "ClaimsResult", "COLLAPSE_NORM", "combine",
     "combine_possible", "CONTRADICTED", "decided", "DEFAULT_REPS", "enough_seeds",
     "error_bar", "Evidence", "FINAL_PHASE", "FLAT_TOL", "grid_mean", "has_enough_seeds",
     "HOLDS", "lean", "LEANING", "lower_cost", "lower_rise", "markdown", "mc_error",
     "MIN_SEEDS", "NO_VERDICT", "nominal_rows", "NOT_EVALUATED", "possible_below",
-    "QUOTES", "Reference", "REFINE", "register_claims_config", "RULE",
+    "QUOTES", "Reference", "REFINE", "RULE",
     "RUNAWAY_SATURATION", "SB3_DDPG_50K", "sensitivity_rows", "smaller", "SPREAD_SHARE",
     "Stat", "Statement", "UNRESOLVED", "worst_cell", "write_claims",
 ]

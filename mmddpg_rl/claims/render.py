@@ -3,19 +3,15 @@ tables, the versions behind the numbers and the rule; and its Hydra schema."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
-from hydra.core.config_store import ConfigStore
 
 from .. import report
 from ..bundle_format import CALIBRATION
 from ..evaluation import CALIBRATION_RESET_SEED
 from .paper import QUOTES, ClaimsResult, check_claims
 from .rule import AT_THRESHOLD, AT_Z, FLAT_TOL, LEANING, RULE
-from .statistics import DEFAULT_REPS
 
 def _mc_line(res: ClaimsResult) -> str:
     """How large the bootstrap's Monte Carlo errors are, over every statement's bounds."""
@@ -126,16 +122,3 @@ def write_claims(bundle: str | Path, out: str | Path | None = None, **kwargs) ->
     path = Path(out) if out is not None else Path(bundle) / "CLAIMS.md"
     path.write_text(markdown(res) + "\n")
     return path
-
-
-@dataclass
-class ClaimsConfig:
-    bundle: Optional[str] = None  # the results bundle (required)
-    output: Optional[str] = None  # None: <bundle>/CLAIMS.md
-    bootstrap_reps: int = DEFAULT_REPS
-    bootstrap_seed: int = 0
-    confidence: float = 0.95
-
-
-def register_claims_config() -> None:
-    ConfigStore.instance().store(name="claims_schema", node=ClaimsConfig)

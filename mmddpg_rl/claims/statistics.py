@@ -10,10 +10,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import report
+from ..config import ClaimsConfig
 
 #: bootstrap replicates: enough that every bound's Monte Carlo error is small next to the
 #: CIs (CLAIMS.md prints the largest)
-DEFAULT_REPS = 20_000
+DEFAULT_REPS = ClaimsConfig.bootstrap_reps  # the config's default, set there
 
 
 def grid_mean(m):  # [..., seeds, configs] -> [...]

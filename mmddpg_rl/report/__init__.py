@@ -25,7 +25,6 @@ from .loading import (ATTACK_COLUMNS, ATTACK_CONDITIONS, ATTACK_FILES, CURVE_COL
                       load_study, read_table, run_table, search_runs, user_cache_root)
 from .render import (attack_figure, fmt_ci, fmt_num, log_report, make_figures, markdown,
                      md_table, versions_lines, write_report)
-from .schema import ReportConfig, ReportMlflowConfig, register_report_config
 from .statistics import (ATTACK_STATS, Tables, attack_matrix, attack_summary, bootstrap_ci,
                          compute_tables, improvement, improvement_interval, improvement_samples,
                          iqm_interval, learning_curve, named_rng, resample_seeds, score_matrix)
@@ -36,13 +35,13 @@ from .statistics import (ATTACK_STATS, Tables, attack_matrix, attack_summary, bo
 __all__ = [
     "ALGO_LABELS", "ALGO_ORDER", "ALL_CONFIG_COLUMNS", "ATTACK_COLUMNS", "ATTACK_CONDITIONS",
     "ATTACK_FILES", "ATTACK_STATS", "CURVE_COLUMNS", "CURVE_METRIC", "DEFAULT_EXPERIMENT",
-    "ENV_ORDER", "REFERENCE", "ReportConfig", "ReportMlflowConfig", "Study", "Tables",
+    "ENV_ORDER", "REFERENCE", "Study", "Tables",
     "algo_label", "assemble_study", "attack_figure", "attack_matrix", "attack_metrics",
     "attack_run_table", "attack_stamp", "attack_summary", "bootstrap_ci", "check_grid",
     "compute_tables", "config_label", "curve_frame", "fetch", "fmt_ci", "fmt_num",
     "improvement", "improvement_interval", "improvement_samples", "iqm_interval",
     "learning_curve", "load_study", "log_report", "make_figures", "markdown", "md_table",
-    "named_rng", "ordered", "read_table", "register_report_config", "resample_seeds",
+    "named_rng", "ordered", "read_table", "resample_seeds",
     "run_table", "score_matrix", "search_runs", "user_cache_root", "versions_lines",
     "write_report",
 ]

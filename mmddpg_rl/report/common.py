@@ -4,6 +4,7 @@ registry), the envs' order, configuration labels."""
 from __future__ import annotations
 
 from ..algorithms import REGISTRY, report_order
+from ..config import DEFAULT_EXPERIMENT  # noqa: F401  (the report's, through report)
 
 
 #: Known algorithms in report order (others follow, sorted), and their display names.
@@ -12,7 +13,6 @@ ALGO_LABELS = {name: algo.label for name, algo in REGISTRY.items()}
 #: The algorithm whose probability of improvement over every other one is reported.
 REFERENCE = ALGO_ORDER[0]  # the paper's own method
 CURVE_METRIC = "train/episode_discounted_cost"
-DEFAULT_EXPERIMENT = "mmddpg_rl"
 ENV_ORDER = ("reacher", "pusher")
 ALL_CONFIG_COLUMNS = ("mean_magnitude", "std", "std_x", "std_y", "std_z", "gear_scale",
                       "damping_scale")

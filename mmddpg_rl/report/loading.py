@@ -18,7 +18,7 @@ import pandas as pd
 from mlflow.tracking import MlflowClient
 
 from ..bundle_format import read_table as read_bundled
-from ..config import tracking_uri as default_tracking_uri
+from ..tracking import tracking_uri as default_tracking_uri
 from ..envs import TASKS
 from ..errors import ConfigError, bad_value
 from ..evaluation import PROTOCOLS, config_columns, protocol_grid

@@ -12,7 +12,7 @@ from mlflow.tracking import MlflowClient
 
 from .. import plots
 from ..bundle_format import versions_of
-from ..config import tracking_uri as default_tracking_uri
+from ..tracking import tracking_uri as default_tracking_uri
 from ..envs import TASKS
 from ..plots import plt
 from ..tracking import ensure_experiment, retry
