@@ -15,7 +15,9 @@ from dataclasses import dataclass
 
 import pandas as pd
 
+from .. import plots
 from ..errors import bad_value
+from ..provenance import git_commit
 from .attack import AttackSettings, attack, attack_table
 from .grids import as_task
 
@@ -75,8 +77,6 @@ def write_scan(result: ScanResult, out: Path, *, source: str, command: str,
                seconds: float) -> list[str]:
     """``<out>/<env>.csv`` (the table), ``<env>.md`` (table, chosen bound, provenance) and
     ``<env>.png/.svg`` (nominal / random / attacker bars per bound); returns the paths."""
-    from .. import plots
-    from ..provenance import git_commit
 
     out.mkdir(parents=True, exist_ok=True)
     stem = out / result.env

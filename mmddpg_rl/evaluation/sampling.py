@@ -24,6 +24,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from ..errors import bad_value
+from .grids import as_task, config_columns
 
 _MAX_RESET_SEED = 2**31
 _NOISE_DIM = 3
@@ -67,7 +68,6 @@ def forces_from_draws(
     env: str, config: Mapping[str, float], angles: np.ndarray, normals: np.ndarray
 ) -> np.ndarray:
     """The constant force of each episode, ``[n, force_dim]`` newtons, for a disturbance config."""
-    from .grids import as_task, config_columns
 
     task = as_task(env)
     if task.disturbance.kind == "magnitude":
@@ -87,7 +87,6 @@ def sample_forces(
     """
     if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
         raise bad_value("episodes", episodes, "an integer >= 1")
-    from .grids import as_task
 
     _, angles, normals = episode_draws(seed, int(episodes), as_task(env).force_dim)
     return forces_from_draws(env, config, angles, normals)
