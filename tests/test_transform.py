@@ -375,7 +375,7 @@ def test_transform_refuses_a_base_env_it_cannot_push():
     from torchrl.envs import GymEnv
 
     env = TransformedEnv(GymEnv("Pendulum-v1"), TwoPlayerForce(task_spec("reacher")))
-    _one_line(lambda: env.reset(), "GymEnv of a Gymnasium MuJoCo task")
+    _one_line(lambda: env.reset(), "GymEnv or GymWrapper of a Gymnasium MuJoCo task")
 
 
 def test_wrapper_keeps_its_signature_for_several_sites():

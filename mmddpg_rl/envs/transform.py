@@ -1,13 +1,13 @@
-"""The two-player channel as a TorchRL transform over TorchRL's own ``GymEnv``.
+"""The two-player channel as a TorchRL transform over TorchRL's own Gymnasium env.
 
-:class:`TwoPlayerForce` turns the ``GymEnv`` of any Gymnasium MuJoCo task into the project's
-two-player env: the base env's ``"action"`` becomes the user's ``("user","action")`` (its
-own group), an ``("adversary","action")`` group is added (a force vector in newtons, one
-block of world axes per pushed body, bounded by ``±task.force_bound`` in the spec), the force
-is written into the base env's ``MjData.xfrc_applied`` before every physics step, and every
-step emits ``("next","cost") = −reward`` and ``("next","disturbance_cost") = ‖w‖²`` of the
-force applied. Keys and specs are those of ``DisturbedMujocoEnv`` (``make_env``), so the same
-policies run on either.
+:class:`TwoPlayerForce` turns TorchRL's ``GymEnv`` / ``GymWrapper`` of any Gymnasium MuJoCo
+task into the project's two-player env: the base env's ``"action"`` becomes the user's
+``("user","action")`` (its own group), an ``("adversary","action")`` group is added (a force
+vector in newtons, one block of world axes per pushed body, bounded by ``±task.force_bound``
+in the spec), the force is written into the base env's ``MjData.xfrc_applied`` before every
+physics step, and every step emits ``("next","cost") = −reward`` and
+``("next","disturbance_cost") = ‖w‖²`` of the force applied. Keys and specs are those of
+``DisturbedMujocoEnv`` (``make_env``), so the same policies run on either.
 
 The transform reaches MuJoCo through its own base env, so it must live in the same process
 as that env: inside ``SerialEnv`` / ``ParallelEnv`` build it in the worker's
@@ -18,14 +18,15 @@ The force and the mismatch go through the same code as the Gymnasium wrapper
 
 from __future__ import annotations
 
+import gymnasium as gym
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import (
     Compose,
-    DoubleToFloat,
     EnvBase,
-    GymEnv,
+    GymWrapper,
     InitTracker,
     Transform,
     TransformedEnv,
@@ -40,7 +41,8 @@ _BASE_ACTION = "action"
 
 
 class TwoPlayerForce(Transform):
-    """User and adversary groups over a single-env ``GymEnv`` of a MuJoCo task.
+    """User and adversary groups over a single-env ``GymEnv`` / ``GymWrapper`` of a MuJoCo
+    task.
 
     ``adversary_force=False``: no adversary group (the force stays zero), for the algorithms
     whose adversary acts through the user's action. The mismatch scales are applied to the
@@ -74,7 +76,8 @@ class TwoPlayerForce(Transform):
             gym_env = getattr(getattr(env, "_env", None), "unwrapped", None)
             if not hasattr(gym_env, "model") or not hasattr(gym_env, "data"):
                 raise ConfigError(f"TwoPlayerForce's base env={type(env).__name__} is not "
-                                  "allowed: a TorchRL GymEnv of a Gymnasium MuJoCo task")
+                                  "allowed: a TorchRL GymEnv or GymWrapper of a Gymnasium "
+                                  "MuJoCo task")
             if env.batch_size != torch.Size([]):
                 raise ConfigError(f"TwoPlayerForce's base env batch_size={list(env.batch_size)}"
                                   " is not allowed: one env (batch with SerialEnv/ParallelEnv,"
@@ -198,21 +201,27 @@ def make_transform_env(
     init_tracker: bool = True,
     device: str = "cpu",
 ) -> TransformedEnv:
-    """The two-player env of ``task`` on TorchRL's ``GymEnv`` (one instance).
+    """The two-player env of ``task`` on TorchRL's own Gymnasium wrapper (one instance).
 
-    ``DoubleToFloat`` casts MuJoCo's float64 observations to the float32 of
-    ``DisturbedMujocoEnv``; ``init_tracker`` adds ``InitTracker`` as ``make_env`` does, so
-    the keys are ``make_env``'s. The time limit is ``task.max_episode_steps`` (Gymnasium's
-    ``TimeLimit``: ``truncated``; an unhealthy state is ``terminated``). ``seed`` seeds the
-    first reset, as ``make_env(seed=...)`` does for one instance. Usable as a
-    ``create_env_fn`` of ``SerialEnv`` / ``ParallelEnv`` (through ``functools.partial``).
+    The Gymnasium env under TorchRL's ``GymWrapper`` is the bare MuJoCo env with two
+    wrappers only: ``DtypeObservation`` casts MuJoCo's float64 observations to the float32
+    of ``DisturbedMujocoEnv`` (the same rounding as TorchRL's ``DoubleToFloat``, one
+    transform fewer per step), and ``TimeLimit`` ends an episode at
+    ``task.max_episode_steps`` as ``truncated`` (an unhealthy state is ``terminated``).
+    ``gym.make``'s checker and order wrappers are left out, as ``make_env`` leaves them out:
+    they cost more per step than the physics. ``init_tracker`` adds ``InitTracker`` as
+    ``make_env`` does, so the keys are ``make_env``'s. ``seed`` seeds the first reset, as
+    ``make_env(seed=...)`` does for one instance. Usable as a ``create_env_fn`` of
+    ``SerialEnv`` / ``ParallelEnv`` (through ``functools.partial``).
     """
     channel = TwoPlayerForce(task, adversary_force=adversary_force, gear_scale=gear_scale,
                              damping_scale=damping_scale, mass_scale=mass_scale,
                              friction_scale=friction_scale)
-    make_mujoco_env(task.gym_id).close()  # a bad id: one ConfigError line, before TorchRL's
-    base = GymEnv(task.gym_id, max_episode_steps=task.max_episode_steps, device=device)
-    transforms = [DoubleToFloat(), channel] + ([InitTracker()] if init_tracker else [])
+    gym_env = make_mujoco_env(task.gym_id)  # a bad id: one ConfigError line, before TorchRL's
+    gym_env = gym.wrappers.TimeLimit(gym.wrappers.DtypeObservation(gym_env, np.float32),
+                                     task.max_episode_steps)
+    base = GymWrapper(gym_env, device=device)
+    transforms = [channel] + ([InitTracker()] if init_tracker else [])
     env = TransformedEnv(base, Compose(*transforms))
     try:
         channel._mujoco()  # bodies and joints checked, the mismatch applied, now
