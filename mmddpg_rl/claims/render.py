@@ -41,69 +41,103 @@ def _versions_lines(bundle: Path) -> list[str]:
 
 def markdown(res: ClaimsResult) -> str:
     conf = f"{100 * res.boot.confidence:g}%"
-    md = report.md_table
-    lines = [f"# The paper's claims, checked: study `{res.study}`", "",
-             f"From the results bundle `{res.bundle}` by `python recipes/claims.py "
-             f"bundle={res.bundle}` (mmddpg_rl/claims.py). Costs are discounted costs: lower "
-             f"is better. Every value has a {conf} bootstrap CI over training seeds "
-             f"({res.boot.reps} replicates, seed {res.boot.seed}; seeds resampled jointly "
-             "across configurations, each algorithm's independently). Error bar: mean over "
-             "configurations of the across-seed std of per-seed mean costs (the paper's "
-             "error bars). Sensitivity: the mean change of cost from the nominal cost (no force, "
-             "nominal gear and damping), each episode paired with the nominal episode of the "
-             "same reset seed, per seed.", "", _mc_line(res), "",
-             *_versions_lines(res.bundle), "## Verdict rule", "", RULE, "", LEANING, "",
-             "## Summary", ""]
-    lines += md(["claim", "what", "verdict",
-                 "statements: held / contradicted / not resolved / at the threshold"],
-                [[c.key, c.title, f"**{c.verdict}**", c.tally() if c.statements else ""]
-                 for c in res.claims]
-                + [[f"nominal {r['env']}", "our DDPG's nominal cost no worse than SB3 "
-                    "DDPG's (SPEC §6) beyond seed noise", f"**{r['reference'].verdict}**", ""]
-                   for r in res.nominal if r.get("reference")])
+    lines = _preamble_lines(res, conf) + _rule_lines() + _summary_lines(res)
     for c in res.claims:
-        lines += [f"## {c.key}: {c.title}", "", f"> {c.quote}", "",
-                  f"Verdict: **{c.verdict}**", ""]
-        if c.missing:
-            lines += [f"**Not evaluated:** {c.missing}.", ""]
-        if c.flat:
-            lines += [f"**No verdict:** {c.flat}. The statements below compare costs that "
-                      "the grid does not move; they measure nominal performance, not "
-                      "robustness.", ""]
-        lines += [f"- {n}" for n in c.notes] + ([""] if c.notes else [])
-        if c.statements:
-            lines += md(["statement", "statistic", f"value [{conf} CI]", "MC error",
-                         "verdict"],
-                        [[s.text, s.statistic, "; ".join(f"{n} = {v.text()}" for n, v in s.stats),
-                          " ; ".join(f"{v.mc:.1g}" for _, v in s.stats),
-                          s.verdict + (f" ({s.lean})" if s.lean else "")
-                          + (" (" + " or ".join(sorted(s.possible)) + " by the draws)"
-                             if s.verdict == AT_THRESHOLD else "")]
-                         for s in c.statements])
-    lines += ["## Sensitivity per protocol", "",
-              "How far each protocol moves each algorithm's cost from its nominal cost, "
-              "paired by episode (mean over seeds of the grid's mean shift, and of the worst "
-              "configuration's shift; only the episodes whose reset seeds the nominal cell also "
-              "played count: its first 100); range: max − min over configurations of the "
-              "across-seed mean cost. The last column is the protocol's, not the row's: it "
-              f"separates when any algorithm's range reaches {FLAT_TOL:g}.", ""]
-    lines += md(["env", "protocol", "algorithm", "nominal", f"mean shift from nominal [{conf} CI]",
-                 f"worst configuration's shift [{conf} CI]", "range over grid",
-                 "protocol separates?"],
-                [[r["env"], r["protocol"], report.algo_label(r["algo"]), report.fmt_num(r["nominal"], 3),
-                  r["sensitivity"].text(), r["worst"].text(), f"{r['range']:.3g}",
-                  f"no (range < {FLAT_TOL:g})" if r["flat"] else "yes"]
-                 for r in res.sensitivity])
-    lines += ["## Nominal performance vs SB3 DDPG (SPEC §6)", "", f"> {QUOTES['nominal']}",
-              "", "Nominal cost: the mismatch grid's gear = damping = 1 cell (no force). SB3 "
-              "DDPG reference: 50k steps, 5 seeds, 50 episodes (SPEC §6); ours: the study's "
-              "budget, so the check is one-sided: more training may lower the cost. Our DDPG "
-              "is compared on the same episodes as SB3's (nominal, no force, reset seeds "
-              f"{CALIBRATION_RESET_SEED} + i: each run's `{CALIBRATION}`, `recipes/bundle.py calibrate`) where "
-              "the bundle has them, else on the nominal cell's (other reset seeds; the table "
-              "says which). It holds when the CI of our mean minus the reference, widened by "
-              "the reference's own 95 % half-width, does not lie above 0 (higher, worse, is "
-              "contradicted).", ""]
+        lines += _claim_lines(c, conf)
+    lines += _sensitivity_lines(res, conf) + _nominal_lines(res, conf)
+    return "\n".join(lines)
+
+
+def _preamble_lines(res: ClaimsResult, conf: str) -> list[str]:
+    """The title, where the numbers come from and how they are computed, the bootstrap's
+    Monte Carlo error, the versions behind them."""
+    return [f"# The paper's claims, checked: study `{res.study}`", "",
+            f"From the results bundle `{res.bundle}` by `python recipes/claims.py "
+            f"bundle={res.bundle}` (mmddpg_rl/claims.py). Costs are discounted costs: lower "
+            f"is better. Every value has a {conf} bootstrap CI over training seeds "
+            f"({res.boot.reps} replicates, seed {res.boot.seed}; seeds resampled jointly "
+            "across configurations, each algorithm's independently). Error bar: mean over "
+            "configurations of the across-seed std of per-seed mean costs (the paper's "
+            "error bars). Sensitivity: the mean change of cost from the nominal cost (no force, "
+            "nominal gear and damping), each episode paired with the nominal episode of the "
+            "same reset seed, per seed.", "", _mc_line(res), "",
+            *_versions_lines(res.bundle)]
+
+
+def _rule_lines() -> list[str]:
+    return ["## Verdict rule", "", RULE, "", LEANING, ""]
+
+
+def _summary_lines(res: ClaimsResult) -> list[str]:
+    """One row per claim, and one per env's nominal check against SB3 DDPG."""
+    return ["## Summary", ""] + report.md_table(
+        ["claim", "what", "verdict",
+         "statements: held / contradicted / not resolved / at the threshold"],
+        [[c.key, c.title, f"**{c.verdict}**", c.tally() if c.statements else ""]
+         for c in res.claims]
+        + [[f"nominal {r['env']}", "our DDPG's nominal cost no worse than SB3 "
+            "DDPG's (SPEC §6) beyond seed noise", f"**{r['reference'].verdict}**", ""]
+           for r in res.nominal if r.get("reference")])
+
+
+def _claim_lines(c, conf: str) -> list[str]:
+    """A claim's section: the paper's words, its verdict (or why there is none), its notes
+    and its statements' table."""
+    lines = [f"## {c.key}: {c.title}", "", f"> {c.quote}", "",
+             f"Verdict: **{c.verdict}**", ""]
+    if c.missing:
+        lines += [f"**Not evaluated:** {c.missing}.", ""]
+    if c.flat:
+        lines += [f"**No verdict:** {c.flat}. The statements below compare costs that "
+                  "the grid does not move; they measure nominal performance, not "
+                  "robustness.", ""]
+    lines += [f"- {n}" for n in c.notes] + ([""] if c.notes else [])
+    if c.statements:
+        lines += report.md_table(
+            ["statement", "statistic", f"value [{conf} CI]", "MC error", "verdict"],
+            [[s.text, s.statistic, "; ".join(f"{n} = {v.text()}" for n, v in s.stats),
+              " ; ".join(f"{v.mc:.1g}" for _, v in s.stats), _statement_verdict(s)]
+             for s in c.statements])
+    return lines
+
+
+def _statement_verdict(s) -> str:
+    """The verdict, how it leans, and at the threshold what the draws allow it to be."""
+    return (s.verdict + (f" ({s.lean})" if s.lean else "")
+            + (" (" + " or ".join(sorted(s.possible)) + " by the draws)"
+               if s.verdict == AT_THRESHOLD else ""))
+
+
+def _sensitivity_lines(res: ClaimsResult, conf: str) -> list[str]:
+    lines = ["## Sensitivity per protocol", "",
+             "How far each protocol moves each algorithm's cost from its nominal cost, "
+             "paired by episode (mean over seeds of the grid's mean shift, and of the worst "
+             "configuration's shift; only the episodes whose reset seeds the nominal cell also "
+             "played count: its first 100); range: max − min over configurations of the "
+             "across-seed mean cost. The last column is the protocol's, not the row's: it "
+             f"separates when any algorithm's range reaches {FLAT_TOL:g}.", ""]
+    return lines + report.md_table(
+        ["env", "protocol", "algorithm", "nominal", f"mean shift from nominal [{conf} CI]",
+         f"worst configuration's shift [{conf} CI]", "range over grid",
+         "protocol separates?"],
+        [[r["env"], r["protocol"], report.algo_label(r["algo"]), report.fmt_num(r["nominal"], 3),
+          r["sensitivity"].text(), r["worst"].text(), f"{r['range']:.3g}",
+          f"no (range < {FLAT_TOL:g})" if r["flat"] else "yes"]
+         for r in res.sensitivity])
+
+
+def _nominal_lines(res: ClaimsResult, conf: str) -> list[str]:
+    """Our nominal costs against SB3 DDPG's reference (SPEC §6), one row per (env, algo)."""
+    lines = ["## Nominal performance vs SB3 DDPG (SPEC §6)", "", f"> {QUOTES['nominal']}",
+             "", "Nominal cost: the mismatch grid's gear = damping = 1 cell (no force). SB3 "
+             "DDPG reference: 50k steps, 5 seeds, 50 episodes (SPEC §6); ours: the study's "
+             "budget, so the check is one-sided: more training may lower the cost. Our DDPG "
+             "is compared on the same episodes as SB3's (nominal, no force, reset seeds "
+             f"{CALIBRATION_RESET_SEED} + i: each run's `{CALIBRATION}`, `recipes/bundle.py calibrate`) where "
+             "the bundle has them, else on the nominal cell's (other reset seeds; the table "
+             "says which). It holds when the CI of our mean minus the reference, widened by "
+             "the reference's own 95 % half-width, does not lie above 0 (higher, worse, is "
+             "contradicted).", ""]
     rows = []
     for r in res.nominal:
         ref = r.get("reference")
@@ -112,9 +146,8 @@ def markdown(res: ClaimsResult) -> str:
                      f"{ref.mean} ± {ref.std} (n={ref.seeds}); ours on {ref.on} "
                      f"{ref.ours.text()}; diff {ref.diff.text()}" if ref else "",
                      f"{ref.verdict}: {ref.relation}" if ref else ""])
-    lines += md(["env", "algorithm", "seeds", f"nominal cost [{conf} CI]", "std over seeds",
-                 "SB3 DDPG 50k", "no worse"], rows)
-    return "\n".join(lines)
+    return lines + report.md_table(["env", "algorithm", "seeds", f"nominal cost [{conf} CI]",
+                                    "std over seeds", "SB3 DDPG 50k", "no worse"], rows)
 
 
 def write_claims(bundle: str | Path, out: str | Path | None = None, **kwargs) -> Path:
