@@ -62,8 +62,8 @@ def resolve(cfg: DictConfig):
 
 
 def watch(cfg: DictConfig) -> tuple[Path, list, str | None]:
-    from mmddpg_rl.evaluation.video import (Camera, check_output, render_episodes,
-                                            write_video)
+    from mmddpg_rl.evaluation.video import (Camera, Condition, Filming, check_output,
+                                            render_episodes, write_video)
     from mmddpg_rl.run_evaluation import run_env
 
     from mmddpg_rl.evaluation.video import CONDITIONS
@@ -82,13 +82,12 @@ def watch(cfg: DictConfig) -> tuple[Path, list, str | None]:
         attack_settings.check()
     actor, env_cfg, label, run_id = resolve(cfg)
     env = run_env(env_cfg)
-    episodes = render_episodes(
-        actor, env, condition=cfg.condition, episodes=cfg.episodes, seed=cfg.seed,
-        max_steps=cfg.max_steps, width=cfg.width, height=cfg.height,
-        camera=Camera(**OmegaConf.to_container(cfg.camera)),
-        force=None if cfg.force is None else list(cfg.force), gear_scale=cfg.gear_scale,
-        damping_scale=cfg.damping_scale, attack_bound=cfg.attack.bound,
-        attack_settings=attack_settings)
+    condition = Condition(cfg.condition, None if cfg.force is None else list(cfg.force),
+                          cfg.gear_scale, cfg.damping_scale, cfg.attack.bound, attack_settings)
+    filming = Filming(cfg.width, cfg.height, cfg.max_steps,
+                      Camera(**OmegaConf.to_container(cfg.camera)))
+    episodes = render_episodes(actor, env, condition, episodes=cfg.episodes, seed=cfg.seed,
+                               filming=filming)
     output = Path(cfg.output or PROJECT_ROOT / "outputs" / "watch" /
                   f"{label}-{cfg.condition}.gif")
     path = write_video(episodes, output, fps=cfg.fps, title=f"{label}, {cfg.condition}")

@@ -15,7 +15,8 @@ display (``recipes/watch.py`` sets it before anything imports MuJoCo).
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +31,7 @@ from .sampling import episode_draws, forces_from_draws
 CONDITIONS = ("nominal", "disturbed", "mismatch", "attacked")
 FORMATS = (".gif", ".mp4")
 ARROW_RGBA = np.array([1.0, 0.8, 0.0, 1.0], np.float32)  # yellow: the tasks' targets are red
+_CPU = torch.device("cpu")  # the policy acts on CPU tensors: the env is one Gymnasium env
 
 
 @dataclass
@@ -41,6 +43,44 @@ class Camera:
     distance: float = 4.5
     elevation: float = -70.0
     azimuth: float = 90.0
+
+
+@dataclass
+class Filming:
+    """How the episodes are filmed: the frames' size in pixels, at most ``max_steps`` env
+    steps of each (None: whole episodes), from ``camera``."""
+
+    width: int = 320
+    height: int = 240
+    max_steps: int | None = None
+    camera: Camera = field(default_factory=Camera)
+
+    def check(self) -> None:
+        if self.max_steps is not None and (not isinstance(self.max_steps, int)
+                                           or self.max_steps < 1):
+            raise bad_value("max_steps", self.max_steps,
+                            "an integer >= 1, or null (whole episodes)")
+        for key, v in (("width", self.width), ("height", self.height)):
+            if not isinstance(v, int) or not 16 <= v <= 1920:
+                raise bad_value(key, v, "an integer pixel size in [16, 1920]")
+
+    def steps(self, task: TaskSpec) -> int:
+        """At most how many steps of ``task`` an episode plays."""
+        return min(task.max_episode_steps, self.max_steps or task.max_episode_steps)
+
+
+@dataclass
+class Condition:
+    """What the episodes are played under: ``name`` (one of ``CONDITIONS``) and what it
+    reads: ``force`` (disturbed), the scales (mismatch), the attacker's bound and training
+    (attacked; ``attack_settings`` an ``AttackSettings``, None: its defaults)."""
+
+    name: str = "nominal"
+    force: Sequence[float] | None = None
+    gear_scale: float = 1.0
+    damping_scale: float = 1.0
+    attack_bound: float | None = None
+    attack_settings: object = None
 
 
 @dataclass
@@ -60,21 +100,22 @@ def check_output(path: str | Path) -> Path:
     return path
 
 
-def condition_settings(task: TaskSpec, condition: str, *, force=None, gear_scale=1.0,
-                       damping_scale=1.0, attack_bound=None) -> dict:
-    """What ``condition`` applies: ``force`` (a fixed vector, else the disturbance grid's
-    last configuration drawn per episode as the protocol draws it), the scales, or the
-    attacker's bound (newtons per axis; None: the task's largest attack bound)."""
-    if condition not in CONDITIONS:
-        raise bad_value("condition", condition, f"one of {list(CONDITIONS)}")
+def condition_settings(task: TaskSpec, condition: Condition) -> dict:
+    """What ``condition`` applies: its ``force`` (a fixed vector, else the disturbance
+    grid's last configuration drawn per episode as the protocol draws it), the scales, or
+    the attacker's bound (newtons per axis; None: the task's largest attack bound)."""
+    name = condition.name
+    if name not in CONDITIONS:
+        raise bad_value("condition", name, f"one of {list(CONDITIONS)}")
     out = {"force": None, "config": None, "gear_scale": 1.0, "damping_scale": 1.0,
            "bound": None}
-    if condition == "attacked":
+    if name == "attacked":
         from .attack import check_bound
 
-        out["bound"] = check_bound(task.default_attack_bounds[-1] if attack_bound is None
-                                   else attack_bound)
-    if condition == "disturbed":
+        out["bound"] = check_bound(task.default_attack_bounds[-1]
+                                   if condition.attack_bound is None else condition.attack_bound)
+    if name == "disturbed":
+        force = condition.force
         if force is not None:
             vec = np.asarray(force, np.float64)
             if vec.shape != (task.force_dim,) or not np.all(np.isfinite(vec)):
@@ -83,40 +124,52 @@ def condition_settings(task: TaskSpec, condition: str, *, force=None, gear_scale
             out["force"] = vec
         else:
             out["config"] = protocol_grid(task, "disturbance")[-1]
-    elif condition == "mismatch":
-        for key, v in (("gear_scale", gear_scale), ("damping_scale", damping_scale)):
+    elif name == "mismatch":
+        for key, v in (("gear_scale", condition.gear_scale),
+                       ("damping_scale", condition.damping_scale)):
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < np.inf:
                 raise bad_value(key, v, "a number > 0 (1 = nominal)")
-        out.update(gear_scale=float(gear_scale), damping_scale=float(damping_scale))
+        out.update(gear_scale=float(condition.gear_scale),
+                   damping_scale=float(condition.damping_scale))
     return out
 
 
-def render_episodes(policy, env: str | TaskSpec, *, condition: str = "nominal",
-                    episodes: int = 1, seed: int = 0, max_steps: int | None = None,
-                    width: int = 320, height: int = 240, camera: Camera | None = None,
-                    force=None, gear_scale: float = 1.0, damping_scale: float = 1.0,
-                    attack_bound: float | None = None, attack_settings=None,
+def render_episodes(policy, env: str | TaskSpec, condition: Condition | None = None, *,
+                    episodes: int = 1, seed: int = 0, filming: Filming | None = None,
                     gamma: float = 0.99) -> list[Episode]:
-    """Play ``episodes`` episodes of ``policy`` on ``env`` under ``condition`` and render
-    every env step. ``attacked``: a DDPG force attacker is first trained against the
-    policy as the attack protocol trains it (``attack_settings``, an ``AttackSettings``;
-    its first attacker seed), then plays the episodes, its force changing every step."""
-    import mujoco
-
+    """Play ``episodes`` episodes of ``policy`` on ``env`` under ``condition`` (default:
+    nominal) and render every env step. ``attacked``: a DDPG force attacker is first
+    trained against the policy as the attack protocol trains it (the condition's
+    ``attack_settings``; its first attacker seed), then plays the episodes, its force
+    changing every step."""
     task = as_task(env)
+    condition, filming = condition or Condition(), filming or Filming()
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise bad_value("episodes", episodes, "an integer >= 1")
-    if max_steps is not None and (not isinstance(max_steps, int) or max_steps < 1):
-        raise bad_value("max_steps", max_steps, "an integer >= 1, or null (whole episodes)")
-    for key, v in (("width", width), ("height", height)):
-        if not isinstance(v, int) or not 16 <= v <= 1920:
-            raise bad_value(key, v, "an integer pixel size in [16, 1920]")
-    settings = condition_settings(task, condition, force=force, gear_scale=gear_scale,
-                                  damping_scale=damping_scale, attack_bound=attack_bound)
+    filming.check()
+    settings = condition_settings(task, condition)
     attacker = None
-    if condition == "attacked":
-        attacker = _trained_attacker(policy, task, settings["bound"], attack_settings)
-    camera = camera or Camera()
+    if condition.name == "attacked":
+        attacker = _trained_attacker(policy, task, settings["bound"], condition.attack_settings)
+    reset_seeds, forces = _episode_forces(task, settings, seed, episodes)
+    gym_env = make_gym_env(task, settings["gear_scale"], settings["damping_scale"])
+    renderer = _renderer(gym_env, filming)
+    try:
+        gym_env.reset(seed=int(reset_seeds[0]))  # the camera frames episode 0's start
+        stage = _stage(renderer, gym_env, task, filming.camera,
+                       _biggest_force(task, forces, settings, attacker))
+        playing = _Playing(policy, task, gym_env, stage, filming.steps(task), condition.name,
+                           settings, attacker, gamma)
+        return [playing.episode(int(reset_seeds[i]), forces[i]) for i in range(episodes)]
+    finally:
+        renderer.close()
+        gym_env.close()
+
+
+def _episode_forces(task: TaskSpec, settings: dict, seed: int,
+                    episodes: int) -> tuple[np.ndarray, np.ndarray]:
+    """The protocol's reset seeds of episodes 0 .. episodes-1, and each one's constant
+    force (``[episodes, force_dim]``; zero but under the disturbed condition)."""
     reset_seeds, angles, normals = episode_draws(seed, episodes, task.force_dim)
     if settings["config"] is not None:
         forces = forces_from_draws(task, settings["config"], angles, normals)
@@ -124,12 +177,16 @@ def render_episodes(policy, env: str | TaskSpec, *, condition: str = "nominal",
         forces = np.broadcast_to(settings["force"], (episodes, task.force_dim))
     else:
         forces = np.zeros((episodes, task.force_dim))
-    steps = min(task.max_episode_steps, max_steps or task.max_episode_steps)
+    return reset_seeds, forces
 
-    gym_env = make_gym_env(task, settings["gear_scale"], settings["damping_scale"])
-    model, data = gym_env.unwrapped.model, gym_env.unwrapped.data
+
+def _renderer(gym_env, filming: Filming):
+    """MuJoCo's offscreen renderer on the env's model; the env closed if there is none."""
+    import mujoco
+
     try:
-        renderer = mujoco.Renderer(model, height=height, width=width)
+        return mujoco.Renderer(gym_env.unwrapped.model, height=filming.height,
+                               width=filming.width)
     except Exception as exc:  # no usable OpenGL: say which back ends work headless
         gym_env.close()
         raise ConfigError(
@@ -137,7 +194,62 @@ def render_episodes(policy, env: str | TaskSpec, *, condition: str = "nominal",
             f"without a display use MUJOCO_GL=egl (Mesa's libEGL: apt-get install "
             f"libegl1 libegl-mesa0) or MUJOCO_GL=osmesa (apt-get install libosmesa6), set "
             f"before Python starts") from None
-    gym_env.reset(seed=int(reset_seeds[0]))
+
+
+def _biggest_force(task: TaskSpec, forces: np.ndarray, settings: dict, attacker) -> float:
+    """The force, newtons, that the longest arrow of the video stands for: forces compare
+    within a video, and the caption gives each episode's in newtons."""
+    if attacker is not None:  # at most the bound on every axis
+        return settings["bound"] * np.sqrt(task.force_dim)
+    return max(float(np.linalg.norm(forces, axis=1).max()), task.force_bound)
+
+
+@dataclass
+class _Stage:
+    """What every frame is drawn with: the renderer, the env's state, the camera, and
+    each force's body and axes with the arrows' length per newton."""
+
+    renderer: object
+    data: object
+    cam: object
+    bodies: list
+    sizes: list[int]
+    axes: list
+    scale: float
+
+    def frame(self, force) -> np.ndarray:
+        """The scene now, each body's part of ``force`` an arrow from its centre of mass."""
+        import mujoco
+
+        renderer, data = self.renderer, self.data
+        width = 0.02 * self.cam.distance
+        renderer.update_scene(data, camera=self.cam)
+        scene = renderer.scene
+        start = 0
+        for body, size, ids in zip(self.bodies, self.sizes, self.axes):
+            vec = np.zeros(3)
+            vec[list(ids)] = force[start:start + size]
+            start += size
+            norm = float(np.linalg.norm(vec))
+            if norm == 0 or scene.ngeom >= scene.maxgeom:
+                continue
+            tail = data.xipos[body].copy()  # the force acts at the body's centre of mass
+            geom = scene.geoms[scene.ngeom]
+            mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_ARROW, np.zeros(3), np.zeros(3),
+                                np.eye(3).ravel(), ARROW_RGBA)
+            mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_ARROW, width, tail,
+                                 tail + self.scale * vec)
+            geom.emission = 0.7  # lit from within: the same yellow whatever the light
+            scene.ngeom += 1
+        return renderer.render().copy()
+
+
+def _stage(renderer, gym_env, task: TaskSpec, camera: Camera, biggest: float) -> _Stage:
+    """The camera on the bodies' centre at the env's present pose, and a ``biggest`` force
+    drawn as long as the bodies' spread around it."""
+    import mujoco
+
+    data = gym_env.unwrapped.data
     centre = data.xpos[1:].mean(axis=0)
     spread = max(float(np.linalg.norm(data.xpos[1:] - centre, axis=1).max()), 0.05)
     cam = mujoco.MjvCamera()
@@ -145,64 +257,44 @@ def render_episodes(policy, env: str | TaskSpec, *, condition: str = "nominal",
     cam.lookat[:] = centre
     cam.distance = camera.distance * spread
     cam.elevation, cam.azimuth = camera.elevation, camera.azimuth
-    # the longest arrow of the video as long as the bodies' spread: forces compare within
-    # a video, and the caption gives each episode's in newtons
-    biggest = max(float(np.linalg.norm(forces, axis=1).max()), task.force_bound)
-    if attacker is not None:  # at most the bound on every axis
-        biggest = settings["bound"] * np.sqrt(task.force_dim)
-    scale = spread / biggest
-    bodies = gym_env.body_ids
-    sizes = [len(f.axes) for f in task.forces]
-    axes = [f.axis_ids for f in task.forces]
-    out = []
-    device = torch.device("cpu")
-    try:
-        for i in range(episodes):
-            obs, _ = gym_env.reset(seed=int(reset_seeds[i]))
-            frames, costs, applied = [], [], []
-            for _ in range(steps):
-                o = torch.as_tensor(obs, dtype=torch.float32)[None]
-                action = _act(policy, o, device)[0]
-                w = forces[i] if attacker is None else _attack_force(attacker, o)
-                obs, reward, terminated, _, _ = gym_env.step(action, w)
-                costs.append(-float(reward))
-                applied.append(np.asarray(w, np.float64))
-                frames.append(_frame(renderer, data, cam, w, bodies, sizes, axes, scale))
-                if terminated:
-                    break
-            out.append(Episode(frames, np.asarray(applied), float(discounted_cost(
-                np.asarray(costs)[None], gamma)[0]), len(costs),
-                fps=1.0 / gym_env.unwrapped.dt,
-                caption=_caption(task, condition, np.asarray(applied), settings)))
-    finally:
-        renderer.close()
-        gym_env.close()
-    return out
+    return _Stage(renderer, data, cam, gym_env.body_ids, [len(f.axes) for f in task.forces],
+                  [f.axis_ids for f in task.forces], spread / biggest)
 
 
-def _frame(renderer, data, cam, force, bodies, sizes, axes, scale) -> np.ndarray:
-    import mujoco
+@dataclass
+class _Playing:
+    """What every episode of one video is played with."""
 
-    width = 0.02 * cam.distance
-    renderer.update_scene(data, camera=cam)
-    scene = renderer.scene
-    start = 0
-    for body, size, ids in zip(bodies, sizes, axes):
-        vec = np.zeros(3)
-        vec[list(ids)] = force[start:start + size]
-        start += size
-        norm = float(np.linalg.norm(vec))
-        if norm == 0 or scene.ngeom >= scene.maxgeom:
-            continue
-        tail = data.xipos[body].copy()  # the force acts at the body's centre of mass
-        geom = scene.geoms[scene.ngeom]
-        mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_ARROW, np.zeros(3), np.zeros(3),
-                            np.eye(3).ravel(), ARROW_RGBA)
-        mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_ARROW, width, tail,
-                             tail + scale * vec)
-        geom.emission = 0.7  # lit from within: the same yellow whatever the light
-        scene.ngeom += 1
-    return renderer.render().copy()
+    policy: object
+    task: TaskSpec
+    gym_env: object
+    stage: _Stage
+    steps: int  # at most, per episode
+    condition: str
+    settings: dict  # condition_settings'
+    attacker: object  # None: each episode's constant force
+    gamma: float
+
+    def episode(self, reset_seed: int, force: np.ndarray) -> Episode:
+        """One episode from ``reset_seed``, pushed by ``force`` every step (by the
+        attacker's answer to the observation where there is one), each step rendered."""
+        obs, _ = self.gym_env.reset(seed=reset_seed)
+        frames, costs, applied = [], [], []
+        for _ in range(self.steps):
+            o = torch.as_tensor(obs, dtype=torch.float32)[None]
+            action = _act(self.policy, o, _CPU)[0]
+            w = force if self.attacker is None else _attack_force(self.attacker, o)
+            obs, reward, terminated, _, _ = self.gym_env.step(action, w)
+            costs.append(-float(reward))
+            applied.append(np.asarray(w, np.float64))
+            frames.append(self.stage.frame(w))
+            if terminated:
+                break
+        applied = np.asarray(applied)
+        return Episode(frames, applied, float(discounted_cost(
+            np.asarray(costs)[None], self.gamma)[0]), len(costs),
+            fps=1.0 / self.gym_env.unwrapped.dt,
+            caption=_caption(self.task, self.condition, applied, self.settings))
 
 
 def _trained_attacker(policy, task: TaskSpec, bound: float, settings):
