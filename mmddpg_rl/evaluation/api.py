@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 from tqdm.auto import tqdm
 
-from ..envs import USER_ACTION
+from ..envs import USER_ACTION, TaskSpec
 from ..errors import bad_value
 from .grids import (GAMMA, MODEL_SCALES, DEFAULT_EPISODES, CALIBRATION_EPISODES,
                     CALIBRATION_RESET_SEED, as_task, check_protocol, config_columns,
@@ -145,48 +146,75 @@ def evaluate(
         of the discounted cost of each episode, in episode order (plain lists, so frames
         still concatenate). ``episode_frame(result)`` gives them in long format.
     """
-    # -------- every check before any work
-    _check_policy(policy)
-    task = as_task(env)
-    check_protocol(protocol)
-    episodes = _check_count("episodes", episodes, allow_none=True) or DEFAULT_EPISODES[protocol]
-    seed = check_seed(seed)
-    num_envs = _check_count("num_envs", num_envs, allow_none=True) or DEFAULT_NUM_ENVS
-    torch_threads = _check_count("torch_threads", torch_threads, allow_none=True)
-    physics_threads = _check_count("physics_threads", physics_threads, allow_none=True)
-    gamma = _check_gamma(gamma)
+    _check_policy(policy)  # every check before any work
+    run = _Evaluation.checked(env, protocol, episodes=episodes, seed=seed, num_envs=num_envs,
+                              torch_threads=torch_threads, physics_threads=physics_threads,
+                              gamma=gamma)
     if not isinstance(progress, bool):
         raise bad_value("progress", progress, "True or False")
+    return _scored(policy, run, progress)
 
-    plan = plan_episodes(task, protocol, episodes=episodes, seed=seed)
+
+@dataclass(frozen=True)
+class _Evaluation:
+    """``evaluate``'s arguments checked, the counts left ``None`` given their defaults."""
+
+    task: TaskSpec
+    protocol: str
+    episodes: int  # per configuration
+    seed: int
+    num_envs: int
+    torch_threads: int | None
+    physics_threads: int | None
+    gamma: float
+
+    @classmethod
+    def checked(cls, env, protocol: str, *, episodes, seed, num_envs, torch_threads,
+                physics_threads, gamma) -> "_Evaluation":
+        task = as_task(env)
+        check_protocol(protocol)
+        # checked in this order: the first bad argument is the one an error names
+        return cls(task, protocol,
+                   _check_count("episodes", episodes, allow_none=True)
+                   or DEFAULT_EPISODES[protocol],
+                   check_seed(seed),
+                   _check_count("num_envs", num_envs, allow_none=True) or DEFAULT_NUM_ENVS,
+                   _check_count("torch_threads", torch_threads, allow_none=True),
+                   _check_count("physics_threads", physics_threads, allow_none=True),
+                   _check_gamma(gamma))
+
+
+def _scored(policy, run: _Evaluation, progress: bool) -> pd.DataFrame:
+    """Every planned episode played, the bar moved a configuration at a time, the costs
+    gathered into ``evaluate``'s frame."""
+    task, protocol, episodes = run.task, run.protocol, run.episodes
+    plan = plan_episodes(task, protocol, episodes=episodes, seed=run.seed)
     grid = protocol_grid(task, protocol)
     bar = tqdm(total=len(grid), desc=f"{task.name}/{protocol}", unit="config",
                disable=not progress)
     try:
-        scores = _play_plan(policy, task, protocol, plan, num_envs, gamma, torch_threads,
-                            physics_threads, lambda done: bar.update(done // episodes - bar.n))
+        scores = _play_plan(policy, run, plan, lambda done: bar.update(done // episodes - bar.n))
     finally:
         bar.close()
-    return _result(task, protocol, grid, scores.reshape(len(grid), episodes), seed, gamma)
+    return _result(run, grid, scores.reshape(len(grid), episodes))
 
 
-def _play_plan(policy, task, protocol: str, plan: pd.DataFrame, num_envs: int, gamma: float,
-               torch_threads, physics_threads, done) -> np.ndarray:
+def _play_plan(policy, run: _Evaluation, plan: pd.DataFrame, done) -> np.ndarray:
     """Every planned episode's discounted cost, in plan order, in equal chunks of at most
     ``num_envs`` episodes (at most one padded instance per chunk); ``done(episodes played)``
     after each chunk."""
-    total = len(plan)
-    n_chunks = -(-total // num_envs)
+    task, total = run.task, len(plan)
+    n_chunks = -(-total // run.num_envs)
     lockstep = -(-total // n_chunks)  # equal chunks: at most n_chunks - 1 padded instances
-    disturbed = protocol == "disturbance"
+    disturbed = run.protocol == "disturbance"
     reset_seeds = plan["reset_seed"].to_numpy()
     forces = plan[force_columns(task)].to_numpy() if disturbed else None
     scales = {k: plan[k].to_numpy() for k in MODEL_SCALES if k in plan}
     scores = np.empty(total, np.float64)
     runner = make_runner(task, lockstep, adversary_force=disturbed,
-                         physics_threads=physics_threads)
+                         physics_threads=run.physics_threads)
     try:
-        with policy_mode(policy, torch_threads):
+        with policy_mode(policy, run.torch_threads):
             for start in range(0, total, lockstep):
                 sl = slice(start, min(start + lockstep, total))
                 costs = runner.run(
@@ -195,17 +223,17 @@ def _play_plan(policy, task, protocol: str, plan: pd.DataFrame, num_envs: int, g
                     None if forces is None else forces[sl],
                     **{f"{k}s": v[sl] for k, v in scales.items()},
                 )
-                scores[sl] = discounted_cost(costs, gamma)
+                scores[sl] = discounted_cost(costs, run.gamma)
                 done(sl.stop)
     finally:
         runner.close()
     return scores
 
 
-def _result(task, protocol: str, grid, per_config: np.ndarray, seed: int,
-            gamma: float) -> pd.DataFrame:
+def _result(run: _Evaluation, grid, per_config: np.ndarray) -> pd.DataFrame:
     """One row per configuration (its columns, the mean and std of its episodes' costs);
     the episodes themselves in ``attrs`` (``evaluate``'s docstring)."""
+    task, protocol = run.task, run.protocol
     cols = config_columns(task, protocol)
     episodes = per_config.shape[1]
     result = pd.DataFrame(grid)[cols]
@@ -215,8 +243,8 @@ def _result(task, protocol: str, grid, per_config: np.ndarray, seed: int,
     result.attrs = {
         "env": task.name,
         "protocol": protocol,
-        "seed": seed,
-        "gamma": gamma,
+        "seed": run.seed,
+        "gamma": run.gamma,
         "episodes": episodes,
         "config_columns": cols,
         "episode_costs": per_config.tolist(),
