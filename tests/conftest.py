@@ -3,12 +3,16 @@ study trained and bundled once per test run (``tiny_study``)."""
 
 from __future__ import annotations
 
+import atexit
+import json
 import os
 import shutil
 import signal
 import sqlite3
 import subprocess
 import sys
+import tempfile
+import threading
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -98,12 +102,86 @@ def compose(overrides: list[str]):
         return hydra_compose("train", overrides=overrides)
 
 
+#: environment read at import time (the zygote's imports fixed it): a recipe run whose
+#: environment differs here is a plain subprocess
+_IMPORT_TIME_ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "MUJOCO_GL", "PYOPENGL_PLATFORM",
+                    "RL_WARNINGS", "CUDA_VISIBLE_DEVICES", "PYTHONPATH", "PYTHONHASHSEED")
+#: recipes that choose import-time settings themselves (watch: MuJoCo's OpenGL back end)
+_OWN_PROCESS = {"watch.py"}
+
+
+class _Zygote:
+    """This worker's ``tests/recipe_zygote.py``: recipe runs forked with the imports done
+    (its docstring says why and what stays a process of its own). ``MMDDPG_TEST_FORK=0``
+    runs every recipe as a plain subprocess instead."""
+
+    def __init__(self):
+        self.proc = None
+        self.env = None
+        self.lock = threading.Lock()
+        self.dir = Path(tempfile.mkdtemp(prefix="recipe_zygote_"))
+        self.count = 0
+        atexit.register(shutil.rmtree, self.dir, True)
+
+    def serves(self, script: str, env: dict, popen: dict) -> bool:
+        if popen or script in _OWN_PROCESS or os.environ.get("MMDDPG_TEST_FORK") == "0":
+            return False
+        self._start()
+        return all(env.get(k) == self.env.get(k) for k in _IMPORT_TIME_ENV)
+
+    def _start(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            return
+        self.env = {**os.environ, "RL_WARNINGS": "0", "HYDRA_FULL_ERROR": "0"}
+        self.proc = subprocess.Popen([sys.executable, str(Path(__file__).with_name(
+            "recipe_zygote.py"))], cwd=ROOT, env=self.env, stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE, text=True)
+        ready = self.proc.stdout.readline()
+        assert ready.startswith('{"ready"'), f"the recipe zygote did not start: {ready!r}"
+
+    def run(self, script: str, args: list[str], cwd: Path, env: dict, timeout: float):
+        with self.lock:
+            self.count += 1
+            base = self.dir / f"run{self.count}"
+            files = {k: str(base.with_suffix(f".{k}")) for k in ("out", "err", "status")}
+            req = {"script": str(ROOT / "recipes" / script), "args": [str(a) for a in args],
+                   "cwd": str(cwd), "env": env, **files}
+            self.proc.stdin.write(json.dumps(req) + "\n")
+            self.proc.stdin.flush()
+            pid = json.loads(self.proc.stdout.readline())["pid"]
+        status = Path(files["status"])
+        deadline = time.monotonic() + timeout
+        while not status.exists():
+            if time.monotonic() > deadline:
+                os.kill(pid, signal.SIGKILL)
+                while not status.exists():
+                    time.sleep(0.02)
+                raise subprocess.TimeoutExpired([script, *args], timeout,
+                                                Path(files["out"]).read_text(),
+                                                Path(files["err"]).read_text())
+            time.sleep(0.02)
+        out, err = (Path(files[k]).read_text(errors="replace") for k in ("out", "err"))
+        code = int(status.read_text())
+        for path in files.values():
+            os.unlink(path)
+        return subprocess.CompletedProcess([sys.executable, req["script"], *req["args"]],
+                                           code, out, err)
+
+
+_ZYGOTE = _Zygote()
+
+
 def run_recipe(script: str, args: list[str], cwd: Path, timeout: float = 600, check=True,
                **popen):
-    """Run a recipe exactly as a user would, from ``cwd``."""
+    """Run a recipe as a user would, from ``cwd``: its own process (forked from this
+    worker's recipe zygote, with the imports done, where the environment allows)."""
     env = {**os.environ, "RL_WARNINGS": "0", "HYDRA_FULL_ERROR": "0"}
-    proc = subprocess.run([sys.executable, str(ROOT / "recipes" / script), *args], cwd=cwd,
-                          env=env, capture_output=True, text=True, timeout=timeout, **popen)
+    if _ZYGOTE.serves(script, env, popen):
+        proc = _ZYGOTE.run(script, args, cwd, env, timeout)
+    else:
+        proc = subprocess.run([sys.executable, str(ROOT / "recipes" / script), *args],
+                              cwd=cwd, env=env, capture_output=True, text=True,
+                              timeout=timeout, **popen)
     if check and proc.returncode != 0:
         raise AssertionError(f"{script} {args} failed ({proc.returncode}):\n"
                              f"{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")

@@ -1,0 +1,126 @@
+"""A process that has imported the recipes' libraries once and forks a child per recipe run.
+
+Starting ``python recipes/<x>.py`` costs the suite about 7 seconds of imports (torch,
+tensordict, TorchRL, MLflow, Hydra, MuJoCo) before the recipe does anything, and the suite
+runs about a hundred recipes. ``tests/conftest.run_recipe`` therefore asks this process,
+started once per pytest worker in a clean interpreter (no pytest, no threads, no MLflow
+store opened, no torch computation run: nothing a fork could inherit half-done), to fork:
+the child is still a process of its own (own pid, cwd, environment, signals, exit status,
+stdout and stderr), as ``subprocess.run`` gives, but starts with the imports done. What is
+read at import time (thread counts, MuJoCo's OpenGL back end, TorchRL's warnings) is the
+zygote's: ``conftest`` sends only requests whose environment agrees with it there, and
+runs the others as plain subprocesses.
+
+Protocol, one JSON line each way on stdin / stdout: a request ``{"script", "args", "cwd",
+"env", "out", "err", "status"}`` is answered ``{"pid": <child>}``; when the child ends,
+its return code (negative: killed by that signal, as ``subprocess`` says it) is written to
+the file ``status``. The zygote ends when its stdin closes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import runpy
+import select
+import sys
+import traceback
+
+
+def _preload() -> None:
+    import mmddpg_rl.plots  # noqa: F401  (first: matplotlib's Agg back end)
+    import gymnasium  # noqa: F401
+    import hydra  # noqa: F401
+    import mlflow  # noqa: F401
+    import mmddpg_rl.bundle  # noqa: F401
+    import mmddpg_rl.calibration  # noqa: F401
+    import mmddpg_rl.claims  # noqa: F401
+    import mmddpg_rl.config_store  # noqa: F401
+    import mmddpg_rl.report  # noqa: F401
+    import mmddpg_rl.run_evaluation  # noqa: F401
+    import mmddpg_rl.study  # noqa: F401
+    import mmddpg_rl.trainer  # noqa: F401
+
+
+def _child(req: dict) -> None:
+    """Become ``python <script> <args>`` run from ``cwd`` with ``env``; never returns."""
+    code = 1
+    try:
+        os.chdir(req["cwd"])
+        os.environ.clear()
+        os.environ.update(req["env"])
+        null = os.open(os.devnull, os.O_RDONLY)
+        out = os.open(req["out"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        err = os.open(req["err"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        for fd, target in ((null, 0), (out, 1), (err, 2)):
+            os.dup2(fd, target)
+            os.close(fd)
+        sys.stdin = open(0, closefd=False)
+        sys.stdout = open(1, "w", buffering=1, closefd=False)
+        sys.stderr = open(2, "w", buffering=1, closefd=False)
+        script = req["script"]
+        sys.argv = [script, *req["args"]]
+        sys.path[0] = os.path.dirname(script)  # as `python <script>` puts it
+        try:
+            runpy.run_path(script, run_name="__main__")
+            code = 0
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+            if exc.code is not None and not isinstance(exc.code, int):
+                print(exc.code, file=sys.stderr)
+        except BaseException:
+            traceback.print_exc()
+            code = 1
+    finally:
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        finally:
+            os._exit(code)
+
+
+def _reap(statuses: dict[int, str]) -> None:
+    while statuses:
+        try:
+            pid, status = os.waitpid(-1, os.WNOHANG)
+        except ChildProcessError:
+            return
+        if pid == 0:
+            return
+        path = statuses.pop(pid, None)
+        if path is None:
+            continue
+        code = os.waitstatus_to_exitcode(status)
+        with open(path + ".tmp", "w") as f:
+            f.write(str(code))
+        os.replace(path + ".tmp", path)
+
+
+def main() -> None:
+    _preload()
+    statuses: dict[int, str] = {}
+    sys.stdout.write(json.dumps({"ready": os.getpid()}) + "\n")
+    sys.stdout.flush()
+    while True:
+        ready, _, _ = select.select([sys.stdin], [], [], 0.05)
+        _reap(statuses)
+        if not ready:
+            continue
+        line = sys.stdin.readline()
+        if not line:
+            break  # the worker is gone
+        req = json.loads(line)
+        sys.stdout.flush()
+        pid = os.fork()
+        if pid == 0:
+            _child(req)
+        statuses[pid] = req["status"]
+        sys.stdout.write(json.dumps({"pid": pid}) + "\n")
+        sys.stdout.flush()
+    while statuses:  # children still running when the worker left: reap, do not orphan
+        _reap(statuses)
+        select.select([], [], [], 0.05)
+
+
+if __name__ == "__main__":
+    main()
