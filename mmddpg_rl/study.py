@@ -44,7 +44,7 @@ import threading
 import time
 from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from mlflow.tracking import MlflowClient
@@ -349,7 +349,7 @@ def run_study(cfg, log_dir: Path) -> list[Job]:
     # RUNNING while this invocation works, FINISHED (or FAILED, with why) when it ends
     retry(client.update_run, parent, status="RUNNING")
     try:
-        _run_jobs(cfg, log_dir, jobs, todo, client, exp_id, uri, parent, bundle)
+        _run_jobs(_Invocation(cfg, log_dir, client, exp_id, uri, parent, bundle, todo), jobs)
     except BaseException as exc:
         lines = str(exc).strip().splitlines()
         retry(client.set_tag, parent, "failure",
@@ -361,69 +361,106 @@ def run_study(cfg, log_dir: Path) -> list[Job]:
     return jobs
 
 
-def _run_jobs(cfg, log_dir: Path, jobs: list[Job], todo: list[Job], client: MlflowClient,
-              exp_id: str, uri: str, parent: str, bundle: Path | None) -> None:
-    store_lock = threading.Lock()  # one study-side store write or export at a time
-    export = _exporter(bundle, cfg, uri, client, exp_id, store_lock)
+def _run_jobs(run: "_Invocation", jobs: list[Job]) -> None:
+    """Export what the store holds done and the bundle lacks, then run ``run.todo``,
+    ``jobs`` at a time; raise, naming them, if any failed."""
     for env, algo in sorted({(j.env, j.algo) for j in jobs
                              if j.action == "done" and not j.in_bundle}):
-        export(env, algo)  # finished before this bundle existed (or before bundles)
-    if not todo:
+        run.export(env, algo)  # finished before this bundle existed (or before bundles)
+    if not run.todo:
         return
-    log_dir.mkdir(parents=True, exist_ok=True)
-    failures = []
+    run.log_dir.mkdir(parents=True, exist_ok=True)
+    with ThreadPoolExecutor(max_workers=run.cfg.jobs) as pool:
+        list(pool.map(run.execute, enumerate(run.todo)))
+    if run.failures:
+        raise RuntimeError(f"{len(run.failures)} study jobs failed: "
+                           + ", ".join(j.name for j in run.failures) + f"; logs in {run.log_dir}")
 
-    def call(job: Job, log: Path) -> int:
-        out_dir = (log_dir / "eval" / job.name.replace("/", "-")).resolve()
+
+@dataclass
+class _Invocation:
+    """What this invocation's jobs share: the study, its store and parent run, its bundle,
+    where the logs go, the jobs to run and those that failed."""
+
+    cfg: object
+    log_dir: Path
+    client: MlflowClient
+    exp_id: str
+    uri: str
+    parent: str
+    bundle: Path | None
+    todo: list[Job]
+    failures: list[Job] = field(default_factory=list)
+    # one study-side store write or export at a time: jobs run in threads
+    store_lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def execute(self, item: tuple[int, Job]) -> None:
+        """One job to its end, its new runs attacked when the study attacks and its batch
+        exported; a failure noted in ``failures``, not raised (the other jobs go on)."""
+        i, job = item
+        log = self.log_dir / (job.name.replace("/", "-") + ".log")
+        start = time.time()
+        print(f"[{i + 1}/{len(self.todo)}] {job.action} {job.name} (log: {log})", flush=True)
+        rc = self.call(job, log)
+        if rc == 0 and job.action in ("train", "resume") and attacking(self.cfg):
+            rc = self.attack_new(job, log, i)
+        status = "ok" if rc == 0 else f"FAILED (exit {rc})"
+        print(f"[{i + 1}/{len(self.todo)}] {job.name}: {status} in {time.time() - start:.0f}s",
+              flush=True)
+        if rc != 0:
+            self.failures.append(job)
+            return
+        try:
+            self.export(job.env, job.algo)
+        except Exception as exc:  # the runs are safe in the store; rerun to export them
+            print(f"[{i + 1}/{len(self.todo)}] {job.name}: export to {self.bundle} FAILED: "
+                  f"{exc}", flush=True)
+            self.failures.append(job)
+
+    def call(self, job: Job, log: Path) -> int:
+        """The job's recipe run to its end, its output appended to ``log``; its exit code."""
+        out_dir = (self.log_dir / "eval" / job.name.replace("/", "-")).resolve()
         with open(log, "a") as out:
-            rc = subprocess.call(command(job, cfg, uri, parent, bundle, out_dir), stdout=out,
-                                 stderr=subprocess.STDOUT, cwd=PROJECT_ROOT)
+            rc = subprocess.call(command(job, self.cfg, self.uri, self.parent, self.bundle,
+                                         out_dir),
+                                 stdout=out, stderr=subprocess.STDOUT, cwd=PROJECT_ROOT)
         if rc == 0 and job.action == "evaluate" and "attack" in job.protocols \
                 and not job.in_bundle:  # a bundled run's attack tags itself
-            with store_lock:
-                _tag_attack(client, job.run_id, cfg, job.env)
+            with self.store_lock:
+                _tag_attack(self.client, job.run_id, self.cfg, job.env)
         return rc
 
-    def attack_new(job: Job, log: Path, i: int) -> int:
+    def attack_new(self, job: Job, log: Path, i: int) -> int:
         """The runs a train or resume job just finished, attacked as the study asks."""
-        piece = OmegaConf.merge(cfg, {"envs": [job.env], "algos": [job.algo],
-                                      "only_seeds": list(job.seeds or (job.seed,))})
-        with store_lock:
-            follow = [j for j in plan(client, exp_id, piece) if j.action == "evaluate"]
+        piece = OmegaConf.merge(self.cfg, {"envs": [job.env], "algos": [job.algo],
+                                           "only_seeds": list(job.seeds or (job.seed,))})
+        with self.store_lock:
+            follow = [j for j in plan(self.client, self.exp_id, piece)
+                      if j.action == "evaluate"]
         for j in follow:
-            print(f"[{i + 1}/{len(todo)}] evaluate {j.name} ({','.join(j.protocols)})",
+            print(f"[{i + 1}/{len(self.todo)}] evaluate {j.name} ({','.join(j.protocols)})",
                   flush=True)
-            rc = call(j, log)
+            rc = self.call(j, log)
             if rc != 0:
                 return rc
         return 0
 
-    def execute(item):
-        i, job = item
-        log = log_dir / (job.name.replace("/", "-") + ".log")
-        start = time.time()
-        print(f"[{i + 1}/{len(todo)}] {job.action} {job.name} (log: {log})", flush=True)
-        rc = call(job, log)
-        if rc == 0 and job.action in ("train", "resume") and attacking(cfg):
-            rc = attack_new(job, log, i)
-        status = "ok" if rc == 0 else f"FAILED (exit {rc})"
-        print(f"[{i + 1}/{len(todo)}] {job.name}: {status} in {time.time() - start:.0f}s",
-              flush=True)
-        if rc != 0:
-            failures.append(job)
+    def export(self, env: str, algo: str) -> None:
+        """That batch's done runs into the bundle (one export at a time: two jobs may finish
+        together and the manifest is rebuilt by each export)."""
+        if self.bundle is None:
             return
-        try:
-            export(job.env, job.algo)
-        except Exception as exc:  # the runs are safe in the store; rerun to export them
-            print(f"[{i + 1}/{len(todo)}] {job.name}: export to {bundle} FAILED: {exc}",
-                  flush=True)
-            failures.append(job)
-
-    with ThreadPoolExecutor(max_workers=cfg.jobs) as pool:
-        list(pool.map(execute, enumerate(todo)))
-    if failures:
-        raise RuntimeError(f"{len(failures)} study jobs failed: "
-                           + ", ".join(j.name for j in failures) + f"; logs in {log_dir}")
+        piece = OmegaConf.merge(self.cfg, {"envs": [env], "algos": [algo]})
+        with self.store_lock:
+            done = [j.run_id for j in plan(self.client, self.exp_id, piece)
+                    if j.action == "done"]
+            if not done:
+                return
+            res = export_study(self.bundle, study=self.cfg.name, tracking_uri=self.uri,
+                               experiment=self.cfg.mlflow.experiment, envs=[env],
+                               algos=[algo], run_ids=done)
+            print(f"exported {env}/{algo} to {self.bundle}: {len(res.exported)} new, "
+                  f"{len(res.unchanged)} unchanged", flush=True)
 
 
 def _tag_attack(client: MlflowClient, run_id: str, cfg, env: str) -> None:
@@ -432,25 +469,3 @@ def _tag_attack(client: MlflowClient, run_id: str, cfg, env: str) -> None:
     data = retry(client.get_run, run_id).data
     retry(client.set_tag, run_id, ATTACK_TAG, attack_tag(attack_node(cfg), env, data.metrics))
     retry(client.set_tag, run_id, ATTACKED_TOGETHER_TAG, data.tags.get("seed", ""))
-
-
-def _exporter(bundle: Path | None, cfg, uri: str, client: MlflowClient, exp_id: str,
-              lock: threading.Lock):
-    """``export(env, algo)``: that batch's done runs into the bundle (one export at a time:
-    two jobs may finish together and the manifest is rebuilt by each export)."""
-
-    def export(env: str, algo: str) -> None:
-        if bundle is None:
-            return
-        piece = OmegaConf.merge(cfg, {"envs": [env], "algos": [algo]})
-        with lock:
-            done = [j.run_id for j in plan(client, exp_id, piece) if j.action == "done"]
-            if not done:
-                return
-            res = export_study(bundle, study=cfg.name, tracking_uri=uri,
-                               experiment=cfg.mlflow.experiment, envs=[env], algos=[algo],
-                               run_ids=done)
-            print(f"exported {env}/{algo} to {bundle}: {len(res.exported)} new, "
-                  f"{len(res.unchanged)} unchanged", flush=True)
-
-    return export
