@@ -82,8 +82,12 @@ def main(conf_dir: str, work: str, cases: list[str]) -> None:
     from hydra import compose, initialize_config_dir
     from mlflow.tracking import MlflowClient
 
-    from mmddpg_rl.config_store import register_configs
     from mmddpg_rl.trainer import train
+
+    try:  # the registration's home since issue 34 item 2; the baseline commit has it in config
+        from mmddpg_rl.config_store import register_configs
+    except ImportError:
+        from mmddpg_rl.config import register_configs
 
     work_dir = Path(work)
     work_dir.mkdir(parents=True, exist_ok=True)
