@@ -42,9 +42,10 @@ def _preload() -> None:
     import mmddpg_rl.trainer  # noqa: F401
 
 
-def _child(req: dict) -> None:
-    """Become ``python <script> <args>`` run from ``cwd`` with ``env``; never returns."""
-    code = 1
+def _child(req: dict) -> int:
+    """Become ``python <script> <args>`` run from ``cwd`` with ``env``; its exit code, with
+    which the caller leaves the interpreter as ``python`` would (atexit handlers, stdio
+    flushed, non-daemon threads joined)."""
     try:
         os.chdir(req["cwd"])
         os.environ.clear()
@@ -61,22 +62,16 @@ def _child(req: dict) -> None:
         script = req["script"]
         sys.argv = [script, *req["args"]]
         sys.path[0] = os.path.dirname(script)  # as `python <script>` puts it
-        try:
-            runpy.run_path(script, run_name="__main__")
-            code = 0
-        except SystemExit as exc:
-            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-            if exc.code is not None and not isinstance(exc.code, int):
-                print(exc.code, file=sys.stderr)
-        except BaseException:
-            traceback.print_exc()
-            code = 1
-    finally:
-        try:
-            sys.stdout.flush()
-            sys.stderr.flush()
-        finally:
-            os._exit(code)
+        runpy.run_path(script, run_name="__main__")
+        return 0
+    except SystemExit as exc:
+        if exc.code is None or isinstance(exc.code, int):
+            return exc.code or 0
+        print(exc.code, file=sys.stderr)  # as the interpreter does for a non-int code
+        return 1
+    except BaseException:
+        traceback.print_exc()
+        return 1
 
 
 def _reap(statuses: dict[int, str]) -> None:
@@ -113,7 +108,7 @@ def main() -> None:
         sys.stdout.flush()
         pid = os.fork()
         if pid == 0:
-            _child(req)
+            sys.exit(_child(req))  # leaves main() and the interpreter, in the child only
         statuses[pid] = req["status"]
         sys.stdout.write(json.dumps({"pid": pid}) + "\n")
         sys.stdout.flush()

@@ -100,11 +100,11 @@ def test_a_killed_batch_reruns_only_the_bound_it_was_on(tmp_path, monkeypatch):
             return real(env, u, bound=bound, **kw)
         return run
 
-    monkeypatch.setattr(attack_module, "attack", attack_until(2.0))
+    monkeypatch.setattr(rev, "attack", attack_until(2.0))  # where run_evaluation calls it
     with pytest.raises(Killed):  # killed while attacking at the second bound
         rev.attack_results(users, "reacher", bounds, TINY, progress=False, resume_dir=tmp_path)
     calls.clear()
-    monkeypatch.setattr(attack_module, "attack", attack_until(None))
+    monkeypatch.setattr(rev, "attack", attack_until(None))
     again = rev.attack_results(users, "reacher", bounds, TINY, progress=False,
                                resume_dir=tmp_path)
     assert calls == [2.0]  # the first bound is read back, not attacked again

@@ -402,12 +402,17 @@ def test_a_second_resume_of_a_running_run_is_refused_in_one_line(tmp_path, store
                              stderr=subprocess.PIPE, text=True)
     try:
         lock = root / ".lock"
+        client = MlflowClient(tracking_uri=store)
+
+        def resumed() -> bool:  # it holds the root and has reopened its run (in this order)
+            return (lock.exists() and lock.read_text().strip() == str(first.pid)
+                    and client.get_run(root.name).info.status == "RUNNING")
+
         deadline = time.time() + 600
-        while time.time() < deadline and first.poll() is None and not (
-                lock.exists() and lock.read_text().strip() == str(first.pid)):
+        while time.time() < deadline and first.poll() is None and not resumed():
             time.sleep(0.1)
         assert first.poll() is None, first.stderr.read()
-        assert lock.read_text().strip() == str(first.pid)
+        assert resumed()
         assert not stale.exists()  # swept under the lock
         second = run_recipe("train.py", [f"resume={root}", *args[1:], "total_steps=400"],
                             cwd=tmp_path, check=False)
