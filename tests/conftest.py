@@ -44,6 +44,15 @@ def _pin_xdist_worker() -> set[int] | None:
 ALL_CORES = _pin_xdist_worker()  # before any test module imports torch
 
 
+def pytest_collection_modifyitems(config, items):
+    """The tests marked ``slow`` (a minute or more each) run first, the rest after them in
+    their usual order: the workers then start on the long ones and end on short ones that
+    the idle worker can steal (``--dist worksteal``), instead of one worker finishing a long
+    learning run while the other waits. The sort is stable, so every worker collects the
+    same order, as xdist requires."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+
+
 @pytest.fixture(autouse=True, scope="session")
 def _attack_partial_dir(tmp_path_factory):
     """Finished attack bounds kept for a resume (run_evaluation.attack_results) go to a
