@@ -34,10 +34,10 @@ def register_configs() -> None:
     """Store every schema (idempotent), and the ``study_label`` resolver of
     ``conf/report.yaml`` (``${study_label:${study}}``: the study name, ``all`` for null)."""
     cs = ConfigStore.instance()
-    for name, node in SCHEMAS.items():
-        cs.store(name=f"{name}_schema", node=node)
     # the study's default algorithms are the registry's paper ones, known only above it
-    cs.store(name="study_schema", node=replace(c.StudyConfig(), algos=paper_algorithms()))
+    nodes = {**SCHEMAS, "study": replace(c.StudyConfig(), algos=paper_algorithms())}
+    for name, node in nodes.items():
+        cs.store(name=f"{name}_schema", node=node)
     # The group schemas live outside the groups (the group YAMLs extend them through
     # `/env_schema@_here_`, `/<algo>_schema@_here_`), so `env=` and `algo=` offer only the
     # YAML configs, never a schema.

@@ -18,7 +18,8 @@ so the probability of improvement is computed on negated costs, i.e.
 """
 
 from ..run_tags import attack_metrics, attack_stamp  # the report's cache keys on them
-from .common import (ALGO_LABELS, ALGO_ORDER, ALL_CONFIG_COLUMNS, CURVE_METRIC, DEFAULT_EXPERIMENT,
+from ..config import DEFAULT_EXPERIMENT
+from .common import (ALGO_LABELS, ALGO_ORDER, ALL_CONFIG_COLUMNS, CURVE_METRIC,
                      ENV_ORDER, REFERENCE, algo_label, config_label, ordered)
 from .loading import (ATTACK_COLUMNS, ATTACK_CONDITIONS, ATTACK_FILES, CURVE_COLUMNS, Study,
                       assemble_study, attack_run_table, check_grid, curve_frame, fetch,

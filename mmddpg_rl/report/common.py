@@ -4,7 +4,6 @@ registry), the envs' order, configuration labels."""
 from __future__ import annotations
 
 from ..algorithms import REGISTRY, report_order
-from ..config import DEFAULT_EXPERIMENT  # noqa: F401  (the report's, through report)
 
 
 #: Known algorithms in report order (others follow, sorted), and their display names.

@@ -18,7 +18,7 @@ import pandas as pd
 from mlflow.tracking import MlflowClient
 
 from ..bundle_format import read_table as read_bundled
-from ..tracking import tracking_uri as default_tracking_uri
+from ..config import DEFAULT_EXPERIMENT
 from ..envs import TASKS
 from ..errors import ConfigError, bad_value
 from ..evaluation import PROTOCOLS, config_columns, protocol_grid
@@ -26,7 +26,8 @@ from ..evaluation.attack import CONDITIONS, OUTPUT_TABLES
 from ..evaluation.attack_family import WORST
 from ..files import atomic_write_text, sha256, swap_in
 from ..run_tags import attack_stamp
-from .common import ALGO_ORDER, CURVE_METRIC, DEFAULT_EXPERIMENT, ENV_ORDER, ordered, config_label
+from ..tracking import tracking_uri as default_tracking_uri
+from .common import ALGO_ORDER, CURVE_METRIC, ENV_ORDER, ordered, config_label
 
 
 @dataclass

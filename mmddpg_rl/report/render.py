@@ -12,11 +12,12 @@ from mlflow.tracking import MlflowClient
 
 from .. import plots
 from ..bundle_format import versions_of
-from ..tracking import tracking_uri as default_tracking_uri
+from ..config import DEFAULT_EXPERIMENT
 from ..envs import TASKS
 from ..plots import plt
 from ..tracking import ensure_experiment, retry
-from .common import ALGO_ORDER, DEFAULT_EXPERIMENT, ordered, algo_label
+from ..tracking import tracking_uri as default_tracking_uri
+from .common import ALGO_ORDER, ordered, algo_label
 from .loading import ATTACK_CONDITIONS, Study
 from .statistics import Tables, compute_tables, score_matrix
 
