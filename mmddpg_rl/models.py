@@ -47,7 +47,6 @@ ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
 
 
 def activation(name: str) -> type[nn.Module]:
-
     try:
         return ACTIVATIONS[name]
     except KeyError:

@@ -288,12 +288,12 @@ def _reevaluate_run(root: Path, r: dict, protocols: Sequence[str], changes: dict
             old = bundle_io.checked_table(d / f"{protocol}_episodes.parquet", env)
             t0 = time.time()
             result, frame, move = _play_again(actor, env, protocol, old)
-            _count_moves(changes[protocol], name, move)
+            moved = _count_moves(changes[protocol], name, move)
             _write_table(result, d / f"{protocol}.parquet", Path(tmp))
             _write_table(frame, d / f"{protocol}_episodes.parquet", Path(tmp))
             new_metrics.update(summary_metrics(result, env, protocol))
             if progress:
-                print(f"{name} {protocol}: {int((move > 1e-6).sum())}/{len(move)} episodes "
+                print(f"{name} {protocol}: {moved}/{len(move)} episodes "
                       f"moved, at most {move.max():.3g} ({time.time() - t0:.0f} s)",
                       flush=True)
     _append_metrics(d / bundle_io.METRICS, new_metrics, int(info["counters"]["step"]))
@@ -310,10 +310,13 @@ def _play_again(actor, env: str, protocol: str, old: pd.DataFrame):
     return result, frame, move
 
 
-def _count_moves(change: dict, name: str, move: np.ndarray) -> None:
+def _count_moves(change: dict, name: str, move: np.ndarray) -> int:
+    """Add one run's moves to ``change``; how many of its episodes moved."""
+    moved = int((move > 1e-6).sum())
     change["runs"].append(name)
     change["episodes"] += len(move)
-    change["episodes_moved"] += int((move > 1e-6).sum())
+    change["episodes_moved"] += moved
+    return moved
     change["max_abs_move"] = max(change["max_abs_move"], float(move.max()))
 
 

@@ -90,7 +90,6 @@ def resolve_policy(*, run_id: str | None = None, checkpoint: str | None = None,
 
 def nominal_cost(actor, env: str, *, episodes: int = 50, seed: int = 0) -> np.ndarray:
     """Discounted cost of ``episodes`` deterministic episodes on the nominal task, no force."""
-
     return nominal_costs(actor, task_spec(env), episode_draws(seed, episodes)[0])
 
 
@@ -120,7 +119,6 @@ RUN_PROTOCOLS = (*PROTOCOLS, "attack")
 def attack_settings(attack: Mapping | None, seed: int) -> tuple[list[float] | None, object]:
     """``(bounds or None for the task's defaults, AttackSettings)`` from the ``attack``
     config node (``conf/evaluate.yaml``)."""
-
     a = dict(attack or {})
     bounds = a.pop("bounds", None)
     allowed = "null (the task's defaults) or a list of newtons per force axis"
@@ -160,7 +158,6 @@ def _saved_bounds(actors, env: str, bounds: list[float] | None, settings,
                   resume_dir: Path | None | str) -> list[tuple[float, Path | None]]:
     """Each bound of these attacks with the directory its result is saved in (``None``
     when ``resume_dir`` is ``None``; ``"default"``: ``attack_partial_dir()``)."""
-
     resume_dir = attack_partial_dir() if resume_dir == "default" else resume_dir
     return [(bound, None if resume_dir is None
              else Path(resume_dir) / attack_key(env, actors, bound, settings))
@@ -178,7 +175,6 @@ def attack_results(actors, env: str, bounds: list[float] | None, settings, *,
     numbers: ``attack`` is deterministic); ``forget_attack_results`` removes them once the
     caller has stored the results. ``resume_dir``: ``"default"`` for
     ``attack_partial_dir()``, ``None`` to save nothing."""
-
     results = []
     for bound, saved in _saved_bounds(actors, env, bounds, settings, resume_dir):
         if saved is not None and (saved / "result.json").exists():
@@ -201,7 +197,6 @@ def attack_results(actors, env: str, bounds: list[float] | None, settings, *,
 def forget_attack_results(actors, env: str, bounds: list[float] | None, settings, *,
                           resume_dir: Path | None | str = "default") -> None:
     """Remove what ``attack_results`` saved for these attacks (once they are stored)."""
-
     for _, saved in _saved_bounds(actors, env, bounds, settings, resume_dir):
         if saved is not None:
             shutil.rmtree(saved, ignore_errors=True)
@@ -212,7 +207,6 @@ def write_attack(results: list, policy: int, env: str, *, out_dir: Path, label: 
     """Policy ``policy``'s part of ``results`` (``attack_results``): ``attack.csv`` (per
     bound and condition), ``attack_episodes.csv``, ``attack_training.csv``, a figure, and
     its ``eval/attack/b<bound>/...`` metrics."""
-
     def own(frame: pd.DataFrame) -> pd.DataFrame:
         return frame[frame.policy == policy].drop(columns="policy")
 
@@ -289,7 +283,6 @@ def evaluate_policy(actor, env: str, *, protocols: Sequence[str] = PAPER_PROTOCO
 def run_env(env_cfg: Mapping):
     """The task a run's protocols play: its name where the name is a task of ``conf/env``,
     else the task its stored config defines (``env=mujoco env.id=...``)."""
-
     name = env_cfg["name"]
     return name if name in TASKS else task_from_config(env_cfg)
 
@@ -297,7 +290,6 @@ def run_env(env_cfg: Mapping):
 def protocol_body_notes(env_cfg: Mapping) -> list[str]:
     """What differs between a run's training env and the protocols (SPEC §4: the task's own
     disturbed body and arm joints, whatever the run trained against)."""
-
     if env_cfg["name"] not in TASKS:
         return []  # the run's own definition is what the protocols play
     task = TASKS[env_cfg["name"]]
@@ -316,7 +308,6 @@ def protocol_body_notes(env_cfg: Mapping) -> list[str]:
 def evaluate_tracked_run(actor, meta: dict, *, uri: str | None, out_dir: str | Path,
                          **kwargs):
     """Evaluate and log tables, figures and ``eval/...`` metrics into the training run."""
-
     cfg = meta["config"]
     label = f"{cfg['algo']['name']} seed {cfg['seed']}"
     env = run_env(cfg["env"])

@@ -349,7 +349,8 @@ def run_study(cfg, log_dir: Path) -> list[Job]:
     # RUNNING while this invocation works, FINISHED (or FAILED, with why) when it ends
     retry(client.update_run, parent, status="RUNNING")
     try:
-        _run_jobs(_Invocation(cfg, log_dir, client, exp_id, uri, parent, bundle, todo), jobs)
+        _run_jobs(_Invocation(cfg=cfg, log_dir=log_dir, client=client, exp_id=exp_id, uri=uri,
+                              parent=parent, bundle=bundle, todo=todo), jobs)
     except BaseException as exc:
         lines = str(exc).strip().splitlines()
         retry(client.set_tag, parent, "failure",
@@ -363,7 +364,7 @@ def run_study(cfg, log_dir: Path) -> list[Job]:
 
 def _run_jobs(run: "_Invocation", jobs: list[Job]) -> None:
     """Export what the store holds done and the bundle lacks, then run ``run.todo``,
-    ``jobs`` at a time; raise, naming them, if any failed."""
+    ``run.cfg.jobs`` at a time; raise, naming them, if any failed."""
     for env, algo in sorted({(j.env, j.algo) for j in jobs
                              if j.action == "done" and not j.in_bundle}):
         run.export(env, algo)  # finished before this bundle existed (or before bundles)

@@ -462,8 +462,6 @@ def interval_means(logs: list[TensorDict] | TensorDictBase) -> dict[str, torch.T
 
 
 def _evaluate_at_end(cfg, user_actor, final: Path, tracker) -> None:
-
-
     tracker.flush()
     meta = json.loads((final / "meta.json").read_text())
     evaluate_tracked_run(user_actor, meta, uri=tracker.uri, out_dir=final / "eval",
@@ -471,7 +469,6 @@ def _evaluate_at_end(cfg, user_actor, final: Path, tracker) -> None:
 
 
 def progress_bar(cfg) -> bool:
-
     return cfg.progress == "bar" or (cfg.progress == "auto" and sys.stderr.isatty())
 
 

@@ -1,5 +1,6 @@
 """CLAIMS.md: the claims' summary, their statements with CIs and verdicts, the evidence's
-tables, the versions behind the numbers and the rule; and its Hydra schema."""
+tables, the versions behind the numbers and the rule (its Hydra schema is
+:class:`mmddpg_rl.config.ClaimsConfig`)."""
 
 from __future__ import annotations
 

@@ -9,14 +9,13 @@ import numpy as np
 import pandas as pd
 from tqdm.auto import tqdm
 
-from ..envs import USER_ACTION, TaskSpec
+from ..envs import TASKS, USER_ACTION, TaskSpec
 from ..errors import bad_value
 from .grids import (GAMMA, MODEL_SCALES, DEFAULT_EPISODES, CALIBRATION_EPISODES,
                     CALIBRATION_RESET_SEED, as_task, check_protocol, config_columns,
                     force_columns, protocol_grid)
 from .rollout import discounted_cost, make_runner, policy_mode
 from .sampling import check_seed, episode_draws, forces_from_draws
-from ..envs import TASKS
 
 #: Default most episodes stepped in lockstep (one ``BatchedMujoco`` of this many
 #: simulations). Measured on the 2-core machine: env steps/s rise with the width up to about
@@ -249,7 +248,7 @@ def _result(run: _Evaluation, grid, per_config: np.ndarray) -> pd.DataFrame:
         "config_columns": cols,
         "episode_costs": per_config.tolist(),
     }
-    if task.name not in _named_tasks() or as_task(task.name) != task:
+    if task.name not in TASKS or as_task(task.name) != task:
         result.attrs["task"] = task  # a task no name resolves to: episode_frame needs it
     return result
 
@@ -332,11 +331,6 @@ def episode_frame(result: pd.DataFrame) -> pd.DataFrame:
         raise bad_value("result.attrs['episode_costs']", costs.shape, "one list per configuration")
     plan["discounted_cost"] = costs.reshape(-1)
     return plan
-
-
-def _named_tasks():
-
-    return TASKS
 
 
 def across_seeds(results: Sequence[pd.DataFrame], *, ddof: int = 1) -> pd.DataFrame:

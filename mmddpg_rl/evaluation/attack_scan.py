@@ -77,7 +77,6 @@ def write_scan(result: ScanResult, out: Path, *, source: str, command: str,
                seconds: float) -> list[str]:
     """``<out>/<env>.csv`` (the table), ``<env>.md`` (table, chosen bound, provenance) and
     ``<env>.png/.svg`` (nominal / random / attacker bars per bound); returns the paths."""
-
     out.mkdir(parents=True, exist_ok=True)
     stem = out / result.env
     result.table.to_csv(f"{stem}.csv", index=False)

@@ -68,7 +68,6 @@ def forces_from_draws(
     env: str, config: Mapping[str, float], angles: np.ndarray, normals: np.ndarray
 ) -> np.ndarray:
     """The constant force of each episode, ``[n, force_dim]`` newtons, for a disturbance config."""
-
     task = as_task(env)
     if task.disturbance.kind == "magnitude":
         m, sigma = float(config["mean_magnitude"]), float(config["std"])
