@@ -34,6 +34,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import torch
 from mlflow.entities import Metric, Param
@@ -51,17 +52,18 @@ from .bundle_write import (LAYOUT, METRIC_PARQUET, PARQUET, PRIVATE_KEYS, atomic
                            write_manifest, write_run_info)
 from .checkpoint import _short_of_space
 from .tracking import tracking_uri as default_tracking_uri
-from .envs import make_env
+from .envs import make_env, task_spec
 from .errors import ConfigError, bad_value
 from .evaluation import PROTOCOLS, calibration_costs
 from .evaluation.attack import CONDITIONS, AttackResult, add_family
+from .evaluation.attack_family import WORST, family_conditions, with_worst
 from .files import remove, swap_in, temporary_name
 from .progress import Progress
 from .provenance import environment, git_commit, public_command
 from .run_evaluation import (attack_results, attack_settings, forget_attack_results,
                              resolve_policy, write_attack)
-from .run_tags import (ATTACK_TAG, ATTACKED_TOGETHER_TAG, attack_current, attack_stamp,
-                       attack_tag, bundled_attack_metrics)
+from .run_tags import (ATTACK_TAG, ATTACKED_TOGETHER_TAG, attack_current, attack_node,
+                       attack_stamp, attack_tag, bundled_attack_metrics)
 from .tracking import _PARAMS_PER_CALL, ensure_experiment, retry
 
 
@@ -729,6 +731,104 @@ def attack_family_bundle(bundle: str | Path, *, envs: Sequence[str] | None = Non
     return out
 
 
+def attack_seeds_bundle(bundle: str | Path, *, env: str, bound: float,
+                        attacker_seeds: Sequence[int], algos: Sequence[str] | None = None,
+                        progress: bool = False) -> dict[str, list[str]]:
+    """More trained-attacker seeds at one bound for bundled runs already attacked (issue 32,
+    docs/attack.md, "Budget and seeds"): each (env, algo)'s attacked runs, as the batch they
+    were attacked in, are attacked again at ``bound`` by attackers of the new
+    ``attacker_seeds``, at every other setting the run's ``eval_attack`` tag says (the
+    published budget). Their ``attacker`` rows join the published ones, so that bound's
+    trained attacker is the mean over all its seeds and the worst case the strongest of
+    them and the family; every published row keeps its values and the base conditions'
+    rows their numbers; the new attackers' training curves join ``attack_training``. The
+    nominal costs are played again and must equal the published ones. ``run.json`` records
+    the seeds added (``seeds_in_bundle``); the tag's settings stay the study's. Returns
+    ``{"updated": [...], "skipped": [...]}`` (skipped: not attacked, or not at ``bound``)."""
+    root = Path(bundle)
+    study = read_manifest(root)["study"]
+    new = [int(x) for x in attacker_seeds]
+    if not new or len(set(new)) != len(new):
+        raise bad_value("attacker_seeds", list(attacker_seeds), "a non-empty list of "
+                        "distinct seeds")
+    out: dict[str, list[str]] = {"updated": [], "skipped": []}
+    batches: dict[tuple[str, str], list[BundledRun]] = {}
+    for run in _selected(root, [env], algos, None):
+        e = run.table("attack_episodes.parquet") if "attack.parquet" in run.files else None
+        if e is None or not (e["bound"] == bound).any():
+            out["skipped"].append(run.name)
+            continue
+        have = sorted(set(e.loc[(e["bound"] == bound) & (e["condition"] == "attacker"),
+                                "attacker_seed"].astype(int)))
+        if set(have) & set(new):
+            raise bad_value("attacker_seeds", new, f"seeds {run.name} was not attacked with "
+                            f"at {bound:g} N (it has {have})")
+        together = run.info["tags"].get(ATTACKED_TOGETHER_TAG) or str(run.seed)
+        batches.setdefault((run.algo, together), []).append(run)
+    sweep_temporaries(root)
+    head, dirty = git_commit()
+    for (algo, together), found in batches.items():
+        by_seed = {r.seed: r for r in found}
+        seeds = [int(x) for x in together.split(",")]
+        if sorted(by_seed) != sorted(seeds):
+            raise bad_value(f"runs/{env}/{algo}", f"seeds {sorted(by_seed)}",
+                            f"every seed attacked together with them ({together}): the "
+                            "batch is attacked again as it was attacked")
+        group = [by_seed[x] for x in seeds]
+        node = attack_node(group[0].info["tags"].get(ATTACK_TAG))
+        node.pop("bounds")
+        _, settings = attack_settings({**node, "attacker_seeds": new}, 0)
+        loaded = [_actor_in(run) for run in group]
+        actors = [actor for actor, _ in loaded]
+        fresh = attack_results(actors, env, [bound], settings, progress=progress)[0]
+        for k, (run, (_, info)) in enumerate(zip(group, loaded)):
+            results = _with_seeds(run, fresh, k, bound, len(group))
+            _write_family(run, info, results, k=0, env=env, algo=algo, head=head, dirty=dirty,
+                          write_attack=write_attack, attack_tag_key=ATTACK_TAG,
+                          stems=report.ATTACK_FILES,
+                          stamp=("seeds_in_bundle", {"bound": float(bound),
+                                                     "attacker_seeds": new}))
+            out["updated"].append(run.name)
+        forget_attack_results(actors, env, [bound], settings)
+    write_manifest(root, study)
+    return out
+
+
+def _with_seeds(run: BundledRun, fresh: AttackResult, k: int, bound: float, P: int
+                ) -> list[AttackResult]:
+    """Run ``run``'s attack (policy ``k`` of a batch of ``P``) per bound, as one policy's
+    ``AttackResult``: at ``bound`` with ``fresh``'s attacker rows and training curves (its
+    instances numbered after the published ones) added and the worst case taken again."""
+    episodes = run.table("attack_episodes.parquet")
+    training = run.table("attack_training.parquet")
+    task = task_spec(run.env)
+    mine = fresh.episodes[fresh.episodes["policy"] == k].drop(columns=["policy", "worst_of"])
+    nominal = episodes[(episodes["bound"] == bound) & (episodes["condition"] == "nominal")]
+    replayed = mine[mine["condition"] == "nominal"]
+    if not np.allclose(replayed["cost"].to_numpy(), nominal["cost"].to_numpy(),
+                       rtol=0, atol=1e-9):
+        raise bad_value(run.name, f"<attack at {bound:g} N>", "the nominal costs it plays "
+                        "now equal to the published ones (another install or policy?)")
+    results = []
+    for b in sorted(episodes["bound"].unique()):
+        e = episodes[(episodes["bound"] == b) & (episodes["condition"] != WORST)]
+        t = training[training["bound"] == b]
+        if b == bound:
+            had = e.loc[e["condition"] == "attacker", "attacker_seed"].nunique()
+            base = e["condition"].isin(CONDITIONS).to_numpy()
+            e = pd.concat([e[base], mine[mine["condition"] == "attacker"].assign(bound=b),
+                           e[~base]], ignore_index=True)
+            curve = fresh.train_curve[fresh.train_curve["policy"] == k]
+            # the batch's instances were P x had; the new ones are numbered after them
+            curve = curve.assign(instance=curve["instance"] + P * had)
+            t = pd.concat([t, curve.drop(columns="policy").assign(bound=b)], ignore_index=True)
+        e = with_worst(e.drop(columns=["bound", "worst_of"]).assign(policy=0),
+                       family_conditions(task))
+        results.append(AttackResult(run.env, float(b), e,
+                                    t.drop(columns="bound").assign(policy=0)))
+    return results
+
+
 def published_rows_first(episodes: pd.DataFrame) -> pd.DataFrame:
     """An attack's episodes with the trained attack's conditions (nominal, random, attacker)
     first, in their order, then the family's and the worst case's: the rows a bundle
@@ -739,18 +839,22 @@ def published_rows_first(episodes: pd.DataFrame) -> pd.DataFrame:
 
 
 def _write_family(run: BundledRun, info: dict, results, k: int, env: str, algo: str,
-                  head, dirty, write_attack, attack_tag_key: str) -> None:
-    """One run's part of ``attack_family_bundle``: its attack tables and metrics, swapped in
-    as a whole directory (a kill leaves the old one or the new one)."""
+                  head, dirty, write_attack, attack_tag_key: str,
+                  stems: Sequence[str] = ("attack", "attack_episodes"),
+                  stamp: tuple[str, dict] = ("family_in_bundle", {})) -> None:
+    """One run's part of ``attack_family_bundle`` (and ``attack_seeds_bundle``): its attack
+    tables ``stems`` and metrics, swapped in as a whole directory (a kill leaves the old one
+    or the new one); ``stamp``: the ``run.json`` key that says what was done, and more it
+    records."""
     with rewritten(run.path) as tmp:
         metrics = _attack_tables(tmp, results, k, env, f"{algo} seed {run.seed}",
-                                 write_attack, ("attack", "attack_episodes"),
-                                 reorder=published_rows_first)
-        _family_metrics_and_tags(tmp, run, info, metrics, head, dirty, attack_tag_key)
+                                 write_attack, stems, reorder=published_rows_first)
+        _family_metrics_and_tags(tmp, run, info, metrics, head, dirty, attack_tag_key, stamp)
 
 
 def _family_metrics_and_tags(tmp: Path, run: BundledRun, info: dict, metrics: dict, head,
-                             dirty, attack_tag_key: str) -> None:
+                             dirty, attack_tag_key: str,
+                             stamp: tuple[str, dict] = ("family_in_bundle", {})) -> None:
     """The family's metrics (a value as published keeps its row), the attack tag's results
     stamp and ``run.json``, written into the run directory's copy ``tmp``."""
     m = run.table(METRICS)
@@ -771,8 +875,9 @@ def _family_metrics_and_tags(tmp: Path, run: BundledRun, info: dict, metrics: di
     tags[attack_tag_key] = (old.rsplit("; results ", 1)[0] + "; results "
                             + attack_stamp(metrics))
     info["eval_summary"] = {**(info.get("eval_summary") or {}), "attack": metrics}
-    info["family_in_bundle"] = {"at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                                "commit": head or "unknown", "dirty": bool(dirty)}
+    key, more = stamp
+    info[key] = {**more, "at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                 "commit": head or "unknown", "dirty": bool(dirty)}
     write_run_info(tmp, info)
 
 
@@ -858,7 +963,7 @@ def scrub_bundle(bundle: str | Path) -> list[str]:
 
 __all__ = ["ACTOR", "BadBundle", "CALIBRATION", "ExportResult", "FORMAT",
            "LAYOUT", "MANIFEST", "METRICS", "PRIVATE_KEYS", "RUN_FILE", "attack_bundle",
-           "attack_family_bundle", "bundle_lock", "calibrate_bundle", "checked_table",
+           "attack_family_bundle", "attack_seeds_bundle", "bundle_lock", "calibrate_bundle", "checked_table",
            "default_bundle_dir", "export_study", "import_bundle", "import_experiment",
            "load_bundle", "load_user_actor", "public_info", "read_manifest", "read_runs",
            "run_bundle_command", "run_dir", "run_table",

@@ -18,6 +18,7 @@ from collections.abc import Mapping
 
 from mlflow.tracking import MlflowClient
 
+from .errors import ConfigError, bad_value
 from .evaluation.attack import default_bounds
 from .run_evaluation import attack_settings
 from .tracking import retry
@@ -58,6 +59,30 @@ def attack_tag(attack: Mapping, env: str, metrics: Mapping) -> str:
             f"results {attack_stamp(metrics)}")
 
 
+def attack_node(tag: str) -> dict:
+    """The ``attack`` node a run's ``eval_attack`` tag (``attack_tag``) was written from:
+    its bounds and settings, for an action that attacks the run again at its own settings
+    (more attacker seeds in the bundle). A tag that is not ``attack_tag``'s is refused."""
+    settings = (tag or "").rsplit("; results ", 1)[0]
+    node: dict = {}
+    try:
+        for item in settings.split():
+            key, value = item.split("=", 1)
+            if key in ("bounds", "hidden", "attacker_seeds"):
+                node[key] = [(float if key == "bounds" else int)(v) for v in value.split(",")]
+            else:
+                node[key] = int(value)
+        attack_settings(node, 0)
+    except (ValueError, ConfigError):
+        node = {}
+    if set(node) != {"bounds", "steps", "learning_starts", "batch_size", "hidden",
+                     "attacker_seeds", "episodes"}:
+        raise bad_value(ATTACK_TAG, tag, "a tag attack_tag wrote: 'bounds=... steps=... "
+                        "learning_starts=... batch_size=... hidden=... attacker_seeds=... "
+                        "episodes=...; results <stamp>'")
+    return node
+
+
 def attack_current(tags: Mapping, metrics: Mapping, attack: Mapping, env: str) -> bool:
     """The run was attacked at these settings, and its attack results are those tagged."""
     done = set((tags.get("eval_protocols") or "").split(","))
@@ -79,5 +104,5 @@ def study_parent(client: MlflowClient, exp_id: str, name: str) -> str:
                  tags={"study": name, "study_parent": "true"}).info.run_id
 
 
-__all__ = ["ATTACKED_TOGETHER_TAG", "ATTACK_TAG", "attack_current", "attack_metrics",
+__all__ = ["ATTACKED_TOGETHER_TAG", "ATTACK_TAG", "attack_current", "attack_metrics", "attack_node",
            "attack_stamp", "attack_tag", "bundled_attack_metrics", "study_parent"]

@@ -391,6 +391,74 @@ def test_the_family_is_added_to_a_bundle_attacked_before_it(attacked, tmp_path):
 
 
 @ATTACKED
+def test_more_attacker_seeds_join_a_bundled_attack(attacked, tmp_path, new_store):
+    """attack_seeds_bundle trains attackers of new seeds at one bound against a batch as it
+    was attacked, at the runs' own settings: their rows join the trained attacker (its mean
+    is then over every seed), every published row keeps its values and the base rows their
+    numbers, the worst case is taken again, and the study still finds the runs attacked."""
+    from mmddpg_rl.evaluation.attack import CONDITIONS
+    from mmddpg_rl.evaluation.attack import attack as attack_fn
+    from mmddpg_rl.run_evaluation import attack_settings
+    from mmddpg_rl.run_tags import attack_node
+
+    _, _, root, _, _ = attacked
+    copy = tmp_path / "bundle"
+    shutil.copytree(root, copy)
+    stems = ("attack", "attack_episodes", "attack_training")
+    dirs = [bd.run_dir(copy, "reacher", "mmddpg", s) for s in (0, 1)]  # each attacked alone
+    before = [{x: pd.read_parquet(d / f"{x}.parquet") for x in stems} for d in dirs]
+    with pytest.raises(ConfigError, match=r"attacker_seeds=\[0\].*it has \[0\]"):
+        bd.attack_seeds_bundle(copy, env="reacher", bound=1.0, attacker_seeds=[0],
+                               algos=["mmddpg"])
+    res = bd.attack_seeds_bundle(copy, env="reacher", bound=1.0, attacker_seeds=[3],
+                                 algos=["mmddpg"])
+    assert res == {"updated": ["reacher/mmddpg/seed0", "reacher/mmddpg/seed1"], "skipped": []}
+    assert bd.attack_seeds_bundle(copy, env="reacher", bound=5.0, attacker_seeds=[3],
+                                  algos=["ddpg"]) == {
+        "updated": [], "skipped": ["reacher/ddpg/seed0", "reacher/ddpg/seed1"]}  # not at 5 N
+
+    # what the new seed found is what an attack of the same batch with that seed finds
+    node = attack_node(json.loads((dirs[0] / "run.json").read_text())["tags"]["eval_attack"])
+    assert node["bounds"] == [1.0] and node["steps"] == 150  # the tag read back
+    _, settings = attack_settings({**node, "bounds": None, "attacker_seeds": [3]}, 0)
+    for k, (d, old) in enumerate(zip(dirs, before)):
+        actor = bd.load_user_actor(copy, "reacher", "mmddpg", k)[0]
+        alone = attack_fn("reacher", actor, bound=1.0, settings=settings).episodes
+        e = pd.read_parquet(d / "attack_episodes.parquet")
+        published = old["attack_episodes"]
+        base = published["condition"].isin(CONDITIONS).to_numpy()
+        n = int(base.sum())
+        pd.testing.assert_frame_equal(e.iloc[:n], published[base].reset_index(drop=True))
+        added = e.iloc[n:n + 3]
+        assert set(added["condition"]) == {"attacker"} and set(added["attacker_seed"]) == {3}
+        want = alone[alone.condition == "attacker"]["cost"].to_numpy()
+        np.testing.assert_array_equal(added["cost"].to_numpy(), want)
+        rest = e.iloc[n + 3:]
+        kept = published[~base & (published["condition"] != WORST).to_numpy()]
+        pd.testing.assert_frame_equal(rest[rest.condition != WORST].reset_index(drop=True),
+                                      kept.reset_index(drop=True))
+        table = pd.read_parquet(d / "attack.parquet").set_index("condition")
+        trained = e[e.condition == "attacker"]
+        assert table.loc["attacker", "mean"] == pytest.approx(trained["cost"].mean())
+        family = family_conditions(task_spec("reacher"))
+        per_seed = trained.groupby("attacker_seed")["cost"].mean()
+        assert table.loc[WORST, "mean"] >= max(per_seed.max(),
+                                               table.loc[list(family), "mean"].max()) - 1e-9
+        t = pd.read_parquet(d / "attack_training.parquet")
+        assert len(t) > len(old["attack_training"])
+        assert sorted(t["instance"].unique()) == [0, 1]  # the new one after the batch's one
+        info = json.loads((d / "run.json").read_text())
+        assert info["seeds_in_bundle"]["attacker_seeds"] == [3]
+        assert info["tags"]["eval_attack"].startswith(ATTACK_SETTINGS)
+    fresh = new_store(tmp_path / "fresh")
+    assert [(j.action, j.in_bundle) for j in dry_plan(tmp_path, fresh, str(copy), *ATTACK)] \
+        == [("done", True)] * 4  # the study's settings, still current
+    with pytest.raises(ConfigError, match="it has \\[0, 3\\]"):
+        bd.attack_seeds_bundle(copy, env="reacher", bound=1.0, attacker_seeds=[3],
+                               algos=["mmddpg"])
+
+
+@ATTACKED
 def test_bundled_runs_without_their_attack_are_attacked_in_the_bundle(attacked, tmp_path,
                                                                       new_store):
     tmp, _, root, _, _ = attacked
