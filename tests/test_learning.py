@@ -59,8 +59,10 @@ def learn(tmp_path, store, algo, steps, *extra):
 # NR-DDPG gets 8k steps: at 5k its seed-0 policy sits on the edge, and which side depends on
 # the CPU's float rounding (8.4 on the Xeon host, 9.38 on a 2-core AMD EPYC, worse than the
 # zero action's 9.13 there; at 8k steps 5.99 on the EPYC, measured 2026-12-18)
+# DDPG learns in test_seeds_trained_together_learn_like_lone_runs: a batch member's update
+# is its lone run's (test_seed_batch), and the lone loop is held to its bar by the other
+# algorithms here, so a lone DDPG run (51 s of the suite) would test nothing new
 @pytest.mark.parametrize("algo,extra,ratio,steps", [
-    ("ddpg", [], 0.85, 5000),
     ("pr_ddpg", [], 0.9, 5000),
     ("nr_ddpg", [], 0.97, 8000),
     ("td3", [], 0.9, 5000),
@@ -73,7 +75,10 @@ def test_learns_to_beat_the_zero_action(tmp_path, store, zero_action_cost, algo,
     assert cost < ratio * zero_action_cost, (cost, zero_action_cost)
 
 
-@pytest.mark.parametrize("algo", ["rarl", "mmddpg"])
+# MMDDPG is held to a stronger bar, the zero action's, by
+# test_default_mmddpg_learns_to_beat_the_zero_action (5k steps, two seeds), which also
+# checks this one
+@pytest.mark.parametrize("algo", ["rarl"])
 def test_adversarial_training_stays_far_below_random(tmp_path, store, algo):
     cost = learn(tmp_path, store, algo, 3000)
     print(f"{algo}: {cost:.2f} after 3000 steps")
@@ -99,6 +104,7 @@ def test_default_mmddpg_learns_to_beat_the_zero_action(tmp_path, store, zero_act
     print(f"default mmddpg seeds 0, 1 of a batch: {costs}; zero {zero_action_cost:.2f}")
     assert max(costs) < zero_action_cost, (costs, zero_action_cost)
     assert sum(costs) / len(costs) < 0.92 * zero_action_cost, (costs, zero_action_cost)
+    assert max(costs) < 0.5 * RANDOM_POLICY_COST, costs  # adversarial training, far below random
 
 
 def test_seeds_trained_together_learn_like_lone_runs(tmp_path, store, zero_action_cost):
