@@ -307,7 +307,8 @@ def _worst_caption(tables: Tables, env: str) -> str | None:
     return (
         f"{env}, worst case (docs/attack.md, \"The worst case\"): per bound, each "
         "algorithm's rise of cost over nominal (the attacker's mean cost ÷ the "
-        "nominal one − 1, in %) under the trained attacker (mean over its 2 seeds), "
+        "nominal one − 1, in %) under the trained attacker (the mean over its "
+        "attacker seeds), "
         "under each simple state-feedback attacker of the task's family (each step "
         "the full bound along the sign of a direction from the current state: "
         + "; ".join(f"{m.name.replace('_', ' ')}: {m.note}" for m in _family(env))
