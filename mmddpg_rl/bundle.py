@@ -963,7 +963,8 @@ def scrub_bundle(bundle: str | Path) -> list[str]:
 
 __all__ = ["ACTOR", "BadBundle", "CALIBRATION", "ExportResult", "FORMAT",
            "LAYOUT", "MANIFEST", "METRICS", "PRIVATE_KEYS", "RUN_FILE", "attack_bundle",
-           "attack_family_bundle", "attack_seeds_bundle", "bundle_lock", "calibrate_bundle", "checked_table",
+           "attack_family_bundle", "attack_seeds_bundle", "bundle_lock", "calibrate_bundle",
+           "checked_table",
            "default_bundle_dir", "export_study", "import_bundle", "import_experiment",
            "load_bundle", "load_user_actor", "public_info", "read_manifest", "read_runs",
            "run_bundle_command", "run_dir", "run_table",

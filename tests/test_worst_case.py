@@ -16,6 +16,7 @@ from mmddpg_rl.envs.specs import task_from_definition
 from mmddpg_rl.errors import ConfigError
 from mmddpg_rl.evaluation.attack import AttackResult, AttackSettings, add_family, attack
 from mmddpg_rl.evaluation.attack_family import WORST, with_worst
+from mmddpg_rl.run_tags import attack_node
 
 PAPER = ROOT / "results" / "paper"
 ENVS = ("reacher", "pusher")
@@ -100,10 +101,20 @@ def test_the_published_attack_tables_carry_every_attacker_and_the_worst(env):
         e = run.table("attack_episodes.parquet")
         trained = e.condition.isin(["nominal", "random", "attacker"]).to_numpy()
         assert trained[:trained.sum()].all(), run.name  # the published rows keep their numbers
+        tagged = [int(x) for x in attack_node(run.info["tags"]["eval_attack"])[
+            "attacker_seeds"]]
+        more = run.info.get("seeds_in_bundle") or {}
         for bound, g in t.groupby("bound"):
             assert sorted(g.condition) == sorted(["nominal", "random", "attacker", *family,
                                                   WORST]), (run.name, bound)
             check_worst(e[e.bound == bound].assign(policy=0), family)
+            # the attacker seeds are the tag's, and those added in the bundle at their bound
+            want = tagged + (more.get("attacker_seeds", []) if more.get("bound") == bound
+                             else [])
+            have = e[(e.bound == bound) & (e.condition == "attacker")]["attacker_seed"]
+            assert sorted(set(have)) == sorted(want), (run.name, bound)
+        if env == "pusher":  # issue 32 item 4: two more seeds at Pusher's largest bound
+            assert more == {**more, "bound": 2.0, "attacker_seeds": [2, 3]}, run.name
         top = t[t.bound == t.bound.max()].set_index("condition")["rise"]
         for m in family:
             raised[m] += int(top[m] > 0)
@@ -214,3 +225,17 @@ def test_the_worst_case_function_is_not_shadowed_by_a_module():
     from mmddpg_rl.evaluation import worst_case
 
     assert callable(worst_case)
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["env=pusher", "seeds=2,3"], "usage:"),  # more seeds need their bound
+    (["env=pusher", "bound=two", "seeds=2"], "bound='two'"),
+    (["env=pusher", "bound=2", "seeds=1"], "attacker_seeds=[1]"),  # seed 1 is published
+    (["env=pusher", "bound=2", "seeds=5", "budget=2"], "usage:"),
+])
+def test_the_worst_case_recipe_refuses_bad_input_in_one_line(tmp_path, args, needle):
+    """Refused before any attack: nothing in the bundle changes (it is the published one)."""
+    from conftest import run_recipe
+
+    proc = run_recipe("worst_case.py", [str(PAPER), *args], cwd=tmp_path, check=False)
+    assert proc.returncode == 2 and needle in proc.stderr, proc.stderr
