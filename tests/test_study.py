@@ -157,6 +157,16 @@ def test_study_evaluates_what_a_run_lacks():
     assert missing_protocols(paper, {}, paper_only, "reacher") == ()
     # the task's default bounds are written out in the tag
     assert attack_tag({}, "pusher", {}).startswith("bounds=0.5,1,2 steps=20000 ")
+    # and a tag reads back as the node it was written from (attack_seeds_bundle's settings)
+    from mmddpg_rl.errors import ConfigError
+    from mmddpg_rl.run_tags import attack_node
+
+    back = attack_node(tags["eval_attack"])
+    assert attack_tag(back, "reacher", metrics) == tags["eval_attack"]
+    assert back["bounds"] == [1.0] and back["attacker_seeds"] == [0, 1]
+    for bad in ("", "bounds=1 steps=150; results x", "bounds=a " + tags["eval_attack"][9:]):
+        with pytest.raises(ConfigError, match="eval_attack="):
+            attack_node(bad)
 
 
 def test_study_runs_a_piece(tmp_path, store):
