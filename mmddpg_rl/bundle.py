@@ -596,6 +596,24 @@ def _import_run(client: MlflowClient, exp_id: str, parent: str, root: Path, prep
 
 
 # =========================================================================== attack
+@dataclass(frozen=True)
+class _Commit:
+    """The code an action on a bundle runs (``provenance.git_commit``), for the ``run.json``
+    entry that says what was done to a run, when and by which commit."""
+
+    head: str | None
+    dirty: bool
+
+    @classmethod
+    def now(cls) -> "_Commit":
+        head, dirty = git_commit()
+        return cls(head, bool(dirty))
+
+    def stamp(self, **more) -> dict:
+        return {**more, "at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                "commit": self.head or "unknown", "dirty": self.dirty}
+
+
 def attack_bundle(bundle: str | Path, *, attack: dict | None = None,
                   envs: Sequence[str] | None = None, algos: Sequence[str] | None = None,
                   seeds: Sequence[int] | None = None,
@@ -617,7 +635,7 @@ def attack_bundle(bundle: str | Path, *, attack: dict | None = None,
     attack = dict(attack or {})
     bounds, settings = attack_settings(attack, 0)  # a bad setting fails before any work
     runs = _selected(root, envs, algos, seeds)
-    head, dirty = git_commit()
+    commit = _Commit.now()
     out = {"attacked": [], "current": []}
     pending: dict[tuple[str, str], list[BundledRun]] = {}
     for run in runs:  # scan_runs: env, algo, seed order
@@ -639,20 +657,18 @@ def attack_bundle(bundle: str | Path, *, attack: dict | None = None,
             seed = run.seed
             # run.path comes from the layout: inside the bundle, no link on the way
             with rewritten(run.path) as tmp:
-                _write_run_attack(tmp, run, results, k, env, algo, attack, head, dirty,
-                                  together, info, write_attack)
+                _write_run_attack(tmp, run, info, results, k, attack, together, commit)
             out["attacked"].append(f"{env}/{algo}/seed{seed}")
         forget_attack_results([actor for actor, _ in loaded], env, bounds, settings)
     write_manifest(root, study)
     return out
 
 
-def _write_run_attack(tmp: Path, run: BundledRun, results, k: int, env: str, algo: str,
-                      attack, head, dirty, together: str, info: dict, write_attack) -> None:
-    """One run's part of ``attack_bundle``, written into its directory's copy ``tmp``: the
-    attack tables, the metrics, tags and ``run.json``."""
-    metrics = _attack_tables(tmp, results, k, env, f"{algo} seed {run.seed}", write_attack,
-                             report.ATTACK_FILES)
+def _write_run_attack(tmp: Path, run: BundledRun, info: dict, results, k: int, attack,
+                      together: str, commit: _Commit) -> None:
+    """One run's part of ``attack_bundle`` (policy ``k`` of ``results``), written into its
+    directory's copy ``tmp``: the attack tables, the metrics, tags and ``run.json``."""
+    metrics = _attack_tables(tmp, run, results, k, report.ATTACK_FILES)
     now = int(time.time() * 1000)
     step = int(info["counters"]["step"])
     m = run.table(METRICS)
@@ -664,12 +680,10 @@ def _write_run_attack(tmp: Path, run: BundledRun, results, k: int, env: str, alg
     tags = info["tags"]
     tags["eval_protocols"] = ",".join(sorted(_paper_protocols(tags) | {"attack"}))
     tags["evaluated"] = "true"
-    tags[ATTACK_TAG] = attack_tag(attack, env, metrics)
+    tags[ATTACK_TAG] = attack_tag(attack, run.env, metrics)
     tags[ATTACKED_TOGETHER_TAG] = together
     info["eval_summary"] = {**(info.get("eval_summary") or {}), "attack": metrics}
-    info["attacked_in_bundle"] = {
-        "at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "commit": head or "unknown", "dirty": bool(dirty)}
+    info["attacked_in_bundle"] = commit.stamp()
     write_run_info(tmp, info)
 
 
@@ -688,7 +702,7 @@ def attack_family_bundle(bundle: str | Path, *, envs: Sequence[str] | None = Non
     root = Path(bundle)
     study = read_manifest(root)["study"]
     runs = _selected(root, envs, algos, None)
-    head, dirty = git_commit()
+    commit = _Commit.now()
     out = {"updated": [], "skipped": []}
     groups: dict[tuple[str, str], dict[int, BundledRun]] = {}
     for run in runs:
@@ -724,8 +738,7 @@ def attack_family_bundle(bundle: str | Path, *, envs: Sequence[str] | None = Non
                     print(f"family {env}/{algo} seeds {together} bound {bound:g} N: "
                           f"{time.time() - t0:.0f} s", flush=True)
             for k, (run, (_, info)) in enumerate(zip(group, loaded)):
-                _write_family(run, info, results, k, env, algo, head, dirty, write_attack,
-                              ATTACK_TAG)
+                _write_family(run, info, results, k, commit)
                 out["updated"].append(run.name)
     write_manifest(root, study)
     return out
@@ -766,7 +779,7 @@ def attack_seeds_bundle(bundle: str | Path, *, env: str, bound: float,
         together = run.info["tags"].get(ATTACKED_TOGETHER_TAG) or str(run.seed)
         batches.setdefault((run.algo, together), []).append(run)
     sweep_temporaries(root)
-    head, dirty = git_commit()
+    commit = _Commit.now()
     for (algo, together), found in batches.items():
         by_seed = {r.seed: r for r in found}
         seeds = [int(x) for x in together.split(",")]
@@ -783,11 +796,9 @@ def attack_seeds_bundle(bundle: str | Path, *, env: str, bound: float,
         fresh = attack_results(actors, env, [bound], settings, progress=progress)[0]
         for k, (run, (_, info)) in enumerate(zip(group, loaded)):
             results = _with_seeds(run, fresh, k, bound, len(group))
-            _write_family(run, info, results, k=0, env=env, algo=algo, head=head, dirty=dirty,
-                          write_attack=write_attack, attack_tag_key=ATTACK_TAG,
-                          stems=report.ATTACK_FILES,
-                          stamp=("seeds_in_bundle", {"bound": float(bound),
-                                                     "attacker_seeds": new}))
+            _write_family(run, info, results, 0, commit, stems=report.ATTACK_FILES,
+                          record=("seeds_in_bundle", {"bound": float(bound),
+                                                      "attacker_seeds": new}))
             out["updated"].append(run.name)
         forget_attack_results(actors, env, [bound], settings)
     write_manifest(root, study)
@@ -838,25 +849,24 @@ def published_rows_first(episodes: pd.DataFrame) -> pd.DataFrame:
     return pd.concat([episodes[base], episodes[~base]], ignore_index=True)
 
 
-def _write_family(run: BundledRun, info: dict, results, k: int, env: str, algo: str,
-                  head, dirty, write_attack, attack_tag_key: str,
+def _write_family(run: BundledRun, info: dict, results, k: int, commit: _Commit,
                   stems: Sequence[str] = ("attack", "attack_episodes"),
-                  stamp: tuple[str, dict] = ("family_in_bundle", {})) -> None:
-    """One run's part of ``attack_family_bundle`` (and ``attack_seeds_bundle``): its attack
-    tables ``stems`` and metrics, swapped in as a whole directory (a kill leaves the old one
-    or the new one); ``stamp``: the ``run.json`` key that says what was done, and more it
-    records."""
+                  record: tuple[str, dict] = ("family_in_bundle", {})) -> None:
+    """One run's part of ``attack_family_bundle`` (and ``attack_seeds_bundle``): policy
+    ``k``'s attack tables ``stems`` of ``results`` and its metrics, swapped in as a whole
+    directory (a kill leaves the old one or the new one); ``record``: the ``run.json`` key
+    that says what was done, and what else it records."""
     with rewritten(run.path) as tmp:
-        metrics = _attack_tables(tmp, results, k, env, f"{algo} seed {run.seed}",
-                                 write_attack, stems, reorder=published_rows_first)
-        _family_metrics_and_tags(tmp, run, info, metrics, head, dirty, attack_tag_key, stamp)
+        metrics = _attack_tables(tmp, run, results, k, stems, reorder=published_rows_first)
+        _family_metrics_and_tags(tmp, run, info, metrics, commit.stamp(**record[1]),
+                                 record[0])
 
 
-def _family_metrics_and_tags(tmp: Path, run: BundledRun, info: dict, metrics: dict, head,
-                             dirty, attack_tag_key: str,
-                             stamp: tuple[str, dict] = ("family_in_bundle", {})) -> None:
+def _family_metrics_and_tags(tmp: Path, run: BundledRun, info: dict, metrics: dict,
+                             stamp: dict, key: str) -> None:
     """The family's metrics (a value as published keeps its row), the attack tag's results
-    stamp and ``run.json``, written into the run directory's copy ``tmp``."""
+    stamp and ``run.json`` with ``stamp`` under ``key``, written into the run directory's
+    copy ``tmp``."""
     m = run.table(METRICS)
     last = (m[m["key"].isin(list(metrics))].sort_values(["step", "timestamp"])
             .groupby("key")["value"].last())
@@ -871,22 +881,21 @@ def _family_metrics_and_tags(tmp: Path, run: BundledRun, info: dict, metrics: di
         m = m.sort_values(["key", "step", "timestamp"], kind="stable").reset_index(drop=True)
         m.to_parquet(tmp / METRICS, **METRIC_PARQUET)
     tags = info["tags"]
-    old = tags.get(attack_tag_key) or ""
-    tags[attack_tag_key] = (old.rsplit("; results ", 1)[0] + "; results "
-                            + attack_stamp(metrics))
+    old = tags.get(ATTACK_TAG) or ""
+    tags[ATTACK_TAG] = old.rsplit("; results ", 1)[0] + "; results " + attack_stamp(metrics)
     info["eval_summary"] = {**(info.get("eval_summary") or {}), "attack": metrics}
-    key, more = stamp
-    info[key] = {**more, "at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                 "commit": head or "unknown", "dirty": bool(dirty)}
+    info[key] = stamp
     write_run_info(tmp, info)
 
 
-def _attack_tables(tmp: Path, results, k: int, env: str, label: str, write_attack,
-                   stems: Sequence[str], reorder=None) -> dict:
-    """Run ``k``'s attack tables of ``results`` into ``tmp`` as parquet (through CSV, as a
-    store run's files are; ``reorder`` applied to the episodes); its attack metrics."""
+def _attack_tables(tmp: Path, run: BundledRun, results, k: int, stems: Sequence[str],
+                   reorder=None) -> dict:
+    """Policy ``k``'s attack tables of ``results`` (``run``'s) into ``tmp`` as parquet
+    (through CSV, as a store run's files are; ``reorder`` applied to the episodes); its
+    attack metrics."""
     with tempfile.TemporaryDirectory() as ev:
-        _, metrics = write_attack(results, k, env, out_dir=Path(ev), label=label)
+        _, metrics = write_attack(results, k, run.env, out_dir=Path(ev),
+                                  label=f"{run.algo} seed {run.seed}")
         for stem in stems:
             frame = report.read_table(Path(ev) / f"{stem}.csv")
             if reorder is not None and stem == "attack_episodes":
