@@ -70,7 +70,7 @@ from .grids import GAMMA
 from .physics import has_kernel, make_physics
 from .rollout import discounted_cost
 from .sampling import check_seed, episode_draws, episode_rng
-from .attack_family import WORST, FamilyForces, family_conditions, with_worst
+from .attack_family import FamilyForces, family_conditions, with_worst
 
 #: The conditions every attack result has; the task's family members (``TaskSpec.family``)
 #: and ``worst`` come after them.
@@ -351,7 +351,7 @@ def _attack(task, user_nets, obs_dim: int, bound: float, s: AttackSettings, prog
         {"instance": i, "policy": i // S, "attacker_seed": s.attacker_seeds[i % S],
          "episode": k, "step": at, "cost": c}
         for i, k, at, c in curve])
-    episodes = _evaluate(task, user_nets, users_stack, learner.actor, n, S, bound, s,
+    episodes = _evaluate(task, user_nets, users_stack, learner.actor, bound, s,
                          physics_threads)
     return AttackResult(task.name, bound, episodes, train_curve, attacker=learner.actor)
 
@@ -518,10 +518,13 @@ EVAL_ROWS = 1024
 GYM_ROWS = 64
 
 
-def _evaluate(task, user_nets, users_stack: _Stack, actor: _Stack, n: int, S: int,
-              bound: float, s: AttackSettings, physics_threads: int | None) -> pd.DataFrame:
+def _evaluate(task, user_nets, users_stack: _Stack, actor: _Stack, bound: float,
+              s: AttackSettings, physics_threads: int | None) -> pd.DataFrame:
     """The three conditions on the same reset seeds: nominal and random once per policy
-    (they do not depend on the attacker), the attacker once per instance."""
+    (they do not depend on the attacker), the attacker once per instance (``users_stack``
+    and ``actor``: instance i is policy i // S against attacker seed i % S)."""
+    S = len(s.attacker_seeds)
+    n = len(user_nets) * S
     reset_seeds, _, _ = episode_draws(s.seed, s.episodes)
     T, d = task.max_episode_steps, task.force_dim
     # per-step random forces of episode e: from its own generator, the same for every policy
