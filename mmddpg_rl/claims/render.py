@@ -54,7 +54,7 @@ def _preamble_lines(res: ClaimsResult, conf: str) -> list[str]:
     Monte Carlo error, the versions behind them."""
     return [f"# The paper's claims, checked: study `{res.study}`", "",
             f"From the results bundle `{res.bundle}` by `python recipes/claims.py "
-            f"bundle={res.bundle}` (mmddpg_rl/claims.py). Costs are discounted costs: lower "
+            f"bundle={res.bundle}` (mmddpg_rl/claims/). Costs are discounted costs: lower "
             f"is better. Every value has a {conf} bootstrap CI over training seeds "
             f"({res.boot.reps} replicates, seed {res.boot.seed}; seeds resampled jointly "
             "across configurations, each algorithm's independently). Error bar: mean over "

@@ -31,7 +31,7 @@ MIN_SEEDS = 3
 
 #: The rule in words (CLAIMS.md's "Verdict rule"). The path it names is the one published
 #: with the study's CLAIMS.md, which regenerates byte for byte.
-RULE = f"""Fixed in `mmddpg_rl/claims.py` before the full study's numbers were seen:
+RULE = f"""Fixed in `mmddpg_rl/claims/rule.py` before the full study's numbers were seen:
 
 - a comparison "A has a lower cost than B" **holds** when the CI of the difference of means
   (A − B) lies below 0 *and* the CI of P(cost_A < cost_B) lies above ½; it is
