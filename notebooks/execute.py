@@ -2,7 +2,8 @@
 bundle (results/paper), its report files in outputs/study_report/.
 
 `.venv/bin/python notebooks/execute.py` after the published results change
-(tests/test_notebook_outputs.py says when the committed outputs are stale)."""
+(tests/test_notebook_outputs.py says when the committed outputs are stale), in a venv with
+the notebook extra (`make notebook` installs it; without ipywidgets it stops first)."""
 
 import os
 from pathlib import Path
@@ -14,6 +15,15 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 
 if __name__ == "__main__":
+    import importlib.util
+    import sys
+
+    if importlib.util.find_spec("ipywidgets") is None:
+        # without it tqdm (and Ray, where installed) print warnings into the committed
+        # outputs, which tests/test_notebook_outputs.py refuses
+        sys.exit("error: ipywidgets is not installed, so the committed outputs would carry "
+                 "tqdm's 'IProgress not found' warning: pip install -e '.[notebook]' "
+                 "(what `make notebook` installs), then run this again")
     for name in ("MMDDPG_BUNDLE", "MMDDPG_TRACKING_URI", "MMDDPG_STUDY",
                  "MMDDPG_BOOTSTRAP_REPS"):
         os.environ.pop(name, None)  # the published study, at the published replicates

@@ -42,3 +42,21 @@ def test_the_notebook_is_committed_with_small_outputs_of_the_published_study():
     assert _verdicts(text[text.index(head):]) == _verdicts(published), \
         "stale outputs: run .venv/bin/python notebooks/execute.py"
     assert "/work/" not in json.dumps(nb) and "/tmp/" not in json.dumps(nb)
+
+
+def test_executing_the_notebook_without_ipywidgets_is_refused_before_any_work():
+    """notebooks/execute.py rewrites the committed notebook: in an environment without the
+    notebook extra its outputs would carry tqdm's warning, so it stops first, in one line."""
+    import subprocess
+    import sys
+
+    before = PATH.read_bytes()
+    hide = ("import importlib.util as u; f = u.find_spec; "
+            "u.find_spec = lambda n, *a: None if n == 'ipywidgets' else f(n, *a); "
+            f"import runpy; runpy.run_path({str(ROOT / 'notebooks' / 'execute.py')!r}, "
+            "run_name='__main__')")
+    proc = subprocess.run([sys.executable, "-c", hide], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 1 and "ipywidgets is not installed" in proc.stderr, proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert PATH.read_bytes() == before
