@@ -316,8 +316,8 @@ def _count_moves(change: dict, name: str, move: np.ndarray) -> int:
     change["runs"].append(name)
     change["episodes"] += len(move)
     change["episodes_moved"] += moved
-    return moved
     change["max_abs_move"] = max(change["max_abs_move"], float(move.max()))
+    return moved
 
 
 def _reevaluated_entry(bundle: str | Path, env: str, protocols: Sequence[str], changes: dict,

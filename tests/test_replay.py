@@ -96,3 +96,13 @@ def test_a_table_not_of_the_seeding_scheme_is_refused(tmp_path):
     with pytest.raises(ConfigError, match="reset_seed.*seeding scheme"):
         rp.replay(root, "reacher", "ddpg", 0, "disturbance", [0, 1])
     assert rp.replay(root, "reacher", "ddpg", 0, "disturbance", [0, 2])["replayed"].notna().all()
+
+
+def test_a_reevaluated_runs_moves_are_counted_whole():
+    """Each run played again adds its episodes, those that moved by more than 1e-6 and its
+    largest move to its protocol's entry of reevaluated.json."""
+    change = {"runs": [], "episodes": 0, "episodes_moved": 0, "max_abs_move": 0.0}
+    assert rp._count_moves(change, "pusher/ddpg/seed0", np.array([0.0, 2e-6, 0.5])) == 2
+    assert rp._count_moves(change, "pusher/ddpg/seed1", np.array([1e-7, 0.25])) == 1
+    assert change == {"runs": ["pusher/ddpg/seed0", "pusher/ddpg/seed1"], "episodes": 5,
+                      "episodes_moved": 3, "max_abs_move": 0.5}
