@@ -34,7 +34,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 import torch
 from mlflow.entities import Metric, Param
@@ -55,7 +54,7 @@ from .tracking import tracking_uri as default_tracking_uri
 from .envs import make_env, task_spec
 from .errors import ConfigError, bad_value
 from .evaluation import PROTOCOLS, calibration_costs
-from .evaluation.attack import CONDITIONS, AttackResult, add_family
+from .evaluation.attack import CONDITIONS, AttackResult, add_family, check_same_nominal
 from .evaluation.attack_family import WORST, family_conditions, with_worst
 from .files import remove, swap_in, temporary_name
 from .progress import Progress
@@ -703,44 +702,55 @@ def attack_family_bundle(bundle: str | Path, *, envs: Sequence[str] | None = Non
     study = read_manifest(root)["study"]
     runs = _selected(root, envs, algos, None)
     commit = _Commit.now()
-    out = {"updated": [], "skipped": []}
-    groups: dict[tuple[str, str], dict[int, BundledRun]] = {}
-    for run in runs:
-        if "attack.parquet" not in run.files:
-            out["skipped"].append(run.name)
-        else:
-            groups.setdefault((run.env, run.algo), {})[run.seed] = run
+    attacked = [run for run in runs if "attack.parquet" in run.files]
+    out = {"updated": [], "skipped": [run.name for run in runs
+                                      if "attack.parquet" not in run.files]}
+    batches = _attacked_batches(attacked)  # a batch not whole is refused before any work
     sweep_temporaries(root)
-    for (env, algo), by_seed in groups.items():
+    for env, algo, together, group in batches:
+        loaded = [_actor_in(run) for run in group]
+        episodes = pd.concat([run.table("attack_episodes.parquet").assign(policy=k)
+                              for k, run in enumerate(group)], ignore_index=True)
+        episodes = episodes[episodes["condition"].isin(CONDITIONS)]
+        results = []
+        for bound in sorted(episodes["bound"].unique()):
+            t0 = time.time()
+            base = AttackResult(env, float(bound), episodes[episodes["bound"] == bound]
+                                .drop(columns=["bound"]).reset_index(drop=True),
+                                pd.DataFrame(columns=["instance", "policy"]))
+            results.append(add_family(base, [a for a, _ in loaded]))
+            if progress:
+                print(f"family {env}/{algo} seeds {together} bound {bound:g} N: "
+                      f"{time.time() - t0:.0f} s", flush=True)
+        for k, (run, (_, info)) in enumerate(zip(group, loaded)):
+            _write_family(run, info, results, k, commit)
+            out["updated"].append(run.name)
+    write_manifest(root, study)
+    return out
+
+
+def _attacked_batches(runs: Sequence[BundledRun]
+                      ) -> list[tuple[str, str, str, list[BundledRun]]]:
+    """Attacked ``runs`` as the batches they were attacked in: ``(env, algo, together,
+    runs)`` in ``attacked_together``'s seed order (an attack instance's randomness depends
+    on its batch, so a batch is played again whole). A batch with a seed not among ``runs``
+    is refused in one line."""
+    by_seed: dict[tuple[str, str], dict[int, BundledRun]] = {}
+    for run in runs:
+        by_seed.setdefault((run.env, run.algo), {})[run.seed] = run
+    out = []
+    for (env, algo), found in by_seed.items():
         batches: dict[str, list[int]] = {}
-        for seed, run in by_seed.items():
+        for seed, run in found.items():
             together = run.info["tags"].get(ATTACKED_TOGETHER_TAG) or str(seed)
             batches.setdefault(together, [int(x) for x in together.split(",")])
         for together, seeds in batches.items():
-            absent = [x for x in seeds if x not in by_seed]
+            absent = [x for x in seeds if x not in found]
             if absent:
-                raise bad_value(f"runs/{env}/{algo}", f"seeds {sorted(by_seed)}",
+                raise bad_value(f"runs/{env}/{algo}", f"seeds {sorted(found)}",
                                 f"every seed attacked together with them ({together}; "
                                 f"lacking {absent}): the batch is played again as attacked")
-            group = [by_seed[x] for x in seeds]
-            loaded = [_actor_in(run) for run in group]
-            episodes = pd.concat([run.table("attack_episodes.parquet").assign(policy=k)
-                                  for k, run in enumerate(group)], ignore_index=True)
-            episodes = episodes[episodes["condition"].isin(CONDITIONS)]
-            results = []
-            for bound in sorted(episodes["bound"].unique()):
-                t0 = time.time()
-                base = AttackResult(env, float(bound), episodes[episodes["bound"] == bound]
-                                    .drop(columns=["bound"]).reset_index(drop=True),
-                                    pd.DataFrame(columns=["instance", "policy"]))
-                results.append(add_family(base, [a for a, _ in loaded]))
-                if progress:
-                    print(f"family {env}/{algo} seeds {together} bound {bound:g} N: "
-                          f"{time.time() - t0:.0f} s", flush=True)
-            for k, (run, (_, info)) in enumerate(zip(group, loaded)):
-                _write_family(run, info, results, k, commit)
-                out["updated"].append(run.name)
-    write_manifest(root, study)
+            out.append((env, algo, together, [found[x] for x in seeds]))
     return out
 
 
@@ -765,7 +775,7 @@ def attack_seeds_bundle(bundle: str | Path, *, env: str, bound: float,
         raise bad_value("attacker_seeds", list(attacker_seeds), "a non-empty list of "
                         "distinct seeds")
     out: dict[str, list[str]] = {"updated": [], "skipped": []}
-    batches: dict[tuple[str, str], list[BundledRun]] = {}
+    attacked = []
     for run in _selected(root, [env], algos, None):
         e = run.table("attack_episodes.parquet") if "attack.parquet" in run.files else None
         if e is None or not (e["bound"] == bound).any():
@@ -776,18 +786,11 @@ def attack_seeds_bundle(bundle: str | Path, *, env: str, bound: float,
         if set(have) & set(new):
             raise bad_value("attacker_seeds", new, f"seeds {run.name} was not attacked with "
                             f"at {bound:g} N (it has {have})")
-        together = run.info["tags"].get(ATTACKED_TOGETHER_TAG) or str(run.seed)
-        batches.setdefault((run.algo, together), []).append(run)
+        attacked.append(run)
+    batches = _attacked_batches(attacked)  # a batch not whole is refused before any work
     sweep_temporaries(root)
     commit = _Commit.now()
-    for (algo, together), found in batches.items():
-        by_seed = {r.seed: r for r in found}
-        seeds = [int(x) for x in together.split(",")]
-        if sorted(by_seed) != sorted(seeds):
-            raise bad_value(f"runs/{env}/{algo}", f"seeds {sorted(by_seed)}",
-                            f"every seed attacked together with them ({together}): the "
-                            "batch is attacked again as it was attacked")
-        group = [by_seed[x] for x in seeds]
+    for _, algo, _, group in batches:
         node = attack_node(group[0].info["tags"].get(ATTACK_TAG))
         node.pop("bounds")
         _, settings = attack_settings({**node, "attacker_seeds": new}, 0)
@@ -815,11 +818,8 @@ def _with_seeds(run: BundledRun, fresh: AttackResult, k: int, bound: float, P: i
     task = task_spec(run.env)
     mine = fresh.episodes[fresh.episodes["policy"] == k].drop(columns=["policy", "worst_of"])
     nominal = episodes[(episodes["bound"] == bound) & (episodes["condition"] == "nominal")]
-    replayed = mine[mine["condition"] == "nominal"]
-    if not np.allclose(replayed["cost"].to_numpy(), nominal["cost"].to_numpy(),
-                       rtol=0, atol=1e-9):
-        raise bad_value(run.name, f"<attack at {bound:g} N>", "the nominal costs it plays "
-                        "now equal to the published ones (another install or policy?)")
+    check_same_nominal(mine.loc[mine["condition"] == "nominal", "cost"], nominal["cost"],
+                       run.name, f"<attack of {run.env} at {bound:g} N>")
     results = []
     for b in sorted(episodes["bound"].unique()):
         e = episodes[(episodes["bound"] == b) & (episodes["condition"] != WORST)]

@@ -557,3 +557,19 @@ def test_report_and_claims_with_the_attack_from_bundle_store_and_import(attacked
     assert claim.verdict == "not resolved at 2 seeds"  # fewer than claims.MIN_SEEDS
     assert "## A reacher: reacher, worst-case attacker: MMDDPG's cost rises least" \
         in claims.markdown(res)
+
+
+def test_attacked_runs_are_played_again_as_the_batches_they_were_attacked_in():
+    """The bundle's attack actions (the family, more attacker seeds) take each batch whole,
+    in its attack order; a batch with a seed not selected is refused in one line."""
+    from types import SimpleNamespace
+
+    def run(seed, together):
+        return SimpleNamespace(env="reacher", algo="ddpg", seed=seed,
+                               info={"tags": {"attacked_together": together}})
+
+    a, b, c = run(0, "0,1"), run(1, "0,1"), run(2, "2")
+    assert bd._attacked_batches([c, b, a]) == [("reacher", "ddpg", "2", [c]),
+                                               ("reacher", "ddpg", "0,1", [a, b])]
+    with pytest.raises(ConfigError, match=r"runs/reacher/ddpg.*\(0,1; lacking \[1\]\)"):
+        bd._attacked_batches([a, c])

@@ -602,16 +602,27 @@ def add_family(result: AttackResult, users, *, episodes: int | None = None, seed
                         f"of seed {seed}")
     nominal = _play(task, policies, P, lambda o, eps, t, physics: np.zeros(
         (P * len(eps), task.force_dim)), reset_seeds, physics_threads)
-    published = got["cost"].to_numpy().reshape(P, n_eps)
-    if not np.allclose(nominal, published, rtol=0, atol=1e-9):
-        worst = float(np.abs(nominal - published).max())
-        raise bad_value("result", f"<attack of {task.name} at {result.bound:g} N>",
-                        f"the nominal costs these policies play now (they differ by up to "
-                        f"{worst:.3g}: other policies, their order, or another install)")
+    check_same_nominal(nominal, got["cost"].to_numpy().reshape(P, n_eps), "result",
+                       f"<attack of {task.name} at {result.bound:g} N>")
     family = _family_episodes(task, policies, result.bound, reset_seeds, physics_threads)
     episodes_ = with_worst(pd.concat([base, family], ignore_index=True),
                            family_conditions(task))
     return replace(result, episodes=episodes_)
+
+
+def check_same_nominal(played, published, key: str, shown: str) -> None:
+    """Nominal costs played again for an attack that joins a published one (the family, more
+    attacker seeds) equal the published ones to 1e-9: the same policies, in the same order,
+    on the same episodes and install. Otherwise one line saying how far apart they are."""
+    played = np.asarray(played, dtype=np.float64)
+    published = np.asarray(published, dtype=np.float64)
+    if played.shape == published.shape and np.allclose(played, published, rtol=0, atol=1e-9):
+        return
+    apart = (f"they differ by up to {float(np.abs(played - published).max()):.3g}"
+             if played.shape == published.shape else
+             f"{played.size} costs against {published.size}")
+    raise bad_value(key, shown, f"the nominal costs these policies play now ({apart}: other "
+                    "policies, their order, or another install)")
 
 
 def _play(task, users: _Stack, k: int, force, reset_seeds: np.ndarray,
