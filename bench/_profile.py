@@ -116,7 +116,7 @@ def install(timers: Timers) -> None:
 
     import mmddpg_rl.objectives as objectives
     from mmddpg_rl.algorithms import Parts
-    from mmddpg_rl.envs import DisturbedMujocoEnv, ForceDisturbance
+    from mmddpg_rl.envs import MujocoBatchEnv, TwoPlayerForce
     from mmddpg_rl.exploration import PlayerOUNoise
     from mmddpg_rl.models import ScaledTanh
     from mmddpg_rl.objectives.common import CostLoss
@@ -128,9 +128,10 @@ def install(timers: Timers) -> None:
     p(TensorDictSequential, "forward", "policy")
     p(PlayerOUNoise, "forward", "OU noise")
     p(EnvBase, "step_and_maybe_reset", "env.step_and_maybe_reset")
-    p(DisturbedMujocoEnv, "_step", "DisturbedMujocoEnv._step")
-    p(DisturbedMujocoEnv, "_reset", "DisturbedMujocoEnv._reset")
-    p(ForceDisturbance, "step", "gym physics step")
+    p(MujocoBatchEnv, "_step", "MujocoBatchEnv._step")
+    p(MujocoBatchEnv, "_reset", "MujocoBatchEnv._reset")
+    p(TwoPlayerForce, "_inv_call", "TwoPlayerForce")
+    p(TwoPlayerForce, "_step", "TwoPlayerForce")
     p(TensorDictReplayBuffer, "extend", "replay extend")
     p(TensorDictReplayBuffer, "sample", "replay sample")
     for cls in {obj for obj in vars(objectives).values() if isinstance(obj, type)}:
@@ -235,9 +236,9 @@ def _in_loss(p) -> bool:
 
 
 GROUPS = [  # (group, predicate on the call path)
-    ("env: gym physics step (MuJoCo + gymnasium)", lambda p: p[-1] == "gym physics step"),
-    ("env: DisturbedMujocoEnv._step/_reset (TensorDict assembly)",
-     lambda p: p[-1].startswith("DisturbedMujocoEnv")),
+    ("env: MujocoBatchEnv._step/_reset (MuJoCo + gymnasium, TensorDict assembly)",
+     lambda p: p[-1].startswith("MujocoBatchEnv")),
+    ("env: TwoPlayerForce (force write, cost keys)", lambda p: p[-1] == "TwoPlayerForce"),
     ("env: TorchRL step_and_maybe_reset (specs, InitTracker, step_mdp)",
      lambda p: p[-1] == "env.step_and_maybe_reset"),
     ("collector: policy networks (MLP + ScaledTanh)",

@@ -1,5 +1,6 @@
-"""Env steps/s of the transform path (``make_transform_env``: TorchRL ``GymEnv`` +
-``TwoPlayerForce``) against ``DisturbedMujocoEnv`` (``make_env``), one env, random actions.
+"""Env steps/s of the two-player channel (``TwoPlayerForce``) over TorchRL's ``GymWrapper``
+(``make_transform_env``) and over the project's ``MujocoBatchEnv`` (``make_env``, what
+training runs on), one env, random actions.
 
     python bench/transform_speed.py                       # Reacher, ~1 min on 2 cores
     python bench/transform_speed.py --env pusher --steps 5000 --repeats 5
@@ -77,8 +78,8 @@ def main(argv=None) -> None:
     torch.set_num_threads(1)
     task = task_spec(args.env)
     user, force = draws(task, args.steps)
-    envs = {"DisturbedMujocoEnv (make_env)": make_env(task, seed=0),
-            "transform (make_transform_env)": make_transform_env(task, seed=0)}
+    envs = {"TwoPlayerForce over MujocoBatchEnv (make_env)": make_env(task, seed=0),
+            "TwoPlayerForce over GymWrapper (make_transform_env)": make_transform_env(task, seed=0)}
     # the paths take turns within each repeat, so a change of load hits both alike
     fns = {name: (collector_loop(env, user, force), rollout(env, args.steps))
            for name, env in envs.items()}

@@ -574,7 +574,7 @@ def _record(s: _Session, step: TensorDictBase, learning_starts: int) -> list[boo
 
 def _aligner(collector, k: int):
     """A seed batch's episodes end together only on tasks that never terminate; elsewhere a
-    due checkpoint truncates all of them at the next step (``envs.DisturbedMujocoEnv``):
+    due checkpoint truncates all of them at the next step (``envs.MujocoBatchEnv``):
     the env's ``truncate_at_next_step``, or None where nothing needs aligning."""
     base_env = getattr(collector.env, "base_env", collector.env)
     if k > 1 and getattr(getattr(base_env, "task", None), "terminates", False):

@@ -23,9 +23,10 @@ from mmddpg_rl.envs import (
     ADVERSARY_ACTION,
     TASKS,
     USER_ACTION,
-    DisturbedMujocoEnv,
     ForceDisturbance,
     ForceSite,
+    MujocoBatchEnv,
+    find_two_player,
     make_env,
     make_gym_env,
     task_spec,
@@ -62,12 +63,29 @@ NAMES = sorted(EXPECTED)
 
 
 # ---------------------------------------------------------------------------- helpers
-def base(env) -> DisturbedMujocoEnv:
+def base(env) -> MujocoBatchEnv:
     return getattr(env, "base_env", env)
 
 
-def gym_of(env, i: int = 0) -> ForceDisturbance:
-    return base(env).gym_envs[i]
+class Instance(NamedTuple):
+    """Instance i of a ``make_env`` env as the two-player channel drives it."""
+
+    unwrapped: object  # the bare Gymnasium MuJoCo env (.model, .data)
+    body_id: int
+    force_dim: int
+    gear_scale: float
+    damping_scale: float
+
+
+def gym_of(env, i: int = 0) -> Instance:
+    channel = find_two_player(env)
+    writer, scales = channel._mujoco().writers[i], channel.mismatches[i].scales
+    return Instance(channel.gym_envs[i], int(writer.body_ids[0]), writer.force_dim,
+                    scales["gear_scale"], scales["damping_scale"])
+
+
+def set_mismatch(env, *args, **kwargs) -> None:
+    find_two_player(env).set_mismatch(*args, **kwargs)
 
 
 def arm_joint_names(model, name: str) -> list[str]:
@@ -119,7 +137,7 @@ def run_env(env, user, force=None, *, td=None) -> Run:
             td.set(ADVERSARY_ACTION, torch.as_tensor(force[t]))
         td = env.step(td)
         outs.append(td.get("next").clone())
-        qpos.append(np.stack([g.unwrapped.data.qpos.copy() for g in base(env).gym_envs]))
+        qpos.append(np.stack([g.data.qpos.copy() for g in base(env).gym_envs]))
         td = step_mdp(
             td,
             reward_keys=env.reward_keys,
@@ -388,16 +406,16 @@ def test_mismatch_scales_gear_and_arm_damping_only_from_nominal(name):
         np.testing.assert_allclose(model.dof_damping[arm], nominal_damp[arm] * damp)
         np.testing.assert_array_equal(model.dof_damping[other], nominal_damp[other])
 
-    env.set_mismatch(2.0, 3.0)
+    set_mismatch(env, 2.0, 3.0)
     check(2.0, 3.0)
-    env.set_mismatch(2.0, 3.0)  # not compounded
+    set_mismatch(env, 2.0, 3.0)  # not compounded
     check(2.0, 3.0)
-    env.set_mismatch(0.5, 0.2)
+    set_mismatch(env, 0.5, 0.2)
     check(0.5, 0.2)
-    env.set_mismatch(1.0, 1.0)
+    set_mismatch(env, 1.0, 1.0)
     check(1.0, 1.0)
     env.reset()  # a reset does not undo or re-apply the scales
-    env.set_mismatch(1.5, 5.0)
+    set_mismatch(env, 1.5, 5.0)
     env.reset()
     check(1.5, 5.0)
     env.close()
@@ -428,7 +446,7 @@ def test_make_env_applies_mismatch_and_it_changes_dynamics(name):
 def test_per_instance_mismatch_in_batched_env(name):
     gears, damps = [1.0, 1.5, 0.8], [0.2, 1.0, 5.0]
     env = make_env(name, num_envs=3)
-    env.set_mismatch(gears, damps)
+    set_mismatch(env, gears, damps)
     nominal = gym.make(EXPECTED[name]["gym_id"]).unwrapped.model
     for i, (gs, ds) in enumerate(zip(gears, damps)):
         g = gym_of(env, i)
@@ -499,7 +517,7 @@ def test_non_positive_scale_is_config_error(kwargs):
         make_env("reacher", **kwargs)
     env = make_env("pusher", num_envs=2)
     with pytest.raises(ConfigError, match=key):
-        env.set_mismatch(**kwargs)
+        set_mismatch(env, **kwargs)
     with pytest.raises(ConfigError, match=key):
         make_gym_env(task_spec("reacher"), **kwargs)
 
@@ -507,7 +525,7 @@ def test_non_positive_scale_is_config_error(kwargs):
 def test_wrong_length_per_instance_scales_is_config_error():
     env = make_env("reacher", num_envs=3)
     with pytest.raises(ConfigError, match="gear_scale"):
-        env.set_mismatch([1.0, 2.0], 1.0)
+        set_mismatch(env, [1.0, 2.0], 1.0)
 
 
 # ---------------------------------------------------------------------------- batching and seeds

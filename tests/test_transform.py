@@ -1,5 +1,5 @@
 """The two-player channel as a TorchRL transform (``envs/transform.py``) over TorchRL's own
-``GymEnv``, against the project's ``DisturbedMujocoEnv`` (``make_env``) and the MuJoCo model.
+``GymEnv``, against the project's lockstep ``MujocoBatchEnv`` (``make_env``) and the MuJoCo model.
 
 Same seed, same user actions and forces: the two paths must give the same observations,
 rewards, costs and done flags bit for bit (Reacher, Pusher, and Hopper's early termination);
@@ -158,6 +158,44 @@ def test_hopper_falls_terminated_not_truncated_on_both_paths():
     assert ends and ends[0] < 60 < task.max_episode_steps  # it fell, long before the limit
     assert s["terminated"][ends[0]].item() and not s["truncated"].any()
     assert len(resets) == len(ends) + 1  # and both paths went on after the reset alike
+
+
+@pytest.mark.parametrize("name", ["pusher", "halfcheetah"])
+def test_a_batch_of_instances_is_its_lone_envs_side_by_side(name):
+    """Training's env (``make_env``: the channel over the lockstep ``MujocoBatchEnv``) with
+    K instances and per-instance seeds, forces and mismatch: row k is the lone
+    ``GymWrapper`` env of seed k, force row k and mismatch k, bit for bit."""
+    task = task_spec(name)
+    seeds, gears, masses = [4, 9, 2], [1.0, 1.3, 0.7], [1.0, 0.8, 1.5]
+    steps = 30
+    user, force = actions(task, steps * 3, seed=5, force_scale=2.0)
+    user = user.reshape(steps, 3, -1)
+    force = force.reshape(steps, 3, -1)
+    batch = make_env(task, seed=seeds, num_envs=3)
+    channel = find_two_player(batch)
+    channel.set_mismatch(gear_scale=gears, mass_scale=masses)
+    assert [m.scales["gear_scale"] for m in channel.mismatches] == gears
+    assert len({id(e.model) for e in channel.gym_envs}) == 3
+    td = batch.reset()
+    rows = []
+    for t in range(steps):
+        td.set(USER_ACTION, torch.as_tensor(user[t]))
+        td.set(ADVERSARY_ACTION, torch.as_tensor(force[t]))
+        td = batch.step(td)
+        rows.append(td["next"].select("observation", "reward", "cost", "disturbance_cost",
+                                      "terminated").clone())
+        td = step_mdp(td, reward_keys=batch.reward_keys, done_keys=batch.done_keys,
+                      action_keys=batch.action_keys)
+    rows = torch.stack(rows, 1)  # [3, steps]
+    for k in range(3):
+        lone = make_transform_env(task, seed=seeds[k], gear_scale=gears[k],
+                                  mass_scale=masses[k])
+        s, _ = play(lone, user[:, k], force[:, k])
+        for key in rows.keys():
+            assert torch.equal(rows[k][key], s[key][: steps]), (k, key)
+    with pytest.raises(ConfigError, match="gear_scale"):
+        channel.set_mismatch(gear_scale=[1.0, 2.0])  # 2 values for 3 instances: one line
+    assert [m.scales["gear_scale"] for m in channel.mismatches] == gears  # left as it was
 
 
 # ---------------------------------------------------------------------------- the force

@@ -5,12 +5,12 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import replace
 
-from torchrl.envs import EnvBase, InitTracker, TransformedEnv
+from torchrl.envs import Compose, EnvBase, InitTracker, TransformedEnv
 
 from ..errors import bad_value
 from .disturbance import ForceDisturbance, check_task, make_gym_env
 from .specs import TASKS, ForceSite, TaskSpec, task_from_config, task_spec
-from .torchrl_env import ADVERSARY_ACTION, USER_ACTION, DisturbedMujocoEnv
+from .torchrl_env import ADVERSARY_ACTION, USER_ACTION, MujocoBatchEnv
 from .transform import TwoPlayerForce, find_two_player, make_transform_env
 from omegaconf import OmegaConf
 from ..errors import ConfigError
@@ -19,9 +19,9 @@ __all__ = [
     "ADVERSARY_ACTION",
     "USER_ACTION",
     "TASKS",
-    "DisturbedMujocoEnv",
     "ForceDisturbance",
     "ForceSite",
+    "MujocoBatchEnv",
     "TaskSpec",
     "TwoPlayerForce",
     "check_env_config",
@@ -67,7 +67,10 @@ def make_env(
     device: str = "cpu",
 ) -> EnvBase:
     """The TorchRL env of task ``name`` (a name of :data:`TASKS`, or a :class:`TaskSpec`,
-    e.g. from :func:`task_from_config`).
+    e.g. from :func:`task_from_config`) that training runs on: the two-player channel
+    (:class:`TwoPlayerForce`, then ``InitTracker``) over ``num_envs`` MuJoCo instances in
+    lockstep (:class:`MujocoBatchEnv`). The mismatch is changed later through the channel:
+    ``find_two_player(env).set_mismatch(...)``.
 
     Keys: ``"observation"``, ``("user","action")``, ``("adversary","action")`` (a force in
     newtons, present unless ``adversary_force=False``), and per step ``("next","reward")``,
@@ -85,22 +88,19 @@ def make_env(
         task = replace(task, forces=(ForceSite(body, task.forces[0].axes),))
     if arm_joints is not None:
         task = replace(task, arm_joints=tuple(arm_joints))
-    if not isinstance(num_envs, int) or num_envs < 1:
+    if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs < 1:
         raise bad_value("num_envs", num_envs, "an integer >= 1")
-    env: EnvBase = DisturbedMujocoEnv(
-        task,
-        num_envs=num_envs,
-        gear_scale=gear_scale,
-        damping_scale=damping_scale,
-        mass_scale=mass_scale,
-        friction_scale=friction_scale,
-        adversary_force=adversary_force,
-        device=device,
-    )
-    if init_tracker:
-        env = TransformedEnv(env, InitTracker())
+    channel = TwoPlayerForce(task, adversary_force=adversary_force, gear_scale=gear_scale,
+                             damping_scale=damping_scale, mass_scale=mass_scale,
+                             friction_scale=friction_scale)
+    base = MujocoBatchEnv(task, num_envs=num_envs, device=device)
+    env = TransformedEnv(base, Compose(channel, *([InitTracker()] if init_tracker else [])))
+    try:
+        channel._mujoco()  # bodies and joints checked, the mismatch applied, now
+    except Exception:
+        env.close()
+        raise
     if isinstance(seed, Sequence):
-        base = env.base_env if isinstance(env, TransformedEnv) else env
         base.set_instance_seeds(seed)
     elif seed is not None:
         env.set_seed(seed)

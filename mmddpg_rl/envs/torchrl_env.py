@@ -1,8 +1,11 @@
-"""TorchRL env over one or many disturbed MuJoCo instances stepped in lockstep.
+"""TorchRL env over one or many MuJoCo instances stepped in lockstep: the base env the
+two-player channel (:class:`~mmddpg_rl.envs.transform.TwoPlayerForce`) sits on in training.
 
-One ``EnvBase`` owns ``num_envs`` Gymnasium instances and steps them in a plain loop, so the
-TorchRL bookkeeping (specs, TensorDict assembly) is paid once per step for the whole batch,
-not once per instance: the evaluation suite runs hundreds of episodes this way.
+One ``EnvBase`` owns ``num_envs`` bare Gymnasium MuJoCo instances and steps them in a plain
+loop, so the TorchRL bookkeeping (specs, TensorDict assembly) is paid once per step for the
+whole batch, not once per instance: a seed batch trains K instances this way, where
+``SerialEnv`` would pay TorchRL's step K times (docs/design.md, "Envs"). It knows nothing of
+forces, costs or mismatch; the transform adds them, as it does over TorchRL's ``GymEnv``.
 """
 
 from __future__ import annotations
@@ -16,39 +19,30 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from ..errors import bad_value
-from .disturbance import make_gym_env
+from .disturbance import make_mujoco_env
 from .specs import TaskSpec
 
 USER_ACTION = ("user", "action")
 ADVERSARY_ACTION = ("adversary", "action")
 
 
-class DisturbedMujocoEnv(EnvBase):
-    """Two-player MuJoCo task: the user drives the actuators, the adversary pushes a body.
+class MujocoBatchEnv(EnvBase):
+    """``num_envs`` instances of the task's bare MuJoCo env, one TorchRL env.
 
-    With ``adversary_force=False`` the env has no adversary channel (DDPG and the
-    action-robust baselines, whose adversary acts through the user's action instead).
+    Keys are a plain TorchRL env's: ``"observation"`` (float32), ``"action"``, and per step
+    ``("next","reward")`` and the done flags; an episode is truncated at
+    ``task.max_episode_steps`` and terminated where the task's env says so.
+    ``num_envs=1`` has batch size ``[]`` like any single TorchRL env.
     """
 
-    def __init__(
-        self,
-        task: TaskSpec,
-        *,
-        num_envs: int = 1,
-        gear_scale: float | Sequence[float] = 1.0,
-        damping_scale: float | Sequence[float] = 1.0,
-        mass_scale: float | Sequence[float] = 1.0,
-        friction_scale: float | Sequence[float] = 1.0,
-        adversary_force: bool = True,
-        device: str | torch.device = "cpu",
-    ):
+    def __init__(self, task: TaskSpec, *, num_envs: int = 1,
+                 device: str | torch.device = "cpu"):
         batch_size = torch.Size([num_envs]) if num_envs > 1 else torch.Size([])
         super().__init__(batch_size=batch_size, device=device)
         self.task = task
         self.num_envs = num_envs
-        self.adversary_force = adversary_force
-        self.gym_envs = [make_gym_env(task) for _ in range(num_envs)]
-        self.set_mismatch(gear_scale, damping_scale, mass_scale, friction_scale)
+        #: the bare Gymnasium MuJoCo envs (``.model`` / ``.data``), one per instance
+        self.gym_envs = [make_mujoco_env(task.gym_id) for _ in range(num_envs)]
         self._elapsed = np.zeros(num_envs, dtype=np.int64)
         self._obs = np.zeros((num_envs, self.gym_envs[0].observation_space.shape[0]), np.float32)
         self._rng_before_reset: list[dict | None] = [None] * num_envs
@@ -66,65 +60,20 @@ class DisturbedMujocoEnv(EnvBase):
         self.observation_spec = Composite(
             observation=Unbounded(bs + (obs_dim,), dtype=torch.float32), shape=bs
         )
-        action = {
-            "user": Composite(
-                action=Bounded(
-                    torch.as_tensor(space.low, dtype=torch.float32).expand(bs + space.shape),
-                    torch.as_tensor(space.high, dtype=torch.float32).expand(bs + space.shape),
-                    bs + space.shape,
-                    dtype=torch.float32,
-                ),
-                shape=bs,
-            )
-        }
-        if self.adversary_force:
-            # The bound is the *training* bound the adversary policy emits; the env itself
-            # applies whatever force it is given (evaluation goes far beyond it).
-            b = self.task.force_bound
-            action["adversary"] = Composite(
-                action=Bounded(-b, b, bs + (self.task.force_dim,), dtype=torch.float32),
-                shape=bs,
-            )
-        self.action_spec = Composite(action, shape=bs)
-        scalar = bs + (1,)
-        self.reward_spec = Composite(
-            reward=Unbounded(scalar, dtype=torch.float32),
-            cost=Unbounded(scalar, dtype=torch.float32),
-            disturbance_cost=Unbounded(scalar, dtype=torch.float32),
-            shape=bs,
+        self.action_spec = Bounded(
+            torch.as_tensor(space.low, dtype=torch.float32).expand(bs + space.shape),
+            torch.as_tensor(space.high, dtype=torch.float32).expand(bs + space.shape),
+            bs + space.shape,
+            dtype=torch.float32,
         )
+        scalar = bs + (1,)
+        self.reward_spec = Unbounded(scalar, dtype=torch.float32)
         self.done_spec = Composite(
             done=Categorical(2, scalar, dtype=torch.bool),
             terminated=Categorical(2, scalar, dtype=torch.bool),
             truncated=Categorical(2, scalar, dtype=torch.bool),
             shape=bs,
         )
-
-    # ------------------------------------------------------------------ mismatch
-    def set_mismatch(self, gear_scale=1.0, damping_scale=1.0, mass_scale=1.0,
-                     friction_scale=1.0) -> None:
-        """Scalars apply to every instance; sequences give one value per instance.
-
-        Every value is checked before any instance changes, so a bad call leaves the env as
-        it was.
-        """
-        scales = {}
-        for key, value in (("gear_scale", gear_scale), ("damping_scale", damping_scale),
-                           ("mass_scale", mass_scale), ("friction_scale", friction_scale)):
-            arr = np.asarray(value, dtype=np.float64)
-            if arr.ndim > 1 or (arr.ndim == 1 and arr.shape[0] != self.num_envs):
-                raise bad_value(
-                    key, value, f"a number > 0 or a sequence of {self.num_envs} numbers > 0"
-                )
-            arr = np.broadcast_to(arr, (self.num_envs,))
-            if not (np.isfinite(arr) & (arr > 0)).all():
-                raise bad_value(key, value, "finite numbers > 0")
-            scales[key] = arr
-        model_scales = (scales["mass_scale"], scales["friction_scale"])
-        for i, env in enumerate(self.gym_envs):
-            g, d = float(scales["gear_scale"][i]), float(scales["damping_scale"][i])
-            m, f = float(model_scales[0][i]), float(model_scales[1][i])
-            env.set_mismatch(g, d, mass_scale=m, friction_scale=f)
 
     # ------------------------------------------------------------------ dynamics
     def _shaped(self, array: np.ndarray, trailing: tuple[int, ...]) -> torch.Tensor:
@@ -136,7 +85,7 @@ class DisturbedMujocoEnv(EnvBase):
             mask = tensordict.get("_reset").reshape(-1).cpu().numpy()
         for i, env in enumerate(self.gym_envs):
             if mask is None or mask[i]:
-                self._rng_before_reset[i] = env.unwrapped.np_random.bit_generator.state
+                self._rng_before_reset[i] = env.np_random.bit_generator.state
                 self._obs[i] = env.reset()[0]
                 self._elapsed[i] = 0
         false = torch.zeros(self.batch_size + (1,), dtype=torch.bool)
@@ -151,18 +100,13 @@ class DisturbedMujocoEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         n = self.num_envs
-        user = tensordict.get(USER_ACTION).detach().cpu().numpy().reshape(n, -1)
-        force = None
-        if self.adversary_force:
-            force = tensordict.get(ADVERSARY_ACTION).detach().cpu().numpy().reshape(n, -1)
+        action = tensordict.get("action").detach().cpu().numpy().reshape(n, -1)
         reward = np.empty(n, np.float32)
-        dist = np.empty(n, np.float32)
         term = np.empty(n, bool)
         for i, env in enumerate(self.gym_envs):
-            obs, r, te, _, info = env.step(user[i], None if force is None else force[i])
+            obs, r, te, _, _ = env.step(action[i])
             self._obs[i] = obs
             reward[i] = r
-            dist[i] = info["disturbance_cost"]
             term[i] = te
         # in place: rebinding an attribute goes through nn.Module's __setattr__ (~10 us)
         np.add(self._elapsed, 1, out=self._elapsed)
@@ -171,16 +115,12 @@ class DisturbedMujocoEnv(EnvBase):
             trunc[:] = True
             self._truncate_now = False
         scalar = self._scalar_shape
-        r = torch.from_numpy(reward).reshape(scalar)
         terminated = torch.from_numpy(term).reshape(scalar)
         truncated = torch.from_numpy(trunc).reshape(scalar)
         return self._on_device(
             {
                 "observation": torch.from_numpy(self._obs.copy()).reshape(self._obs_shape),
-                "reward": r,
-                # SPEC §1: the one place where reward becomes cost.
-                "cost": -r,
-                "disturbance_cost": torch.from_numpy(dist).reshape(scalar),
+                "reward": torch.from_numpy(reward).reshape(scalar),
                 "done": terminated | truncated,
                 "terminated": terminated,
                 "truncated": truncated,
@@ -225,13 +165,13 @@ class DisturbedMujocoEnv(EnvBase):
         the interrupted run drew, so training continues exactly.
         """
         return [
-            s if s is not None else env.unwrapped.np_random.bit_generator.state
+            s if s is not None else env.np_random.bit_generator.state
             for s, env in zip(self._rng_before_reset, self.gym_envs)
         ]
 
     def set_reset_rng_state(self, states: list[dict]) -> None:
         for env, state in zip(self.gym_envs, states):
-            env.unwrapped.np_random.bit_generator.state = state
+            env.np_random.bit_generator.state = state
 
     def close(self, *, raise_if_closed: bool = True) -> None:
         for env in self.gym_envs:
