@@ -24,20 +24,19 @@ import torch
 from omegaconf import DictConfig
 from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import Collector
-from torchrl.objectives.utils import ValueEstimators
 
 from .algorithms import Parts, get_algorithm
 from .checkpoint import non_finite
 from .validation import validate
 from .errors import Terminated, TrainingDiverged
 from .interrupts import shielded, stop_now
-from .objectives import FusedSoftUpdate
 from .progress import Progress
 from .resume import RESUME_OVERRIDABLE  # noqa: F401  (what a resume may change; documented here)
 from .run_set import LoneRun, SeedBatch, buffer_keys, run_set
 from .runtime import (apply_torch_threads, contention_note, matmul_precision, resolve_device,
                       set_rng_state, use_device)
 from .tracked_run import Member, announce, ended, finish, open_run, write_checkpoint
+from .update import learning, make_optimizer, update, user_grad_norm  # noqa: F401 (re-exported)
 import json
 from .run_evaluation import evaluate_tracked_run
 
@@ -47,12 +46,6 @@ class Counters:
     step: int = 0  # env steps taken
     updates: int = 0  # gradient steps taken
     episodes: int = 0
-
-
-def make_optimizer(parts: Parts) -> torch.optim.Optimizer:
-    groups = [{"params": p, "lr": lr, "name": g} for g, (p, lr) in parts.groups.items()]
-    # fused Adam: one kernel per group instead of a loop over tensors
-    return torch.optim.Adam(groups, fused=True)
 
 
 class LoopHook:
@@ -105,7 +98,7 @@ def _train(runs: LoneRun | SeedBatch, hook: LoopHook | None = None,
         device = _runtime(cfg, share)
         algo = get_algorithm(cfg.algo.name)
         env, parts = runs.build(algo, device)
-        loss, optimizer, updater = _learning(parts, cfg)
+        loss, optimizer, updater = learning(parts, cfg.algo)
         buffer = runs.make_buffer(device)
         stored, first = runs.restore(loss, optimizer, buffer, env)
         counters = Counters(**stored) if stored else Counters()
@@ -150,13 +143,6 @@ def _runtime(cfg, share: tuple[int, int] | None = None) -> torch.device:
         if note:
             print(note, file=sys.stderr, flush=True)
     return use_device(resolve_device(cfg.device))
-
-
-def _learning(parts: Parts, cfg):
-    """The loss with its TD estimator, the optimiser and the target updater."""
-    loss = parts.loss
-    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.algo.gamma)
-    return loss, make_optimizer(parts), FusedSoftUpdate(loss, tau=cfg.algo.tau)
 
 
 class Learner:
@@ -379,63 +365,6 @@ class FiniteGuard:
             seeds = self._seeds(~torch.isfinite(state[bad[0]]))
             self._stop(f"network parameter {bad[0]} is not finite at env step "
                        f"{counters.step}", seeds)
-
-
-def _unmatched(parts: Parts, out: dict) -> None:
-    """A ``loss_*`` entry that no optimiser group takes is an error, never silently dropped."""
-    stray = [k for k in out if k.startswith("loss_") and k not in parts.loss_groups]
-    if stray:
-        raise RuntimeError(f"{type(parts.loss).__name__} returned {stray}, which no optimiser "
-                           f"group takes (the groups take {sorted(parts.loss_groups)})")
-
-
-def _step(optimizer, out: dict, keys) -> None:
-    losses = [out[k] for k in keys if k in out]
-    if not losses:
-        return
-    optimizer.zero_grad(set_to_none=True)
-    # seeds trained together: entries are [K]; their sum sends each seed its own gradient
-    sum(losses).sum().backward()
-    optimizer.step()  # groups whose grads stay None (another phase's) are skipped
-
-
-def update(parts: Parts, optimizer, updater, batch, index: int, *, seeds: int = 1
-           ) -> TensorDict:
-    """One gradient step: critics first, then the actors against the updated critics.
-
-    This is the order of the paper's algorithms (and of CleanRL's and SB3's DDPG). Within a
-    phase the active ``loss_*`` entries touch disjoint parameters, so one backward serves
-    them all. Then every target moves by τ (on the updates ``parts.targets_move`` says:
-    every one unless the algorithm delays its targets). ``user_grad_norm`` is the norm of the user's
-    gradient as the optimiser received it (per seed when ``seeds`` > 1; NaN on an update
-    without a user step): a normaliser that divides by nearly nothing shows up there first.
-    """
-    active = parts.active_losses(index)
-    critic = parts.loss.critic_losses(batch)
-    _unmatched(parts, critic)
-    _step(optimizer, critic, active)
-    actor = parts.loss.actor_losses(batch)
-    _unmatched(parts, actor)
-    missing = [k for k in active if k not in critic and k not in actor]
-    if missing:
-        raise RuntimeError(f"update {index}: the schedule steps {missing}, which "
-                           f"{type(parts.loss).__name__} did not return")
-    _step(optimizer, actor, active)
-    grad_norm = user_grad_norm(parts.groups["user"][0], seeds)
-    if parts.targets_move(index):
-        updater.step()
-    out = {k: v.detach() for k, v in {**critic, **actor}.items()}
-    return TensorDict({**out, "user_grad_norm": grad_norm}, batch_size=[])
-
-
-def user_grad_norm(params: list[torch.Tensor], seeds: int = 1) -> torch.Tensor:
-    """The gradient's 2-norm over ``params``: a scalar, or ``[seeds]`` for stacked seeds."""
-    grads = [p.grad for p in params if p.grad is not None]
-    if not grads:
-        return torch.full((seeds,) if seeds > 1 else (), float("nan"))
-    if seeds == 1:
-        return torch.linalg.vector_norm(torch.stack([g.norm() for g in grads]))
-    return torch.stack([g.reshape(seeds, -1).pow(2).sum(-1) for g in grads]).sum(0).sqrt()
 
 
 #: Update entries logged per interval as max and median besides the mean: a rare spike is

@@ -165,7 +165,7 @@ def test_the_trained_attacker_and_the_family_play_a_task_without_a_kernel():
     through early ends (the bootstrap masked at termination only), its evaluation episodes
     stop where they end (as the plain runner's), and the worst case is at least every
     member's and the attacker's cost."""
-    from mmddpg_rl.evaluation.attack import AttackSettings, attack, attack_table, td_target
+    from mmddpg_rl.evaluation.attack import AttackSettings, attack, attack_table
     from mmddpg_rl.evaluation.physics import GymnasiumBatch, make_physics
 
     task = TASKS["hopper"]
@@ -194,15 +194,8 @@ def test_the_trained_attacker_and_the_family_play_a_task_without_a_kernel():
     assert (table[table.condition == "worst"]["rise"] >= table[table.condition == "attacker"]
             ["rise"].to_numpy() - 1e-12).all()  # a rise means more cost here too (cost < 0)
 
-    # the bootstrap stops at termination, hand-computed: y = c + γ·(1 − terminated)·Q'
-    from tensordict import TensorDict
-
-    b = TensorDict({"cost": torch.tensor([1.0, 2.0]),
-                    "terminated": torch.tensor([True, False])}, batch_size=[2])
-    y = td_target(b, torch.tensor([10.0, 10.0]), 0.5)
-    assert torch.equal(y, torch.tensor([1.0, 7.0]))
-    assert torch.equal(td_target(b.exclude("terminated"), torch.tensor([10.0, 10.0]), 0.5),
-                       torch.tensor([6.0, 7.0]))  # Reacher, Pusher: no termination stored
+    # the attacker's loss bootstraps through truncation, not termination: hand-computed in
+    # tests/test_baselines.py (test_the_attackers_loss_is_rarls_adversary_half_by_hand)
 
 
 def test_mmddpg_divides_by_the_size_of_the_cost_mean_where_rewards_are_positive():

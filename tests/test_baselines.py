@@ -35,7 +35,8 @@ from mmddpg_rl.config_store import register_configs
 from mmddpg_rl.errors import ConfigError
 from mmddpg_rl.validation import validate
 from mmddpg_rl.envs import ADVERSARY_ACTION, USER_ACTION, make_env
-from mmddpg_rl.objectives import ActionRobustLoss, ActionRobustMixing, RARLLoss
+from mmddpg_rl.objectives import (ActionRobustLoss, ActionRobustMixing, ForceAdversaryLoss,
+                                  RARLLoss)
 from mmddpg_rl.objectives.action_robust import USER_POLICY_ACTION
 from mmddpg_rl.run_set import buffer_keys as _buffer_keys
 
@@ -243,6 +244,37 @@ def test_rarl_bootstrap_row_by_row():
         on_q = quad(on["user_critic"], one["observation"], one[USER_ACTION])
         y = c[row] + (0.0 if row == TERMINATED_ROW else GAMMA * boot[row])
         torch.testing.assert_close(loss(one)["loss_user_critic"], half_mse(on_q, y.reshape(1)))
+
+
+def test_the_attackers_loss_is_rarls_adversary_half_by_hand():
+    """``ForceAdversaryLoss`` (the worst-case attacker's, against a frozen user): RARL's
+    adversary entries on the same networks and batch, hand-computed, with the bootstrap
+    stopped at termination only (y2 = c on the terminated row, c + γ·Q2'(s', μ'(s')) on the
+    truncated one); no user entry."""
+    rarl, on, tg = rarl_setup()
+    loss = ForceAdversaryLoss(
+        linear_actor(on["adversary_actor"], ADVERSARY_ACTION),
+        quad_critic(on["adversary_critic"], ["observation", ADVERSARY_ACTION], "q2"),
+        gamma=GAMMA, adversary_bound=W_BOUND)
+    for name in ("adversary_actor", "adversary_critic"):
+        setter = set_actor_params if "actor" in name else set_critic_params
+        setter(getattr(loss, f"target_{name}_params"), tg[name])
+    batch = make_batch()
+    out = loss(batch)
+    hand = {k: v for k, v in rarl_hand(batch, on, tg).items()
+            if k.startswith("loss_adversary") or k.startswith("adversary")}
+    assert set(out.keys()) == set(hand)
+    assert_matches(out, hand)
+    both = rarl(batch)
+    for key in hand:
+        assert torch.equal(out[key], both[key]), key
+    s2, c = batch["next", "observation"], batch["next", "cost"].squeeze(-1)
+    boot = quad(tg["adversary_critic"], s2, lin(tg["adversary_actor"], s2))
+    for row in (TERMINATED_ROW, TRUNCATED_ROW):
+        one = batch[row : row + 1]
+        q = quad(on["adversary_critic"], one["observation"], one[ADVERSARY_ACTION])
+        y = c[row] + (0.0 if row == TERMINATED_ROW else GAMMA * boot[row])
+        torch.testing.assert_close(loss(one)["loss_adversary_critic"], half_mse(q, y.reshape(1)))
 
 
 def test_rarl_without_bound_has_no_saturation():

@@ -23,31 +23,36 @@ from conftest import ROOT
 
 #: The commit whose numbers the study's first shards were trained with.
 BASELINE = "fa5e14b"
+#: The last commit whose worst-case attacker had a DDPG trainer of its own (evaluation/attack.py),
+#: which trained every published attacker; the attacker is RARL's adversary half on the
+#: trainer's update since, and must train as it did.
+ATTACK_BASELINE = "cf99024"
 
 
-def _export(tmp_path: Path) -> Path:
+def _export(tmp_path: Path, commit: str = BASELINE) -> Path:
     try:
-        ok = subprocess.run(["git", "-C", str(ROOT), "cat-file", "-e", f"{BASELINE}^{{commit}}"],
+        ok = subprocess.run(["git", "-C", str(ROOT), "cat-file", "-e", f"{commit}^{{commit}}"],
                             capture_output=True, timeout=30).returncode == 0
     except (OSError, subprocess.SubprocessError):
         pytest.skip("git is not available: cannot export the baseline commit")
     if not ok:
-        pytest.skip(f"baseline commit {BASELINE} is not in this clone (shallow?): "
+        pytest.skip(f"baseline commit {commit} is not in this clone (shallow?): "
                     "nothing to compare against")
-    archive = subprocess.run(["git", "-C", str(ROOT), "archive", BASELINE, "mmddpg_rl", "conf"],
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", commit, "mmddpg_rl", "conf"],
                              capture_output=True, check=True, timeout=60).stdout
-    dest = tmp_path / "baseline"
+    dest = tmp_path / f"baseline-{commit}"
     with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
         tar.extractall(dest, filter="data")
     return dest
 
 
-def _probe(code: Path, work: Path) -> subprocess.Popen:
+def _probe(code: Path, work: Path, script: str = "bitwise_probe.py") -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": str(code), "RL_WARNINGS": "0"}
+    args = [str(code / "conf"), str(work)] if script == "bitwise_probe.py" else []
+    work.mkdir(parents=True, exist_ok=True)
     return subprocess.Popen(
-        [sys.executable, str(ROOT / "tests" / "bitwise_probe.py"), str(code / "conf"),
-         str(work)], env=env, cwd=work.parent, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        text=True)
+        [sys.executable, str(ROOT / "tests" / script), *args], env=env, cwd=work,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def _lines(proc: subprocess.Popen, code: Path) -> dict[str, str]:
@@ -69,4 +74,17 @@ def test_five_algorithms_train_bitwise_as_the_baseline(tmp_path):
              (_probe(ROOT, tmp_path / "new"), ROOT)]
     old, new = (_lines(p, code) for p, code in procs)
     assert old, "the baseline probe printed nothing"
+    assert new == old
+
+
+def test_the_attacker_trains_bitwise_as_its_own_ddpg_trainer_did(tmp_path):
+    """The published attack tables were trained by evaluation/attack.py's own vmapped DDPG;
+    the attacker now trains on RARL's adversary half through the trainer's update and the
+    seed batch's stacking. Same policies, seeds and budget: the same episodes and training
+    curves to the bit (Reacher on the batched kernel, Hopper's early ends on Gymnasium)."""
+    baseline = _export(tmp_path, ATTACK_BASELINE)
+    procs = [(_probe(baseline, tmp_path / "old", "attack_probe.py"), baseline),
+             (_probe(ROOT, tmp_path / "new", "attack_probe.py"), ROOT)]
+    old, new = (_lines(p, code) for p, code in procs)
+    assert set(old) == {"reacher", "hopper"}, old
     assert new == old

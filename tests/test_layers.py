@@ -18,7 +18,7 @@ LAYERS = [
     {"algorithms"},
     # above the registry: the train config's checks, and Hydra's store of every schema
     {"validation", "config_store"},
-    {"seed_batch", "checkpoint", "resume", "run_set", "tracked_run"},
+    {"seed_batch", "update", "checkpoint", "resume", "run_set", "tracked_run"},
     {"trainer"},
     {"evaluation", "run_evaluation", "plots"},
     # the floor under the study's tools: the tags a study puts on its runs, the bundle's reader

@@ -20,14 +20,14 @@ from conftest import compose
 def _learner(overrides, seeds=1):
     from mmddpg_rl.algorithms import get_algorithm
     from mmddpg_rl.run_set import buffer_keys, run_set
-    from mmddpg_rl.trainer import _learning
+    from mmddpg_rl.update import learning
 
     cfg = compose(["algo=mmddpg", "buffer_size=1000", "batch_size=128", *overrides,
                    *([f"seeds={list(range(seeds))}"] if seeds > 1 else [])])
     torch.manual_seed(0)
     runs = run_set(cfg)
     env, parts = runs.build(get_algorithm("mmddpg"), torch.device("cpu"))
-    loss, optimizer, _ = _learning(parts, cfg)
+    loss, optimizer, _ = learning(parts, cfg.algo)
     parts = runs.learning_parts(parts)
     buffer = runs.make_buffer(torch.device("cpu"))
     keys = buffer_keys(env)

@@ -7,21 +7,29 @@ the task's disturbed body with a force in the box ``[-bound, bound]^d`` to maxim
 user's discounted cost while the user policy stays frozen and deterministic, then plays the
 user against μ's deterministic, state-dependent force.
 
-The attacker is the adversary half of RARL (SPEC §3) with the user fixed: a critic
-``Q(s, w)`` on the user's cost, ``y = c + γ·(1 − terminated)·Q'(s', μ'(s'))`` (a time
-limit keeps bootstrapping, as in training; Reacher and Pusher never terminate), ½·MSE; the actor ascends ``Q(s, μ(s))``
-through the frozen critic; OU exploration in units of the bound; soft targets. Rates, τ, γ,
-activations and the OU settings are the paper's (``AlgoConfig``, Table II): critic 1e-3,
-attacker 1e-4 (the paper's adversary rate), τ = 0.005, γ = 0.99. The networks are [128,
-128] (``AttackSettings.hidden``), not the paper's [256, 256]: within a few points of its
-rise wherever an attack hurts, at a third of the update's cost (docs/attack.md, "Width").
+The attacker is the adversary half of RARL (SPEC §3) with the user fixed, trained by the
+project's own machinery: its loss is ``objectives.ForceAdversaryLoss`` (RARL's
+``AdversaryTerms`` alone: a critic ``Q(s, w)`` on the user's cost,
+``y = c + γ·(1 − terminated)·Q'(s', μ'(s'))``, ½·MSE; the actor ascends ``Q(s, μ(s))``
+through the frozen critic; a time limit keeps bootstrapping, as in training), its instances
+are stacked and vmapped as a seed batch's seeds are (``seed_batch.stack_parts``,
+``SeedBatchLoss``), and each update is the trainer's (``update.update``: fused Adam, fused
+soft targets). OU exploration in units of the bound. Rates, τ, γ, activations and the OU
+settings are the paper's (``AlgoConfig``, Table II): critic 1e-3, attacker 1e-4 (the paper's
+adversary rate), τ = 0.005, γ = 0.99. The networks are [128, 128]
+(``AttackSettings.hidden``), not the paper's [256, 256]: within a few points of its rise
+wherever an attack hurts, at a third of the update's cost (docs/attack.md, "Width"). Until
+commit cf99024 the attacker had a DDPG trainer of its own; this one trains bit for bit as it
+did (``tests/test_bitwise.py``), so the published attacks stand.
 
 Every (policy, attacker seed) pair is one *instance*; all instances train together in one
 process: their networks are stacked (``TensorDict.from_modules``) and run under
 ``torch.vmap``, one batched MuJoCo engine steps every instance's episode, and one replay
 buffer holds every instance's transitions side by side (a minibatch draws the same time
-indices for every instance; the instances' data differ, so their updates are still their
-own). Nothing of a user policy is trained or changed: its parameters are copied, detached,
+indices for every instance, as the published attacks did, where a seed batch's
+``PerSeedSampler`` draws each seed's own; the instances' data differ, so their updates are
+still their own). Nothing of a user policy is trained or changed: its parameters are copied,
+detached,
 into the stack and read only. A task without a batched kernel (``physics.has_kernel``:
 several pushed bodies, early termination, another model) is stepped by
 ``physics.GymnasiumBatch``, one Gymnasium instance per simulation (slower, the same
@@ -47,6 +55,7 @@ import hashlib
 import json
 import math
 from collections.abc import Callable, Sequence
+import copy
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -54,9 +63,12 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import torch
-from tensordict import TensorDict, TensorDictParams
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict.nn import TensorDictSequential
 from torchrl.data import Bounded, TensorDictReplayBuffer
 
+from ..algorithms import Parts
+from ..algorithms.base import params_of
 from ..config import AlgoConfig
 from ..envs import ADVERSARY_ACTION, ForceSite, make_gym_env
 from .grids import as_task
@@ -64,8 +76,10 @@ from ..errors import bad_value
 from ..exploration import PlayerOUNoise
 from ..files import atomic_path
 from ..models import functional_forward, linear_weight_keys, make_actor, make_critic
-from ..seed_batch import network_view, seed_stack
+from ..objectives import ForceAdversaryLoss
+from ..seed_batch import SeedBatchLoss, network_view, seed_stack, stack_parts
 from ..storage import RowStorage
+from ..update import learning, update
 from .grids import GAMMA
 from .physics import has_kernel, make_physics
 from .rollout import discounted_cost
@@ -234,8 +248,16 @@ class _Stack:
         self.params = (TensorDictParams(stacked, no_convert=True) if trainable
                        else stacked.lock_())
 
-    def weights(self) -> list[torch.nn.Parameter]:
-        return [p for p in self.params.values(True, True) if p.requires_grad]
+    @classmethod
+    def over(cls, base: torch.nn.Module, params: TensorDictBase) -> "_Stack":
+        """A stack that runs ``params`` (already stacked in this layout, e.g. a seed-batch
+        loss's live parameters of ``base``'s architecture) without copying them."""
+        out = cls.__new__(cls)
+        out.base, out._forward = base, functional_forward(base)
+        out._transposed = (frozenset(linear_weight_keys(base)) if out._forward is not None
+                           else frozenset())
+        out.params = params
+        return out
 
     def __call__(self, params, *inputs: torch.Tensor) -> torch.Tensor:
         """``inputs`` ``[n, B, ...]`` -> ``[n, B, out]`` with the stacked ``params`` (this
@@ -357,9 +379,13 @@ def _attack(task, user_nets, obs_dim: int, bound: float, s: AttackSettings, prog
 
 
 class _Attackers:
-    """Every instance's attacker: stacked actor and critic (each instance initialised from
-    its own seed), their targets and fused Adams, the OU noise in units of the bound, and
-    the replay buffer that holds every instance's transitions side by side."""
+    """Every instance's attacker: RARL's adversary half (``ForceAdversaryLoss``: a critic
+    ``Q(s, w)`` on the user's cost and the actor μ(s) that ascends it), one per instance,
+    each initialised from its own seed, stacked as the training's seeds are
+    (``seed_batch.stack_parts``: one loss under ``torch.vmap``), and stepped by the trainer's
+    own update (``update.update``: critic, then actor against the updated critic, fused Adam,
+    fused soft update); the OU noise in units of the bound; and the replay buffer that holds
+    every instance's transitions side by side."""
 
     def __init__(self, obs_dim: int, d: int, bound: float, n: int, s: AttackSettings):
         a = self.algo = s.algo
@@ -367,17 +393,21 @@ class _Attackers:
         self.n, self.d, self.bound, self.learning_starts = n, d, bound, s.learning_starts
         low, high = -bound * torch.ones(d), bound * torch.ones(d)
         seeds = [s.attacker_seeds[i % S] * 100_003 + i // S for i in range(n)]
-        self.actor = _Stack(_instance_init(lambda: _actor_net(make_actor(
+        actors = _instance_init(lambda: make_actor(
             obs_dim, low, high, out_key=ADVERSARY_ACTION, hidden=s.hidden,
-            hidden_activation=a.actor_activation)), seeds), trainable=True)
-        self.critic = _Stack(_instance_init(lambda: make_critic(
+            hidden_activation=a.actor_activation), seeds)
+        critics = _instance_init(lambda: make_critic(
             ["observation", ADVERSARY_ACTION], obs_dim + d, out_key="attack_value",
-            hidden=s.hidden, hidden_activation=a.critic_activation).module,
-            [x + 7 for x in seeds]), trainable=True)
-        self.targets = {"actor": self.actor.params.data.clone(),
-                        "critic": self.critic.params.data.clone()}
-        self.opt_actor = torch.optim.Adam(self.actor.weights(), lr=a.adversary_lr, fused=True)
-        self.opt_critic = torch.optim.Adam(self.critic.weights(), lr=a.critic_lr, fused=True)
+            hidden=s.hidden, hidden_activation=a.critic_activation), [x + 7 for x in seeds])
+        members = [_parts(actor, critic, a, bound) for actor, critic in zip(actors, critics)]
+        template = _parts(copy.deepcopy(actors[0]), copy.deepcopy(critics[0]), a, bound)
+        parts = stack_parts(template, members)
+        _, self.optimizer, self.updater = learning(parts, a)
+        self.parts = replace(parts, loss=SeedBatchLoss(parts.loss))
+        self.updates = 0
+        # the actors as the collection and the evaluation run them: the loss's own stacked
+        # parameters, so every update is seen there
+        self.actor = _Stack.over(actors[0].module, parts.loss.adversary_actor_params.get("module"))
         ex = a.exploration
         self.noise = PlayerOUNoise("adversary", Bounded(low.expand(n, d), high.expand(n, d),
                                                         (n, d)),
@@ -403,8 +433,31 @@ class _Attackers:
         return td.get(ADVERSARY_ACTION)
 
     def update(self) -> None:
-        _update(self.buffer.sample().transpose(0, 1), self.actor, self.critic, self.targets,
-                self.opt_actor, self.opt_critic, self.algo)
+        # one minibatch of time indices for every instance (the published attacks' sampling)
+        batch = self.buffer.sample().transpose(0, 1)
+        update(self.parts, self.optimizer, self.updater, batch, self.updates, seeds=self.n)
+        self.updates += 1
+
+
+def _parts(actor, critic, a: AlgoConfig, bound: float) -> Parts:
+    """One attacker's loss and optimiser groups (critic: the critic's rate; the attacker: the
+    paper's adversary rate)."""
+    loss = ForceAdversaryLoss(actor, critic, gamma=a.gamma, adversary_bound=bound)
+    return Parts(loss=loss, policy=TensorDictSequential(actor), user_actor=None,
+                 groups={"critic": (params_of(loss, "adversary_critic"), a.critic_lr),
+                         "adversary": (params_of(loss, "adversary_actor"), a.adversary_lr)},
+                 loss_groups={"loss_adversary_critic": "critic", "loss_adversary": "adversary"})
+
+
+def transition(obs, force, cost, next_obs, terminated) -> TensorDict:
+    """One step of every instance as the loss reads it (``[n]``): the bootstrap stops at
+    termination and never at the time limit (``done`` is ``terminated``; the losses' TD(0)
+    target reads ``terminated`` only)."""
+    n = obs.shape[0]
+    term = torch.from_numpy(terminated).reshape(n, 1)
+    return TensorDict({"observation": obs, ADVERSARY_ACTION: force,
+                       "next": {"observation": next_obs, "cost": cost.reshape(n, 1),
+                                "terminated": term, "done": term.clone()}}, batch_size=[n])
 
 
 class _Episodes:
@@ -465,11 +518,9 @@ def _train(task, users_stack: _Stack, learner: _Attackers, rng: np.random.Genera
             u = users_stack(users_stack.params, o.unsqueeze(1)).squeeze(1).numpy()
         next_obs, cost = physics.step(u)
         terminated = physics.terminated[:n].copy()
-        row = {"observation": o, "force": w, "cost": torch.from_numpy(cost.astype(np.float32)),
-               "next_observation": torch.from_numpy(next_obs.astype(np.float32))}
-        if task.terminates:  # the bootstrap stops at termination, never at the time limit
-            row["terminated"] = torch.from_numpy(terminated)
-        learner.buffer.extend(TensorDict(row, batch_size=[n]).unsqueeze(0))
+        row = transition(o, w, torch.from_numpy(cost.astype(np.float32)),
+                         torch.from_numpy(next_obs.astype(np.float32)), terminated)
+        learner.buffer.extend(row.unsqueeze(0))
         obs = next_obs
         episodes.record(step, cost, terminated)
         if step >= s.learning_starts:
@@ -477,39 +528,6 @@ def _train(task, users_stack: _Stack, learner: _Attackers, rng: np.random.Genera
         if progress is not None and (step + 1) % 1000 == 0 and episodes.curve:
             progress(step + 1, float(np.nanmean(episodes.last)))
     return episodes.curve
-
-
-def td_target(b: TensorDict, q_next: torch.Tensor, gamma: float) -> torch.Tensor:
-    """``y = c + γ·(1 − terminated)·Q'(s', μ'(s'))``: the bootstrap stops at termination and
-    never at the time limit. Rows without ``terminated`` (Reacher and Pusher, which never
-    terminate, store none) take ``c + γ·Q'``, the published attacks' arithmetic."""
-    if "terminated" in b.keys():
-        q_next = q_next * (~b["terminated"]).to(q_next.dtype)
-    return b["cost"] + gamma * q_next
-
-
-def _update(b: TensorDict, actor: _Stack, critic: _Stack, targets: dict, opt_actor,
-            opt_critic, a: AlgoConfig) -> None:
-    """One DDPG step of every instance's attacker (``b``: ``[n, B]``): critic, then the
-    actor against the updated critic, then both targets by τ. Each instance's loss is its
-    own mean, summed over instances, so each gets exactly its own gradient."""
-    obs, w, nobs = b["observation"], b["force"], b["next_observation"]
-    with torch.no_grad():
-        q_next = critic(targets["critic"], nobs, actor(targets["actor"], nobs)).squeeze(-1)
-        y = td_target(b, q_next, a.gamma)
-    q = critic(critic.params, obs, w).squeeze(-1)
-    loss_critic = 0.5 * (q - y).pow(2).mean(-1).sum()
-    opt_critic.zero_grad(set_to_none=True)
-    loss_critic.backward()
-    opt_critic.step()
-    q_mu = critic(critic.params.detach(), obs, actor(actor.params, obs)).squeeze(-1)
-    loss_actor = -q_mu.mean(-1).sum()  # the attacker *maximises* the user's cost
-    opt_actor.zero_grad(set_to_none=True)
-    loss_actor.backward()
-    opt_actor.step()
-    with torch.no_grad():
-        targets["critic"].lerp_(critic.params.data, a.tau)
-        targets["actor"].lerp_(actor.params.data, a.tau)
 
 
 #: Most simulations one evaluation engine steps at once (the rows of one chunk of episodes);

@@ -1,6 +1,7 @@
 """Loss modules, one per algorithm (SPEC §3)."""
 
 from .action_robust import ActionRobustLoss, ActionRobustMixing
+from .adversary import ForceAdversaryLoss
 from .common import CostLoss
 from .ddpg import DDPGCostLoss
 from .mmddpg import FractionalMinimaxLoss
@@ -13,6 +14,7 @@ __all__ = [
     "ActionRobustMixing",
     "CostLoss",
     "DDPGCostLoss",
+    "ForceAdversaryLoss",
     "FractionalMinimaxLoss",
     "FusedSoftUpdate",
     "RARLLoss",

@@ -193,11 +193,15 @@ class TwoPlayerLoss(CostLoss):
                     for name, key, stream in critics]
 
     def adversary_diagnostics(self, mu) -> dict:
-        """Mean ‖μ(s)‖ and, with a bound, the fraction of components within 1 % of it."""
-        out = {"adversary_norm": mu.norm(dim=-1).mean()}
-        if self.adversary_bound is not None:
-            out["adversary_saturation"] = saturation(mu, self.adversary_bound)
-        return out
+        return adversary_diagnostics(mu, self.adversary_bound)
+
+
+def adversary_diagnostics(mu: torch.Tensor, bound: float | None) -> dict:
+    """Mean ‖μ(s)‖ and, with a bound, the fraction of components within 1 % of it."""
+    out = {"adversary_norm": mu.norm(dim=-1).mean()}
+    if bound is not None:
+        out["adversary_saturation"] = saturation(mu, bound)
+    return out
 
 
 def half_mse(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

@@ -7,7 +7,9 @@ Two independent critics on the *same* cost:
 
 ``w`` is the force stored in the buffer at ``("adversary", "action")``. Each actor loss goes
 through its own critic with frozen parameters, so no actor loss reaches a critic, and the two
-players' losses share no network at all.
+players' losses share no network at all. The adversary's half is
+:class:`~.adversary.AdversaryTerms`, which the worst-case attacker trains with alone
+(:class:`~.adversary.ForceAdversaryLoss`).
 """
 
 from __future__ import annotations
@@ -15,11 +17,12 @@ from __future__ import annotations
 from tensordict import TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule
 
-from ..envs import ADVERSARY_ACTION, USER_ACTION
+from ..envs import USER_ACTION
+from .adversary import AdversaryTerms
 from .common import TwoPlayerLoss, half_mse
 
 
-class RARLLoss(TwoPlayerLoss):
+class RARLLoss(AdversaryTerms, TwoPlayerLoss):
     """RARL's two critics on one cost, each player descending (user) or ascending (adversary)
     its own critic (module docstring).
 
@@ -51,26 +54,23 @@ class RARLLoss(TwoPlayerLoss):
         self._add_network(user_critic, "user_critic")
         self._add_network(adversary_critic, "adversary_critic")
         self.q1_key = user_critic.out_keys[0]
-        self.q2_key = adversary_critic.out_keys[0]
+        self.adversary_q_key = adversary_critic.out_keys[0]
 
     def critic_losses(self, batch: TensorDictBase,
                       params: TensorDictBase | None = None) -> dict:
         y1, y2 = self.critic_targets(batch, params, ("user_critic", self.q1_key, "cost"),
-                                     ("adversary_critic", self.q2_key, "cost"))
+                                     ("adversary_critic", self.adversary_q_key, "cost"))
 
         # Critics at the buffer actions: Q1(s, a), Q2(s, w).
         q1 = self.network("user_critic", params, self.state(batch, USER_ACTION)).get(self.q1_key)
         q1 = q1.squeeze(-1)
-        q2 = self.network("adversary_critic", params, self.state(batch, ADVERSARY_ACTION)).get(
-            self.q2_key
-        ).squeeze(-1)
+        adversary = self.adversary_critic_terms(batch, params, y2)
         return dict(
             loss_user_critic=half_mse(q1, y1),
-            loss_adversary_critic=half_mse(q2, y2),
+            loss_adversary_critic=adversary.pop("loss_adversary_critic"),
             user_q_value=q1.detach().mean(),
-            adversary_q_value=q2.detach().mean(),
             user_target_value=y1.mean(),
-            adversary_target_value=y2.mean(),
+            **adversary,
         )
 
     def actor_losses(self, batch: TensorDictBase,
@@ -78,8 +78,4 @@ class RARLLoss(TwoPlayerLoss):
         # Each player through its own critic, critic parameters frozen.
         pi = self.network("user_actor", params, self.state(batch))
         q1_pi = self.network("user_critic", params, pi, frozen=True).get(self.q1_key)
-        mu = self.network("adversary_actor", params, self.state(batch))
-        q2_mu = self.network("adversary_critic", params, mu, frozen=True).get(self.q2_key)
-        w = mu.get(ADVERSARY_ACTION).detach()
-        return dict(loss_user=q1_pi.mean(), loss_adversary=-q2_mu.mean(),
-                    **self.adversary_diagnostics(w))
+        return dict(loss_user=q1_pi.mean(), **self.adversary_actor_terms(batch, params))
