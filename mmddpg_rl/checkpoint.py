@@ -52,7 +52,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from .errors import ConfigError
-from .files import sha256
+from .files import sha256, swap_in
 from omegaconf import OmegaConf
 from .algorithms import get_algorithm
 from .envs import make_env
@@ -102,7 +102,8 @@ def own_run(root: Path) -> None:
     os.ftruncate(fd, 0)
     os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
     _OWNED[key] = fd
-    for tmp in root.glob(".tmp_step_*"):  # no other process writes here: all are stale
+    # no other process writes here: every half-written or moved-aside step is stale
+    for tmp in [*root.glob(".tmp_step_*"), *root.glob(".step_*.old")]:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
@@ -132,8 +133,7 @@ def save_checkpoint(root: Path, step: int, state: dict[str, Any], meta: dict[str
         raise ConfigError(f"cannot write checkpoint {final}: {why}; kept: "
                           f"{', '.join(kept) if kept else 'no earlier checkpoint'} in "
                           f"{root}") from None
-    shutil.rmtree(final, ignore_errors=True)
-    tmp.rename(final)
+    swap_in(tmp, final)  # a step written again (a resumed run) replaces its directory whole
     for old in checkpoint_steps(root)[keep:]:
         shutil.rmtree(old, ignore_errors=True)
     return final
