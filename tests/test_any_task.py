@@ -226,7 +226,9 @@ def test_study_bundle_report_claims_and_import_on_a_locomotion_task(tmp_path, st
     text = (tmp_path / "report" / "results.md").read_text()
     assert "hopper" in text.lower() and (tmp_path / "report" / "mismatch_hopper.png").exists()
     run_recipe("claims.py", [f"bundle={bundle}", f"output={tmp_path / 'CLAIMS.md'}"], tmp_path)
-    assert (tmp_path / "CLAIMS.md").read_text().startswith("# The paper's claims")
+    text = (tmp_path / "CLAIMS.md").read_text()  # RARL's task: issue 31's claim set
+    assert text.startswith("# MMDDPG on RARL's tasks: the claims, checked"), text[:200]
+    assert "## R1 hopper" in text and "not evaluated" in text  # DDPG alone: nothing to compare
     uri = new_store(tmp_path / "other")
     run_recipe("bundle.py", ["import", f"bundle={bundle}", f"mlflow.tracking_uri={uri}"],
                tmp_path)

@@ -12,6 +12,7 @@ import pytest
 from conftest import run_recipe
 from mmddpg_rl import bundle as bd
 from mmddpg_rl import claims
+from mmddpg_rl.envs import task_spec
 from mmddpg_rl.errors import ConfigError
 from mmddpg_rl.evaluation import protocol_grid
 
@@ -21,18 +22,19 @@ REPS = 200
 
 
 def write_bundle(root, cost, adversary=(0.1, 0.3), seeds=SEEDS, rise=None,
-                 episodes=(("disturbance", 2), ("mismatch", 2)), spread=0.0):
+                 episodes=(("disturbance", 2), ("mismatch", 2)), spread=0.0,
+                 envs=("reacher", "pusher"), algos=ALGOS):
     """A bundle in the real layout. ``cost(env, algo, seed, load, rng) -> mean cost`` where
     ``load`` in [0, 1] is how hard the configuration is; ``adversary`` is MMDDPG's final
     (saturation, force norm as a fraction of its largest); ``rise(env, algo, seed, bound,
     rng)``, when given, the attacker's rise over the nominal cost in an ``attack.parquet``
-    (Reacher only, so Pusher's attack claim has no data); ``seeds``: a number, or one per
+    (the first env only, so Pusher's attack claim has no data); ``seeds``: a number, or one per
     algorithm. Episode ``e`` of every configuration and protocol has reset seed ``100 + e``
     (common random numbers, as the evaluation draws them) and costs ``spread * e`` more than
     the configuration's cost, as an episode's target position moves a Reacher cost."""
     rng = np.random.default_rng(0)
-    for env in ("reacher", "pusher"):
-        for algo in ALGOS:
+    for env in envs:
+        for algo in algos:
             for seed in range(seeds[algo] if isinstance(seeds, dict) else seeds):
                 d = bd.run_dir(root, env, algo, seed)
                 d.mkdir(parents=True)
@@ -53,14 +55,15 @@ def write_bundle(root, cost, adversary=(0.1, 0.3), seeds=SEEDS, rise=None,
                     grid.to_parquet(d / f"{protocol}.parquet", index=False)
                 steps = np.arange(1, 101) * 1000
                 sat, norm = adversary if algo == "mmddpg" else (0.9, 0.8)
-                largest = {"reacher": np.sqrt(2), "pusher": 0.5 * np.sqrt(3)}[env]
+                spec = task_spec(env)
+                largest = spec.force_bound * np.sqrt(spec.force_dim)
                 m = pd.concat([pd.DataFrame({"key": k, "step": steps, "timestamp": steps,
                                              "value": np.full(100, v)})
                                for k, v in (("train/adversary_saturation", sat),
                                             ("train/adversary_norm", norm * largest),
                                             ("train/episode_discounted_cost", 1.0))])
                 m.to_parquet(d / "metrics.parquet", index=False)
-                if rise is not None and env == "reacher":
+                if rise is not None and env == envs[0]:
                     rows = []
                     for bound in (1.0, 5.0):
                         nominal = cost(env, algo, seed, 0.0, rng)
@@ -356,3 +359,45 @@ def test_the_published_marks_do_not_depend_on_the_bootstrap_seed():
     assert marks[1] == marks[0] and marks[2] == marks[0]
     md = claims.markdown(res)
     assert "Monte Carlo error of the CI bounds" in md and "| MC error |" in md
+
+
+def test_the_rarl_task_claims_on_a_synthetic_hopper_bundle(tmp_path):
+    """Issue 31's claims, fixed before its study: on a bundle of RARL's Hopper, R1 (mass ×
+    friction: MMDDPG below RARL and DDPG), R2 (attack rise below both), P (RARL below DDPG
+    and TD3) hold by construction and R3 (MMDDPG's nominal cost no worse than DDPG's) is
+    contradicted: MMDDPG's nominal cell costs more, while its grid mean is lower; R4 is C4
+    on Hopper. No paper claim is judged on it, and CLAIMS.md says which set it checks."""
+    def cost(env, algo, seed, load, rng):
+        # grid means (load 0 to 1): MMDDPG 2.25, RARL 3.0, DDPG 3.5, TD3 3.75; nominal
+        # (load 0): MMDDPG 2.0 above DDPG's and TD3's 1.0
+        base, slope = {"mmddpg": (2.0, 0.5), "rarl": (2.5, 1.0), "ddpg": (1.0, 5.0),
+                       "td3": (1.0, 5.5)}[algo]
+        return base + slope * load + rng.normal(0, 0.02)
+
+    def rise(env, algo, seed, bound, rng):
+        return (0.1 if algo == "mmddpg" else 0.6) * bound + rng.normal(0, 0.01)
+
+    algos = ("mmddpg", "rarl", "ddpg", "td3")
+    root = write_bundle(tmp_path / "b", cost, rise=rise, envs=("hopper",), algos=algos,
+                        seeds=5, episodes=(("mismatch", 2), ("mass_friction", 2)))
+    got, res = verdicts(root)
+    assert got == {"R1 hopper": "holds", "R2 hopper": "holds", "R3 hopper": "contradicted",
+                   "P hopper": "holds", "R4": "holds"}, got
+    md = claims.markdown(res)
+    assert md.startswith("# MMDDPG on RARL's tasks: the claims, checked")
+    assert claims.rarl_tasks.QUOTES["P"] in md and "## Verdict rule" in md
+    (r2,) = [c for c in res.claims if c.key == "R2 hopper"]
+    assert any("trained attacker alone" in n for n in r2.notes)  # no worst case bundled
+
+    # within seed noise counts as no worse (one-sided), and two seeds decide nothing
+    def same_nominal(env, algo, seed, load, rng):
+        return cost(env, algo, seed, load, rng) - (1.0 if algo == "mmddpg" else 0.0)
+
+    got, _ = verdicts(write_bundle(tmp_path / "c", same_nominal, envs=("hopper",),
+                                   algos=algos, seeds=5,
+                                   episodes=(("mismatch", 2), ("mass_friction", 2))))
+    assert got["R3 hopper"] == "holds" and got["R2 hopper"] == "not evaluated", got
+    got, _ = verdicts(write_bundle(tmp_path / "d", cost, envs=("hopper",), algos=algos,
+                                   seeds=2, episodes=(("mismatch", 2), ("mass_friction", 2))))
+    assert got["R1 hopper"].startswith("not resolved") and got["R3 hopper"].startswith(
+        "not resolved"), got

@@ -22,9 +22,11 @@ from __future__ import annotations
 
 from .evidence import (FINAL_PHASE, SB3_DDPG_50K, SPREAD_SHARE, Evidence, Reference,
                        adversary_end_state, nominal_rows, sensitivity_rows)
+from .check import ClaimsResult, check_claims, claims_of
 from .paper import (ATTACK_TITLE, ATTACK_UNDER, BASELINES, COLLAPSE_NORM, QUOTES,
-                    RUNAWAY_SATURATION, ClaimsResult, check_claims, claim_attack, claim_c1,
-                    claim_c2, claim_c3, claim_c4, claims_of, lower_cost, lower_rise, smaller)
+                    RUNAWAY_SATURATION, claim_attack, claim_c1, claim_c2, claim_c3, claim_c4,
+                    lower_cost, lower_rise, smaller)
+from .rarl_tasks import rarl_task_claims
 from .render import markdown, write_claims
 from .rule import (AT_THRESHOLD, AT_THRESHOLD_LEAN, AT_Z, CONTRADICTED, FLAT_TOL, HOLDS,
                    LEANING, MIN_SEEDS, NO_VERDICT, NOT_EVALUATED, RULE, UNRESOLVED, Claim,
@@ -43,7 +45,7 @@ __all__ = [
     "error_bar", "Evidence", "FINAL_PHASE", "FLAT_TOL", "grid_mean", "has_enough_seeds",
     "HOLDS", "lean", "LEANING", "lower_cost", "lower_rise", "markdown", "mc_error",
     "MIN_SEEDS", "NO_VERDICT", "nominal_rows", "NOT_EVALUATED", "possible_below",
-    "QUOTES", "Reference", "REFINE", "RULE",
+    "QUOTES", "rarl_task_claims", "Reference", "REFINE", "RULE",
     "RUNAWAY_SATURATION", "SB3_DDPG_50K", "sensitivity_rows", "smaller", "SPREAD_SHARE",
     "Stat", "Statement", "UNRESOLVED", "worst_cell", "write_claims",
 ]

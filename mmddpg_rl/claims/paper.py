@@ -5,18 +5,14 @@ from the evidence (:mod:`.evidence`)."""
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
 from .. import report
-from ..bundle import load_bundle
-from ..errors import bad_value
-from .evidence import (FINAL_PHASE, Evidence, adversary_end_state, nominal_rows,
-                       sensitivity_rows)
+from .evidence import FINAL_PHASE, Evidence, adversary_end_state
 from .rule import (AT_THRESHOLD_LEAN, CONTRADICTED, HOLDS, UNRESOLVED, Claim, Statement,
                    decided, has_enough_seeds, lean, possible_below)
-from .statistics import (DEFAULT_REPS, REFINE, Bootstrap, Stat, cell_spread, error_bar,
+from .statistics import (REFINE, Bootstrap, Stat, cell_spread, error_bar,
                          grid_mean, worst_cell)
 
 #: saturation (fraction of outputs within 1 % of the bound) above which it ran away
@@ -316,39 +312,3 @@ def claim_attack(ev: Evidence) -> list[Claim]:
             claim.notes.append("nothing to compare")
         out.append(claim)
     return out
-
-
-@dataclass
-class ClaimsResult:
-    bundle: Path
-    study: str
-    claims: list[Claim]
-    sensitivity: list[dict]
-    nominal: list[dict]
-    boot: Bootstrap
-
-
-def check_claims(bundle: str | Path, *, reps: int = DEFAULT_REPS, seed: int = 0,
-                 confidence: float = 0.95) -> ClaimsResult:
-    """Every claim's statements, statistics and verdicts, from ``bundle``."""
-    if isinstance(reps, bool) or not isinstance(reps, int) or reps < 1:
-        raise bad_value("bootstrap_reps", reps, "an integer >= 1")
-    if not 0 < confidence < 1:
-        raise bad_value("confidence", confidence, "a number in (0, 1)")
-    root = Path(bundle)
-    return claims_of(load_bundle(root), root, Bootstrap(reps, seed, confidence))
-
-
-def claims_of(study: report.Study, root: Path, boot: Bootstrap) -> ClaimsResult:
-    """``check_claims`` on a study already loaded from the bundle ``root``."""
-    ev = Evidence(study, boot, root)
-    claims = []
-    if ev.has("reacher", "disturbance", "mmddpg"):
-        claims.append(claim_c1(ev))
-    if ev.has("pusher", "disturbance", "mmddpg"):
-        claims.append(claim_c2(ev))
-    claims += claim_c3(ev)
-    claims.append(claim_c4(ev, root))
-    claims += claim_attack(ev)
-    return ClaimsResult(root, study.label, claims, sensitivity_rows(ev), nominal_rows(ev),
-                        ev.boot)

@@ -11,7 +11,8 @@ import numpy as np
 from .. import report
 from ..bundle_format import CALIBRATION
 from ..evaluation import CALIBRATION_RESET_SEED
-from .paper import QUOTES, ClaimsResult, check_claims
+from .check import ClaimsResult, check_claims
+from .paper import QUOTES
 from .rule import AT_THRESHOLD, AT_Z, FLAT_TOL, LEANING, RULE
 
 def _mc_line(res: ClaimsResult) -> str:
@@ -52,7 +53,7 @@ def markdown(res: ClaimsResult) -> str:
 def _preamble_lines(res: ClaimsResult, conf: str) -> list[str]:
     """The title, where the numbers come from and how they are computed, the bootstrap's
     Monte Carlo error, the versions behind them."""
-    return [f"# The paper's claims, checked: study `{res.study}`", "",
+    return [f"# {res.title}: study `{res.study}`", "",
             f"From the results bundle `{res.bundle}` by `python recipes/claims.py "
             f"bundle={res.bundle}` (mmddpg_rl/claims/). Costs are discounted costs: lower "
             f"is better. Every value has a {conf} bootstrap CI over training seeds "
