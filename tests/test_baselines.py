@@ -235,15 +235,21 @@ def test_rarl_matches_hand_computation():
 def test_rarl_bootstrap_row_by_row():
     """Terminated: y = c. Truncated only: y = c + γ·Q'(s', ·)."""
     loss, on, tg = rarl_setup()
+    bootstrap_row_by_row(loss, "loss_user_critic", on, tg, "user", USER_ACTION)
+
+
+def bootstrap_row_by_row(loss, key, on, tg, player, action):
+    """``key``'s critic regresses on y = c on the terminated row and on y = c + γ·Q'(s',
+    π'(s')) on the truncated one, Q and π the ``player``'s critic and actor."""
     batch = make_batch()
     s2 = batch["next", "observation"]
     c = batch["next", "cost"].squeeze(-1)
-    boot = quad(tg["user_critic"], s2, lin(tg["user_actor"], s2))
+    boot = quad(tg[f"{player}_critic"], s2, lin(tg[f"{player}_actor"], s2))
     for row in (TERMINATED_ROW, TRUNCATED_ROW):
         one = batch[row : row + 1]
-        on_q = quad(on["user_critic"], one["observation"], one[USER_ACTION])
+        q = quad(on[f"{player}_critic"], one["observation"], one[action])
         y = c[row] + (0.0 if row == TERMINATED_ROW else GAMMA * boot[row])
-        torch.testing.assert_close(loss(one)["loss_user_critic"], half_mse(on_q, y.reshape(1)))
+        torch.testing.assert_close(loss(one)[key], half_mse(q, y.reshape(1)))
 
 
 def test_the_attackers_loss_is_rarls_adversary_half_by_hand():
@@ -268,13 +274,7 @@ def test_the_attackers_loss_is_rarls_adversary_half_by_hand():
     both = rarl(batch)
     for key in hand:
         assert torch.equal(out[key], both[key]), key
-    s2, c = batch["next", "observation"], batch["next", "cost"].squeeze(-1)
-    boot = quad(tg["adversary_critic"], s2, lin(tg["adversary_actor"], s2))
-    for row in (TERMINATED_ROW, TRUNCATED_ROW):
-        one = batch[row : row + 1]
-        q = quad(on["adversary_critic"], one["observation"], one[ADVERSARY_ACTION])
-        y = c[row] + (0.0 if row == TERMINATED_ROW else GAMMA * boot[row])
-        torch.testing.assert_close(loss(one)["loss_adversary_critic"], half_mse(q, y.reshape(1)))
+    bootstrap_row_by_row(loss, "loss_adversary_critic", on, tg, "adversary", ADVERSARY_ACTION)
 
 
 def test_rarl_without_bound_has_no_saturation():
