@@ -16,7 +16,7 @@ batch_seeds: null       # or B: seeds together in fixed blocks of B (0..B-1, B..
 only_seeds: null        # or a list: this invocation trains/evaluates only these seeds (a piece)
 total_steps: 100000
 eval_episodes: null     # null: the paper's 500 (disturbance) / 100 (mismatch) per config
-protocols: [disturbance, mismatch]   # the paper's two; add attack for the trained attacker too
+protocols: [disturbance, mismatch]   # the paper's two; add mass_friction (RARL's test conditions) and/or attack (the trained attacker)
 attack:                 # with protocols=[...,attack]: recipes/evaluate.py's attack node
   bounds: null          # newtons per force axis; null: the task's defaults (docs/attack.md)
   steps: 20000          # attacker training steps per bound and attacker seed

@@ -81,8 +81,12 @@ HEATMAP_AXES = {"gear_scale": ("gear_scale", "damping_scale"),
 
 
 def _heatmap_axes(table: pd.DataFrame) -> tuple[str, str]:
-    return HEATMAP_AXES["mass_scale" if "mass_scale" in table.columns
-                        and "gear_scale" not in table.columns else "gear_scale"]
+    # a study's table holds every protocol's columns: another grid's are NaN in these rows
+    def has(column: str) -> bool:
+        return column in table.columns and bool(table[column].notna().any())
+
+    return HEATMAP_AXES["mass_scale" if has("mass_scale") and not has("gear_scale")
+                        else "gear_scale"]
 
 
 def mismatch_grid(table: pd.DataFrame) -> pd.DataFrame:

@@ -7,7 +7,9 @@ The MLflow store is the only state. A run belongs to the study through its tags 
   (with ``protocols=[disturbance,mismatch,attack]`` also attacked at the study's ``attack``
   settings, tag ``eval_attack``): skipped;
 - ``evaluate`` — FINISHED but not (fully) evaluated: ``recipes/evaluate.py run_id=...`` on
-  the protocols it lacks (a run done for the paper's two only gets ``protocols=[attack]``);
+  the protocols it lacks (a run done for the paper's two only gets ``protocols=[attack]``;
+  a study with ``mass_friction``, RARL's test conditions, evaluates it the same way, after
+  training's own evaluation of the paper's two);
 - ``resume``   — an interrupted run with a local checkpoint: ``recipes/train.py resume=...``;
 - ``train``    — nothing usable: a new ``recipes/train.py`` run with ``evaluate_at_end``.
 
@@ -67,7 +69,10 @@ from .runtime import check_torch_threads, resolve_torch_threads
 from .tracking import ensure_experiment, retry, tracking_uri
 
 RECIPES = PROJECT_ROOT / "recipes"
-PAPER_PROTOCOLS = _PAPER  # the paper's two; "attack" is the optional third
+PAPER_PROTOCOLS = _PAPER  # the paper's two, always evaluated
+#: what a study may evaluate, in the order it does: the paper's two, RARL's test conditions
+#: (mass × friction, evaluated after training like the attack) and the trained attacker
+STUDY_PROTOCOLS = (*_PAPER, "mass_friction", "attack")
 
 
 @dataclass
@@ -150,18 +155,25 @@ def validate_study(cfg) -> None:
         raise bad_value("eval_episodes", episodes, "null (the paper's counts) or an integer "
                         ">= 1")
     protocols = list(cfg.get("protocols") or PAPER_PROTOCOLS)
-    if len(set(protocols)) != len(protocols) or set(protocols) not in (
-            set(PAPER_PROTOCOLS), {*PAPER_PROTOCOLS, "attack"}):
-        raise bad_value("protocols", protocols, "[disturbance, mismatch] (the paper's study) "
-                        "or [disturbance, mismatch, attack] (with the trained attacker, "
-                        "docs/attack.md)")
+    if len(set(protocols)) != len(protocols) or not (
+            set(PAPER_PROTOCOLS) <= set(protocols) <= set(STUDY_PROTOCOLS)):
+        raise bad_value("protocols", protocols, "[disturbance, mismatch] (the paper's study), "
+                        "and mass_friction (RARL's test conditions) and/or attack (the trained "
+                        "attacker, docs/attack.md) beside them, each once")
     if attacking(cfg):
         attack_settings(attack_node(cfg), 0)  # one line for a bad setting
 
 
 def wanted_protocols(cfg) -> tuple[str, ...]:
     """The protocols a run of this study is evaluated on, in a fixed order."""
-    return (*PAPER_PROTOCOLS, "attack") if attacking(cfg) else PAPER_PROTOCOLS
+    asked = set(cfg.get("protocols") or PAPER_PROTOCOLS) | set(PAPER_PROTOCOLS)
+    return tuple(p for p in STUDY_PROTOCOLS if p in asked)
+
+
+def after_training(cfg) -> tuple[str, ...]:
+    """What a study evaluates beyond what training's own end-of-run evaluation plays (the
+    paper's two): a separate evaluation of each new run, right after its training."""
+    return tuple(p for p in wanted_protocols(cfg) if p not in PAPER_PROTOCOLS)
 
 
 def attacking(cfg) -> bool:
@@ -177,8 +189,14 @@ def attack_node(cfg) -> dict:
 
 def missing_protocols(tags: Mapping, metrics: Mapping, cfg, env: str) -> tuple[str, ...]:
     """What an evaluated run still lacks for this study: the paper's two (with the study's
-    episode count), and the attack at the study's settings when the study has it."""
-    out = () if _full_eval(tags, cfg) else PAPER_PROTOCOLS
+    episode count), mass × friction when the study has it (likewise), and the attack at
+    the study's settings when the study has it."""
+    wanted = [p for p in wanted_protocols(cfg) if p != "attack"]
+    if _full_eval(tags, cfg):
+        done = set((tags.get("eval_protocols") or "").split(","))
+        out = tuple(p for p in wanted if p not in done)
+    else:  # one episode count for all of them (the run's eval_episodes tag)
+        out = tuple(wanted)
     if attacking(cfg) and not attack_current(tags, metrics, attack_node(cfg), env):
         out += ("attack",)
     return out
@@ -254,6 +272,12 @@ def plan(client: MlflowClient, exp_id: str, cfg, in_bundle: dict | None = None) 
                 break
         if packed is not None and job.action == "train":
             # the bundle holds the trained policy and lacks only its attack: attack it there
+            elsewhere = [p for p in bundle_lacks if p != "attack"]
+            if elsewhere:
+                raise bad_value("protocols", list(wanted_protocols(cfg)), f"protocols the "
+                                f"bundle's runs have ({env}/{algo}/seed{seed} lacks "
+                                f"{', '.join(elsewhere)} and has no run in the store: a "
+                                "bundled run is attacked in place, never evaluated there)")
             job = Job(env, algo, seed, "evaluate", packed["run_id"], in_bundle=True,
                       protocols=bundle_lacks)
         jobs.append(job)
@@ -403,8 +427,8 @@ class _Invocation:
         start = time.time()
         print(f"[{i + 1}/{len(self.todo)}] {job.action} {job.name} (log: {log})", flush=True)
         rc = self.call(job, log)
-        if rc == 0 and job.action in ("train", "resume") and attacking(self.cfg):
-            rc = self.attack_new(job, log, i)
+        if rc == 0 and job.action in ("train", "resume") and after_training(self.cfg):
+            rc = self.evaluate_new(job, log, i)
         status = "ok" if rc == 0 else f"FAILED (exit {rc})"
         print(f"[{i + 1}/{len(self.todo)}] {job.name}: {status} in {time.time() - start:.0f}s",
               flush=True)
@@ -431,8 +455,9 @@ class _Invocation:
                 _tag_attack(self.client, job.run_id, self.cfg, job.env)
         return rc
 
-    def attack_new(self, job: Job, log: Path, i: int) -> int:
-        """The runs a train or resume job just finished, attacked as the study asks."""
+    def evaluate_new(self, job: Job, log: Path, i: int) -> int:
+        """The runs a train or resume job just finished, evaluated on what training's own
+        evaluation does not play (mass × friction, the attack) as the study asks."""
         piece = OmegaConf.merge(self.cfg, {"envs": [job.env], "algos": [job.algo],
                                            "only_seeds": list(job.seeds or (job.seed,))})
         with self.store_lock:

@@ -211,11 +211,12 @@ def test_mmddpg_divides_by_the_size_of_the_cost_mean_where_rewards_are_positive(
 def test_study_bundle_report_claims_and_import_on_a_locomotion_task(tmp_path, store,
                                                                     new_store):
     """The orchestration layer takes a task that terminates and has no batched kernel:
-    a tiny study on Hopper is trained, evaluated and bundled, and the report, the claims and
-    the import read that bundle."""
+    a tiny study on Hopper is trained, evaluated (RARL's mass × friction grid too) and
+    bundled, and the report, the claims and the import read that bundle."""
     bundle = tmp_path / "bundle"
     run_recipe("study.py", ["name=hq", "envs=[hopper]", "algos=[ddpg]", "seeds=2",
                             "total_steps=150", "eval_episodes=1",
+                            "protocols=[disturbance,mismatch,mass_friction]",
                             "train_overrides=['learning_starts=100','batch_size=32',"
                             f"'checkpoint_dir={tmp_path / 'ck'}']",
                             f"bundle={bundle}", f"mlflow.tracking_uri={store}"], tmp_path)
@@ -223,8 +224,12 @@ def test_study_bundle_report_claims_and_import_on_a_locomotion_task(tmp_path, st
     assert seeds == ["seed0", "seed1"]
     run_recipe("report.py", [f"bundle={bundle}", f"output_dir={tmp_path / 'report'}"],
                tmp_path)
+    for run in (bundle / "runs" / "hopper" / "ddpg").iterdir():  # RARL's test conditions too
+        assert (run / "mass_friction.parquet").exists() and (run / "mismatch.parquet").exists()
     text = (tmp_path / "report" / "results.md").read_text()
     assert "hopper" in text.lower() and (tmp_path / "report" / "mismatch_hopper.png").exists()
+    assert (tmp_path / "report" / "mass_friction_hopper.png").exists()
+    assert "mass × friction (RARL's test conditions)" in text
     run_recipe("claims.py", [f"bundle={bundle}", f"output={tmp_path / 'CLAIMS.md'}"], tmp_path)
     text = (tmp_path / "CLAIMS.md").read_text()  # RARL's task: issue 31's claim set
     assert text.startswith("# MMDDPG on RARL's tasks: the claims, checked"), text[:200]

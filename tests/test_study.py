@@ -117,7 +117,9 @@ def test_study_pieces_keep_their_batches():
                                                              "protocols=\\['attack'\\]"),
                         ({"protocols": [*attack, "attack"]}, "protocols"),
                         ({"protocols": attack, "attack": {"bounds": [-1.0]}}, "attack.bounds"),
-                        ({"protocols": attack, "attack": {"steps": 0}}, "attack.steps=0")):
+                        ({"protocols": attack, "attack": {"steps": 0}}, "attack.steps=0"),
+                        ({"protocols": ["disturbance", "mismatch", "wind"]}, "wind"),
+                        ({"protocols": ["mismatch", "mass_friction"]}, "mass_friction")):
         with pytest.raises(ConfigError, match=needle):
             validate_study(OmegaConf.merge(cfg, bad))
 
@@ -155,6 +157,20 @@ def test_study_evaluates_what_a_run_lacks():
         "disturbance", "mismatch")
     paper_only = OmegaConf.merge(cfg, {"protocols": ["disturbance", "mismatch"]})
     assert missing_protocols(paper, {}, paper_only, "reacher") == ()
+    # RARL's test conditions: evaluated after training, like the attack, at the study's count
+    from mmddpg_rl.study import after_training, wanted_protocols
+
+    rarl = OmegaConf.merge(cfg, {"protocols": ["mass_friction", "disturbance", "mismatch",
+                                               "attack"]})
+    validate_study(rarl)
+    assert wanted_protocols(rarl) == ("disturbance", "mismatch", "mass_friction", "attack")
+    assert after_training(rarl) == ("mass_friction", "attack")
+    assert after_training(paper_only) == ()
+    assert missing_protocols(paper, metrics, rarl, "reacher") == ("mass_friction", "attack")
+    assert missing_protocols({**tags, "eval_protocols": "attack,disturbance,mass_friction,"
+                              "mismatch"}, metrics, rarl, "reacher") == ()
+    assert missing_protocols({**tags, "eval_episodes": "paper"}, metrics, rarl, "reacher") == (
+        "disturbance", "mismatch", "mass_friction")
     # the task's default bounds are written out in the tag
     assert attack_tag({}, "pusher", {}).startswith("bounds=0.5,1,2 steps=20000 ")
     # and a tag reads back as the node it was written from (attack_seeds_bundle's settings)
@@ -176,3 +192,25 @@ def test_study_runs_a_piece(tmp_path, store):
     assert "3 runs — 0 done, 0 evaluate, 0 resume, 3 train" in out, out
     assert "would train: reacher/mmddpg/seed1\n" in out
     assert "would train: reacher/mmddpg/seeds2,3" in out
+
+
+def test_the_rarl_task_study_config_plans_its_batches(tmp_path, store, capsys):
+    """conf/study_rarl_tasks.yaml (issue 31, docs/rarl_study.md): RARL's two tasks, DDPG,
+    TD3, RARL and MMDDPG, 5 seeds each as one batch per (task, algo), evaluated on RARL's
+    test conditions too; a dry run plans it and trains nothing."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    from conftest import ROOT
+    from mmddpg_rl.config_store import register_configs
+    from mmddpg_rl.study import after_training, run_study
+
+    register_configs()
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = hydra_compose("study_rarl_tasks", overrides=[
+            f"mlflow.tracking_uri={store}", "dry_run=true", "bundle=null"])
+    assert after_training(cfg) == ("mass_friction",)
+    jobs = run_study(cfg, tmp_path / "logs")
+    assert len(jobs) == 40 and {j.action for j in jobs} == {"train"}
+    out = capsys.readouterr().out
+    assert out.count("would train: ") == 8 and "halfcheetah/mmddpg/seeds0,1,2,3,4" in out

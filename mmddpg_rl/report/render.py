@@ -179,10 +179,11 @@ def make_figures(study: Study, tables: Tables) -> dict[str, object]:
                 heat_axes = fig.axes[:len(per_algo)]  # the last axes is the colour bar
                 left = heat_axes[0].get_position().x0
                 right = heat_axes[-1].get_position().x1
-                fig.suptitle(f"{env}: model mismatch, mean over {seeds_txt} seeds "
+                what = "mass × friction" if protocol == "mass_friction" else "model mismatch"
+                fig.suptitle(f"{env}: {what}, mean over {seeds_txt} seeds "
                              "(shared colour scale; lower is better)", fontsize=10,
                              x=(left + right) / 2)
-                figs[f"mismatch_{env}"] = fig
+                figs[f"{protocol}_{env}"] = fig  # mismatch_<env>, mass_friction_<env>
         c = tables.curves
         c = c[c["env"] == env]
         if len(c):
@@ -222,6 +223,7 @@ def figure_captions(study: Study, tables: Tables) -> dict[str, str]:
             tables.across_seeds["env"] == env, "seeds"]})))
         captions = {"disturbance": _disturbance_caption(study, env, seeds),
                     "mismatch": _mismatch_caption(study, env, seeds),
+                    "mass_friction": _mass_friction_caption(study, env, seeds),
                     "learning": _learning_caption(tables, env),
                     "attack": _attack_caption(tables, env),
                     "worst": _worst_caption(tables, env)}
@@ -259,6 +261,17 @@ def _mismatch_caption(study: Study, env: str, seeds: str) -> str | None:
         "(actuator gear scale, arm joint damping scale), both × the nominal model's "
         "value, no force; the number in a cell is its mean; one colour scale for "
         "all algorithms. Lower is better.")
+
+
+def _mass_friction_caption(study: Study, env: str, seeds: str) -> str | None:
+    if (env, "mass_friction") not in study.tables:
+        return None
+    return (
+        f"{env}, mass × friction (RARL's test conditions): mean discounted cost over {seeds} "
+        "seeds per (body mass scale, geom sliding friction scale), both × the nominal "
+        "model's value (every body's mass with its inertia, every geom's friction), no "
+        "force; the number in a cell is its mean; one colour scale for all algorithms. "
+        "Lower is better.")
 
 
 def _last_training_ratios(tables: Tables, env: str, c: pd.DataFrame) -> list[str]:
