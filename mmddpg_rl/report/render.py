@@ -222,8 +222,8 @@ def figure_captions(study: Study, tables: Tables) -> dict[str, str]:
         seeds = "/".join(map(str, sorted({int(x) for x in tables.across_seeds.loc[
             tables.across_seeds["env"] == env, "seeds"]})))
         captions = {"disturbance": _disturbance_caption(study, env, seeds),
-                    "mismatch": _mismatch_caption(study, env, seeds),
-                    "mass_friction": _mass_friction_caption(study, env, seeds),
+                    "mismatch": _grid_caption(study, env, seeds, "mismatch"),
+                    "mass_friction": _grid_caption(study, env, seeds, "mass_friction"),
                     "learning": _learning_caption(tables, env),
                     "attack": _attack_caption(tables, env),
                     "worst": _worst_caption(tables, env)}
@@ -253,25 +253,24 @@ def _disturbance_caption(study: Study, env: str, seeds: str) -> str | None:
     return None
 
 
-def _mismatch_caption(study: Study, env: str, seeds: str) -> str | None:
-    if (env, "mismatch") not in study.tables:
-        return None
-    return (
-        f"{env}, model mismatch: mean discounted cost over {seeds} seeds per "
-        "(actuator gear scale, arm joint damping scale), both × the nominal model's "
-        "value, no force; the number in a cell is its mean; one colour scale for "
-        "all algorithms. Lower is better.")
+#: each model grid's caption head and axes (after "<env>, ")
+_GRID_CAPTIONS = {
+    "mismatch": ("model mismatch", "(actuator gear scale, arm joint damping scale)"),
+    "mass_friction": ("mass × friction (RARL's test conditions)",
+                      "(body mass scale, geom sliding friction scale)"),
+}
+_GRID_AFTER = {"mismatch": "", "mass_friction": " (every body's mass with its inertia, every "
+               "geom's friction)"}
 
 
-def _mass_friction_caption(study: Study, env: str, seeds: str) -> str | None:
-    if (env, "mass_friction") not in study.tables:
+def _grid_caption(study: Study, env: str, seeds: str, protocol: str) -> str | None:
+    if (env, protocol) not in study.tables:
         return None
+    what, axes = _GRID_CAPTIONS[protocol]
     return (
-        f"{env}, mass × friction (RARL's test conditions): mean discounted cost over {seeds} "
-        "seeds per (body mass scale, geom sliding friction scale), both × the nominal "
-        "model's value (every body's mass with its inertia, every geom's friction), no "
-        "force; the number in a cell is its mean; one colour scale for all algorithms. "
-        "Lower is better.")
+        f"{env}, {what}: mean discounted cost over {seeds} seeds per {axes}, both × the "
+        f"nominal model's value{_GRID_AFTER[protocol]}, no force; the number in a cell is "
+        "its mean; one colour scale for all algorithms. Lower is better.")
 
 
 def _last_training_ratios(tables: Tables, env: str, c: pd.DataFrame) -> list[str]:
