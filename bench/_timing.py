@@ -52,13 +52,14 @@ def learner_for(overrides: list[str], seeds: int = 1, rows: int = 1000):
 
     from mmddpg_rl.algorithms import get_algorithm
     from mmddpg_rl.run_set import buffer_keys, run_set
-    from mmddpg_rl.trainer import Learner, _learning
+    from mmddpg_rl.trainer import Learner
+    from mmddpg_rl.update import learning
 
     cfg = compose(["buffer_size=10000", *overrides,
                    *([f"seeds={list(range(seeds))}"] if seeds > 1 else [])])
     runs, device = run_set(cfg), torch.device("cpu")
     env, parts = runs.build(get_algorithm(cfg.algo.name), device)
-    loss, optimizer, updater = _learning(parts, cfg)
+    loss, optimizer, updater = learning(parts, cfg.algo)
     buffer = runs.make_buffer(device)
     runs.restore(loss, optimizer, buffer, env)
     keys = buffer_keys(env)

@@ -14,6 +14,7 @@ algos: [ddpg, td3, rarl, mmddpg] # PR-DDPG and NR-DDPG too if the budget allows
 seeds: 5
 total_steps: 100000              # the paper's budget; docs/rarl_study.md: 55 min (DDPG) to 1.9 h (MMDDPG) a batch
 protocols: [disturbance, mismatch, mass_friction]  # RARL's test conditions: mass × friction
+eval_episodes: 100                # per configuration on every grid (null: the paper's 500 on the force grid)
 jobs: 2
 torch_threads: 1
 bundle: results/rarl_tasks

@@ -102,8 +102,16 @@ def own_run(root: Path) -> None:
     os.ftruncate(fd, 0)
     os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
     _OWNED[key] = fd
-    # no other process writes here: every half-written or moved-aside step is stale
-    for tmp in [*root.glob(".tmp_step_*"), *root.glob(".step_*.old")]:
+    # no other process writes here: every half-written step is stale, and a step moved aside
+    # by a swap that a kill interrupted (files.swap_in) goes back where its replacement is
+    # missing, else it is stale too
+    for old in root.glob(".step_*.old"):
+        final = root / old.name[1:].rsplit(".", 2)[0]
+        if final.exists():
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            old.rename(final)
+    for tmp in root.glob(".tmp_step_*"):
         shutil.rmtree(tmp, ignore_errors=True)
 
 

@@ -401,3 +401,15 @@ def test_the_rarl_task_claims_on_a_synthetic_hopper_bundle(tmp_path):
                                    seeds=2, episodes=(("mismatch", 2), ("mass_friction", 2))))
     assert got["R1 hopper"].startswith("not resolved") and got["R3 hopper"].startswith(
         "not resolved"), got
+
+    # a bundle with a paper task and a RARL task: each claim set judges its own tasks only
+    got, res = verdicts(write_bundle(tmp_path / "e", cost, envs=("reacher", "hopper"),
+                                     algos=algos, seeds=5,
+                                     episodes=(("mismatch", 2), ("mass_friction", 2))))
+    assert {"C4", "R4", "R1 hopper", "P hopper"} <= set(got) and "R1 reacher" not in got
+    by_key = {c.key: c for c in res.claims}
+    assert by_key["C4"].statements and all("(reacher)" in s.text
+                                           for s in by_key["C4"].statements)
+    assert by_key["R4"].statements and all("(hopper)" in s.text
+                                           for s in by_key["R4"].statements)
+    assert claims.markdown(res).startswith("# The paper's claims, checked")

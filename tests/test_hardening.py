@@ -346,3 +346,23 @@ def test_schemas_are_not_group_options(tmp_path, store):
 
     with pytest.raises(MissingConfigException, match="algo/mmddpg_schema"):
         compose(["algo=mmddpg_schema"])
+
+
+def test_a_step_moved_aside_by_a_killed_swap_goes_back(tmp_path):
+    """``files.swap_in`` moves a checkpoint step aside before renaming its rewrite in; a kill
+    between the two leaves ``.step_X.<pid>.old`` and no ``step_X``. The run's next owner
+    puts the old step back (no checkpoint lost), drops one whose rewrite did land, and sweeps
+    the half-written temporaries."""
+    from mmddpg_rl.checkpoint import own_run
+
+    root = tmp_path / "run"
+    for name, text in ((".step_000000200.999.old", "old 200"), (".step_000000100.998.old",
+                                                                 "old 100"),
+                       ("step_000000100", "new 100"), (".tmp_step_000000300.997", "half")):
+        (root / name).mkdir(parents=True)
+        (root / name / "meta.json").write_text(text)
+    own_run(root)
+    assert sorted(p.name for p in root.iterdir() if p.name != ".lock") == [
+        "step_000000100", "step_000000200"]
+    assert (root / "step_000000200" / "meta.json").read_text() == "old 200"
+    assert (root / "step_000000100" / "meta.json").read_text() == "new 100"

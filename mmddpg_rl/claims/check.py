@@ -1,6 +1,6 @@
-"""Which claims a bundle is checked against, and the result: the paper's (C1–C4, A) where
-it holds the paper's tasks, the RARL-task study's (R1–R4, P: :mod:`.rarl_tasks`) where it
-holds RARL's tasks."""
+"""Which claims a bundle is checked against, and the result: the RARL-task study's (R1–R4,
+P: :mod:`.rarl_tasks`) on RARL's tasks, the paper's (C1–C4, A) on every other env; a bundle
+holding both kinds gets both, each on its own envs, under the paper's title."""
 
 from __future__ import annotations
 
@@ -16,8 +16,6 @@ from .rarl_tasks import rarl_task_claims, task_envs
 from .rule import Claim
 from .statistics import DEFAULT_REPS, Bootstrap
 
-#: the paper's tasks (C1–C4 and A are judged on them)
-PAPER_TASKS = ("reacher", "pusher")
 PAPER_TITLE = "The paper's claims, checked"
 RARL_TASKS_TITLE = "MMDDPG on RARL's tasks: the claims, checked"
 
@@ -49,18 +47,17 @@ def claims_of(study: report.Study, root: Path, boot: Bootstrap) -> ClaimsResult:
     ev = Evidence(study, boot, root)
     claims: list[Claim] = []
     tasks = task_envs(ev)
-    if not tasks or any(env in PAPER_TASKS for env in study.envs):
+    others = [env for env in study.envs if env not in tasks]  # the paper's claims judge these
+    if others or not tasks:
         if ev.has("reacher", "disturbance", "mmddpg"):
             claims.append(claim_c1(ev))
         if ev.has("pusher", "disturbance", "mmddpg"):
             claims.append(claim_c2(ev))
         claims += claim_c3(ev)
-        claims.append(claim_c4(ev, root))
-        claims += claim_attack(ev)
-    title = PAPER_TITLE
+        claims.append(claim_c4(ev, root, others))
+        claims += claim_attack(ev, others)
+    title = PAPER_TITLE if others or not tasks else RARL_TASKS_TITLE
     if tasks:
         claims += rarl_task_claims(ev, root)
-        if not any(env in PAPER_TASKS for env in study.envs):
-            title = RARL_TASKS_TITLE
     return ClaimsResult(root, study.label, claims, sensitivity_rows(ev), nominal_rows(ev),
                         ev.boot, title)

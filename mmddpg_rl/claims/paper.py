@@ -185,12 +185,13 @@ def claim_c3(ev: Evidence) -> list[Claim]:
     return out
 
 
-def claim_c4(ev: Evidence, bundle: Path) -> Claim:
+def claim_c4(ev: Evidence, bundle: Path, envs: Sequence[str] | None = None) -> Claim:
+    """C4 on ``envs`` (default: every env of the bundle)."""
     claim = Claim("C4", "the fractional objective keeps the adversary from running away or "
                   "collapsing (MMDDPG vs RARL, adversary force and saturation in training)",
                   QUOTES["C4"])
     ends = {}
-    for env in ev.study.envs:
+    for env in (ev.study.envs if envs is None else envs):
         for algo in ("mmddpg", "rarl"):
             end = adversary_end_state(bundle, env, algo)
             if end is None:
@@ -258,15 +259,16 @@ ATTACK_TITLE = ("worst-case attacker: MMDDPG's cost rises least (rise: the mean 
                 "the strongest attacker found ÷ the nominal one − 1)")
 
 
-def claim_attack(ev: Evidence) -> list[Claim]:
-    """Per env, MMDDPG's rise under the trained attacker against every attacked baseline;
-    one not-evaluated claim when the bundle holds no attack results."""
+def claim_attack(ev: Evidence, envs: Sequence[str] | None = None) -> list[Claim]:
+    """Per env of ``envs`` (default: every env of the bundle), MMDDPG's rise under the
+    trained attacker against every attacked baseline; one not-evaluated claim when the
+    bundle holds no attack results."""
     if ev.study.attack.empty:
         return [Claim("A", ATTACK_TITLE, QUOTES["A"],
                       missing="the bundle holds no attack results (a study with "
                       "protocols=[disturbance,mismatch,attack], or recipes/bundle.py attack)")]
     out = []
-    for env in ev.study.envs:
+    for env in (ev.study.envs if envs is None else envs):
         attacked = [x for x in ev.study.algos(env) if ev.attack_bounds(env, x)]
         claim = Claim(f"A {env}", f"{env}, {ATTACK_TITLE}", QUOTES["A"])
         bases = [x for x in attacked if x != "mmddpg"]

@@ -139,8 +139,8 @@ def claim_r3(ev: Evidence, env: str) -> Claim:
 
 
 def claim_r4(ev: Evidence, bundle) -> Claim:
-    """C4's statements, on the bundle's envs (these tasks), under R4's name."""
-    c = claim_c4(ev, bundle)
+    """C4's statements on the bundle's RARL tasks, under R4's name."""
+    c = claim_c4(ev, bundle, task_envs(ev))
     c.key, c.quote = "R4", QUOTES["R4"]
     c.title = ("RARL's tasks: " + c.title)
     return c

@@ -95,13 +95,13 @@ class TwoPlayerForce(Transform):
         """
         scales = dict(gear_scale=gear_scale, damping_scale=damping_scale,
                       mass_scale=mass_scale, friction_scale=friction_scale)
+        if self._sim is None and self.container is not None:
+            self._mujoco()  # attached: the instance count checks the sequences' lengths
         n = len(self._sim.envs) if self._sim is not None else None
-        per_instance = _instance_scales(scales, n)
+        per_instance = _instance_scales(scales, n)  # raises before anything changes
         self._scales = scales
         if self._sim is not None:
             self._sim.apply(per_instance)
-        elif self.container is not None:
-            self._mujoco()
 
     @property
     def mismatch(self) -> ModelMismatch:
