@@ -159,7 +159,7 @@ def _replay_attack(actor, task, info: dict, table: pd.DataFrame,
     if not np.array_equal(reset_seeds[picked["episode"].to_numpy()], picked["reset_seed"]):
         raise bad_value("attack_episodes.parquet:reset_seed", picked["reset_seed"].tolist()[:3],
                         "the attack protocol's reset seeds")
-    stack = _Stack([_actor_net(actor)], trainable=False)
+    stack = _Stack([_actor_net(actor)])
     T, d = task.max_episode_steps, task.force_dim
     eps = picked["episode"].to_numpy(np.int64)
     n = len(eps)

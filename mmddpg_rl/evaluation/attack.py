@@ -63,7 +63,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import torch
-from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictSequential
 from torchrl.data import Bounded, TensorDictReplayBuffer
 
@@ -230,34 +230,29 @@ class _Stack:
     parameters into a module at every call.
     """
 
-    def __init__(self, modules: Sequence[torch.nn.Module], *, trainable: bool):
-        self.base = modules[0]
-        self._forward = functional_forward(self.base)
-        self._transposed = (frozenset(linear_weight_keys(self.base))
-                            if self._forward is not None else frozenset())
-        weights = {tuple(name.split(".")) for name, _ in self.base.named_parameters()}
-
-        def stack(key, *leaves):
-            data = seed_stack([v.detach() for v in leaves], transposed=key in self._transposed)
-            # the weights learn; buffers (an actor's output bounds) stay fixed
-            return torch.nn.Parameter(data) if trainable and key in weights else data
-
+    def __init__(self, modules: Sequence[torch.nn.Module]):
+        """The frozen stack of ``modules``: their parameters copied, detached, read only."""
+        self._bind(modules[0])
         sets = [TensorDict.from_module(m, as_module=False) for m in modules]
-        stacked = sets[0].named_apply(stack, *sets[1:], nested_keys=True,
-                                      batch_size=[len(modules)], filter_empty=False)
-        self.params = (TensorDictParams(stacked, no_convert=True) if trainable
-                       else stacked.lock_())
+        stacked = sets[0].named_apply(
+            lambda key, *leaves: seed_stack([v.detach() for v in leaves],
+                                            transposed=key in self._transposed),
+            *sets[1:], nested_keys=True, batch_size=[len(modules)], filter_empty=False)
+        self.params = stacked.lock_()
 
     @classmethod
     def over(cls, base: torch.nn.Module, params: TensorDictBase) -> "_Stack":
         """A stack that runs ``params`` (already stacked in this layout, e.g. a seed-batch
         loss's live parameters of ``base``'s architecture) without copying them."""
         out = cls.__new__(cls)
-        out.base, out._forward = base, functional_forward(base)
-        out._transposed = (frozenset(linear_weight_keys(base)) if out._forward is not None
-                           else frozenset())
+        out._bind(base)
         out.params = params
         return out
+
+    def _bind(self, base: torch.nn.Module) -> None:
+        self.base, self._forward = base, functional_forward(base)
+        self._transposed = (frozenset(linear_weight_keys(base)) if self._forward is not None
+                            else frozenset())
 
     def __call__(self, params, *inputs: torch.Tensor) -> torch.Tensor:
         """``inputs`` ``[n, B, ...]`` -> ``[n, B, out]`` with the stacked ``params`` (this
@@ -364,7 +359,7 @@ def _attack(task, user_nets, obs_dim: int, bound: float, s: AttackSettings, prog
             physics_threads) -> AttackResult:
     P, S = len(user_nets), len(s.attacker_seeds)
     n = P * S  # instance i: policy i // S against attacker seed s.attacker_seeds[i % S]
-    users_stack = _Stack([user_nets[i // S] for i in range(n)], trainable=False)
+    users_stack = _Stack([user_nets[i // S] for i in range(n)])
     learner = _Attackers(obs_dim, task.force_dim, bound, n, s)
     rng = np.random.default_rng([*s.attacker_seeds, P])  # training resets, random phase
     torch.manual_seed(int(rng.integers(2**31)))  # the OU draws and the buffer's sampling
@@ -548,7 +543,7 @@ def _evaluate(task, user_nets, users_stack: _Stack, actor: _Stack, bound: float,
     # per-step random forces of episode e: from its own generator, the same for every policy
     random_forces = np.stack([episode_rng(s.seed, e).uniform(-bound, bound, (T, d))
                               for e in range(s.episodes)])  # [episodes, T, d]
-    policies = _Stack(user_nets, trainable=False)
+    policies = _Stack(user_nets)
     P = len(user_nets)
     rows = []
     for condition, users, k in (("nominal", policies, P), ("random", policies, P),
@@ -610,7 +605,7 @@ def add_family(result: AttackResult, users, *, episodes: int | None = None, seed
     obs_dim, act_dim = probe.observation_space.shape[0], probe.action_space.shape[0]
     probe.close()
     nets = _check_users(users, task.name, obs_dim, act_dim)
-    policies = _Stack(nets, trainable=False)
+    policies = _Stack(nets)
     P = len(nets)
     got = base[base.condition == "nominal"].sort_values(["policy", "episode"])
     if not np.array_equal(got["reset_seed"].to_numpy(),
