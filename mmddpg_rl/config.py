@@ -273,6 +273,19 @@ class CalibrationConfig:
     mlflow: StoreConfig = field(default_factory=StoreConfig)
 
 
+@dataclass
+class SB3ReferenceConfig:
+    """``conf/sb3_reference.yaml`` (:mod:`mmddpg_rl.sb3_reference`): SB3's DDPG and TD3
+    trained with a bundle's own DDPG and TD3 runs' settings, on the same episodes."""
+
+    bundle: str = "results/rarl_tasks"  # the runs to give a reference; the files go beside
+    envs: Optional[list[str]] = None  # null: every env of the bundle
+    algos: list[str] = field(default_factory=lambda: ["ddpg", "td3"])
+    seeds: Optional[list[int]] = None  # null: every bundled seed
+    steps: list[str] = field(default_factory=lambda: ["train", "report"])  # each skips what is done
+    jobs: int = 2  # SB3 runs at once, one torch thread each
+
+
 # --------------------------------------------------------------------------- results
 @dataclass
 class ReportConfig:

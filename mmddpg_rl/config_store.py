@@ -23,6 +23,7 @@ SCHEMAS = {
     "ablation": c.AblationConfig,
     "attack_scan": c.AttackScanConfig,
     "calibration": c.CalibrationConfig,
+    "sb3_reference": c.SB3ReferenceConfig,
     "report": c.ReportConfig,
     "claims": c.ClaimsConfig,
     "bundle": c.BundleConfig,

@@ -24,7 +24,7 @@ LAYERS = [
     # the floor under the study's tools: the tags a study puts on its runs, the bundle's reader
     {"run_tags", "bundle_format"},
     {"bundle_write", "report"},
-    {"bundle", "calibration"},
+    {"bundle", "calibration", "sb3_reference"},
     {"replay", "claims"},
     {"study", "sweeps", "requeue"},
     {"ablation", "ablation_results"},
@@ -41,6 +41,7 @@ KNOWN_CIRCLES: list[set[str]] = []
 OPTIONAL = {
     "platformdirs",  # the report's cache directory; ~/.cache without it
     "imageio", "PIL",  # videos (evaluation/video.py): not in the project's dependencies
+    "stable_baselines3",  # the SB3 reference (sb3_reference.py): the test and bench extras only
     # MLflow's SQL store internals: the bundle's bulk import, log_batch where they differ
     "mlflow.store.tracking.dbmodels.models", "mlflow.store.tracking.sqlalchemy_store",
     "mlflow.store.artifact.artifact_repository_registry",

@@ -1,0 +1,98 @@
+"""SB3's DDPG and TD3 as the reference for a bundle's own runs (mmddpg_rl/sb3_reference.py):
+SB3 is built with the run's settings, its actor is played as SB3 acts, and the recipe trains,
+resumes and reports on the tiny study's bundle."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from conftest import compose, run_recipe
+from mmddpg_rl.sb3_reference import (CSV, _sb3_classes, _Scaled, compare_reference,
+                                     reference_runs, sb3_settings)
+
+
+
+def _run_config(algo: str) -> dict:
+    cfg = compose(["env=reacher", f"algo={algo}", "learning_starts=123", "batch_size=64"])
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "td3"])
+def test_sb3_is_built_with_the_runs_own_settings(algo):
+    import gymnasium as gym
+
+    s = sb3_settings(_run_config(algo))
+    assert (s["learning_starts"], s["batch_size"]) == (123, 64)
+    algo_cls, policy_cls = _sb3_classes(s)
+    env = gym.make("Reacher-v5")
+    model = algo_cls(policy_cls, env, learning_rate=s["critic_lr"], batch_size=s["batch_size"],
+                     policy_delay=s["policy_delay"], target_policy_noise=s["policy_noise"],
+                     target_noise_clip=s["noise_clip"], buffer_size=1000,
+                     policy_kwargs=dict(net_arch=dict(pi=s["actor_hidden"], qf=s["critic_hidden"]),
+                                        activation_fn=torch.nn.ReLU, n_critics=s["n_critics"]),
+                     device="cpu", seed=0)
+    # Table II: tanh between the actor's hidden layers (SB3 would give ReLU), ReLU in critics
+    acts = [type(m) for m in model.actor.mu if not isinstance(m, torch.nn.Linear)]
+    assert acts == [torch.nn.Tanh, torch.nn.Tanh, torch.nn.Tanh]  # the last: SB3's squash
+    assert [m.out_features for m in model.actor.mu if isinstance(m, torch.nn.Linear)] == \
+        [256, 256, 2]
+    assert len(model.critic.q_networks) == (2 if algo == "td3" else 1)
+    assert torch.nn.ReLU in {type(m) for m in model.critic.q_networks[0]}
+    assert (model.policy_delay, model.target_policy_noise, model.target_noise_clip) == \
+        ((2, 0.2, 0.5) if algo == "td3" else (1, 0.0, 0.0))
+    model._update_learning_rate([model.actor.optimizer, model.critic.optimizer])
+    assert model.actor.optimizer.param_groups[0]["lr"] == pytest.approx(1e-4)
+    assert model.critic.optimizer.param_groups[0]["lr"] == pytest.approx(1e-3)
+    # the played actor acts as SB3's own deterministic predict
+    obs = np.stack([env.observation_space.sample() for _ in range(8)]).astype(np.float32)
+    theirs, _ = model.predict(obs, deterministic=True)
+    ours = _Scaled(model.actor, env.action_space.low, env.action_space.high)(torch.as_tensor(obs))
+    np.testing.assert_allclose(ours.detach().numpy(), theirs, rtol=0, atol=1e-6)
+    env.close()
+
+
+def test_a_run_without_an_sb3_counterpart_is_refused():
+    with pytest.raises(Exception, match="'mmddpg' is not allowed.*ddpg.*td3"):
+        sb3_settings(_run_config("mmddpg"))
+
+
+def test_the_recipe_trains_resumes_and_reports_on_a_bundle(tiny_study, tmp_path):
+    study = tiny_study.copy(tmp_path / "copy")
+    bundle = study.bundle
+    with pytest.raises(Exception, match="algos"):
+        reference_runs(bundle, algos=["sac"])
+    bad = run_recipe("sb3_reference.py", [f"bundle={bundle}", "algos=[td3]"], cwd=tmp_path,
+                     check=False)
+    assert bad.returncode == 2 and "td3" in bad.stderr  # the tiny study has no TD3 run
+    args = [f"bundle={bundle}", "jobs=2"]
+    out = run_recipe("sb3_reference.py", args, cwd=tmp_path).stdout
+    assert "2 runs, 0 done, 2 to train" in out
+    rows = pd.read_csv(bundle / CSV)
+    assert sorted(set(zip(rows["algo"], rows["seed"]))) == [("ddpg", 0), ("ddpg", 1)]
+    for _, g in rows.groupby("seed"):
+        assert list(g["reset_seed"]) == list(range(10000, 10050))  # SPEC §6's episodes
+        assert set(g["steps"]) == {150} and np.isfinite(g["discounted_cost"]).all()
+    # the two seeds train differently: a seed number reaches SB3
+    means = rows.groupby("seed")["discounted_cost"].mean()
+    assert means[0] != means[1]
+    again = run_recipe("sb3_reference.py", args, cwd=tmp_path).stdout
+    assert "2 runs, 2 done, 0 to train" in again
+    pd.testing.assert_frame_equal(pd.read_csv(bundle / CSV), rows)
+    md = (bundle / "sb3_reference.md").read_text()
+    row = next(line for line in md.splitlines() if line.startswith("| reacher | ddpg | 2 |"))
+    assert any(rel in row for rel in ("within seed noise", "lower (better)", "higher (worse)"))
+    assert (bundle / "sb3_reference_reacher.png").stat().st_size > 0
+    assert (bundle / "sb3_reference.json").exists()
+    assert str(tmp_path) not in (bundle / "sb3_reference.json").read_text()
+
+
+def test_the_comparison_is_a_welch_interval_over_seeds():
+    t = pd.DataFrame({"env": "reacher", "algo": "ddpg", "seed": range(5),
+                      "ours": [5.0, 5.2, 4.8, 5.1, 4.9], "sb3": [6.0, 6.1, 5.9, 6.2, 5.8]})
+    r = compare_reference(t).iloc[0]
+    assert r["diff"] == pytest.approx(-1.0) and r["diff_high"] < 0
+    assert r["relation"] == "lower (better)"
