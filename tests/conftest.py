@@ -148,7 +148,9 @@ class _Zygote:
         ready = self.proc.stdout.readline()
         assert ready.startswith('{"ready"'), f"the recipe zygote did not start: {ready!r}"
 
-    def run(self, script: str, args: list[str], cwd: Path, env: dict, timeout: float):
+    def start(self, script: str | Path, args: list[str], cwd: Path, env: dict) -> "_Forked":
+        """``python <script> <args>`` forked and running; ``script``: a recipe's file name
+        or any script's path."""
         with self.lock:
             self.count += 1
             base = self.dir / f"run{self.count}"
@@ -158,23 +160,68 @@ class _Zygote:
             self.proc.stdin.write(json.dumps(req) + "\n")
             self.proc.stdin.flush()
             pid = json.loads(self.proc.stdout.readline())["pid"]
-        status = Path(files["status"])
-        deadline = time.monotonic() + timeout
-        while not status.exists():
-            if time.monotonic() > deadline:
-                os.kill(pid, signal.SIGKILL)
-                while not status.exists():
-                    time.sleep(0.02)
-                raise subprocess.TimeoutExpired([script, *args], timeout,
-                                                Path(files["out"]).read_text(),
-                                                Path(files["err"]).read_text())
+        return _Forked(pid, [sys.executable, req["script"], *req["args"]], files)
+
+    def run(self, script: str, args: list[str], cwd: Path, env: dict, timeout: float):
+        child = self.start(script, args, cwd, env)
+        try:
+            out, err = child.communicate(timeout)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            out, err = child.communicate(None)
+            raise subprocess.TimeoutExpired(child.args, timeout, out, err) from None
+        return subprocess.CompletedProcess(child.args, child.returncode, out, err)
+
+
+class _Forked:
+    """A child of the zygote, driven as a ``subprocess.Popen`` is (the calls the tests use):
+    its exit status arrives in a file, its stdout and stderr are files read at the end."""
+
+    def __init__(self, pid: int, args: list[str], files: dict[str, str]):
+        self.pid, self.args, self.files = pid, args, files
+        self.returncode = None
+
+    def poll(self) -> int | None:
+        status = Path(self.files["status"])
+        if self.returncode is None and status.exists():
+            self.returncode = int(status.read_text())
+        return self.returncode
+
+    def send_signal(self, sig: int) -> None:
+        if self.poll() is None:
+            os.kill(self.pid, sig)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if deadline is not None and time.monotonic() > deadline:
+                raise subprocess.TimeoutExpired(self.args, timeout)
             time.sleep(0.02)
-        out, err = (Path(files[k]).read_text(errors="replace") for k in ("out", "err"))
-        code = int(status.read_text())
-        for path in files.values():
+        return self.returncode
+
+    def communicate(self, timeout: float | None = None) -> tuple[str, str]:
+        self.wait(timeout)
+        out, err = (Path(self.files[k]).read_text(errors="replace") for k in ("out", "err"))
+        for path in self.files.values():
             os.unlink(path)
-        return subprocess.CompletedProcess([sys.executable, req["script"], *req["args"]],
-                                           code, out, err)
+        return out, err
+
+
+def start_script(script: str | Path, args: list[str], cwd: Path, env: dict | None = None):
+    """``python <script> <args>`` started from ``cwd`` and left running, driven as a
+    ``subprocess.Popen`` whose ``communicate()`` gives its stderr: forked from the zygote
+    where the environment allows (``script``: a recipe's file name, or a script's path).
+    Its stdout is for the zygote's child only (a plain subprocess's goes to /dev/null, so
+    that a long, chatty run never blocks on a pipe nobody reads until it ends)."""
+    env = {**os.environ, "RL_WARNINGS": "0", "HYDRA_FULL_ERROR": "0", **(env or {})}
+    if _ZYGOTE.serves(str(script), env, {}):
+        return _ZYGOTE.start(script, args, cwd, env)
+    path = ROOT / "recipes" / script
+    return subprocess.Popen([sys.executable, str(path), *args], cwd=cwd, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
 
 _ZYGOTE = _Zygote()
@@ -202,15 +249,12 @@ def signal_train(tmp_path, args: list[str], ready, sig: int = signal.SIGTERM, *,
     """Start ``recipes/train.py args`` (or ``script args``), send it a real ``sig`` once
     ``ready()`` holds, and check it stopped as it should (SIGTERM: exit 143, one line, no
     traceback; SIGKILL: killed by it; else exit ``returncode``); its stderr."""
-    env = {**os.environ, "RL_WARNINGS": "0", "HYDRA_FULL_ERROR": "0"}
-    proc = subprocess.Popen([sys.executable, str(script or ROOT / "recipes" / "train.py"),
-                             *args], cwd=tmp_path, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
+    proc = start_script(script or "train.py", args, tmp_path)
     try:
         deadline = time.time() + 900  # a loaded machine: a signal before ready() is no test
         while time.time() < deadline and proc.poll() is None and not ready():
             time.sleep(0.02)
-        assert proc.poll() is None, proc.stderr.read()
+        assert proc.poll() is None, proc.communicate()[1][-3000:]
         assert ready(), "the training process was not ready to signal within 900 s"
         proc.send_signal(sig)
         _, stderr = proc.communicate(timeout=300)

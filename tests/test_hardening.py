@@ -12,8 +12,6 @@ import os
 import pickle
 import shutil
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -21,7 +19,7 @@ import pytest
 import torch
 from mlflow.tracking import MlflowClient
 
-from conftest import ROOT, compose, only_run, run_recipe, signal_train, tiny_overrides
+from conftest import compose, only_run, run_recipe, signal_train, start_script, tiny_overrides
 from mmddpg_rl.checkpoint import (BufferSnapshot, load_checkpoint, load_user_policy,
                                   resolve_checkpoint)
 from mmddpg_rl.errors import ConfigError
@@ -294,12 +292,10 @@ def test_sigterm_checkpoints_kills_and_resumes(tmp_path, store):
 # ------------------------------------------------------------------ 5. concurrent new store
 def test_simultaneous_runs_into_a_new_store(tmp_path):
     uri = f"sqlite:///{tmp_path / 'fresh.db'}"  # no template: the schema is created now
-    env = {**os.environ, "RL_WARNINGS": "0", "HYDRA_FULL_ERROR": "0"}
-    procs = [subprocess.Popen(
-        [sys.executable, str(ROOT / "recipes" / "train.py"), "algo=ddpg", f"seed={i}",
-         *tiny_overrides(tmp_path / str(i), uri, total_steps=60, learning_starts=50,
-                         log_every=30, checkpoint_every=60)],
-        cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    procs = [start_script("train.py", [
+        "algo=ddpg", f"seed={i}", *tiny_overrides(tmp_path / str(i), uri, total_steps=60,
+                                                   learning_starts=50, log_every=30,
+                                                   checkpoint_every=60)], tmp_path)
         for i in range(3)]
     errors = [p.communicate(timeout=300)[1] for p in procs]
     assert [p.returncode for p in procs] == [0, 0, 0], [e[-1500:] for e in errors]

@@ -2,16 +2,13 @@
 
 from __future__ import annotations
 
-import os
 import signal
-import subprocess
-import sys
 import time
 
 import pytest
 import torch
 
-from conftest import ROOT, compose, only_run, run_recipe, tiny_overrides
+from conftest import ROOT, compose, only_run, run_recipe, start_script, tiny_overrides
 from mmddpg_rl.algorithms import REGISTRY
 from mmddpg_rl.checkpoint import load_checkpoint, load_user_policy
 from mmddpg_rl.errors import ConfigError
@@ -133,10 +130,7 @@ def test_resume_continues_exactly(tmp_path, store, new_store):
 def test_resume_after_sigkill(tmp_path, store):
     args = ["algo=ddpg", *tiny_overrides(tmp_path, store, total_steps=1500, checkpoint_every=300,
                                          learning_starts=100)]
-    env = {**os.environ, "RL_WARNINGS": "0"}
-    proc = subprocess.Popen([sys.executable, str(ROOT / "recipes" / "train.py"), *args],
-                            cwd=tmp_path, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+    proc = start_script("train.py", args, tmp_path)
     ck = tmp_path / "ck"
     deadline = time.time() + 300
     try:
