@@ -210,18 +210,20 @@ class _Forked:
         return out, err
 
 
-def start_script(script: str | Path, args: list[str], cwd: Path, env: dict | None = None):
+def start_script(script: str | Path, args: list[str], cwd: Path, env: dict | None = None, *,
+                 capture_stdout: bool = False):
     """``python <script> <args>`` started from ``cwd`` and left running, driven as a
     ``subprocess.Popen`` whose ``communicate()`` gives its stderr: forked from the zygote
     where the environment allows (``script``: a recipe's file name, or a script's path).
-    Its stdout is for the zygote's child only (a plain subprocess's goes to /dev/null, so
-    that a long, chatty run never blocks on a pipe nobody reads until it ends)."""
+    A plain subprocess's stdout goes to /dev/null unless ``capture_stdout`` (a long, chatty
+    run must not block on a pipe nobody reads until it ends); a forked child's is kept."""
     env = {**os.environ, "RL_WARNINGS": "0", "HYDRA_FULL_ERROR": "0", **(env or {})}
     if _ZYGOTE.serves(str(script), env, {}):
         return _ZYGOTE.start(script, args, cwd, env)
     path = ROOT / "recipes" / script
     return subprocess.Popen([sys.executable, str(path), *args], cwd=cwd, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE if capture_stdout else subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
 
 
 _ZYGOTE = _Zygote()

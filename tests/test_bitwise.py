@@ -11,6 +11,7 @@ differ between CPUs, so both sides are computed here and now.
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import tarfile
@@ -19,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import ROOT
+from conftest import ROOT, start_script
 
 #: The commit whose numbers the study's first shards were trained with.
 BASELINE = "fa5e14b"
@@ -46,16 +47,23 @@ def _export(tmp_path: Path, commit: str = BASELINE) -> Path:
     return dest
 
 
-def _probe(code: Path, work: Path, script: str = "bitwise_probe.py") -> subprocess.Popen:
-    env = {**os.environ, "PYTHONPATH": str(code), "RL_WARNINGS": "0"}
+def _probe(code: Path, work: Path, script: str = "bitwise_probe.py", store: Path | None = None):
+    """The probe ``script`` running on the code under ``code``: this checkout's forks from
+    the recipe zygote (the imports done), the baseline's is an interpreter of its own with
+    that code first on its path. ``store``: a migrated empty MLflow store to start from."""
     args = [str(code / "conf"), str(work)] if script == "bitwise_probe.py" else []
     work.mkdir(parents=True, exist_ok=True)
+    if store is not None:
+        shutil.copyfile(store, work / "mlflow.db")
+    if code == ROOT:
+        return start_script(ROOT / "tests" / script, args, work, capture_stdout=True)
+    env = {**os.environ, "PYTHONPATH": str(code), "RL_WARNINGS": "0"}
     return subprocess.Popen(
         [sys.executable, str(ROOT / "tests" / script), *args], env=env, cwd=work,
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def _lines(proc: subprocess.Popen, code: Path) -> dict[str, str]:
+def _lines(proc, code: Path) -> dict[str, str]:
     out, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err[-4000:]
     rows = dict(line.split(" ", 1) for line in out.splitlines()
@@ -68,10 +76,10 @@ def _lines(proc: subprocess.Popen, code: Path) -> dict[str, str]:
     return rows
 
 
-def test_five_algorithms_train_bitwise_as_the_baseline(tmp_path):
+def test_five_algorithms_train_bitwise_as_the_baseline(tmp_path, _template_store):
     baseline = _export(tmp_path)
-    procs = [(_probe(baseline, tmp_path / "old"), baseline),
-             (_probe(ROOT, tmp_path / "new"), ROOT)]
+    procs = [(_probe(baseline, tmp_path / "old", store=_template_store), baseline),
+             (_probe(ROOT, tmp_path / "new", store=_template_store), ROOT)]
     old, new = (_lines(p, code) for p, code in procs)
     assert old, "the baseline probe printed nothing"
     assert new == old
