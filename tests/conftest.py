@@ -423,3 +423,29 @@ def tiny_study(tmp_path_factory, _template_store):
                            lambda root: _build_tiny_study(root, _template_store))
     with kept_unchanged(root, "the tiny study"):
         yield TinyStudy(root, f"sqlite:///{root / 'mlflow.db'}", root / "bundle", out)
+
+
+@pytest.fixture(scope="session")
+def paper_claims(tmp_path_factory):
+    """results/paper's claims at the published bootstrap (20,000 replicates, seed 0), checked
+    as ``recipes/claims.py bundle=results/paper`` checks them from the project root (so the
+    bundle's path prints as results/paper): computed once per test run and shared by the
+    published-files test and the bootstrap-seed test."""
+    import pickle
+
+    def build(root: Path) -> str:
+        from mmddpg_rl.claims import check_claims
+
+        here = os.getcwd()
+        os.chdir(ROOT)
+        try:
+            res = check_claims("results/paper")
+        finally:
+            os.chdir(here)
+        root.mkdir(parents=True, exist_ok=True)
+        (root / "claims.pickle").write_bytes(pickle.dumps(res))  # this run's own file
+        return "built"
+
+    root, _ = built_once(tmp_path_factory, "paper_claims", build)
+    return pickle.loads((root / "claims.pickle").read_bytes())
+

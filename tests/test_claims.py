@@ -343,21 +343,22 @@ def test_a_bound_within_its_monte_carlo_error_of_the_threshold_decides_nothing()
 
 
 @pytest.mark.slow  # three bootstraps of the paper's bundle at the published 20,000 replicates
-def test_the_published_marks_do_not_depend_on_the_bootstrap_seed():
+def test_the_published_marks_do_not_depend_on_the_bootstrap_seed(paper_claims):
     """Issue 32: over 30 bootstrap seeds at 2,000 replicates, some of results/paper's marks
     flipped. Now every statement's verdict and lean and every claim's verdict are the same
-    under three bootstrap seeds, and CLAIMS.md prints the Monte Carlo errors."""
+    under three bootstrap seeds, and CLAIMS.md prints the Monte Carlo errors. Seed 0's are
+    the published ones (conftest.paper_claims, checked once for the test run)."""
     from conftest import ROOT
 
     root = ROOT / "results" / "paper"
     study = bd.load_bundle(root)
-    marks = []
-    for seed in (0, 1, 2):
-        res = claims.claims_of(study, root, claims.Bootstrap(claims.DEFAULT_REPS, seed, 0.95))
-        marks.append({c.key: (c.verdict, [(s.text, s.verdict, s.lean) for s in c.statements])
-                      for c in res.claims})
+    results = [paper_claims] + [
+        claims.claims_of(study, root, claims.Bootstrap(claims.DEFAULT_REPS, seed, 0.95))
+        for seed in (1, 2)]
+    marks = [{c.key: (c.verdict, [(s.text, s.verdict, s.lean) for s in c.statements])
+              for c in res.claims} for res in results]
     assert marks[1] == marks[0] and marks[2] == marks[0]
-    md = claims.markdown(res)
+    md = claims.markdown(results[0])
     assert "Monte Carlo error of the CI bounds" in md and "| MC error |" in md
 
 

@@ -20,9 +20,10 @@ def _differ(made, published_dir) -> list[str]:
     return [p.name for p in made if p.read_bytes() != (published_dir / p.name).read_bytes()]
 
 
-def test_the_paper_report_and_claims_regenerate_byte_for_byte(tmp_path, monkeypatch):
+def test_the_paper_report_and_claims_regenerate_byte_for_byte(tmp_path, monkeypatch,
+                                                              paper_claims):
     from mmddpg_rl.bundle import load_bundle
-    from mmddpg_rl.claims import write_claims
+    from mmddpg_rl.claims import markdown
     from mmddpg_rl.report import write_report
 
     monkeypatch.chdir(ROOT)  # the files print the bundle's path as given: results/paper
@@ -30,7 +31,10 @@ def test_the_paper_report_and_claims_regenerate_byte_for_byte(tmp_path, monkeypa
     made = write_report(load_bundle(os.path.relpath(paper)), tmp_path / "paper")
     assert len(made) > 10
     assert _differ(made, paper) == []
-    claims = write_claims(os.path.relpath(paper), tmp_path / "CLAIMS.md")
+    # what recipes/claims.py writes (claims.write_claims) from the claims checked once
+    # for the test run (conftest.paper_claims)
+    claims = tmp_path / "CLAIMS.md"
+    claims.write_text(markdown(paper_claims) + "\n")
     assert claims.read_bytes() == (paper / "CLAIMS.md").read_bytes()
 
 
