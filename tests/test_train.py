@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import signal
+import subprocess
 import time
 
 import pytest
@@ -55,12 +56,14 @@ def test_recipe_smoke(tmp_path, store, env, algo):
     assert all(isinstance(v, torch.Tensor) for v in state["loss"].values())
     # a Hydra working directory was used, yet the store is the configured one
     assert (tmp_path / "outputs").is_dir()
+    # what one algorithm's runs log besides (checked on one task: the same code logs both)
+    if env == "reacher" and algo == "mmddpg":
+        _mmddpg_diagnostics_logged(run)
+    if env == "reacher" and algo in ("pr_ddpg", "nr_ddpg"):
+        _perturbation_logged_once_the_policy_acts(client, run.info.run_id)
 
 
-def test_mmddpg_diagnostics_logged(tmp_path, store):
-    cfg = compose(["algo=mmddpg", *tiny_overrides(tmp_path, store)])
-    run_id = train(cfg)
-    client, run = only_run(store)
+def _mmddpg_diagnostics_logged(run) -> None:
     m = run.data.metrics
     for key in ("train/M1", "train/M2", "train/M1_nonpositive", "train/adversary_norm",
                 "train/adversary_saturation", "train/episode_force_norm",
@@ -72,21 +75,15 @@ def test_mmddpg_diagnostics_logged(tmp_path, store):
     assert 0 < m["train/user_grad_norm_median"] <= m["train/user_grad_norm_max"]
     assert 0 <= m["train/adversary_saturation"] <= 1
     # the code that trained it, for the results bundle
-    import subprocess
-
     head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True,
                           text=True).stdout.strip()
     assert run.data.tags["git_commit"] == head and run.data.tags["git_dirty"] in ("true", "false")
     assert 0 < m["train/episode_force_norm"] <= 2 ** 0.5  # within the ±1 N training box
-    assert run_id == run.info.run_id
 
 
-@pytest.mark.parametrize("algo", ["pr_ddpg", "nr_ddpg"])
-def test_action_robust_perturbation_logged_once_the_policy_acts(tmp_path, store, algo):
+def _perturbation_logged_once_the_policy_acts(client, run_id) -> None:
     """Random warm-up steps execute the drawn action itself (no perturbation); once the
     policy acts, the adversary's mixing moves the executed action away from the user's."""
-    run_id = train(compose([f"algo={algo}", *tiny_overrides(tmp_path, store)]))
-    client, _ = only_run(store)
     gaps = dict(history(client, run_id, "train/episode_action_perturbation"))
     assert sorted(gaps) == [50, 100, 150, 200, 250, 300]
     assert gaps[50] == gaps[100] == 0.0  # learning_starts=100: random actions
