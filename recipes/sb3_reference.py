@@ -31,9 +31,8 @@ def main(cfg: DictConfig) -> None:
         if "train" in cfg.steps:
             train_references(cfg.bundle, envs=envs, algos=list(cfg.algos), seeds=seeds,
                              jobs=cfg.jobs)
-        if "report" in cfg.steps:
-            files = write_reference_report(cfg.bundle)
-            print("SB3 reference report: " + ", ".join(str(f) for f in files))
+        for path in write_reference_report(cfg.bundle) if "report" in cfg.steps else []:
+            print(f"SB3 reference report: {path}")
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
