@@ -21,10 +21,24 @@ What cannot be the same, and what we chose:
   ours; TD3's target smoothing likewise.
 - SB3 acts uniformly at random for ``learning_starts`` steps and updates once per env step
   after them, as our collector and loop do.
+- SB3's critics see actions in its [-1, 1]-scaled space, ours in the env's units: the same
+  for tasks whose bounds are ±1 (Hopper, HalfCheetah, Walker2d), a rescaled input for
+  others (Pusher ±2, InvertedPendulum ±3).
+- SB3's critic loss is the MSE summed over its critics, ours ½ MSE per critic: Adam makes
+  the factor immaterial but for its ε.
+- Seeds trained together (a study's batches) on a task whose episodes end early cut an
+  episode wherever a checkpoint falls due (every 5,000 steps by default,
+  ``trainer._loop``); SB3 never does: ~19 more episode ends in 100k steps.
+- Only runs on nominal physics of a named task have a reference: a run trained with a
+  gear, damping, mass or friction scale, or a task definition of its own, is refused
+  (SB3 trains on the plain Gymnasium task, and the run's reference episodes were played
+  on its named task).
 
 A run is one process (``jobs`` at once); each finished run's episodes are appended to
-``sb3_reference.csv`` at once, so an interrupted reference loses only the runs in flight
-and is resumed by running it again. ``write_reference_report`` compares the two per (env,
+``sb3_reference.csv`` at once, with the commit that trained it and a hash of what SB3 was
+given (``settings``), so an interrupted reference, or one with a failed run, loses only the
+runs in flight and is resumed by running it again, and a row whose run has since been
+re-exported with other settings is refused, not compared. ``write_reference_report`` compares the two per (env,
 algo): our mean over seeds minus SB3's with a 95 % Welch t-interval from the two samples
 (``calibration.welch``); *within seed noise* when it holds 0.
 """
@@ -32,6 +46,7 @@ algo): our mean over seeds minus SB3's with a 95 % Welch t-interval from the two
 from __future__ import annotations
 
 import copy
+import hashlib
 import json
 import multiprocessing as mp
 from collections.abc import Sequence
@@ -49,7 +64,7 @@ from .bundle import run_table
 from .bundle_format import CALIBRATION, read_manifest, scan_runs
 from .calibration import HIGHER, LOWER, WITHIN, welch
 from .envs import USER_ACTION
-from .envs.specs import task_from_config
+from .envs.specs import task_from_config, task_spec
 from .errors import ConfigError, bad_value
 from .evaluation import calibration_costs
 from .files import atomic_write_text
@@ -60,16 +75,25 @@ from .report import ENV_ORDER, ordered
 
 ALGOS = ("ddpg", "td3")
 CSV = "sb3_reference.csv"
-COLUMNS = ["env", "algo", "seed", "steps", "episode", "reset_seed", "discounted_cost"]
+COLUMNS = ["env", "algo", "seed", "steps", "settings", "commit", "episode", "reset_seed",
+           "discounted_cost"]
+NOMINAL = ("gear_scale", "damping_scale", "mass_scale", "friction_scale")
 
 
 # --------------------------------------------------------------------------- SB3 side
 def sb3_settings(config: dict) -> dict:
     """What SB3 is given, from one of our run's stored config (``run.json``'s ``config``);
     a clear error for a run SB3 has no counterpart of."""
-    a = config["algo"]
+    a, env = config["algo"], config["env"]
     if a["name"] not in ALGOS:
         raise bad_value("algo", a["name"], f"one of {list(ALGOS)} (SB3's counterparts)")
+    off = {k: env[k] for k in NOMINAL if env.get(k, 1.0) != 1.0}
+    if off:
+        raise bad_value("env", off, "a run trained on nominal physics (SB3 trains on the "
+                        "plain task)")
+    if task_from_config(env) != task_spec(env["name"]):
+        raise bad_value("env", env["name"], "a run on its named task's own definition (its "
+                        "reference episodes were played on that task)")
     td3 = a["name"] == "td3"
     return {
         "algo": a["name"], "total_steps": int(config["total_steps"]),
@@ -84,6 +108,12 @@ def sb3_settings(config: dict) -> dict:
         "policy_noise": float(a["policy_noise"]) if td3 else 0.0,
         "noise_clip": float(a["noise_clip"]) if td3 else 0.0,
     }
+
+
+def settings_hash(settings: dict) -> str:
+    """12 hex digits naming what SB3 is given: a reference row is kept for its run only
+    while the run's settings hash to it."""
+    return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:12]
 
 
 def _sb3_classes(settings: dict):
@@ -123,20 +153,16 @@ class _Scaled(nn.Module):
         return self.low + (a + 1.0) * 0.5 * (self.high - self.low)
 
 
-def train_sb3(env_config: dict, settings: dict, seed: int) -> pd.DataFrame:
-    """SB3 trained with ``settings`` (``sb3_settings``) on the task ``env_config`` describes,
-    then played on the reference episodes: one row per episode (``COLUMNS``)."""
+def sb3_model(settings: dict, genv: gym.Env, seed: int):
+    """SB3's model for ``settings`` (``sb3_settings``) on the Gymnasium env ``genv``."""
     from stable_baselines3.common.noise import OrnsteinUhlenbeckActionNoise
 
-    torch.set_num_threads(1)
-    task = task_from_config(env_config)
-    genv = gym.make(task.gym_id, max_episode_steps=task.max_episode_steps)
     dim = genv.action_space.shape[0]
     ex = settings["exploration"]
     noise = OrnsteinUhlenbeckActionNoise(mean=np.zeros(dim), sigma=ex["sigma"] * np.ones(dim),
                                          theta=ex["theta"], dt=ex["dt"])
     algo_cls, policy_cls = _sb3_classes(settings)
-    model = algo_cls(
+    return algo_cls(
         policy_cls, genv, learning_rate=settings["critic_lr"], buffer_size=settings["buffer_size"],
         learning_starts=settings["learning_starts"], batch_size=settings["batch_size"],
         tau=settings["tau"], gamma=settings["gamma"], train_freq=1,
@@ -147,6 +173,15 @@ def train_sb3(env_config: dict, settings: dict, seed: int) -> pd.DataFrame:
                            activation_fn=activation(settings["critic_activation"]),
                            n_critics=settings["n_critics"]),
         verbose=0, seed=int(seed), device="cpu")
+
+
+def train_sb3(env: str, settings: dict, seed: int, commit: str = "") -> pd.DataFrame:
+    """SB3 trained with ``settings`` on the named task ``env``, then played on the reference
+    episodes: one row per episode (``COLUMNS``)."""
+    torch.set_num_threads(1)
+    task = task_spec(env)
+    genv = gym.make(task.gym_id, max_episode_steps=task.max_episode_steps)
+    model = sb3_model(settings, genv, seed)
     model.learn(total_timesteps=settings["total_steps"])
     space = genv.action_space
     genv.close()
@@ -154,7 +189,8 @@ def train_sb3(env_config: dict, settings: dict, seed: int) -> pd.DataFrame:
     policy = TensorDictModule(actor, in_keys=["observation"], out_keys=[USER_ACTION])
     costs = calibration_costs(policy, task, physics_threads=1)
     return costs.assign(env=task.name, algo=settings["algo"], seed=int(seed),
-                        steps=settings["total_steps"])[COLUMNS]
+                        steps=settings["total_steps"], settings=settings_hash(settings),
+                        commit=commit)[COLUMNS]
 
 
 # --------------------------------------------------------------------------- the runs
@@ -180,7 +216,7 @@ def read_reference(path: str | Path) -> pd.DataFrame:
     path = Path(path)
     if not path.exists():
         return pd.DataFrame(columns=COLUMNS)
-    frame = pd.read_csv(path)
+    frame = pd.read_csv(path, dtype={"settings": str, "commit": str}, keep_default_na=False)
     if list(frame.columns) != COLUMNS:
         raise ConfigError(f"{path} refused: columns {list(frame.columns)}, not {COLUMNS}")
     return frame
@@ -199,26 +235,52 @@ def train_references(bundle: str | Path, *, envs=None, algos: Sequence[str] = AL
     ``jobs`` processes at once; the names of the runs it trained."""
     root = Path(bundle)
     runs = reference_runs(root, envs, algos, seeds)
+    settings = {r.name: sb3_settings(r.info["config"]) for r in runs}
     done = read_reference(root / CSV)
-    have = set(zip(done["env"], done["algo"], done["seed"].astype(int)))
-    todo = [r for r in runs if (r.env, r.algo, r.seed) not in have]
+    have = _kept(done, runs, settings)
+    todo = [r for r in runs if r.name not in have]
     say(f"SB3 reference: {len(runs)} runs, {len(runs) - len(todo)} done, {len(todo)} to train")
     if not todo:
         return []
-    trained = []
+    commit = (git_commit()[0] or "")[:12]
+    trained, failed = [], []
     with ProcessPoolExecutor(max_workers=max(1, int(jobs)),
                              mp_context=mp.get_context("spawn")) as pool:
-        futures = {pool.submit(train_sb3, r.info["config"]["env"],
-                               sb3_settings(r.info["config"]), r.seed): r for r in todo}
+        futures = {pool.submit(train_sb3, r.env, settings[r.name], r.seed, commit): r
+                   for r in todo}
         for f in as_completed(futures):
             r = futures[f]
-            rows = f.result()
+            try:
+                rows = f.result()
+            except Exception as exc:  # the others go on; running it again retries this one
+                failed.append(f"{r.name}: {type(exc).__name__}: {exc}")
+                say(f"  SB3 {r.name}: FAILED ({type(exc).__name__}: {exc})")
+                continue
             _append(root / CSV, rows)
             trained.append(r.name)
             say(f"  SB3 {r.name}: {rows['discounted_cost'].mean():.3f} "
                 f"(mean of {len(rows)} reference episodes)")
     _write_provenance(root)
+    if failed:
+        raise RuntimeError(f"{len(failed)} SB3 runs failed (the others are kept): {failed}")
     return trained
+
+
+def _kept(done: pd.DataFrame, runs, settings: dict) -> set[str]:
+    """The runs of ``runs`` whose reference rows in ``done`` were trained with their
+    current settings; a row for one of them with other settings is refused."""
+    kept = set()
+    for r in runs:
+        rows = done[(done["env"] == r.env) & (done["algo"] == r.algo)
+                    & (done["seed"].astype(int) == r.seed)]
+        if not len(rows):
+            continue
+        if set(rows["settings"]) != {settings_hash(settings[r.name])}:
+            raise ConfigError(f"{CSV} has rows for {r.name} trained with other settings than "
+                              "the bundled run's (re-exported since?): remove them to train "
+                              "its reference again")
+        kept.add(r.name)
+    return kept
 
 
 def _write_provenance(root: Path) -> None:
@@ -239,6 +301,8 @@ def reference_table(bundle: str | Path) -> pd.DataFrame:
     sb3 = read_reference(root / CSV)
     if not len(sb3):
         raise ConfigError(f"{root / CSV}: no SB3 reference yet (run the train step first)")
+    runs = reference_runs(root)
+    _kept(sb3, runs, {r.name: sb3_settings(r.info["config"]) for r in runs})
     theirs = sb3.groupby(["env", "algo", "seed"], as_index=False)["discounted_cost"].mean()
     ours = [float(run_table(root, e, a, s, CALIBRATION)["discounted_cost"].mean())
             for e, a, s in zip(theirs["env"], theirs["algo"], theirs["seed"])]
@@ -256,12 +320,20 @@ def compare_reference(table: pd.DataFrame) -> pd.DataFrame:
                 row[f"{side}_mean"] = g[side].mean()
                 row[f"{side}_std"] = g[side].std(ddof=1) if len(g) > 1 else np.nan
             if len(g) > 1:
-                d, lo, hi = welch(row["ours_mean"], row["ours_std"], len(g),
-                                  row["sb3_mean"], row["sb3_std"], len(g))
+                d, lo, hi = _difference(row, len(g))
                 row.update(diff=d, diff_low=lo, diff_high=hi,
                            relation=HIGHER if lo > 0 else LOWER if hi < 0 else WITHIN)
             rows.append(row)
     return pd.DataFrame(rows)
+
+
+def _difference(row: dict, n: int) -> tuple[float, float, float]:
+    """Ours − SB3 and its Welch interval; exact where neither side varies over seeds (a
+    solved task can give every seed the same cost, and Welch's degrees of freedom 0/0)."""
+    d = row["ours_mean"] - row["sb3_mean"]
+    if row["ours_std"] == row["sb3_std"] == 0:
+        return d, d, d
+    return welch(row["ours_mean"], row["ours_std"], n, row["sb3_mean"], row["sb3_std"], n)
 
 
 def _figure(table: pd.DataFrame, env: str):
@@ -316,5 +388,6 @@ def write_reference_report(bundle: str | Path) -> list[Path]:
     return files
 
 
-__all__ = ["ALGOS", "compare_reference", "reference_runs", "reference_table", "sb3_settings",
-           "train_references", "train_sb3", "write_reference_report"]
+__all__ = ["ALGOS", "compare_reference", "reference_runs", "reference_table", "sb3_model",
+           "sb3_settings", "settings_hash", "train_references", "train_sb3",
+           "write_reference_report"]

@@ -11,13 +11,15 @@ import torch
 from omegaconf import OmegaConf
 
 from conftest import compose, run_recipe
-from mmddpg_rl.sb3_reference import (CSV, _sb3_classes, _Scaled, compare_reference,
-                                     reference_runs, sb3_settings)
+from mmddpg_rl.errors import ConfigError
+from mmddpg_rl.sb3_reference import (CSV, _Scaled, compare_reference, reference_runs, sb3_model,
+                                     sb3_settings, settings_hash)
 
 
 
-def _run_config(algo: str) -> dict:
-    cfg = compose(["env=reacher", f"algo={algo}", "learning_starts=123", "batch_size=64"])
+def _run_config(algo: str, *extra: str) -> dict:
+    cfg = compose(["env=reacher", f"algo={algo}", "learning_starts=123", "batch_size=64",
+                   "buffer_size=1000", *extra])
     return OmegaConf.to_container(cfg, resolve=True)
 
 
@@ -26,18 +28,18 @@ def test_sb3_is_built_with_the_runs_own_settings(algo):
     import gymnasium as gym
 
     s = sb3_settings(_run_config(algo))
-    assert (s["learning_starts"], s["batch_size"]) == (123, 64)
-    algo_cls, policy_cls = _sb3_classes(s)
     env = gym.make("Reacher-v5")
-    model = algo_cls(policy_cls, env, learning_rate=s["critic_lr"], batch_size=s["batch_size"],
-                     policy_delay=s["policy_delay"], target_policy_noise=s["policy_noise"],
-                     target_noise_clip=s["noise_clip"], buffer_size=1000,
-                     policy_kwargs=dict(net_arch=dict(pi=s["actor_hidden"], qf=s["critic_hidden"]),
-                                        activation_fn=torch.nn.ReLU, n_critics=s["n_critics"]),
-                     device="cpu", seed=0)
+    model = sb3_model(s, env, seed=0)
+    assert (model.learning_starts, model.batch_size, model.buffer_size) == (123, 64, 1000)
+    assert (model.tau, model.gamma, model.gradient_steps) == (0.005, 0.99, 1)
+    assert model.train_freq.frequency == 1 and model.train_freq.unit.value == "step"
+    noise = model.action_noise  # OU in SB3's [-1, 1] space: sigma in units of the bound
+    np.testing.assert_array_equal(noise._sigma, [0.2, 0.2])
+    assert (noise._theta, noise._dt) == (0.15, 0.01)
     # Table II: tanh between the actor's hidden layers (SB3 would give ReLU), ReLU in critics
-    acts = [type(m) for m in model.actor.mu if not isinstance(m, torch.nn.Linear)]
-    assert acts == [torch.nn.Tanh, torch.nn.Tanh, torch.nn.Tanh]  # the last: SB3's squash
+    for actor in (model.actor, model.actor_target):
+        acts = [type(m) for m in actor.mu if not isinstance(m, torch.nn.Linear)]
+        assert acts == [torch.nn.Tanh, torch.nn.Tanh, torch.nn.Tanh]  # the last: SB3's squash
     assert [m.out_features for m in model.actor.mu if isinstance(m, torch.nn.Linear)] == \
         [256, 256, 2]
     assert len(model.critic.q_networks) == (2 if algo == "td3" else 1)
@@ -55,9 +57,18 @@ def test_sb3_is_built_with_the_runs_own_settings(algo):
     env.close()
 
 
-def test_a_run_without_an_sb3_counterpart_is_refused():
-    with pytest.raises(Exception, match="'mmddpg' is not allowed.*ddpg.*td3"):
-        sb3_settings(_run_config("mmddpg"))
+@pytest.mark.parametrize("extra,needle", [
+    ((), "'mmddpg' is not allowed.*ddpg.*td3"),
+    (("env.gear_scale=1.5",), "gear_scale.*nominal physics"),
+    (("env.max_episode_steps=40",), "'reacher' is not allowed: a run on its named task's own"),
+])
+def test_a_run_without_an_sb3_counterpart_is_refused(extra, needle):
+    algo = "mmddpg" if not extra else "ddpg"
+    with pytest.raises(ConfigError, match=needle):
+        sb3_settings(_run_config(algo, *extra))
+    # what SB3 is given is named by its hash: another setting, another reference
+    assert settings_hash(sb3_settings(_run_config("ddpg"))) != \
+        settings_hash(sb3_settings(_run_config("ddpg", "batch_size=32")))
 
 
 def test_the_recipe_trains_resumes_and_reports_on_a_bundle(tiny_study, tmp_path):
@@ -88,6 +99,10 @@ def test_the_recipe_trains_resumes_and_reports_on_a_bundle(tiny_study, tmp_path)
     assert (bundle / "sb3_reference_reacher.png").stat().st_size > 0
     assert (bundle / "sb3_reference.json").exists()
     assert str(tmp_path) not in (bundle / "sb3_reference.json").read_text()
+    # a reference trained with other settings than its run's is refused, not compared
+    rows.assign(settings="0" * 12).to_csv(bundle / CSV, index=False)
+    stale = run_recipe("sb3_reference.py", args, cwd=tmp_path, check=False)
+    assert stale.returncode == 2 and "trained with other settings" in stale.stderr
 
 
 def test_the_comparison_is_a_welch_interval_over_seeds():
@@ -96,3 +111,8 @@ def test_the_comparison_is_a_welch_interval_over_seeds():
     r = compare_reference(t).iloc[0]
     assert r["diff"] == pytest.approx(-1.0) and r["diff_high"] < 0
     assert r["relation"] == "lower (better)"
+    # every seed alike on both sides (a solved task): the difference is exact
+    same = t.assign(ours=3.0, sb3=3.0)
+    r = compare_reference(same).iloc[0]
+    assert (r["diff"], r["diff_low"], r["diff_high"], r["relation"]) == \
+        (0.0, 0.0, 0.0, "within seed noise")
