@@ -41,8 +41,7 @@ import torch
 
 from . import bundle as bundle_io
 from . import report
-# versions_of and REEVALUATED: the bundle's format, kept importable from here
-from .bundle_format import REEVALUATED, versions_of  # noqa: F401
+from .bundle_format import REEVALUATED
 from .bundle_write import METRIC_PARQUET, PARQUET
 from .envs import task_spec
 from .errors import bad_value
