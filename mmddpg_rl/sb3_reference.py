@@ -62,6 +62,7 @@ from torch import nn
 
 from .bundle import run_table
 from .bundle_format import CALIBRATION, read_manifest, scan_runs
+from .bundle_write import bundle_lock
 from .calibration import HIGHER, LOWER, WITHIN, welch
 from .envs import USER_ACTION
 from .envs.specs import task_from_config, task_spec
@@ -223,10 +224,13 @@ def read_reference(path: str | Path) -> pd.DataFrame:
 
 
 def _append(path: Path, rows: pd.DataFrame) -> None:
-    done = read_reference(path)
-    both = pd.concat([done, rows], ignore_index=True) if len(done) else rows
-    atomic_write_text(path, both.sort_values(["env", "algo", "seed", "episode"])
-                      .to_csv(index=False, float_format="%.17g"))
+    # two invocations on one bundle (two pieces of a sitting) may finish runs together:
+    # the read, merge and write hold the bundle's lock (bundle_write.bundle_lock)
+    with bundle_lock(path.parent):
+        done = read_reference(path)
+        both = pd.concat([done, rows], ignore_index=True) if len(done) else rows
+        atomic_write_text(path, both.sort_values(["env", "algo", "seed", "episode"])
+                          .to_csv(index=False, float_format="%.17g"))
 
 
 def train_references(bundle: str | Path, *, envs=None, algos: Sequence[str] = ALGOS,

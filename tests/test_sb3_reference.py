@@ -116,3 +116,27 @@ def test_the_comparison_is_a_welch_interval_over_seeds():
     r = compare_reference(same).iloc[0]
     assert (r["diff"], r["diff_low"], r["diff_high"], r["relation"]) == \
         (0.0, 0.0, 0.0, "within seed noise")
+
+
+def test_two_invocations_append_under_the_bundles_lock(tmp_path):
+    """Two pieces of a sitting may run the recipe on one bundle: a finished run's rows are
+    merged into the file under the bundle's lock, so neither writes back a stale file."""
+    import threading
+
+    from mmddpg_rl.bundle_write import bundle_lock
+    from mmddpg_rl.sb3_reference import COLUMNS, _append, read_reference
+
+    def rows(seed):
+        return pd.DataFrame([["reacher", "ddpg", seed, 150, "a" * 12, "c", 0, 10000, 1.0]],
+                            columns=COLUMNS)
+
+    path = tmp_path / CSV
+    _append(path, rows(0))
+    with bundle_lock(tmp_path):
+        other = threading.Thread(target=_append, args=(path, rows(1)))
+        other.start()
+        other.join(0.5)
+        assert other.is_alive()  # waits for the lock
+        assert list(read_reference(path)["seed"]) == [0]
+    other.join(30)
+    assert list(read_reference(path)["seed"]) == [0, 1]
