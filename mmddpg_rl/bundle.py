@@ -58,7 +58,7 @@ from .evaluation.attack import CONDITIONS, AttackResult, add_family, check_same_
 from .evaluation.attack_family import WORST, family_conditions, with_worst
 from .files import remove, swap_in, temporary_name
 from .progress import Progress
-from .provenance import environment, git_commit, public_command
+from .provenance import environment, git_commit, public_command, versions_from_tags
 from .run_evaluation import (attack_results, attack_settings, forget_attack_results,
                              resolve_policy, write_attack)
 from .run_tags import (ATTACK_TAG, ATTACKED_TOGETHER_TAG, attack_current, attack_node,
@@ -241,6 +241,8 @@ def _write_run(client: MlflowClient, run, found: report.Study, row, dst: Path,
         "status": run.info.status, "start_time": run.info.start_time,
         "end_time": run.info.end_time, "run_name": run.info.run_name,
         "commit": commit, "commit_source": source,
+        # the install that trained it, where the run recorded it (provenance.version_tags)
+        **({"versions": v} if (v := versions_from_tags(tags)) else {}),
         "tags": tags, "params": params, "eval_summary": _eval_summary(run), **meta,
         "exported_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         # versions and CPU of the exporting process (the training's own, where the run

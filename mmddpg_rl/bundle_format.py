@@ -245,6 +245,8 @@ def check_run_info(info: Any, where: Path, env: str, algo: str, seed: int) -> di
     for key in ("eval_summary",):
         if info.get(key) is not None and not isinstance(info[key], dict):
             raise _refuse(where, f"{key}={info[key]!r} is not a map")
+    if "versions" in info and not _str_map(info["versions"]):
+        raise _refuse(where, f"versions={info['versions']!r} is not a map of texts")
     said = (info["env"], info["algo"], info["seed"])
     if said != (env, algo, seed):
         raise _refuse(where, f"it says env={said[0]!r} algo={said[1]!r} seed={said[2]!r}, "

@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
+import json
+import platform
+import re
 import subprocess
+import sys
 from functools import lru_cache
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
 
 from .config import PROJECT_ROOT
-import platform
-from importlib.metadata import PackageNotFoundError, version
-import re
-import sys
-from pathlib import Path
 
 
 @lru_cache(maxsize=1)
@@ -67,6 +68,25 @@ def environment() -> dict[str, str]:
             out[name] = "unknown"
     out["cpu"] = cpu_model()
     return out
+
+
+def version_tags() -> dict[str, str]:
+    """The run tag ``versions``: ``environment()`` as JSON, set when a run starts, so that
+    the install that trained it travels with it (a bundle's ``run.json`` has it as
+    ``versions``, the report and CLAIMS.md print it)."""
+    return {"versions": json.dumps(environment())}
+
+
+def versions_from_tags(tags: dict) -> dict[str, str] | None:
+    """``version_tags``' map back from a run's tags; None for a run that recorded none (or
+    a tag that is not such a map)."""
+    try:
+        v = json.loads(tags.get("versions") or "null")
+    except ValueError:
+        return None
+    ok = isinstance(v, dict) and v and all(isinstance(k, str) and isinstance(x, str)
+                                           for k, x in v.items())
+    return v if ok else None
 
 
 def public_command(argv: list[str] | None = None) -> str:

@@ -18,7 +18,7 @@ from omegaconf import DictConfig, OmegaConf
 from .checkpoint import ARTIFACT_FILES, load_checkpoint, own_run, save_checkpoint
 from .config import PROJECT_ROOT
 from .errors import ConfigError
-from .provenance import commit_tags
+from .provenance import commit_tags, version_tags
 from .tracking import RunTracker
 from .ui import run_url
 
@@ -85,7 +85,8 @@ def open_run(cfg: DictConfig, resume_meta: dict | None = None, tags: dict | None
     try:  # the run exists from here on: a signal or failure while it opens ends it
         ckpt_root = roots / tracker.run_id
         own_run(ckpt_root)  # for the life of this process (checkpoint.own_run)
-        code = commit_tags()  # the bundle publishes it with the run's results
+        # the code and the install: the bundle publishes both with the run's results
+        code = {**commit_tags(), **version_tags()}
         if not tracker.resumed:
             tracker.log_params(OmegaConf.to_container(cfg, resolve=True))
             tracker.log_text(OmegaConf.to_yaml(cfg), "config.yaml")

@@ -78,6 +78,9 @@ def test_study_exports_each_finished_batch(published):
         # what exported it (versions, CPU, command), and no path of this machine
         assert {"python", "torch", "torchrl", "tensordict", "gymnasium", "mujoco", "numpy",
                 "cpu", "command"} <= set(r["exported_with"])
+        # ... and the install that trained it (its tag versions), which the report prints
+        assert r["versions"]["torch"] == torch.__version__ and "cpu" in r["versions"]
+        assert json.loads(r["tags"]["versions"]) == r["versions"]
         assert machine_paths(json.loads((d / "run.json").read_text())) == []
         assert r["tags"]["evaluated"] == "true" and r["params"]["total_steps"] == "150"
         m = pd.read_parquet(d / "metrics.parquet")
@@ -144,6 +147,10 @@ def test_report_from_bundle_and_imported_store_equals_store(published, tmp_path,
         assert body(read(tmp_path / d, "results.md")) == body(read(tmp_path / "store",
                                                                    "results.md"))
     assert "bundle `" in read(tmp_path / "bundle", "results.md")
+    # the versions its runs were trained under (their run.json), not "not recorded"
+    line = next(ln for ln in read(tmp_path / "bundle", "results.md").splitlines()
+                if ln.startswith("- trained and evaluated under:"))
+    assert f"torch {torch.__version__}" in line and "(4 runs)" in line, line
 
     # the imported runs: nested under the import's parent (FINISHED), every metric
     # history, artifacts; the params but the machine's paths (never published)
