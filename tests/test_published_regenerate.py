@@ -1,6 +1,6 @@
 """The published files regenerate byte for byte from the committed bundle: results/paper's
-report (results.md, its tables and figures) and CLAIMS.md, and results/calibration's
-report. A refactoring of the report, the claims or the bundle reader that moves a single
+report (results.md, its tables and figures) and CLAIMS.md, results/rarl_tasks' report as
+its pieces stand, and results/calibration's report. A refactoring of the report, the claims or the bundle reader that moves a single
 byte of what they print fails here (issue 34), and so does a dependency that changes a
 figure or a bootstrap (issue 32's lock)."""
 
@@ -36,6 +36,24 @@ def test_the_paper_report_and_claims_regenerate_byte_for_byte(tmp_path, monkeypa
     claims = tmp_path / "CLAIMS.md"
     claims.write_text(markdown(paper_claims) + "\n")
     assert claims.read_bytes() == (paper / "CLAIMS.md").read_bytes()
+
+
+def test_the_rarl_task_report_regenerates_byte_for_byte(tmp_path, monkeypatch):
+    """Issue 31's study, published piece by piece: its report is the bundle's as it stands
+    (a piece added without its report regenerated fails here)."""
+    from mmddpg_rl.bundle import load_bundle
+    from mmddpg_rl.report import write_report
+
+    monkeypatch.chdir(ROOT)
+    rarl = ROOT / "results" / "rarl_tasks"
+    made = write_report(load_bundle(os.path.relpath(rarl)), tmp_path / "rarl")
+    assert {p.name for p in made} == {p.name for p in rarl.iterdir()
+                                      if p.suffix in (".md", ".csv", ".png", ".svg")
+                                      and p.name.startswith(("results", "learning_",
+                                                             "disturbance_", "mismatch_",
+                                                             "mass_friction_", "attack_",
+                                                             "worst_"))}
+    assert _differ(made, rarl) == []
 
 
 def test_the_calibration_report_regenerates_byte_for_byte(tmp_path, monkeypatch):
