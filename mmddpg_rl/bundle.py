@@ -44,7 +44,7 @@ from . import report
 from .algorithms import REGISTRY, get_algorithm, user_actor_for
 from .bundle_format import (ACTOR, CALIBRATION, FORMAT, MANIFEST, METRICS, RUN_FILE,
                             BadBundle, BundledRun, find_run, open_run, read_json,
-                            read_manifest, read_runs, read_table, scan_runs)
+                            _str_map, read_manifest, read_runs, read_table, scan_runs)
 from .bundle_write import (LAYOUT, METRIC_PARQUET, PARQUET, PRIVATE_KEYS, atomic_parquet,
                            atomic_write, bundle_lock, check_study, default_bundle_dir,
                            disk_error, public_info, rewritten, run_dir, sweep_temporaries,
@@ -58,7 +58,7 @@ from .evaluation.attack import CONDITIONS, AttackResult, add_family, check_same_
 from .evaluation.attack_family import WORST, family_conditions, with_worst
 from .files import remove, swap_in, temporary_name
 from .progress import Progress
-from .provenance import environment, git_commit, public_command, versions_from_tags
+from .provenance import environment, git_commit, public_command
 from .run_evaluation import (attack_results, attack_settings, forget_attack_results,
                              resolve_policy, write_attack)
 from .run_tags import (ATTACK_TAG, ATTACKED_TOGETHER_TAG, attack_current, attack_node,
@@ -79,6 +79,16 @@ def _commit(tags: dict, params: dict) -> tuple[str, str]:
         return "unknown", "the run recorded none and the exporting checkout is not a git repo"
     return head, ("the run recorded none: HEAD of the exporting checkout"
                   + (" (with uncommitted changes)" if dirty else ""))
+
+
+def _recorded_versions(tags: dict) -> dict | None:
+    """The run's tag ``versions`` (``provenance.version_tags``) as the map ``run.json``
+    keeps, checked as the bundle reader checks it; None where the run recorded none."""
+    try:
+        v = json.loads(tags.get("versions") or "null")
+    except ValueError:
+        return None
+    return v if v and _str_map(v) else None
 
 
 def _user_actor_state(uri: str, run_id: str) -> tuple[dict, dict]:
@@ -242,11 +252,11 @@ def _write_run(client: MlflowClient, run, found: report.Study, row, dst: Path,
         "end_time": run.info.end_time, "run_name": run.info.run_name,
         "commit": commit, "commit_source": source,
         # the install that trained it, where the run recorded it (provenance.version_tags)
-        **({"versions": v} if (v := versions_from_tags(tags)) else {}),
+        **({"versions": v} if (v := _recorded_versions(tags)) else {}),
         "tags": tags, "params": params, "eval_summary": _eval_summary(run), **meta,
         "exported_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         # versions and CPU of the exporting process (the training's own, where the run
-        # recorded them, are in its tags) and its command, without paths
+        # recorded them, are ``versions`` above) and its command, without paths
         "exported_with": {**environment(), "command": public_command()},
     }
     write_run_info(tmp, info)

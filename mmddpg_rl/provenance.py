@@ -77,18 +77,6 @@ def version_tags() -> dict[str, str]:
     return {"versions": json.dumps(environment())}
 
 
-def versions_from_tags(tags: dict) -> dict[str, str] | None:
-    """``version_tags``' map back from a run's tags; None for a run that recorded none (or
-    a tag that is not such a map)."""
-    try:
-        v = json.loads(tags.get("versions") or "null")
-    except ValueError:
-        return None
-    ok = isinstance(v, dict) and v and all(isinstance(k, str) and isinstance(x, str)
-                                           for k, x in v.items())
-    return v if ok else None
-
-
 def public_command(argv: list[str] | None = None) -> str:
     """The command line of this process as it may be published: every absolute path in it
     (an argument, a value, a path inside a URI or a list) replaced by its path relative to
