@@ -23,7 +23,7 @@ REPS = 200
 
 def write_bundle(root, cost, adversary=(0.1, 0.3), seeds=SEEDS, rise=None,
                  episodes=(("disturbance", 2), ("mismatch", 2)), spread=0.0,
-                 envs=("reacher", "pusher"), algos=ALGOS):
+                 envs=("reacher", "pusher"), algos=ALGOS, worst=False):
     """A bundle in the real layout. ``cost(env, algo, seed, load, rng) -> mean cost`` where
     ``load`` in [0, 1] is how hard the configuration is; ``adversary`` is MMDDPG's final
     (saturation, force norm as a fraction of its largest); ``rise(env, algo, seed, bound,
@@ -31,7 +31,9 @@ def write_bundle(root, cost, adversary=(0.1, 0.3), seeds=SEEDS, rise=None,
     (the first env only, so Pusher's attack claim has no data); ``seeds``: a number, or one per
     algorithm. Episode ``e`` of every configuration and protocol has reset seed ``100 + e``
     (common random numbers, as the evaluation draws them) and costs ``spread * e`` more than
-    the configuration's cost, as an episode's target position moves a Reacher cost."""
+    the configuration's cost, as an episode's target position moves a Reacher cost;
+    ``worst``: the attack tables carry the worst case too (the attacker's rise + 0.05, from
+    a family member that pushes harder)."""
     rng = np.random.default_rng(0)
     for env in envs:
         for algo in algos:
@@ -69,7 +71,10 @@ def write_bundle(root, cost, adversary=(0.1, 0.3), seeds=SEEDS, rise=None,
                         nominal = cost(env, algo, seed, 0.0, rng)
                         r = {"nominal": 0.0, "random": 0.01,
                              "attacker": rise(env, algo, seed, bound, rng)}
-                        rows += [{"bound": bound, "condition": c, "mean": nominal * (1 + x),
+                        if worst:
+                            r["against_velocity"] = r["worst"] = r["attacker"] + 0.05
+                        rows += [{"bound": bound, "condition": c,
+                                  "mean": nominal + abs(nominal) * x,
                                   "std": 1.0, "std_attacker_seeds": 0.1, "rise": x}
                                  for c, x in r.items()]
                     pd.DataFrame(rows).to_parquet(d / "attack.parquet", index=False)
@@ -379,16 +384,51 @@ def test_the_rarl_task_claims_on_a_synthetic_hopper_bundle(tmp_path):
         return (0.1 if algo == "mmddpg" else 0.6) * bound + rng.normal(0, 0.01)
 
     algos = ("mmddpg", "rarl", "ddpg", "td3")
+    grids = (("mismatch", 2), ("mass_friction", 2))
+    expected = {"R1 hopper": "holds", "R2 hopper": "holds", "R3 hopper": "contradicted",
+                "P hopper": "holds", "R4": "holds"}
     root = write_bundle(tmp_path / "b", cost, rise=rise, envs=("hopper",), algos=algos,
-                        seeds=5, episodes=(("mismatch", 2), ("mass_friction", 2)))
+                        seeds=5, episodes=grids, worst=True)
     got, res = verdicts(root)
-    assert got == {"R1 hopper": "holds", "R2 hopper": "holds", "R3 hopper": "contradicted",
-                   "P hopper": "holds", "R4": "holds"}, got
+    assert got == expected, got
     md = claims.markdown(res)
     assert md.startswith("# MMDDPG on RARL's tasks: the claims, checked")
     assert claims.rarl_tasks.QUOTES["P"] in md and "## Verdict rule" in md
     (r2,) = [c for c in res.claims if c.key == "R2 hopper"]
-    assert any("trained attacker alone" in n for n in r2.notes)  # no worst case bundled
+    assert "worst case" in r2.statements[0].text and "1 N, 5 N" in r2.statements[0].text
+
+    # the tasks' costs are negative (cost = −reward): the same bundle 10 lower in every
+    # cost, and so with the attacks' rises over |nominal|, gets the same verdicts
+    def negative(env, algo, seed, load, rng):
+        return cost(env, algo, seed, load, rng) - 10.0
+
+    got, _ = verdicts(write_bundle(tmp_path / "neg", negative, rise=rise, envs=("hopper",),
+                                   algos=algos, seeds=5, episodes=grids, worst=True))
+    assert got == expected, got
+
+    # R2 is judged on the worst case only: attack tables without it leave it not evaluated
+    got, _ = verdicts(write_bundle(tmp_path / "nw", cost, rise=rise, envs=("hopper",),
+                                   algos=algos, seeds=5, episodes=grids))
+    assert got["R2 hopper"] == "not evaluated", got
+
+    # a conjunction does not hold on the half that is bundled: without RARL, R1 and R2 are
+    # not evaluated though MMDDPG beats DDPG, and P compares nothing ...
+    partial = ("mmddpg", "ddpg", "td3")
+    got, res = verdicts(write_bundle(tmp_path / "p", cost, rise=rise, envs=("hopper",),
+                                     algos=partial, seeds=5, episodes=grids, worst=True))
+    assert got == {"R1 hopper": "not evaluated", "R2 hopper": "not evaluated",
+                   "R3 hopper": "contradicted", "P hopper": "not evaluated", "R4": "holds"}, got
+    by_key = {c.key: c for c in res.claims}
+    assert [s.verdict for s in by_key["R1 hopper"].statements] == ["holds"]
+    assert "**Incomplete:** MMDDPG vs RARL" in claims.markdown(res)
+
+    # ... but a statement that is bundled and contradicted still contradicts it
+    def mmddpg_worse(env, algo, seed, load, rng):
+        return cost(env, algo, seed, load, rng) + (5.0 if algo == "mmddpg" else 0.0)
+
+    got, _ = verdicts(write_bundle(tmp_path / "pc", mmddpg_worse, envs=("hopper",),
+                                   algos=partial, seeds=5, episodes=grids))
+    assert got["R1 hopper"] == "contradicted", got
 
     # within seed noise counts as no worse (one-sided), and two seeds decide nothing
     def same_nominal(env, algo, seed, load, rng):

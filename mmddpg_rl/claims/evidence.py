@@ -159,7 +159,7 @@ class Evidence:
                 move = self.grid_move(env, protocol, a)
                 nom = self.nominal(env, a)
                 spread = f" ± {nom.std(ddof=1):.2g} over seeds" if len(nom) > 1 else ""
-                parts.append(f"{report.algo_label(a)} {move:.3g} ({100 * move / nom.mean():.2g} "
+                parts.append(f"{report.algo_label(a)} {move:.3g} ({100 * move / abs(nom.mean()):.2g} "
                              f"% of its nominal cost {nom.mean():.3g}{spread})")
                 small.append(len(nom) > 1 and move < SPREAD_SHARE * nom.std(ddof=1))
         if not parts:

@@ -68,7 +68,7 @@ def _lower(boot: Bootstrap, ma, mb, env, protocol, a, b
     return d, p, verdicts, leans.pop()
 
 
-def _settle(ev: Evidence, compute: Callable) -> tuple:
+def settle(ev: Evidence, compute: Callable) -> tuple:
     """``compute(boot)`` (a tuple ending in the possible verdicts and the lean) with the
     study's bootstrap, and again with ``REFINE`` times its replicates when the first is at
     the threshold: more draws decide every statement whose bound is not really at it."""
@@ -80,7 +80,7 @@ def _settle(ev: Evidence, compute: Callable) -> tuple:
 
 def lower_cost(ev: Evidence, env, protocol, a, b) -> Statement:
     """A's mean cost over the grid is lower than B's (difference of means and P(better))."""
-    d, p, possible, leaning = _settle(ev, lambda boot: _lower(
+    d, p, possible, leaning = settle(ev, lambda boot: _lower(
         boot, ev.matrix(env, protocol, a), ev.matrix(env, protocol, b), env, protocol, a, b))
     la, lb = report.algo_label(a), report.algo_label(b)
     return Statement(f"{la} has a lower mean cost than {lb} ({env}, {protocol})",
@@ -105,7 +105,7 @@ def smaller(ev: Evidence, fn, what: str, env, protocol, a, b, *, ratio=False,
         s = boot.diff(fn, ma, mb, what, env, protocol, a, b)
         return s, possible_below(s, 0.0), None
 
-    s, possible, _ = _settle(ev, compute)
+    s, possible, _ = settle(ev, compute)
     if not has_enough_seeds(ma, mb):
         possible = frozenset({UNRESOLVED})
     return Statement(f"{la} has a smaller {what} than {lb} ({env}, {protocol})",
@@ -131,14 +131,14 @@ def _claim(ev: Evidence, key: str, title: str, pairs, env: str, protocol: str,
     wanted = _ordered_union(pairs)
     missing = [x for x in wanted if not ev.has(env, protocol, x)]
     if missing:
-        claim.notes.append(f"not in the bundle for {env} {protocol}: "
-                           + ", ".join(map(report.algo_label, missing)))
+        claim.lacking.append(f"not in the bundle for {env} {protocol}: "
+                             + ", ".join(map(report.algo_label, missing)))
     for a, b in pairs:
         if a not in missing and b not in missing:
             claim.statements += statements(a, b)
     claim.seeds = _seeds(ev, env, protocol, [x for x in wanted if x not in missing])
     if not claim.statements:
-        claim.notes.append("nothing to compare")
+        claim.missing = f"{env} {protocol}: nothing to compare"
     return claim
 
 
@@ -194,9 +194,9 @@ def claim_c4(ev: Evidence, bundle: Path, envs: Sequence[str] | None = None) -> C
     for env in (ev.study.envs if envs is None else envs):
         for algo in ("mmddpg", "rarl"):
             end = adversary_end_state(bundle, env, algo)
-            if end is None:
-                claim.notes.append(f"{env} {report.algo_label(algo)}: no adversary "
-                                   "diagnostics in the bundle")
+            if end is None:  # RARL's is only shown beside MMDDPG's; MMDDPG's is judged
+                (claim.lacking if algo == "mmddpg" else claim.notes).append(
+                    f"{env} {report.algo_label(algo)}: no adversary diagnostics in the bundle")
                 continue
             ends[(env, algo)] = end
             sat = end[["saturation"]].to_numpy()
@@ -229,6 +229,8 @@ def claim_c4(ev: Evidence, bundle: Path, envs: Sequence[str] | None = None) -> C
             d = ev.boot.diff(grid_mean, ends[(env, "mmddpg")][["saturation"]].to_numpy(),
                              ends[(env, "rarl")][["saturation"]].to_numpy(), "satdiff", env)
             claim.notes.append(f"{env}: final saturation MMDDPG − RARL {d.text()}")
+    if not claim.statements:
+        claim.missing = "no MMDDPG run with adversary diagnostics is bundled"
     return claim
 
 
@@ -243,7 +245,7 @@ def lower_rise(ev: Evidence, env: str, a: str, b: str, bounds: Sequence[float],
     """A's cost rises less than B's under ``condition`` (``worst``: the protocol's worst
     case; ``attacker``: the trained attacker alone), over ``bounds``. Both conditions
     resample the same seeds (one RNG stream), so their verdicts compare pairwise."""
-    d, p, possible, leaning = _settle(ev, lambda boot: _lower(
+    d, p, possible, leaning = settle(ev, lambda boot: _lower(
         boot, ev.attack_rise(env, a, bounds, condition),
         ev.attack_rise(env, b, bounds, condition), env, "attack", a, b))
     la, lb = report.algo_label(a), report.algo_label(b)
@@ -256,7 +258,8 @@ def lower_rise(ev: Evidence, env: str, a: str, b: str, bounds: Sequence[float],
 
 
 ATTACK_TITLE = ("worst-case attacker: MMDDPG's cost rises least (rise: the mean cost against "
-                "the strongest attacker found ÷ the nominal one − 1)")
+                "the strongest attacker found minus the nominal one, over the nominal one's "
+                "magnitude)")
 
 
 def claim_attack(ev: Evidence, envs: Sequence[str] | None = None) -> list[Claim]:
@@ -278,6 +281,10 @@ def claim_attack(ev: Evidence, envs: Sequence[str] | None = None) -> list[Claim]
                              f"(attacked: {has})")
             out.append(claim)
             continue
+        unattacked = [x for x in ev.study.algos(env) if x not in attacked]
+        if unattacked:
+            claim.lacking.append(f"{env}: not attacked: "
+                                 + ", ".join(map(report.algo_label, unattacked)))
         worst = all(ev.has_worst(env, x) for x in attacked)
         condition = "worst" if worst else "attacker"
         if not worst:
@@ -288,7 +295,7 @@ def claim_attack(ev: Evidence, envs: Sequence[str] | None = None) -> list[Claim]
         for b in bases:
             bounds = sorted(set(ev.attack_bounds(env, "mmddpg")) & set(ev.attack_bounds(env, b)))
             if not bounds:
-                claim.notes.append(f"{report.algo_label(b)}: no bound in common with MMDDPG")
+                claim.lacking.append(f"{report.algo_label(b)}: no bound in common with MMDDPG")
                 continue
             claim.statements.append(lower_rise(ev, env, "mmddpg", b, bounds, condition))
             seeds += [ev.attack_rise(env, x, bounds, condition).shape[0]

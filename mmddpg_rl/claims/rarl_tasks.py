@@ -18,15 +18,25 @@ numbers exist; decided by the same rule (:mod:`.rule`) and statistics as the pap
 - **P** (per task): RARL's own claim (Pinto et al. 2017), in the DDPG form trained here:
   RARL's mean cost over the mass × friction grid is lower than DDPG's and than TD3's.
 
-A statement whose algorithms are not both in the bundle is left out and noted; a claim with
-no statement left says so.
+Every claim is a conjunction ("lower than RARL's *and* DDPG's"): a statement whose
+algorithms are not both in the bundle is left out, and the claim can then not hold on the
+others (:class:`~.rule.Claim`'s ``lacking``): it is contradicted by one of them, or else not
+evaluated. R2 needs the worst case of all three algorithms, at the bounds at which all three
+were attacked (the study attacks them at the attack scan's two bounds, docs/rarl_study.md),
+one set of bounds for both its statements.
+
+Costs are the project's (SPEC §1): discounted (γ = 0.99) sums of −reward, so on these tasks,
+whose rewards are mostly positive, they are negative and lower is still better; a rise is
+over the nominal cost's magnitude (docs/attack.md). RARL's paper reported undiscounted
+returns over whole episodes: P tests its claim in this project's measure, which weighs an
+episode's first few hundred steps most.
 """
 
 from __future__ import annotations
 
 from .. import report
 from .evidence import Evidence
-from .paper import QUOTES as PAPER_QUOTES, claim_c4, lower_cost, lower_rise
+from .paper import QUOTES as PAPER_QUOTES, settle, claim_c4, lower_cost, lower_rise
 from .rule import CONTRADICTED, HOLDS, UNRESOLVED, Claim, Statement, decided, \
     has_enough_seeds, possible_below
 from .statistics import grid_mean
@@ -48,7 +58,9 @@ QUOTES = {
     "P": "(Pinto et al. 2017, RARL, paraphrased) Policies trained against an adversary that "
          "pushes named bodies are more robust to test conditions that differ from training "
          "(mass and friction) than policies trained without one. Their baseline was TRPO; "
-         "here RARL is in its DDPG form and the baselines are DDPG and TD3.",
+         "here RARL is in its DDPG form and the baselines are DDPG (its own learner: the "
+         "like-for-like test) and TD3, in this project's discounted cost, not their "
+         "undiscounted return.",
 }
 
 
@@ -59,14 +71,15 @@ def task_envs(ev: Evidence) -> list[str]:
 
 def _pairwise(ev: Evidence, key: str, title: str, env: str, protocol: str,
               pairs, statement) -> Claim:
-    """A claim of ``statement(a, b)`` for each pair whose algorithms ``protocol`` has."""
+    """A claim of ``statement(a, b)`` for each pair whose algorithms ``protocol`` has; the
+    others are what it lacks."""
     claim = Claim(key, title, QUOTES[key.split()[0]])
     for a, b in pairs:
         missing = [x for x in (a, b) if not ev.has(env, protocol, x)]
         if missing:
-            claim.notes.append(f"{report.algo_label(a)} vs {report.algo_label(b)}: not in the "
-                               f"bundle for {env} {protocol}: "
-                               + ", ".join(map(report.algo_label, missing)))
+            claim.lacking.append(f"{report.algo_label(a)} vs {report.algo_label(b)}: not in "
+                                 f"the bundle for {env} {protocol}: "
+                                 + ", ".join(map(report.algo_label, missing)))
             continue
         claim.statements.append(statement(a, b))
         seeds = min(ev.matrix(env, protocol, x).shape[0] for x in (a, b))
@@ -90,28 +103,33 @@ def claim_p(ev: Evidence, env: str) -> Claim:
                      lambda a, b: lower_cost(ev, env, PROTOCOL, a, b))
 
 
+R2_ALGOS = ("mmddpg", "rarl", "ddpg")
+
+
 def claim_r2(ev: Evidence, env: str) -> Claim:
     claim = Claim(f"R2 {env}", f"{env}, worst-case attack: MMDDPG's cost rises less than "
                   "RARL's and DDPG's", QUOTES["R2"])
-    if "mmddpg" not in ev.study.algos(env) or not ev.attack_bounds(env, "mmddpg"):
-        claim.missing = f"{env}: MMDDPG's attack results are not in the bundle"
+    why = {x: ("not attacked" if not ev.attack_bounds(env, x) else
+               "attacked without the worst case (recipes/worst_case.py adds it)")
+           for x in R2_ALGOS if not (ev.attack_bounds(env, x) and ev.has_worst(env, x))}
+    if "mmddpg" in why:
+        claim.missing = f"{env}: MMDDPG {why['mmddpg']}"
         return claim
-    seeds = []
-    for b in ("rarl", "ddpg"):
-        bounds = sorted(set(ev.attack_bounds(env, "mmddpg")) & set(ev.attack_bounds(env, b)))
-        if not bounds:
-            claim.notes.append(f"{report.algo_label(b)}: no attack bound in common with MMDDPG")
-            continue
-        condition = ("worst" if ev.has_worst(env, "mmddpg") and ev.has_worst(env, b)
-                     else "attacker")
-        if condition == "attacker":
-            claim.notes.append(f"vs {report.algo_label(b)}: judged on the trained attacker "
-                               "alone (the attack tables lack the worst case)")
-        claim.statements.append(lower_rise(ev, env, "mmddpg", b, bounds, condition))
-        seeds += [ev.attack_rise(env, x, bounds, condition).shape[0] for x in ("mmddpg", b)]
-    claim.seeds = min(seeds, default=0)
-    if not claim.statements:
-        claim.missing = f"{env}: no baseline attacked at MMDDPG's bounds"
+    judged = [x for x in R2_ALGOS if x not in why]
+    bounds = sorted(set.intersection(*(set(ev.attack_bounds(env, x)) for x in judged)))
+    if not bounds:
+        claim.missing = (f"{env}: no bound at which " + " and ".join(
+            map(report.algo_label, judged)) + " were all attacked")
+        return claim
+    claim.lacking += [f"{report.algo_label(x)}: {w}" for x, w in why.items()]
+    for x in judged:
+        if left := sorted(set(ev.attack_bounds(env, x)) - set(bounds)):
+            claim.notes.append(f"{report.algo_label(x)}'s bounds " + ", ".join(
+                f"{b:g} N" for b in left) + " are not judged: not every compared algorithm "
+                "was attacked there")
+    for b in judged[1:]:
+        claim.statements.append(lower_rise(ev, env, "mmddpg", b, bounds, "worst"))
+    claim.seeds = min(ev.attack_rise(env, x, bounds, "worst").shape[0] for x in judged)
     return claim
 
 
@@ -127,9 +145,14 @@ def claim_r3(ev: Evidence, env: str) -> Claim:
         claim.missing = f"{env}: the nominal (gear × damping) results of MMDDPG and DDPG"
         return claim
     a, b = ev.nominal(env, "mmddpg")[:, None], ev.nominal(env, "ddpg")[:, None]
-    d = ev.boot.diff(grid_mean, a, b, "nominal", env, "mmddpg", "ddpg")
-    possible = (frozenset(_NO_WORSE[v] for v in possible_below(d, 0.0))
-                if has_enough_seeds(a, b) else frozenset({UNRESOLVED}))
+
+    def compute(boot):
+        d = boot.diff(grid_mean, a, b, "nominal", env, "mmddpg", "ddpg")
+        return d, frozenset(_NO_WORSE[v] for v in possible_below(d, 0.0)), None
+
+    d, possible, _ = settle(ev, compute)
+    if not has_enough_seeds(a, b):
+        possible = frozenset({UNRESOLVED})
     claim.statements.append(Statement(
         f"MMDDPG's nominal cost is not higher than DDPG's beyond seed noise ({env})",
         "difference of nominal means; one-sided (within seed noise counts as no worse)",

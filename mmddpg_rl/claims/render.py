@@ -89,6 +89,10 @@ def _claim_lines(c, conf: str) -> list[str]:
              f"Verdict: **{c.verdict}**", ""]
     if c.missing:
         lines += [f"**Not evaluated:** {c.missing}.", ""]
+    if c.lacking:
+        lines += [f"**Incomplete:** {'; '.join(c.lacking)}. The claim needs every one of its "
+                  "statements, so it cannot hold without these; a statement below that is "
+                  "contradicted still contradicts it.", ""]
     if c.flat:
         lines += [f"**No verdict:** {c.flat}. The statements below compare costs that "
                   "the grid does not move; they measure nominal performance, not "

@@ -45,12 +45,15 @@ RULE = f"""Fixed in `mmddpg_rl/claims/rule.py` before the full study's numbers w
   resolved**, whatever its CI: a bootstrap over one or two seeds has (almost) no spread;
 - the attack claim (ours, issue 16) compares each seed's *rise* under the attack
   protocol's worst case (its mean cost against the strongest of the trained attacker's
-  seeds and the task's state-feedback family ÷ its nominal mean cost − 1, docs/attack.md;
+  seeds and the task's state-feedback family, minus its nominal mean cost, over the
+  nominal cost's magnitude: ÷ nominal − 1 where costs are positive, docs/attack.md;
   a bundle attacked before the family existed: under the trained attacker), the attack
   bounds taken as the configurations, by the comparison rule; a bundle without attack
   results leaves it **not evaluated**;
 - a claim holds when all its statements hold, is contradicted when any is contradicted, and
-  is otherwise not resolved;
+  is otherwise not resolved; a claim one of whose statements the bundle cannot give (an
+  algorithm it compares is not bundled, or not attacked) cannot hold: it is contradicted
+  when a statement it has is, and otherwise **not evaluated**;
 - a CI bound is a bootstrap estimate with its own Monte Carlo error (from the
   replicates' order statistics around the bound). A statement whose verdict would change
   if a deciding bound moved by {AT_Z:g} such errors is marked **at the threshold** instead
@@ -176,6 +179,10 @@ class Claim:
     notes: list[str] = field(default_factory=list)
     seeds: int = 0
     missing: Optional[str] = None  # what data it lacks (then not evaluated)
+    # statements the claim is a conjunction of that the bundle cannot give yet (an
+    # algorithm not trained, not attacked): it cannot hold on the others alone, so it is
+    # contradicted by one of those or else not evaluated
+    lacking: list[str] = field(default_factory=list)
 
     @property
     def verdict(self) -> str:
@@ -183,7 +190,10 @@ class Claim:
             return NOT_EVALUATED
         if self.flat:
             return NO_VERDICT
-        v = decided(combine_possible([s.possible for s in self.statements]))
+        absent = [frozenset({UNRESOLVED})] if self.lacking else []
+        v = decided(combine_possible([s.possible for s in self.statements] + absent))
+        if v == UNRESOLVED and self.lacking:
+            return NOT_EVALUATED
         seeds = f"{self.seeds} seed" + ("" if self.seeds == 1 else "s")
         return f"not resolved at {seeds}" if v == UNRESOLVED else v
 

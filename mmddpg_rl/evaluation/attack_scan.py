@@ -21,12 +21,6 @@ from ..provenance import git_commit
 from .attack import AttackSettings, attack, attack_table
 from .grids import as_task
 
-#: Bounds scanned per task, N per force axis, in increasing order. Reacher starts at the
-#: Gaussian grid's largest force (the two lower default bounds are already in every attack
-#: run); Pusher, whose cost does move under its training bound, starts below it.
-
-
-
 @dataclass
 class ScanResult:
     """``table``: one row per scanned bound with the nominal, random-force and attacker

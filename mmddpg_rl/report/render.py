@@ -318,8 +318,9 @@ def _worst_caption(tables: Tables, env: str) -> str | None:
         return None
     return (
         f"{env}, worst case (docs/attack.md, \"The worst case\"): per bound, each "
-        "algorithm's rise of cost over nominal (the attacker's mean cost ÷ the "
-        "nominal one − 1, in %) under the trained attacker (the mean over its "
+        "algorithm's rise of cost over nominal (the attacker's mean cost minus the "
+        "nominal one, over the nominal one's magnitude, in %) under the trained attacker "
+        "(the mean over its "
         "attacker seeds), "
         "under each simple state-feedback attacker of the task's family (each step "
         "the full bound along the sign of a direction from the current state: "
@@ -425,7 +426,8 @@ def _preamble_lines(study: Study, tables: Tables, conf: str) -> list[str]:
         lines += ["Trained attacker (docs/attack.md): per run and bound, the mean discounted "
                   "cost with no force (nominal), with a uniform random force in the bound's "
                   "box each step, and against a DDPG attacker trained on the frozen policy; "
-                  "rise = the condition's mean cost ÷ the run's nominal mean cost − 1. Each "
+                  "rise = the condition's mean cost minus the run's nominal mean cost, over "
+                  "the nominal cost's magnitude (÷ nominal − 1 where costs are positive). Each "
                   "is a mean over seeds ± std, with the same seed bootstrap (one draw of "
                   "seeds for every column).", ""]
     if len(tables.worst):

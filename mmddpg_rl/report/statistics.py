@@ -236,7 +236,7 @@ def _tidy_columns(out: pd.DataFrame, attacked: bool) -> pd.DataFrame:
 
 
 #: The attack protocol's per-seed statistics: each condition's mean cost, and the rise of
-#: the random force and of the trained attacker (the condition's mean ÷ the nominal mean − 1).
+#: the random force and of the trained attacker ((the condition's mean − the nominal mean) ÷ |the nominal mean|).
 ATTACK_STATS = ("nominal_cost", "random_cost", "attacker_cost", "random_rise", "attacker_rise")
 ATTACK_SUMMARY_COLUMNS = ["env", "algo", "bound", "seeds"] + [
     f"{s}{k}" for s in ATTACK_STATS for k in ("", "_std", "_ci_low", "_ci_high")]
