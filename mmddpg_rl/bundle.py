@@ -44,7 +44,7 @@ from . import report
 from .algorithms import REGISTRY, get_algorithm, user_actor_for
 from .bundle_format import (ACTOR, CALIBRATION, FORMAT, MANIFEST, METRICS, RUN_FILE,
                             BadBundle, BundledRun, find_run, open_run, read_json,
-                            _str_map, read_manifest, read_runs, read_table, scan_runs)
+                            is_str_map, read_manifest, read_runs, read_table, scan_runs)
 from .bundle_write import (LAYOUT, METRIC_PARQUET, PARQUET, PRIVATE_KEYS, atomic_parquet,
                            atomic_write, bundle_lock, check_study, default_bundle_dir,
                            disk_error, public_info, rewritten, run_dir, sweep_temporaries,
@@ -88,7 +88,7 @@ def _recorded_versions(tags: dict) -> dict | None:
         v = json.loads(tags.get("versions") or "null")
     except ValueError:
         return None
-    return v if v and _str_map(v) else None
+    return v if v and is_str_map(v) else None
 
 
 def _user_actor_state(uri: str, run_id: str) -> tuple[dict, dict]:

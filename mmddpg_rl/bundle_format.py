@@ -208,7 +208,7 @@ def _is_int(v) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
 
-def _str_map(v) -> bool:
+def is_str_map(v) -> bool:
     return isinstance(v, dict) and all(isinstance(k, str) and isinstance(x, str)
                                        for k, x in v.items())
 
@@ -222,8 +222,8 @@ _RUN_KEYS = {  # key -> (test, what it must be)
     "status": (lambda v: v in _STATUSES, f"one of {sorted(_STATUSES)}"),
     "start_time": (_is_int, "an integer (ms)"),
     "end_time": (lambda v: v is None or _is_int(v), "an integer (ms) or null"),
-    "tags": (_str_map, "a map of texts"),
-    "params": (_str_map, "a map of texts"),
+    "tags": (is_str_map, "a map of texts"),
+    "params": (is_str_map, "a map of texts"),
     "commit": (lambda v: isinstance(v, str), "a text"),
     "config": (lambda v: isinstance(v, dict), "a map"),
     "counters": (lambda v: isinstance(v, dict) and _is_int(v.get("step")),
@@ -245,7 +245,7 @@ def check_run_info(info: Any, where: Path, env: str, algo: str, seed: int) -> di
     for key in ("eval_summary",):
         if info.get(key) is not None and not isinstance(info[key], dict):
             raise _refuse(where, f"{key}={info[key]!r} is not a map")
-    if "versions" in info and not _str_map(info["versions"]):
+    if "versions" in info and not is_str_map(info["versions"]):
         raise _refuse(where, f"versions={info['versions']!r} is not a map of texts")
     said = (info["env"], info["algo"], info["seed"])
     if said != (env, algo, seed):
