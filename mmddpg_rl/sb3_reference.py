@@ -38,7 +38,9 @@ A run is one process (``jobs`` at once); each finished run's episodes are append
 ``sb3_reference.csv`` at once, with the commit that trained it and a hash of what SB3 was
 given (``settings``), so an interrupted reference, or one with a failed run, loses only the
 runs in flight and is resumed by running it again, and a row whose run has since been
-re-exported with other settings is refused, not compared. ``write_reference_report`` compares the two per (env,
+re-exported with other settings is refused, not compared. Each invocation that trained
+runs adds its commit, command, versions and runs to ``sb3_reference.json``
+(``read_provenance``). ``write_reference_report`` compares the two per (env,
 algo): our mean over seeds minus SB3's with a 95 % Welch t-interval from the two samples
 (``calibration.welch``); *within seed noise* when it holds 0.
 """
@@ -76,6 +78,7 @@ from .report import ENV_ORDER, ordered
 
 ALGOS = ("ddpg", "td3")
 CSV = "sb3_reference.csv"
+PROVENANCE = "sb3_reference.json"  # who trained the CSV's rows: read_provenance
 COLUMNS = ["env", "algo", "seed", "steps", "settings", "commit", "episode", "reset_seed",
            "discounted_cost"]
 NOMINAL = ("gear_scale", "damping_scale", "mass_scale", "friction_scale")
@@ -264,7 +267,8 @@ def train_references(bundle: str | Path, *, envs=None, algos: Sequence[str] = AL
             trained.append(r.name)
             say(f"  SB3 {r.name}: {rows['discounted_cost'].mean():.3f} "
                 f"(mean of {len(rows)} reference episodes)")
-    _write_provenance(root)
+    if trained:
+        _write_provenance(root, trained)
     if failed:
         raise RuntimeError(f"{len(failed)} SB3 runs failed (the others are kept): {failed}")
     return trained
@@ -287,14 +291,34 @@ def _kept(done: pd.DataFrame, runs, settings: dict) -> set[str]:
     return kept
 
 
-def _write_provenance(root: Path) -> None:
+def read_provenance(root: str | Path) -> dict:
+    """``sb3_reference.json``: the study and every invocation that trained reference runs
+    into the bundle (``invocations``: commit, dirty, command, versions, the runs it
+    trained), oldest first; an older file, which held one invocation, reads as a list of it."""
+    path = Path(root) / PROVENANCE
+    if not path.exists():
+        return {"study": None, "invocations": []}
+    info = json.loads(path.read_text())
+    if "invocations" in info:
+        return info
+    study = info.pop("study", None)
+    return {"study": study, "invocations": [info]}
+
+
+def _write_provenance(root: Path, trained: list[str]) -> None:
     import stable_baselines3
 
     head, dirty = git_commit()
-    info = {"commit": head, "dirty": dirty, "command": public_command(),
+    this = {"commit": head, "dirty": dirty, "command": public_command(),
             "versions": {**environment(), "stable_baselines3": stable_baselines3.__version__},
-            "study": read_manifest(root).get("study")}
-    atomic_write_text(root / "sb3_reference.json", json.dumps(info, indent=1) + "\n")
+            "trained": sorted(trained)}
+    # the CSV keeps every invocation's rows, so the file keeps every invocation's command;
+    # two invocations side by side may end together: the read and write hold the lock
+    with bundle_lock(root):
+        info = read_provenance(root)
+        info["study"] = read_manifest(root).get("study")
+        info["invocations"].append(this)
+        atomic_write_text(root / PROVENANCE, json.dumps(info, indent=1) + "\n")
 
 
 # --------------------------------------------------------------------------- report
@@ -392,6 +416,6 @@ def write_reference_report(bundle: str | Path) -> list[Path]:
     return files
 
 
-__all__ = ["ALGOS", "compare_reference", "reference_runs", "reference_table", "sb3_model",
+__all__ = ["ALGOS", "compare_reference", "read_provenance", "reference_runs", "reference_table", "sb3_model",
            "sb3_settings", "settings_hash", "train_references", "train_sb3",
            "write_reference_report"]

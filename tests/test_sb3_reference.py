@@ -12,8 +12,8 @@ from omegaconf import OmegaConf
 
 from conftest import compose, run_recipe
 from mmddpg_rl.errors import ConfigError
-from mmddpg_rl.sb3_reference import (CSV, _Scaled, compare_reference, reference_runs, sb3_model,
-                                     sb3_settings, settings_hash)
+from mmddpg_rl.sb3_reference import (CSV, _Scaled, compare_reference, read_provenance,
+                                     reference_runs, sb3_model, sb3_settings, settings_hash)
 
 
 
@@ -97,8 +97,11 @@ def test_the_recipe_trains_resumes_and_reports_on_a_bundle(tiny_study, tmp_path)
     row = next(line for line in md.splitlines() if line.startswith("| reacher | ddpg | 2 |"))
     assert any(rel in row for rel in ("within seed noise", "lower (better)", "higher (worse)"))
     assert (bundle / "sb3_reference_reacher.png").stat().st_size > 0
-    assert (bundle / "sb3_reference.json").exists()
     assert str(tmp_path) not in (bundle / "sb3_reference.json").read_text()
+    # the invocation that trained them is on record; the one that trained nothing adds none
+    history = read_provenance(bundle)["invocations"]
+    assert len(history) == 1 and history[0]["command"].endswith("jobs=2")
+    assert history[0]["trained"] == ["reacher/ddpg/seed0", "reacher/ddpg/seed1"]
     # a reference trained with other settings than its run's is refused, not compared
     rows.assign(settings="0" * 12).to_csv(bundle / CSV, index=False)
     stale = run_recipe("sb3_reference.py", args, cwd=tmp_path, check=False)
@@ -140,3 +143,27 @@ def test_two_invocations_append_under_the_bundles_lock(tmp_path):
         assert list(read_reference(path)["seed"]) == [0]
     other.join(30)
     assert list(read_reference(path)["seed"]) == [0, 1]
+
+
+def test_the_provenance_keeps_every_invocation(tmp_path):
+    """``sb3_reference.json`` once held only the last command; such a file reads as a history
+    of one, and each invocation that trains runs is appended, not written over."""
+    import json
+
+    from mmddpg_rl.bundle_format import FORMAT, MANIFEST, VERSION
+    from mmddpg_rl.sb3_reference import PROVENANCE, _write_provenance
+
+    (tmp_path / MANIFEST).write_text(json.dumps({"format": FORMAT, "version": VERSION,
+                                                 "study": "s", "runs": []}))
+    old = {"commit": "c0", "dirty": False, "command": "python recipes/sb3_reference.py x=1",
+           "versions": {}, "study": "s"}
+    (tmp_path / PROVENANCE).write_text(json.dumps(old))
+    assert read_provenance(tmp_path) == {
+        "study": "s", "invocations": [{k: v for k, v in old.items() if k != "study"}]}
+    for names in (["r/ddpg/seed1"], ["r/td3/seed0", "r/ddpg/seed0"]):
+        _write_provenance(tmp_path, names)
+    info = read_provenance(tmp_path)
+    assert [i["commit"] for i in info["invocations"]][0] == "c0"
+    assert [i.get("trained") for i in info["invocations"]] == [
+        None, ["r/ddpg/seed1"], ["r/ddpg/seed0", "r/td3/seed0"]]
+    assert read_provenance(tmp_path / "nothing") == {"study": None, "invocations": []}
