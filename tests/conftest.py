@@ -141,7 +141,7 @@ class _Zygote:
     def _start(self) -> None:
         if self.proc is not None and self.proc.poll() is None:
             return
-        self.env = {**os.environ, "RL_WARNINGS": "0", "HYDRA_FULL_ERROR": "0"}
+        self.env = recipe_env()
         self.proc = subprocess.Popen([sys.executable, str(Path(__file__).with_name(
             "recipe_zygote.py"))], cwd=ROOT, env=self.env, stdin=subprocess.PIPE,
             stdout=subprocess.PIPE, text=True)
@@ -210,6 +210,11 @@ class _Forked:
         return out, err
 
 
+def recipe_env(extra: dict | None = None) -> dict:
+    # TorchRL's warnings and Hydra's full tracebacks off: tests read a recipe's own lines
+    return {**os.environ, "RL_WARNINGS": "0", "HYDRA_FULL_ERROR": "0", **(extra or {})}
+
+
 def start_script(script: str | Path, args: list[str], cwd: Path, env: dict | None = None, *,
                  capture_stdout: bool = False):
     """``python <script> <args>`` started from ``cwd`` and left running, driven as a
@@ -217,7 +222,7 @@ def start_script(script: str | Path, args: list[str], cwd: Path, env: dict | Non
     where the environment allows (``script``: a recipe's file name, or a script's path).
     A plain subprocess's stdout goes to /dev/null unless ``capture_stdout`` (a long, chatty
     run must not block on a pipe nobody reads until it ends); a forked child's is kept."""
-    env = {**os.environ, "RL_WARNINGS": "0", "HYDRA_FULL_ERROR": "0", **(env or {})}
+    env = recipe_env(env)
     if _ZYGOTE.serves(str(script), env, {}):
         return _ZYGOTE.start(script, args, cwd, env)
     path = ROOT / "recipes" / script
@@ -233,7 +238,7 @@ def run_recipe(script: str, args: list[str], cwd: Path, timeout: float = 600, ch
                **popen):
     """Run a recipe as a user would, from ``cwd``: its own process (forked from this
     worker's recipe zygote, with the imports done, where the environment allows)."""
-    env = {**os.environ, "RL_WARNINGS": "0", "HYDRA_FULL_ERROR": "0"}
+    env = recipe_env()
     if _ZYGOTE.serves(script, env, popen):
         proc = _ZYGOTE.run(script, args, cwd, env, timeout)
     else:

@@ -24,7 +24,7 @@ import pandas as pd
 import pytest
 from mlflow.tracking import MlflowClient
 
-from conftest import ROOT, run_recipe, tiny_overrides
+from conftest import ROOT, recipe_env, run_recipe, tiny_overrides
 from mmddpg_rl import bundle as bd
 from mmddpg_rl.bundle_format import MAX_JSON, BadBundle, scan_runs
 from mmddpg_rl.errors import ConfigError
@@ -395,7 +395,7 @@ def test_a_second_resume_of_a_running_run_is_refused_in_one_line(tmp_path, store
     (root,) = (tmp_path / "ck").iterdir()
     stale = root / ".tmp_step_000000300.999999999"  # a dead writer's
     stale.mkdir()
-    env = {**os.environ, "RL_WARNINGS": "0", "HYDRA_FULL_ERROR": "0"}
+    env = recipe_env()
     first = subprocess.Popen([sys.executable, str(ROOT / "recipes" / "train.py"),
                               f"resume={root}", *args[1:], "total_steps=1000000"],
                              cwd=tmp_path, env=env, stdout=subprocess.DEVNULL,
