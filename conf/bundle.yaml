@@ -17,6 +17,7 @@ study: null            # export: the runs' `study` tag (required); import, attac
 bundle: null           # null: results/<study> under the project root
 envs: null             # export / attack / calibrate only these envs; null: every env of the study
 algos: null            # export / attack / calibrate only these algorithms; null: all
+torch_threads: auto    # attack: the attacker's updates; auto = the cores this process may use; N
 cache_dir: null        # downloaded eval/*.csv; null: the report's per-user cache
 mlflow:
   tracking_uri: null   # null: $MLFLOW_TRACKING_URI, else the project's SQLite store

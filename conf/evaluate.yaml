@@ -15,6 +15,7 @@ seed: 0               # evaluation seed (forces, resets); same seed → same num
 num_envs: null        # episodes in lockstep; null = library default
 progress: true
 output_dir: null      # null: Hydra's job directory
+torch_threads: auto   # the attack's updates: auto = the cores this process may use (a study: its share); N
 attack:               # protocols=[attack]: a DDPG force attacker trained against the policy
   bounds: null        # newtons per force axis; null: the task's defaults (training bound, grid's largest)
   steps: 20000        # attacker training steps per bound and attacker seed

@@ -176,6 +176,7 @@ class AttackScanConfig:
     threshold: float = 0.2  # the rise to reach: +20 %
     stop_at_first: bool = True
     output: str = "results/attack_scan"
+    torch_threads: Any = "auto"  # the attacker's updates; auto: the cores this process may use
     attack: AttackProtocolConfig = field(default_factory=AttackProtocolConfig)  # bounds: the scan
 
 
@@ -191,6 +192,9 @@ class EvaluateConfig:
     num_envs: Optional[int] = None
     progress: bool = True
     output_dir: Optional[str] = None
+    # the attack's updates (the grids' small forwards run at one thread regardless);
+    # auto: the cores this process may use; a study passes each job its share
+    torch_threads: Any = "auto"
     attack: AttackProtocolConfig = field(default_factory=AttackProtocolConfig)
     mlflow: MlflowConfig = field(default_factory=MlflowConfig)
 
@@ -342,6 +346,7 @@ class BundleConfig:
     seeds: Optional[list[int]] = None  # attack / calibrate only these seeds (None: all)
     # attack: recipes/evaluate.py's attack node (docs/attack.md)
     attack: AttackProtocolConfig = field(default_factory=AttackProtocolConfig)
+    torch_threads: Any = "auto"  # attack: the attacker's updates (as recipes/evaluate.py's)
     cache_dir: Optional[str] = None  # downloaded eval CSVs (None: the report's user cache)
     mlflow: BundleMlflowConfig = field(default_factory=BundleMlflowConfig)
 

@@ -22,6 +22,7 @@ setting of the run, logged with it, never changed on resume.
 from __future__ import annotations
 
 import os
+import sys
 from contextlib import contextmanager
 
 import torch
@@ -76,6 +77,16 @@ def apply_torch_threads(value, jobs: int = 1, cores: int | None = None) -> int:
     if threads:
         torch.set_num_threads(threads)
     return torch.get_num_threads()
+
+
+def apply_torch_threads_noted(value, jobs: int = 1, cores: int | None = None) -> int:
+    """:func:`apply_torch_threads`, with :func:`contention_note`'s line on stderr when
+    ``auto`` chose several threads on cores that other processes keep busy."""
+    threads = apply_torch_threads(value, jobs, cores)
+    note = contention_note(threads, cores) if value == "auto" else None
+    if note:
+        print(note, file=sys.stderr, flush=True)
+    return threads
 
 
 def contention_note(threads: int, cores: int | None = None, load: float | None = None

@@ -305,8 +305,8 @@ def attack_overrides(cfg) -> list[str]:
 
 
 def run_threads(cfg) -> int:
-    """Each training process's torch threads: ``torch_threads``, ``auto`` being this
-    machine's cores shared by the ``jobs`` processes at once (at least 1)."""
+    """Each training or evaluation process's torch threads: ``torch_threads``, ``auto``
+    being this machine's cores shared by the ``jobs`` processes at once (at least 1)."""
     return resolve_torch_threads(cfg.torch_threads, cfg.jobs, minimum=1)
 
 
@@ -319,11 +319,12 @@ def command(job: Job, cfg, uri: str, parent: str, bundle: Path | None = None,
     if job.action == "evaluate" and job.in_bundle:
         return [sys.executable, str(RECIPES / "bundle.py"), "action=attack",
                 f"bundle={Path(bundle).resolve()}", f"envs=[{job.env}]", f"algos=[{job.algo}]",
-                f"seeds=[{job.seed}]", *attack_overrides(cfg)]
+                f"seeds=[{job.seed}]", f"torch_threads={run_threads(cfg)}",
+                *attack_overrides(cfg)]
     if job.action == "evaluate":
         protocols = job.protocols or wanted_protocols(cfg)
         args = [f"run_id={job.run_id}", "progress=false", f"protocols=[{','.join(protocols)}]",
-                *common]
+                f"torch_threads={run_threads(cfg)}", *common]
         if cfg.eval_episodes:
             args.append(f"episodes={cfg.eval_episodes}")
         if "attack" in protocols:

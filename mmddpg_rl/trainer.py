@@ -33,8 +33,8 @@ from .interrupts import shielded, stop_now
 from .progress import Progress
 from .resume import RESUME_OVERRIDABLE  # noqa: F401  (what a resume may change; documented here)
 from .run_set import LoneRun, SeedBatch, buffer_keys, run_set
-from .runtime import (apply_torch_threads, contention_note, matmul_precision, resolve_device,
-                      set_rng_state, use_device)
+from .runtime import (apply_torch_threads, apply_torch_threads_noted, matmul_precision,
+                      resolve_device, set_rng_state, use_device)
 from .tracked_run import Member, announce, ended, finish, open_run, write_checkpoint
 from .update import learning, make_optimizer, update, user_grad_norm  # noqa: F401 (re-exported)
 import json
@@ -137,11 +137,10 @@ def _runtime(cfg, share: tuple[int, int] | None = None) -> torch.device:
     """Apply the run's torch threads (``auto``: its share of the cores) and device (made
     current); return the device."""
     cores, jobs = share or (None, 1)
-    threads = apply_torch_threads(cfg.torch_threads, jobs, cores)
-    if cfg.torch_threads == "auto" and resolve_device(cfg.device).type == "cpu":
-        note = contention_note(threads, cores)
-        if note:
-            print(note, file=sys.stderr, flush=True)
+    if resolve_device(cfg.device).type == "cpu":
+        apply_torch_threads_noted(cfg.torch_threads, jobs, cores)
+    else:  # the GPU does the arithmetic: busy CPU cores are no note's business
+        apply_torch_threads(cfg.torch_threads, jobs, cores)
     return use_device(resolve_device(cfg.device))
 
 

@@ -14,6 +14,7 @@ from mmddpg_rl.config_store import register_configs
 from mmddpg_rl.errors import ConfigError
 from mmddpg_rl.evaluation.attack_scan import scan_bounds, write_scan
 from mmddpg_rl.run_evaluation import attack_settings
+from mmddpg_rl.runtime import apply_torch_threads_noted
 
 register_configs()
 
@@ -21,6 +22,7 @@ register_configs()
 @hydra.main(version_base="1.3", config_path="../conf", config_name="attack_scan")
 def main(cfg: DictConfig) -> None:
     try:
+        apply_torch_threads_noted(cfg.torch_threads)
         bounds, settings = attack_settings(OmegaConf.to_container(cfg.attack), 0)
         actor, _ = load_user_actor(cfg.bundle, cfg.task, cfg.algo, cfg.seed)
         t0 = time.time()

@@ -16,6 +16,7 @@ from omegaconf import DictConfig
 from mmddpg_rl.bundle import run_bundle_command
 from mmddpg_rl.config_store import register_configs
 from mmddpg_rl.errors import ConfigError
+from mmddpg_rl.runtime import apply_torch_threads_noted
 
 register_configs()
 
@@ -23,6 +24,7 @@ register_configs()
 @hydra.main(version_base="1.3", config_path="../conf", config_name="bundle")
 def main(cfg: DictConfig) -> None:
     try:
+        apply_torch_threads_noted(cfg.torch_threads)
         print(run_bundle_command(cfg))
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)

@@ -16,6 +16,7 @@ from mmddpg_rl.config_store import register_configs
 from mmddpg_rl.errors import ConfigError
 from mmddpg_rl.run_evaluation import (evaluate_policy, evaluate_tracked_run, resolve_policy,
                                       run_env)
+from mmddpg_rl.runtime import apply_torch_threads_noted
 from published import published  # recipes/published.py
 
 register_configs()
@@ -24,6 +25,7 @@ register_configs()
 @hydra.main(version_base="1.3", config_path="../conf", config_name="evaluate")
 def main(cfg: DictConfig) -> None:
     try:
+        apply_torch_threads_noted(cfg.torch_threads)
         out_dir = cfg.output_dir or HydraConfig.get().runtime.output_dir
         settings = dict(protocols=list(cfg.protocols), episodes=cfg.episodes, seed=cfg.seed,
                         num_envs=cfg.num_envs, progress=cfg.progress,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from conftest import run_recipe, study_args, study_config, study_runs
@@ -130,7 +132,8 @@ def test_study_evaluates_what_a_run_lacks():
     from omegaconf import OmegaConf
 
     from mmddpg_rl.config import StudyConfig
-    from mmddpg_rl.study import Job, attack_tag, command, missing_protocols, validate_study
+    from mmddpg_rl.study import (Job, attack_tag, command, missing_protocols, run_threads,
+                                 validate_study)
 
     cfg = OmegaConf.merge(OmegaConf.structured(StudyConfig(algos=["ddpg"])), {
         "protocols": ["disturbance", "mismatch", "attack"], "eval_episodes": 2,
@@ -140,6 +143,12 @@ def test_study_evaluates_what_a_run_lacks():
                   "sqlite:///x.db", "parent")
     assert "protocols=[attack]" in cmd and "attack.bounds=[1.0]" in cmd
     assert "attack.steps=150" in cmd and "attack.attacker_seeds=[0,1]" in cmd
+    # an evaluation job gets its share of the cores as a training job does (two attackers
+    # at torch's default threads on two cores stall each other)
+    share = f"torch_threads={run_threads(cfg)}"
+    assert share in cmd
+    bundled = Job("reacher", "ddpg", 0, "evaluate", None, protocols=("attack",), in_bundle=True)
+    assert share in command(bundled, cfg, "sqlite:///x.db", "parent", bundle=Path("b"))
     node = OmegaConf.to_container(cfg.attack)
     metrics = {"eval/attack/b1/attacker_cost": 3.5, "eval/mismatch/mean_cost": 3.0}
     paper = {"eval_protocols": "disturbance,mismatch", "eval_episodes": "2"}

@@ -9,10 +9,11 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-from conftest import compose
+from conftest import compose, run_recipe
 from mmddpg_rl.errors import ConfigError
-from mmddpg_rl.runtime import (apply_torch_threads, available_cores, check_torch_threads,
-                               contention_note, resolve_torch_threads, sweep_share)
+from mmddpg_rl.runtime import (apply_torch_threads, apply_torch_threads_noted, available_cores,
+                               check_torch_threads, contention_note, resolve_torch_threads,
+                               sweep_share)
 
 
 @pytest.fixture
@@ -184,3 +185,28 @@ def test_a_study_and_an_ablation_pass_each_run_its_share():
                              "name": "t"})
     with pytest.raises(ConfigError, match="torch_threads='many' is not allowed"):
         validate_study(full)
+
+
+def test_the_note_is_printed_for_auto_on_busy_cores_only(restore_threads, monkeypatch, capsys):
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    monkeypatch.setattr(os, "getloadavg", lambda: (9.0, 9.0, 9.0))
+    assert apply_torch_threads_noted("auto", 1, 2) == 2
+    assert "torch_threads=1 avoids it" in capsys.readouterr().err
+    assert apply_torch_threads_noted(2, 1, 2) == 2  # a number asked for is not questioned
+    assert apply_torch_threads_noted("auto", 2, 2) == 1
+    assert capsys.readouterr().err == ""
+
+
+@pytest.mark.parametrize("recipe,args", [
+    ("evaluate.py", ["checkpoint=nowhere"]),
+    ("bundle.py", ["action=attack", "bundle=nowhere"]),
+    ("attack_scan.py", ["bundle=nowhere"]),
+])
+def test_the_evaluating_recipes_take_torch_threads(tmp_path, recipe, args):
+    """The attack trains networks: evaluate, bundle attack and the attack scan take the
+    setting a study passes each of its jobs, checked before anything is read."""
+    bad = run_recipe(recipe, [*args, "torch_threads=two"], cwd=tmp_path, check=False)
+    assert bad.returncode == 2 and "torch_threads='two' is not allowed" in bad.stderr, bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
+    ok = run_recipe(recipe, [*args, "torch_threads=1"], cwd=tmp_path, check=False)
+    assert ok.returncode == 2 and "torch_threads" not in ok.stderr  # on to the next check
