@@ -8,7 +8,7 @@ defaults:
 
 bundle: results/paper
 task: reacher   # the env (named task: `env` is the training config group)
-algo: ddpg
+algorithm: ddpg   # the policy's (named algorithm: `algo` is the training config group)
 seed: 0
 threshold: 0.2         # +20 %, the issue's "can actually hurt"
 stop_at_first: true    # the bounds above the first that hurts are not run

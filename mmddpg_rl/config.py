@@ -171,7 +171,7 @@ class AttackScanConfig:
 
     bundle: str = "results/paper"  # the published policy comes from here
     task: str = "reacher"  # the env (``env`` is the training config group)
-    algo: str = "ddpg"
+    algorithm: str = "ddpg"  # which algorithm's policy (``algo`` is the training config group)
     seed: int = 0  # which training seed's policy
     threshold: float = 0.2  # the rise to reach: +20 %
     stop_at_first: bool = True

@@ -1,5 +1,5 @@
 """The measured attack bound: `python recipes/attack_scan.py task=pusher [seed=0]` attacks a
-published policy (bundle=results/paper, algo=ddpg) at increasing bounds until the trained
+published policy (bundle=results/paper, algorithm=ddpg) at increasing bounds until the trained
 attacker raises its cost by `threshold`; writes <output>/<env>.csv, .md and a figure."""
 
 import sys
@@ -24,7 +24,7 @@ def main(cfg: DictConfig) -> None:
     try:
         apply_torch_threads_noted(cfg.torch_threads)
         bounds, settings = attack_settings(OmegaConf.to_container(cfg.attack), 0)
-        actor, _ = load_user_actor(cfg.bundle, cfg.task, cfg.algo, cfg.seed)
+        actor, _ = load_user_actor(cfg.bundle, cfg.task, cfg.algorithm, cfg.seed)
         t0 = time.time()
         result = scan_bounds(cfg.task, actor, bounds=bounds, threshold=cfg.threshold,
                              settings=settings, stop_at_first=cfg.stop_at_first,
@@ -33,7 +33,7 @@ def main(cfg: DictConfig) -> None:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
     command = "python recipes/attack_scan.py " + " ".join(sys.argv[1:])
-    paths = write_scan(result, Path(cfg.output), source=f"{cfg.bundle} {cfg.task}/{cfg.algo}/"
+    paths = write_scan(result, Path(cfg.output), source=f"{cfg.bundle} {cfg.task}/{cfg.algorithm}/"
                        f"seed{cfg.seed}", command=command, seconds=time.time() - t0)
     print("\n".join(paths))
 

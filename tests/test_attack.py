@@ -158,3 +158,15 @@ def test_scan_stops_at_the_first_bound_that_hurts(tmp_path):
     assert "**2 N**" in (tmp_path / "pusher.md").read_text()
     with pytest.raises(ConfigError, match=r"bounds.*\[2\.0, 1\.0\].*increasing"):
         scan_bounds("pusher", user, bounds=[2.0, 1.0])
+
+
+def test_the_scan_recipe_attacks_the_algorithm_it_is_given(tmp_path):
+    """``algo`` is the training config group, so the scan names its policy's algorithm
+    ``algorithm=`` (``algo=`` was a Hydra error); one the bundle lacks is one line."""
+    from conftest import run_recipe
+
+    bad = run_recipe("attack_scan.py", [f"bundle={ROOT / 'results' / 'paper'}", "task=pusher",
+                                        "algorithm=td3", f"output={tmp_path / 'scan'}", "torch_threads=1"],
+                     cwd=tmp_path, check=False)
+    assert bad.returncode == 2 and "td3" in bad.stderr, bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1 and not (tmp_path / "scan").exists()
