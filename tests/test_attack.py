@@ -155,7 +155,8 @@ def test_scan_stops_at_the_first_bound_that_hurts(tmp_path):
     paths = write_scan(result, tmp_path, source="pusher/ddpg/seed0", command="test",
                        seconds=1.0)
     assert all(Path(p).exists() for p in paths)
-    assert "**2 N**" in (tmp_path / "pusher.md").read_text()
+    md = (tmp_path / "pusher.md").read_text()
+    assert "**2 N**" in md and "over |nominal|" in md and "torch 2." in md
     with pytest.raises(ConfigError, match=r"bounds.*\[2\.0, 1\.0\].*increasing"):
         scan_bounds("pusher", user, bounds=[2.0, 1.0])
 

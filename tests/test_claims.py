@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 
 import numpy as np
 import pandas as pd
@@ -405,6 +406,18 @@ def test_the_rarl_task_claims_on_a_synthetic_hopper_bundle(tmp_path):
     got, _ = verdicts(write_bundle(tmp_path / "neg", negative, rise=rise, envs=("hopper",),
                                    algos=algos, seeds=5, episodes=grids, worst=True))
     assert got == expected, got
+
+    # a bound one seed lacks (an attack job that failed) is left out of R2, and said so
+    holed = shutil.copytree(tmp_path / "b", tmp_path / "holed")
+    table = bd.run_dir(holed, "hopper", "rarl", 3) / "attack.parquet"
+    full = pd.read_parquet(table)
+    full[full["bound"] == 1.0].to_parquet(table, index=False)
+    bd.write_manifest(holed, "syn")
+    got, res = verdicts(holed)
+    assert got == expected, got
+    (r2,) = [c for c in res.claims if c.key == "R2 hopper"]
+    assert all("bounds 1 N)" in s.text for s in r2.statements), r2.statements
+    assert any("5 N are not judged" in n and "every seed" in n for n in r2.notes), r2.notes
 
     # R2 is judged on the worst case only: attack tables without it leave it not evaluated
     got, _ = verdicts(write_bundle(tmp_path / "nw", cost, rise=rise, envs=("hopper",),

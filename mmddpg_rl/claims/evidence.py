@@ -49,9 +49,15 @@ class Evidence:
             self._cache[key].flags.writeable = False  # shared between statements
         return self._cache[key]
 
-    def attack_bounds(self, env: str, algo: str) -> list[float]:
+    def attack_bounds(self, env: str, algo: str, complete: bool = True) -> list[float]:
+        """The bounds (env, algo) was attacked at: by every one of its attacked seeds
+        (``complete``; a bound some seed lacks would put a hole in ``attack_rise``'s
+        per-seed matrix), or by any."""
         a = self.study.attack
-        return sorted(a.loc[(a["env"] == env) & (a["algo"] == algo), "bound"].unique())
+        a = a[(a["env"] == env) & (a["algo"] == algo)]
+        seeds = a.groupby("bound")["seed"].nunique()
+        return sorted(float(b) for b, n in seeds.items()
+                      if not complete or n == a["seed"].nunique())
 
     def has_worst(self, env: str, algo: str) -> bool:
         """The runs of (env, algo) carry the attack protocol's worst case (every bound)."""

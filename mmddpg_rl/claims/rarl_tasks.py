@@ -123,10 +123,10 @@ def claim_r2(ev: Evidence, env: str) -> Claim:
         return claim
     claim.lacking += [f"{report.algo_label(x)}: {w}" for x, w in why.items()]
     for x in judged:
-        if left := sorted(set(ev.attack_bounds(env, x)) - set(bounds)):
+        if left := sorted(set(ev.attack_bounds(env, x, complete=False)) - set(bounds)):
             claim.notes.append(f"{report.algo_label(x)}'s bounds " + ", ".join(
-                f"{b:g} N" for b in left) + " are not judged: not every compared algorithm "
-                "was attacked there")
+                f"{b:g} N" for b in left) + " are not judged: not every compared algorithm, "
+                "or not every seed of one, was attacked there")
     for b in judged[1:]:
         claim.statements.append(lower_rise(ev, env, "mmddpg", b, bounds, "worst"))
     claim.seeds = min(ev.attack_rise(env, x, bounds, "worst").shape[0] for x in judged)

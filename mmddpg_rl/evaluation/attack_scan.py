@@ -17,7 +17,7 @@ import pandas as pd
 
 from .. import plots
 from ..errors import bad_value
-from ..provenance import git_commit
+from ..provenance import environment, git_commit
 from .attack import AttackSettings, attack, attack_table
 from .grids import as_task
 
@@ -90,9 +90,11 @@ def write_scan(result: ScanResult, out: Path, *, source: str, command: str,
         lines.append("| " + " | ".join(
             f"{r[c]:+.1%}" if c.endswith("rise") else f"{r[c]:g}" if c == "bound"
             else f"{r[c]:.3f}" for c in cols) + " |")
+    versions = ", ".join(f"{k} {v}" for k, v in environment().items())
     lines += ["", "Costs are discounted (γ = 0.99) means over the evaluation episodes (and "
-              "attacker seeds); rises are over the nominal cost.", "",
+              "attacker seeds); a rise is (mean − nominal) over |nominal|, so a positive one "
+              "is a higher cost whatever the cost's sign.", "",
               f"Produced by `{command}` at commit `{head}`{' (local changes)' if dirty else ''}"
-              f" in {seconds / 60:.0f} min."]
+              f" in {seconds / 60:.0f} min; {versions}."]
     Path(f"{stem}.md").write_text("\n".join(lines) + "\n")
     return [f"{stem}.csv", f"{stem}.md", *figures]
