@@ -70,8 +70,10 @@ def force_label(row) -> str:
     """A force configuration's tick label, from its columns (any task)."""
     if "mean_magnitude" in row:
         return FORCE_LABELS["reacher"](row)
-    # the per-axis force stds, not a statistic's column (std_cost)
-    stds = [f"{row[c]:g}" for c in row.index if str(c).startswith("std_") and c != "std_cost"]
+    # the per-axis force stds, not a statistic's column (std_cost); NaN is another task's
+    # axis, in a table of several tasks' grids
+    stds = [f"{row[c]:g}" for c in row.index
+            if str(c).startswith("std_") and c != "std_cost" and pd.notna(row[c])]
     return f"σ=[{','.join(stds)}]"
 
 

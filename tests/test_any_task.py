@@ -241,3 +241,17 @@ def test_study_bundle_report_claims_and_import_on_a_locomotion_task(tmp_path, st
         [e.experiment_id for e in MlflowClient(tracking_uri=uri).search_experiments()],
         "tags.env = 'hopper'")
     assert len(runs) == 2
+
+
+def test_a_force_label_names_its_own_tasks_axes_in_a_table_of_several():
+    """A report of two tasks (HalfCheetah's six force axes, Hopper's two) concatenates their
+    grids, so a row carries NaN in the other task's columns: not a force of its own."""
+    import pandas as pd
+
+    from mmddpg_rl.plots import force_label
+    from mmddpg_rl.report.common import config_label
+
+    cheetah = pd.Series({"std_torso_x": 2.5, "std_torso_z": 2.5, "std_hop_x": float("nan"),
+                         "std_cost": 3.0})
+    assert force_label(cheetah) == "σ=[2.5,2.5]"
+    assert config_label("halfcheetah", "disturbance", cheetah) == "σ=[2.5,2.5]"

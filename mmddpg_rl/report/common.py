@@ -34,7 +34,9 @@ def config_label(env: str, protocol: str, row) -> str:
         return f"mass={row['mass_scale']:g}, friction={row['friction_scale']:g}"
     if "mean_magnitude" in row:
         return f"m={row['mean_magnitude']:g}, σ={row['std']:g}"
-    return "σ=[" + ",".join(f"{row[c]:g}" for c in row.index if _force_std(c)) + "]"
+    # NaN: another task's axis, in a table of several tasks' grids
+    return "σ=[" + ",".join(f"{row[c]:g}" for c in row.index
+                            if _force_std(c) and row[c] == row[c]) + "]"
 
 
 def _force_std(column) -> bool:
