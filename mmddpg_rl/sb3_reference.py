@@ -399,10 +399,15 @@ def reference_markdown(table: pd.DataFrame) -> str:
     for r in summary.itertuples():
         diff = (f"{r.diff:+.2f} [{r.diff_low:+.2f}, {r.diff_high:+.2f}]"
                 if not pd.isna(getattr(r, "diff", np.nan)) else "")
-        lines.append(f"| {r.env} | {r.algo} | {r.seeds} | {r.ours_mean:.2f} ± {r.ours_std:.2f} "
-                     f"| {r.sb3_mean:.2f} ± {r.sb3_std:.2f} | {diff} | "
-                     f"{getattr(r, 'relation', '') if diff else ''} |")
+        # one seed has no spread and no interval: say so instead of printing "± nan"
+        relation = getattr(r, "relation", "") if diff else "one seed: no interval"
+        lines.append(f"| {r.env} | {r.algo} | {r.seeds} | {_spread(r.ours_mean, r.ours_std)} "
+                     f"| {_spread(r.sb3_mean, r.sb3_std)} | {diff} | {relation} |")
     return "\n".join(lines) + "\n"
+
+
+def _spread(mean: float, std: float) -> str:
+    return f"{mean:.2f}" if pd.isna(std) else f"{mean:.2f} ± {std:.2f}"
 
 
 def write_reference_report(bundle: str | Path) -> list[Path]:

@@ -13,7 +13,8 @@ from omegaconf import OmegaConf
 from conftest import compose, run_recipe
 from mmddpg_rl.errors import ConfigError
 from mmddpg_rl.sb3_reference import (CSV, _Scaled, compare_reference, read_provenance,
-                                     reference_runs, sb3_model, sb3_settings, settings_hash)
+                                     reference_markdown, reference_runs, sb3_model, sb3_settings,
+                                     settings_hash)
 
 
 
@@ -119,6 +120,16 @@ def test_the_comparison_is_a_welch_interval_over_seeds():
     r = compare_reference(same).iloc[0]
     assert (r["diff"], r["diff_low"], r["diff_high"], r["relation"]) == \
         (0.0, 0.0, 0.0, "within seed noise")
+
+
+def test_a_single_seed_row_says_it_has_no_interval():
+    t = pd.DataFrame({"env": ["hopper"] * 3, "algo": ["ddpg", "ddpg", "td3"], "seed": [0, 1, 0],
+                      "ours": [-196.0, -138.0, -170.0], "sb3": [-170.0, -150.0, -160.0]})
+    rows = {line.split("|")[2].strip(): line for line in reference_markdown(t).splitlines()
+            if line.startswith("| hopper")}
+    assert "nan" not in rows["td3"] and "one seed: no interval" in rows["td3"]
+    assert "-170.00 | -160.00 |" in rows["td3"]
+    assert "±" in rows["ddpg"] and "one seed" not in rows["ddpg"]
 
 
 def test_two_invocations_append_under_the_bundles_lock(tmp_path):
