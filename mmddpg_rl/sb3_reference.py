@@ -410,14 +410,17 @@ def _spread(mean: float, std: float) -> str:
     return f"{mean:.2f}" if pd.isna(std) else f"{mean:.2f} ± {std:.2f}"
 
 
-def write_reference_report(bundle: str | Path) -> list[Path]:
-    """``sb3_reference.md`` and a figure per env (PNG, SVG) beside the bundle's runs."""
+def write_reference_report(bundle: str | Path, output: str | Path | None = None) -> list[Path]:
+    """``sb3_reference.md`` and a figure per env (PNG, SVG) beside the bundle's runs, or in
+    ``output`` (the published files' regeneration test writes them elsewhere to compare)."""
     root = Path(bundle)
+    out = Path(output) if output is not None else root
+    out.mkdir(parents=True, exist_ok=True)
     table = reference_table(root)
-    files = [root / "sb3_reference.md"]
+    files = [out / "sb3_reference.md"]
     atomic_write_text(files[0], reference_markdown(table))
     for env in ordered(table["env"].unique(), ENV_ORDER):
-        files += [Path(p) for p in save(_figure(table, env), root / f"sb3_reference_{env}")]
+        files += [Path(p) for p in save(_figure(table, env), out / f"sb3_reference_{env}")]
     return files
 
 

@@ -1,6 +1,6 @@
 """The published files regenerate byte for byte from the committed bundle: results/paper's
 report (results.md, its tables and figures) and CLAIMS.md, results/rarl_tasks' report as
-its pieces stand, and results/calibration's report. A refactoring of the report, the claims or the bundle reader that moves a single
+its pieces stand (SB3's reference too), and results/calibration's report. A refactoring of the report, the claims or the bundle reader that moves a single
 byte of what they print fails here (issue 34), and so does a dependency that changes a
 figure or a bootstrap (issue 32's lock)."""
 
@@ -53,6 +53,19 @@ def test_the_rarl_task_report_regenerates_byte_for_byte(tmp_path, monkeypatch):
                                                              "disturbance_", "mismatch_",
                                                              "mass_friction_", "attack_",
                                                              "worst_"))}
+    assert _differ(made, rarl) == []
+
+
+def test_the_rarl_task_sb3_reference_regenerates_byte_for_byte(tmp_path):
+    """sb3_reference.md and its figures from the committed CSV and the bundled runs' own
+    reference episodes (no SB3 run: the recipe's steps=[report])."""
+    from mmddpg_rl.sb3_reference import write_reference_report
+
+    rarl = ROOT / "results" / "rarl_tasks"
+    made = write_reference_report(rarl, tmp_path / "sb3")
+    assert {p.name for p in made} == {p.name for p in rarl.iterdir()
+                                      if p.name.startswith("sb3_reference")
+                                      and p.suffix in (".md", ".png", ".svg")}
     assert _differ(made, rarl) == []
 
 
