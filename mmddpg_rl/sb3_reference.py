@@ -249,8 +249,11 @@ def train_references(bundle: str | Path, *, envs=None, algos: Sequence[str] = AL
     say(f"SB3 reference: {len(runs)} runs, {len(runs) - len(todo)} done, {len(todo)} to train")
     if not todo:
         return []
-    commit = (git_commit()[0] or "")[:12]
-    trained, failed = [], []
+    # who trains is fixed at the start: a commit made while the runs train (a results
+    # commit of the same sitting) is not theirs
+    invocation = _invocation()
+    commit = (invocation["commit"] or "")[:12]
+    trained, failed, slot = [], [], None
     with ProcessPoolExecutor(max_workers=max(1, int(jobs)),
                              mp_context=mp.get_context("spawn")) as pool:
         futures = {pool.submit(train_sb3, r.env, settings[r.name], r.seed, commit): r
@@ -265,10 +268,10 @@ def train_references(bundle: str | Path, *, envs=None, algos: Sequence[str] = AL
                 continue
             _append(root / CSV, rows)
             trained.append(r.name)
+            # recorded with its rows, so an invocation stopped midway still names its runs
+            slot = _write_provenance(root, {**invocation, "trained": sorted(trained)}, slot)
             say(f"  SB3 {r.name}: {rows['discounted_cost'].mean():.3f} "
                 f"(mean of {len(rows)} reference episodes)")
-    if trained:
-        _write_provenance(root, trained)
     if failed:
         raise RuntimeError(f"{len(failed)} SB3 runs failed (the others are kept): {failed}")
     return trained
@@ -305,20 +308,30 @@ def read_provenance(root: str | Path) -> dict:
     return {"study": study, "invocations": [info]}
 
 
-def _write_provenance(root: Path, trained: list[str]) -> None:
+def _invocation() -> dict:
+    """This invocation's entry in ``sb3_reference.json``, less the runs it trained."""
     import stable_baselines3
 
     head, dirty = git_commit()
-    this = {"commit": head, "dirty": dirty, "command": public_command(),
-            "versions": {**environment(), "stable_baselines3": stable_baselines3.__version__},
-            "trained": sorted(trained)}
+    return {"commit": head, "dirty": dirty, "command": public_command(),
+            "versions": {**environment(), "stable_baselines3": stable_baselines3.__version__}}
+
+
+def _write_provenance(root: Path, this: dict, slot: int | None = None) -> int:
+    """Appends ``this`` invocation (``slot`` None) or rewrites it in its ``slot``, which is
+    returned: the list only grows, so another invocation appending meanwhile keeps it."""
     # the CSV keeps every invocation's rows, so the file keeps every invocation's command;
-    # two invocations side by side may end together: the read and write hold the lock
+    # two invocations side by side may write together: the read and write hold the lock
     with bundle_lock(root):
         info = read_provenance(root)
         info["study"] = read_manifest(root).get("study")
-        info["invocations"].append(this)
+        if slot is None:
+            info["invocations"].append(this)
+            slot = len(info["invocations"]) - 1
+        else:
+            info["invocations"][slot] = this
         atomic_write_text(root / PROVENANCE, json.dumps(info, indent=1) + "\n")
+    return slot
 
 
 # --------------------------------------------------------------------------- report

@@ -171,10 +171,18 @@ def test_the_provenance_keeps_every_invocation(tmp_path):
     (tmp_path / PROVENANCE).write_text(json.dumps(old))
     assert read_provenance(tmp_path) == {
         "study": "s", "invocations": [{k: v for k, v in old.items() if k != "study"}]}
-    for names in (["r/ddpg/seed1"], ["r/td3/seed0", "r/ddpg/seed0"]):
-        _write_provenance(tmp_path, names)
+    def this(*names):
+        return {"commit": "c1", "dirty": False, "command": "c", "versions": {},
+                "trained": sorted(names)}
+
+    # each finished run rewrites its own invocation's entry (an invocation stopped midway
+    # still names the runs it kept); another invocation appending meanwhile keeps its slot
+    first = _write_provenance(tmp_path, this("r/ddpg/seed1"))
+    second = _write_provenance(tmp_path, this("r/td3/seed0"))
+    assert _write_provenance(tmp_path, this("r/ddpg/seed1", "r/ddpg/seed2"), first) == first
+    assert _write_provenance(tmp_path, this("r/td3/seed0", "r/ddpg/seed0"), second) == second
     info = read_provenance(tmp_path)
-    assert [i["commit"] for i in info["invocations"]][0] == "c0"
+    assert [i["commit"] for i in info["invocations"]] == ["c0", "c1", "c1"]
     assert [i.get("trained") for i in info["invocations"]] == [
-        None, ["r/ddpg/seed1"], ["r/ddpg/seed0", "r/td3/seed0"]]
+        None, ["r/ddpg/seed1", "r/ddpg/seed2"], ["r/ddpg/seed0", "r/td3/seed0"]]
     assert read_provenance(tmp_path / "nothing") == {"study": None, "invocations": []}
