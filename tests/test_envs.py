@@ -634,3 +634,25 @@ def test_force_acts_inside_parallel_env_workers():
     # and the parallel result equals the serial one
     for key in [("next", "observation"), ("next", "cost"), ("next", "disturbance_cost")]:
         torch.testing.assert_close(forced[key], serial_forced[key], rtol=0, atol=0)
+
+
+def test_a_models_compiler_warning_is_printed_once_per_process(capsys, monkeypatch):
+    """HalfCheetah-v5's XML uses MuJoCo's deprecated `settotalmass`, and the evaluation
+    compiles the model again per grid cell: the warning once, not thousands of times; a
+    warning handler of the caller's own stays in charge."""
+    from mmddpg_rl.envs import disturbance
+
+    monkeypatch.setattr(disturbance, "_WARNED", set())
+    for _ in range(3):
+        disturbance.make_mujoco_env("HalfCheetah-v5").close()
+    assert capsys.readouterr().err.count("settotalmass") == 1
+    assert mujoco.get_mju_user_warning() is None  # MuJoCo's own handler outside the compile
+    seen = []
+    mujoco.set_mju_user_warning(seen.append)
+    try:
+        disturbance.make_mujoco_env("HalfCheetah-v5").close()
+        assert mujoco.get_mju_user_warning() is not None
+    finally:
+        mujoco.set_mju_user_warning(None)
+    assert len(seen) == 1 and "settotalmass" in seen[0]
+    assert "settotalmass" not in capsys.readouterr().err

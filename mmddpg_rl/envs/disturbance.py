@@ -17,6 +17,7 @@ inside the worker's env.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Sequence
 
 import gymnasium as gym
@@ -223,16 +224,38 @@ class ForceDisturbance(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
+#: the MuJoCo compiler warnings this process has printed (``_compiler_warning``)
+_WARNED: set[str] = set()
+
+
+def _compiler_warning(message: str) -> None:
+    # the evaluation compiles a task's model again for every episode batch and grid cell,
+    # so a model's compiler warning (HalfCheetah-v5's deprecated `settotalmass`) came
+    # thousands of times into one log: each text is printed once per process
+    if message not in _WARNED:
+        _WARNED.add(message)
+        print(f"WARNING: {message} (MuJoCo's compiler; printed once per process)",
+              file=sys.stderr)
+
+
 def make_mujoco_env(gym_id: str) -> gym.Env:
     """The bare MuJoCo env of ``gym_id`` (no wrappers); a bad id is one ``ConfigError``.
 
     The checker/order/time-limit wrappers of ``gym.make`` are skipped: they cost more than
-    the physics, and the callers keep their own time limit.
+    the physics, and the callers keep their own time limit. MuJoCo's warnings while the
+    model compiles are printed once per process each, unless the caller installed its own
+    warning handler (``mujoco.set_mju_user_warning``), which is left in charge.
     """
+    previous = mujoco.get_mju_user_warning()
+    # only around the compile, in this thread: the simulation's own warnings (and threads
+    # stepping a batch) keep MuJoCo's handler
+    mujoco.set_mju_user_warning(previous or _compiler_warning)
     try:
         env = gym.make(gym_id, disable_env_checker=True).unwrapped
     except gym.error.Error:
         raise _unknown_id(gym_id) from None
+    finally:
+        mujoco.set_mju_user_warning(previous)
     if not isinstance(getattr(env, "model", None), mujoco.MjModel):
         env.close()
         raise _unknown_id(gym_id)
