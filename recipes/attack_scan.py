@@ -13,6 +13,7 @@ from mmddpg_rl.bundle import load_user_actor
 from mmddpg_rl.config_store import register_configs
 from mmddpg_rl.errors import ConfigError
 from mmddpg_rl.evaluation.attack_scan import scan_bounds, write_scan
+from mmddpg_rl.provenance import git_commit
 from mmddpg_rl.run_evaluation import attack_settings
 from mmddpg_rl.runtime import apply_torch_threads_noted
 
@@ -25,7 +26,7 @@ def main(cfg: DictConfig) -> None:
         apply_torch_threads_noted(cfg.torch_threads)
         bounds, settings = attack_settings(OmegaConf.to_container(cfg.attack), 0)
         actor, _ = load_user_actor(cfg.bundle, cfg.task, cfg.algorithm, cfg.seed)
-        t0 = time.time()
+        t0, code = time.time(), git_commit()  # the code it runs, whatever is committed meanwhile
         result = scan_bounds(cfg.task, actor, bounds=bounds, threshold=cfg.threshold,
                              settings=settings, stop_at_first=cfg.stop_at_first,
                              progress=lambda line: print(line, flush=True))
@@ -34,7 +35,8 @@ def main(cfg: DictConfig) -> None:
         sys.exit(2)
     command = "python recipes/attack_scan.py " + " ".join(sys.argv[1:])
     paths = write_scan(result, Path(cfg.output), source=f"{cfg.bundle} {cfg.task}/{cfg.algorithm}/"
-                       f"seed{cfg.seed}", command=command, seconds=time.time() - t0)
+                       f"seed{cfg.seed}", command=command, seconds=time.time() - t0,
+                       code=code)
     print("\n".join(paths))
 
 

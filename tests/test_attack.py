@@ -157,6 +157,9 @@ def test_scan_stops_at_the_first_bound_that_hurts(tmp_path):
     assert all(Path(p).exists() for p in paths)
     md = (tmp_path / "pusher.md").read_text()
     assert "**2 N**" in md and "over |nominal|" in md and "torch 2." in md
+    # the commit is the one the scan started at, given by the recipe, not HEAD at the end
+    write_scan(result, tmp_path, source="s", command="t", seconds=1.0, code=("abc123", True))
+    assert "at commit `abc123` (local changes)" in (tmp_path / "pusher.md").read_text()
     with pytest.raises(ConfigError, match=r"bounds.*\[2\.0, 1\.0\].*increasing"):
         scan_bounds("pusher", user, bounds=[2.0, 1.0])
 

@@ -68,16 +68,18 @@ def scan_bounds(env: str, user, *, bounds: Sequence[float] | None = None,
 
 
 def write_scan(result: ScanResult, out: Path, *, source: str, command: str,
-               seconds: float) -> list[str]:
+               seconds: float, code: tuple[str | None, bool] | None = None) -> list[str]:
     """``<out>/<env>.csv`` (the table), ``<env>.md`` (table, chosen bound, provenance) and
-    ``<env>.png/.svg`` (nominal / random / attacker bars per bound); returns the paths."""
+    ``<env>.png/.svg`` (nominal / random / attacker bars per bound); returns the paths.
+    ``code``: ``git_commit()`` taken when the scan started (a commit made while it runs is
+    not the code it ran); None reads it now."""
     out.mkdir(parents=True, exist_ok=True)
     stem = out / result.env
     result.table.to_csv(f"{stem}.csv", index=False)
     bars = result.attacks.rename(columns={"std_episodes": "std"})
     figures = plots.save(plots.attack_bars(
         bars, result.env, title=f"{result.env}: attack scan on {source}"), stem)
-    head, dirty = git_commit()
+    head, dirty = code if code is not None else git_commit()
     chosen = (f"**{result.bound:g} N** per force axis: the first scanned bound at which the "
               f"trained attacker raises the cost by at least {result.threshold:.0%}."
               if result.bound is not None else
