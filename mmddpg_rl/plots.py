@@ -16,6 +16,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from .evaluation.grids import axis_stds  # noqa: E402
+
 MAX_BAR_WIDTH = 18.0  # inches; the Reacher grid with five algorithms would be ~35
 
 #: Axis names with units, for every configuration column a figure draws.
@@ -70,11 +72,7 @@ def force_label(row) -> str:
     """A force configuration's tick label, from its columns (any task)."""
     if "mean_magnitude" in row:
         return FORCE_LABELS["reacher"](row)
-    # the per-axis force stds, not a statistic's column (std_cost); NaN is another task's
-    # axis, in a table of several tasks' grids
-    stds = [f"{row[c]:g}" for c in row.index
-            if str(c).startswith("std_") and c != "std_cost" and pd.notna(row[c])]
-    return f"σ=[{','.join(stds)}]"
+    return "σ=[" + ",".join(f"{s:g}" for s in axis_stds(row)) + "]"
 
 
 #: The two model scales of each heatmap protocol: (x: columns, y: rows)

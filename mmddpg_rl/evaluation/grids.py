@@ -74,6 +74,14 @@ def config_columns(env: str | TaskSpec, protocol: str) -> list[str]:
     return [f"std_{a}" for a in task.axis_names]
 
 
+def axis_stds(row) -> list[float]:
+    """The per-axis force stds of one ``axis_std`` configuration (a result row), in column
+    order: the ``std_<axis>`` columns, not a statistic's (``std_cost``). A NaN is another
+    task's axis, in a table of several tasks' grids, and is left out."""
+    return [row[c] for c in row.index
+            if str(c).startswith("std_") and str(c) != "std_cost" and row[c] == row[c]]
+
+
 def protocol_grid(env: str | TaskSpec, protocol: str) -> list[dict[str, float]]:
     """The configurations of ``protocol`` on ``env``, in evaluation order (SPEC §4).
 

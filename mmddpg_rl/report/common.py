@@ -4,6 +4,7 @@ registry), the envs' order, configuration labels."""
 from __future__ import annotations
 
 from ..algorithms import REGISTRY, report_order
+from ..evaluation.grids import axis_stds
 
 
 #: Known algorithms in report order (others follow, sorted), and their display names.
@@ -34,14 +35,7 @@ def config_label(env: str, protocol: str, row) -> str:
         return f"mass={row['mass_scale']:g}, friction={row['friction_scale']:g}"
     if "mean_magnitude" in row:
         return f"m={row['mean_magnitude']:g}, σ={row['std']:g}"
-    # NaN: another task's axis, in a table of several tasks' grids
-    return "σ=[" + ",".join(f"{row[c]:g}" for c in row.index
-                            if _force_std(c) and row[c] == row[c]) + "]"
-
-
-def _force_std(column) -> bool:
-    """A per-axis force std column (``std_x``, ...), not a statistic's (``std_cost``)."""
-    return str(column).startswith("std_") and str(column) != "std_cost"
+    return "σ=[" + ",".join(f"{s:g}" for s in axis_stds(row)) + "]"
 
 
 # =========================================================================== loading
