@@ -44,8 +44,7 @@ def _preload() -> None:
 
 def _child(req: dict) -> int:
     """Become ``python <script> <args>`` run from ``cwd`` with ``env``; its exit code, with
-    which the caller leaves the interpreter as ``python`` would (atexit handlers, stdio
-    flushed, non-daemon threads joined)."""
+    which ``_leave`` ends the child."""
     try:
         os.chdir(req["cwd"])
         os.environ.clear()
@@ -72,6 +71,24 @@ def _child(req: dict) -> int:
     except BaseException:
         traceback.print_exc()
         return 1
+
+
+def _leave(code: int) -> None:
+    """End the child as the interpreter ends (Py_FinalizeEx's order: non-daemon threads
+    joined, atexit handlers run, stdio flushed) but without tearing its modules down: with
+    torch, MLflow and the rest imported that teardown took 3-4 s of every recipe run, a
+    few minutes of the suite, and does nothing a recipe's outcome depends on."""
+    import atexit
+    import threading
+
+    threading._shutdown()
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
 
 
 def _reap(statuses: dict[int, str]) -> None:
@@ -108,7 +125,7 @@ def main() -> None:
         sys.stdout.flush()
         pid = os.fork()
         if pid == 0:
-            sys.exit(_child(req))  # leaves main() and the interpreter, in the child only
+            _leave(_child(req))  # in the child only
         statuses[pid] = req["status"]
         sys.stdout.write(json.dumps({"pid": pid}) + "\n")
         sys.stdout.flush()
