@@ -75,9 +75,10 @@ def _child(req: dict) -> int:
 
 def _leave(code: int) -> None:
     """End the child as the interpreter ends (Py_FinalizeEx's order: non-daemon threads
-    joined, atexit handlers run, stdio flushed) but without tearing its modules down: with
-    torch, MLflow and the rest imported that teardown took 3-4 s of every recipe run, a
-    few minutes of the suite, and does nothing a recipe's outcome depends on."""
+    joined, atexit handlers run, stdio flushed) but without its module teardown: the
+    recipe's outcome is in its files, store and exit status by then. A plain exit would
+    still spend ~0.5 s tearing torch, MLflow and the rest down (3-4 s before the library
+    froze the collector at exit, mmddpg_rl/__init__.py), ~100 times a suite."""
     import atexit
     import threading
 
