@@ -22,6 +22,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 os.environ.setdefault("RL_WARNINGS", "0")
+_WORKER_ENV = dict(os.environ)  # as this worker started (conftest._Zygote)
 
 
 def _pin_xdist_worker() -> set[int] | None:
@@ -119,6 +120,18 @@ _IMPORT_TIME_ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "MUJOCO_GL", "PYOPENGL
 _OWN_PROCESS = {"watch.py"}
 
 
+@pytest.fixture(autouse=True)
+def _import_time_env_kept():
+    """A test that leaves an import-time variable changed in this worker (a recipe loaded
+    in-process sets MuJoCo's OpenGL, say) fails here: every later recipe run of the worker
+    would differ from the zygote's environment and start as a plain subprocess."""
+    before = {k: os.environ.get(k) for k in _IMPORT_TIME_ENV}
+    yield
+    after = {k: os.environ.get(k) for k in _IMPORT_TIME_ENV}
+    changed = {k: (before[k], after[k]) for k in before if before[k] != after[k]}
+    assert not changed, f"the test left these variables changed (before, after): {changed}"
+
+
 class _Zygote:
     """This worker's ``tests/recipe_zygote.py``: recipe runs forked with the imports done
     (its docstring says why and what stays a process of its own). ``MMDDPG_TEST_FORK=0``
@@ -141,7 +154,9 @@ class _Zygote:
     def _start(self) -> None:
         if self.proc is not None and self.proc.poll() is None:
             return
-        self.env = recipe_env()
+        # the worker's own environment, not the one a test may have patched when it
+        # happened to make the first recipe run
+        self.env = recipe_env(base=_WORKER_ENV)
         self.proc = subprocess.Popen([sys.executable, str(Path(__file__).with_name(
             "recipe_zygote.py"))], cwd=ROOT, env=self.env, stdin=subprocess.PIPE,
             stdout=subprocess.PIPE, text=True)
@@ -210,9 +225,10 @@ class _Forked:
         return out, err
 
 
-def recipe_env(extra: dict | None = None) -> dict:
+def recipe_env(extra: dict | None = None, base: dict | None = None) -> dict:
     # TorchRL's warnings and Hydra's full tracebacks off: tests read a recipe's own lines
-    return {**os.environ, "RL_WARNINGS": "0", "HYDRA_FULL_ERROR": "0", **(extra or {})}
+    return {**(os.environ if base is None else base), "RL_WARNINGS": "0",
+            "HYDRA_FULL_ERROR": "0", **(extra or {})}
 
 
 def start_script(script: str | Path, args: list[str], cwd: Path, env: dict | None = None, *,

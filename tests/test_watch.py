@@ -5,6 +5,7 @@ its artifacts. Real MuJoCo rendering (EGL or OSMesa), real recipes, a real store
 
 from __future__ import annotations
 
+import os
 import re
 
 import numpy as np
@@ -71,7 +72,15 @@ def _watch_recipe():
         sys.path.insert(0, str(ROOT / "recipes"))
     spec = importlib.util.spec_from_file_location("watch_recipe", ROOT / "recipes" / "watch.py")
     module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    before = dict(os.environ)
+    try:
+        spec.loader.exec_module(module)
+    finally:  # the recipe picks MuJoCo's OpenGL for its own process, not for this worker:
+        # left set (MUJOCO_GL, and PYOPENGL_PLATFORM by MuJoCo's renderer), every later
+        # recipe run here would differ from the zygote's environment and run as a plain
+        # subprocess (conftest._Zygote.serves), 7 s of imports each
+        os.environ.clear()
+        os.environ.update(before)
     return module
 
 
