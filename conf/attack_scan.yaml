@@ -12,6 +12,7 @@ algorithm: ddpg   # the policy's (named algorithm: `algo` is the training config
 seed: 0
 threshold: 0.2         # +20 %, the issue's "can actually hurt"
 stop_at_first: true    # the bounds above the first that hurts are not run
+judge: attacker        # the rise judged: attacker (the trained attacker) or worst (its seeds and the task's family)
 output: results/attack_scan
 torch_threads: auto    # the attacker's updates: auto = the cores this process may use; N (1 beside other work)
 attack:                # the attack protocol's defaults (conf/evaluate.yaml)

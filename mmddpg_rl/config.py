@@ -175,6 +175,7 @@ class AttackScanConfig:
     seed: int = 0  # which training seed's policy
     threshold: float = 0.2  # the rise to reach: +20 %
     stop_at_first: bool = True
+    judge: str = "attacker"  # the rise judged: the trained attacker's, or "worst" (family too)
     output: str = "results/attack_scan"
     torch_threads: Any = "auto"  # the attacker's updates; auto: the cores this process may use
     attack: AttackProtocolConfig = field(default_factory=AttackProtocolConfig)  # bounds: the scan

@@ -29,6 +29,7 @@ def main(cfg: DictConfig) -> None:
         t0, code = time.time(), git_commit()  # the code it runs, whatever is committed meanwhile
         result = scan_bounds(cfg.task, actor, bounds=bounds, threshold=cfg.threshold,
                              settings=settings, stop_at_first=cfg.stop_at_first,
+                             judge=cfg.judge,
                              progress=lambda line: print(line, flush=True))
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)

@@ -16,6 +16,7 @@ from mmddpg_rl.config import AlgoConfig
 from mmddpg_rl.envs import TASKS, make_env
 from mmddpg_rl.errors import ConfigError
 from mmddpg_rl.evaluation.attack import AttackSettings, attack
+from mmddpg_rl.evaluation.grids import as_task
 
 TINY = AttackSettings(steps=150, learning_starts=100, batch_size=16, episodes=3)
 
@@ -162,6 +163,32 @@ def test_scan_stops_at_the_first_bound_that_hurts(tmp_path):
     assert "at commit `abc123` (local changes)" in (tmp_path / "pusher.md").read_text()
     with pytest.raises(ConfigError, match=r"bounds.*\[2\.0, 1\.0\].*increasing"):
         scan_bounds("pusher", user, bounds=[2.0, 1.0])
+
+
+def test_a_scan_judged_on_the_worst_case_stops_where_the_worst_case_hurts(tmp_path):
+    """``judge="worst"``: the bound is the first whose worst case (the trained attacker's
+    seeds and the task's family) reaches the threshold; the worst case is never below the
+    trained attacker's mean over its seeds, and the page says what was judged."""
+    from mmddpg_rl.bundle import load_user_actor
+    from mmddpg_rl.evaluation.attack_scan import scan_bounds, write_scan
+
+    user, _ = load_user_actor(ROOT / "results" / "paper", "pusher", "ddpg", 0)
+    # a budget too short for the trained attacker to matter: the family's push decides
+    settings = AttackSettings(steps=200, learning_starts=100, episodes=6)
+    result = scan_bounds("pusher", user, bounds=[0.02, 2.0, 5.0], settings=settings,
+                         judge="worst")
+    t = result.table
+    assert (t.worst_rise >= t.attacker_rise - 1e-12).all(), t
+    hurt = t.worst_rise >= 0.2
+    assert hurt.iloc[-1] and not hurt.iloc[:-1].any(), t  # stopped at the first that hurts
+    assert result.bound == t.bound.iloc[-1] and result.bound < 5.0
+    assert set(t.worst_of) <= {"attacker_seed0", "attacker_seed1",
+                               *(m.name for m in as_task("pusher").family)}
+    write_scan(result, tmp_path, source="pusher/ddpg/seed0", command="test", seconds=1.0)
+    md = (tmp_path / "pusher.md").read_text()
+    assert "worst case (the strongest" in md and "| worst_rise | worst_of |" in md
+    with pytest.raises(ConfigError, match=r"judge.*'best'.*\['attacker', 'worst'\]"):
+        scan_bounds("pusher", user, bounds=[2.0], judge="best")
 
 
 def test_the_scan_recipe_attacks_the_algorithm_it_is_given(tmp_path):

@@ -1,5 +1,7 @@
 """The measured attack bound: the smallest bound of a fixed scan at which the trained
-attacker raises a trained policy's cost by at least ``threshold`` (docs/attack.md).
+attacker (``judge="attacker"``, the default) or the worst case (``judge="worst"``: the
+strongest of the trained attacker's seeds and the task's family, :mod:`.attack_family`)
+raises a trained policy's cost by at least ``threshold`` (docs/attack.md).
 
 The scan goes up a documented list of bounds (the task's ``scan_bounds``) and, by default, stops at
 the first bound that reaches the threshold: the cost an attacker can inflict grows with its
@@ -19,24 +21,31 @@ from .. import plots
 from ..errors import bad_value
 from ..provenance import environment, git_commit
 from .attack import AttackSettings, attack, attack_table
+from .attack_family import WORST
 from .grids import as_task
 
 @dataclass
 class ScanResult:
-    """``table``: one row per scanned bound with the nominal, random-force and attacker
-    mean costs, the attacker's std over attacker seeds and both rises; ``bound``: the
-    first bound whose attacker rise reaches ``threshold`` (None: none did)."""
+    """``table``: one row per scanned bound with the nominal, random-force, attacker and
+    worst-case mean costs, the attacker's std over attacker seeds, the three rises and
+    which attacker was the worst case; ``bound``: the first bound whose ``judge`` rise
+    (``attacker_rise`` or ``worst_rise``) reaches ``threshold`` (None: none did)."""
 
     env: str
     threshold: float
     table: pd.DataFrame
     attacks: pd.DataFrame  # attack_table of every bound run: per condition, for figures
     bound: float | None
+    judge: str = "attacker"
+
+
+#: What a scan may judge a bound by: the trained attacker alone, or the worst case
+JUDGES = ("attacker", "worst")
 
 
 def scan_bounds(env: str, user, *, bounds: Sequence[float] | None = None,
                 threshold: float = 0.2, settings: AttackSettings | None = None,
-                stop_at_first: bool = True,
+                stop_at_first: bool = True, judge: str = "attacker",
                 progress: Callable[[str], None] | None = None) -> ScanResult:
     """Attack one trained ``user`` actor at each of ``bounds`` (default: the task's scan bounds)
     in increasing order; see the module docstring."""
@@ -47,6 +56,8 @@ def scan_bounds(env: str, user, *, bounds: Sequence[float] | None = None,
         raise bad_value("bounds", bounds, "a non-empty, strictly increasing list of newtons")
     if not 0 < threshold:
         raise bad_value("threshold", threshold, "a rise > 0 (0.2: +20 %)")
+    if judge not in JUDGES:
+        raise bad_value("judge", judge, f"one of {list(JUDGES)}")
     results, rows, found = [], [], None
     for bound in bounds:
         result = attack(env, [user], bound=bound, settings=settings)
@@ -56,15 +67,18 @@ def scan_bounds(env: str, user, *, bounds: Sequence[float] | None = None,
                      "random": s.loc["random", "mean"], "attacker": s.loc["attacker", "mean"],
                      "attacker_std_seeds": s.loc["attacker", "std_attacker_seeds"],
                      "random_rise": s.loc["random", "rise"],
-                     "attacker_rise": s.loc["attacker", "rise"]})
+                     "attacker_rise": s.loc["attacker", "rise"],
+                     "worst": s.loc[WORST, "mean"], "worst_rise": s.loc[WORST, "rise"],
+                     "worst_of": s.loc[WORST, "worst_of"]})
         if progress is not None:
             progress(f"{env} bound {bound:g} N: attacker rise {rows[-1]['attacker_rise']:+.1%}"
+                     f", worst case {rows[-1]['worst_rise']:+.1%} ({rows[-1]['worst_of']})"
                      f", random {rows[-1]['random_rise']:+.1%}")
-        if found is None and rows[-1]["attacker_rise"] >= threshold:
+        if found is None and rows[-1][f"{judge}_rise"] >= threshold:
             found = bound
             if stop_at_first:
                 break
-    return ScanResult(env, threshold, pd.DataFrame(rows), attack_table(results), found)
+    return ScanResult(env, threshold, pd.DataFrame(rows), attack_table(results), found, judge)
 
 
 def write_scan(result: ScanResult, out: Path, *, source: str, command: str,
@@ -80,18 +94,21 @@ def write_scan(result: ScanResult, out: Path, *, source: str, command: str,
     figures = plots.save(plots.attack_bars(
         bars, result.env, title=f"{result.env}: attack scan on {source}"), stem)
     head, dirty = code if code is not None else git_commit()
+    who = ("trained attacker" if result.judge == "attacker" else
+           "worst case (the strongest of the trained attacker's seeds and the task's family)")
     chosen = (f"**{result.bound:g} N** per force axis: the first scanned bound at which the "
-              f"trained attacker raises the cost by at least {result.threshold:.0%}."
+              f"{who} raises the cost by at least {result.threshold:.0%}."
               if result.bound is not None else
-              f"**none**: no scanned bound raised the cost by {result.threshold:.0%}.")
-    cols = ["bound", "nominal", "random", "attacker", "attacker_std_seeds", "random_rise",
-            "attacker_rise"]
+              f"**none**: no scanned bound raised the cost by {result.threshold:.0%} "
+              f"(judged on the {who}).")
+    cols = ["bound", "nominal", "random", "attacker", "attacker_std_seeds", "worst",
+            "random_rise", "attacker_rise", "worst_rise", "worst_of"]
     lines = [f"# Attack scan: {result.env}", "", f"Policy: {source}. Measured bound: {chosen}",
              "", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for _, r in result.table.iterrows():
         lines.append("| " + " | ".join(
             f"{r[c]:+.1%}" if c.endswith("rise") else f"{r[c]:g}" if c == "bound"
-            else f"{r[c]:.3f}" for c in cols) + " |")
+            else str(r[c]) if c == "worst_of" else f"{r[c]:.3f}" for c in cols) + " |")
     versions = ", ".join(f"{k} {v}" for k, v in environment().items())
     lines += ["", "Costs are discounted (γ = 0.99) means over the evaluation episodes (and "
               "attacker seeds); a rise is (mean − nominal) over |nominal|, so a positive one "
