@@ -1,6 +1,6 @@
 """The published files regenerate byte for byte from the committed bundle: results/paper's
-report (results.md, its tables and figures) and CLAIMS.md, results/rarl_tasks' report as
-its pieces stand (SB3's reference too), and results/calibration's report. A refactoring of the report, the claims or the bundle reader that moves a single
+report (results.md, its tables and figures) and CLAIMS.md, results/rarl_tasks' report and
+CLAIMS.md (SB3's reference too), and results/calibration's report. A refactoring of the report, the claims or the bundle reader that moves a single
 byte of what they print fails here (issue 34), and so does a dependency that changes a
 figure or a bootstrap (issue 32's lock)."""
 
@@ -54,6 +54,17 @@ def test_the_rarl_task_report_regenerates_byte_for_byte(tmp_path, monkeypatch):
                                                              "mass_friction_", "attack_",
                                                              "worst_"))}
     assert _differ(made, rarl) == []
+
+
+def test_the_rarl_task_claims_regenerate_byte_for_byte(tmp_path, monkeypatch):
+    """Issue 31's verdicts: CLAIMS.md is what ``recipes/claims.py bundle=results/rarl_tasks``
+    writes from the committed bundle, at the published bootstrap (20,000 replicates, seed 0)."""
+    from mmddpg_rl.claims import write_claims
+
+    monkeypatch.chdir(ROOT)  # the file prints the bundle's path as given
+    made = write_claims(os.path.relpath(ROOT / "results" / "rarl_tasks"),
+                        tmp_path / "CLAIMS.md")
+    assert made.read_bytes() == (ROOT / "results" / "rarl_tasks" / "CLAIMS.md").read_bytes()
 
 
 def test_the_rarl_task_sb3_reference_regenerates_byte_for_byte(tmp_path):
