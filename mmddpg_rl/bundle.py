@@ -58,7 +58,7 @@ from .evaluation.attack import CONDITIONS, AttackResult, add_family, check_same_
 from .evaluation.attack_family import WORST, family_conditions, with_worst
 from .files import remove, swap_in, temporary_name
 from .progress import Progress
-from .provenance import environment, git_commit, public_command
+from .provenance import environment, git_changes, git_commit, public_command
 from .run_evaluation import (attack_results, attack_settings, forget_attack_results,
                              resolve_policy, write_attack)
 from .run_tags import (ATTACK_TAG, ATTACKED_TOGETHER_TAG, attack_current, attack_node,
@@ -614,15 +614,19 @@ class _Commit:
 
     head: str | None
     dirty: bool
+    changed: tuple[str, ...] = ()  # the tracked files that differed, when dirty
 
     @classmethod
     def now(cls) -> "_Commit":
         head, dirty = git_commit()
-        return cls(head, bool(dirty))
+        return cls(head, bool(dirty), tuple(git_changes()) if dirty else ())
 
     def stamp(self, **more) -> dict:
-        return {**more, "at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                "commit": self.head or "unknown", "dirty": self.dirty}
+        out = {**more, "at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+               "commit": self.head or "unknown", "dirty": self.dirty}
+        if self.changed:
+            out["changed"] = list(self.changed)
+        return out
 
 
 def attack_bundle(bundle: str | Path, *, attack: dict | None = None,

@@ -30,6 +30,29 @@ def git_commit() -> tuple[str | None, bool]:
     return head, dirty
 
 
+def git_changes(root: str | Path = PROJECT_ROOT) -> list[str]:
+    """The tracked files of the checkout at ``root`` that differ from its HEAD (staged or
+    not), sorted; [] when none or outside a git checkout. Recorded beside ``dirty: true``
+    so that a result started beside other work says which files were not committed (a
+    study piece's results, a README), not only that some were."""
+    try:
+        out = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "-z",
+                              "--untracked-files=no"], capture_output=True, check=True,
+                             timeout=10).stdout.decode("utf-8", "surrogateescape")
+    except (OSError, subprocess.SubprocessError):
+        return []
+    entries = out.split("\0")
+    paths, i = [], 0
+    while i < len(entries):
+        entry = entries[i]
+        if len(entry) > 3:
+            paths.append(entry[3:])
+            if entry[0] in "RC":  # a rename or copy: its source path comes next
+                i += 1
+        i += 1
+    return sorted(set(paths))
+
+
 def commit_tags() -> dict[str, str]:
     """Run tags that name the code: ``git_commit`` and ``git_dirty`` (none outside git)."""
     head, dirty = git_commit()
