@@ -58,7 +58,7 @@ from .evaluation.attack import CONDITIONS, AttackResult, add_family, check_same_
 from .evaluation.attack_family import WORST, family_conditions, with_worst
 from .files import remove, swap_in, temporary_name
 from .progress import Progress
-from .provenance import environment, git_changes, git_commit, public_command
+from .provenance import environment, git_commit, git_state, public_command
 from .run_evaluation import (attack_results, attack_settings, forget_attack_results,
                              resolve_policy, write_attack)
 from .run_tags import (ATTACK_TAG, ATTACKED_TOGETHER_TAG, attack_current, attack_node,
@@ -609,24 +609,20 @@ def _import_run(client: MlflowClient, exp_id: str, parent: str, root: Path, prep
 # =========================================================================== attack
 @dataclass(frozen=True)
 class _Commit:
-    """The code an action on a bundle runs (``provenance.git_commit``), for the ``run.json``
+    """The code an action on a bundle runs (``provenance.git_state``), for the ``run.json``
     entry that says what was done to a run, when and by which commit."""
 
     head: str | None
-    dirty: bool
-    changed: tuple[str, ...] = ()  # the tracked files that differed, when dirty
+    changed: tuple[str, ...] = ()  # the tracked files that differed from head
 
     @classmethod
     def now(cls) -> "_Commit":
-        head, dirty = git_commit()
-        return cls(head, bool(dirty), tuple(git_changes()) if dirty else ())
+        return cls(*git_state())
 
     def stamp(self, **more) -> dict:
-        out = {**more, "at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-               "commit": self.head or "unknown", "dirty": self.dirty}
-        if self.changed:
-            out["changed"] = list(self.changed)
-        return out
+        return {**more, "at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                "commit": self.head or "unknown", "dirty": bool(self.changed),
+                **({"changed": list(self.changed)} if self.changed else {})}
 
 
 def attack_bundle(bundle: str | Path, *, attack: dict | None = None,

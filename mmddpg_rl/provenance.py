@@ -14,43 +14,43 @@ from pathlib import Path
 from .config import PROJECT_ROOT
 
 
-@lru_cache(maxsize=1)
-def git_commit() -> tuple[str | None, bool]:
-    """``(HEAD of the project checkout, whether tracked files differ from it)``; ``(None,
-    False)`` outside a git checkout (e.g. an installed wheel)."""
+def checkout_state(root: str | Path) -> tuple[str | None, tuple[str, ...]]:
+    """``(HEAD of the checkout at root, the tracked files that differ from it)``, staged or
+    not, sorted; ``(None, ())`` outside a git checkout (e.g. an installed wheel). The files
+    are recorded beside ``dirty: true`` so that a result started beside other work says
+    which files were not committed (a study piece's results, a README), not only that
+    some were."""
     def git(*args):
-        return subprocess.run(["git", "-C", str(PROJECT_ROOT), *args], capture_output=True,
-                              text=True, check=True, timeout=10).stdout.strip()
+        return subprocess.run(["git", "-C", str(root), *args], capture_output=True,
+                              text=True, check=True, timeout=10).stdout
 
     try:
-        head = git("rev-parse", "HEAD")
-        dirty = bool(git("status", "--porcelain", "--untracked-files=no"))
+        head = git("rev-parse", "HEAD").strip()
+        entries = git("status", "--porcelain", "-z", "--untracked-files=no").split("\0")
     except (OSError, subprocess.SubprocessError):
-        return None, False
-    return head, dirty
-
-
-def git_changes(root: str | Path = PROJECT_ROOT) -> list[str]:
-    """The tracked files of the checkout at ``root`` that differ from its HEAD (staged or
-    not), sorted; [] when none or outside a git checkout. Recorded beside ``dirty: true``
-    so that a result started beside other work says which files were not committed (a
-    study piece's results, a README), not only that some were."""
-    try:
-        out = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "-z",
-                              "--untracked-files=no"], capture_output=True, check=True,
-                             timeout=10).stdout.decode("utf-8", "surrogateescape")
-    except (OSError, subprocess.SubprocessError):
-        return []
-    entries = out.split("\0")
+        return None, ()
     paths, i = [], 0
     while i < len(entries):
-        entry = entries[i]
-        if len(entry) > 3:
-            paths.append(entry[3:])
-            if entry[0] in "RC":  # a rename or copy: its source path comes next
+        if len(entries[i]) > 3:
+            paths.append(entries[i][3:])
+            if entries[i][0] in "RC":  # a rename or copy: its source path comes next
                 i += 1
         i += 1
-    return sorted(set(paths))
+    return head, tuple(sorted(set(paths)))
+
+
+@lru_cache(maxsize=1)
+def git_state() -> tuple[str | None, tuple[str, ...]]:
+    """:func:`checkout_state` of the project checkout, read once per process: what a
+    process records is the code it started from, whatever is committed while it runs."""
+    return checkout_state(PROJECT_ROOT)
+
+
+def git_commit() -> tuple[str | None, bool]:
+    """``(HEAD of the project checkout, whether tracked files differ from it)``; ``(None,
+    False)`` outside a git checkout."""
+    head, changed = git_state()
+    return head, bool(changed)
 
 
 def commit_tags() -> dict[str, str]:

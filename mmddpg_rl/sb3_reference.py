@@ -73,7 +73,7 @@ from .evaluation import calibration_costs
 from .files import atomic_write_text
 from .models import activation
 from .plots import plt, save  # plots first: the Agg backend
-from .provenance import environment, git_changes, git_commit, public_command
+from .provenance import environment, git_state, public_command
 from .report import ENV_ORDER, ordered
 
 ALGOS = ("ddpg", "td3")
@@ -312,8 +312,8 @@ def _invocation() -> dict:
     """This invocation's entry in ``sb3_reference.json``, less the runs it trained."""
     import stable_baselines3
 
-    head, dirty = git_commit()
-    return {"commit": head, "dirty": dirty, **({"changed": git_changes()} if dirty else {}),
+    head, changed = git_state()
+    return {"commit": head, "dirty": bool(changed), **({"changed": list(changed)} if changed else {}),
             "command": public_command(),
             "versions": {**environment(), "stable_baselines3": stable_baselines3.__version__}}
 

@@ -6,11 +6,15 @@ from __future__ import annotations
 import subprocess
 
 from mmddpg_rl.bundle import _Commit
-from mmddpg_rl.provenance import git_changes
+from mmddpg_rl.provenance import checkout_state
 
 
 def _git(root, *args):
     subprocess.run(["git", "-C", str(root), *args], check=True, capture_output=True)
+
+
+def git_changes(root) -> list[str]:
+    return list(checkout_state(root)[1])
 
 
 def test_git_changes_lists_the_tracked_files_that_differ(tmp_path):
@@ -32,7 +36,7 @@ def test_git_changes_lists_the_tracked_files_that_differ(tmp_path):
 
 
 def test_a_bundle_stamp_names_the_changed_files_only_when_dirty():
-    clean = _Commit("abc", False).stamp(kind="attack")
+    clean = _Commit("abc").stamp(kind="attack")
     assert clean["dirty"] is False and "changed" not in clean and clean["kind"] == "attack"
-    dirty = _Commit("abc", True, ("results/x/README.md",)).stamp()
+    dirty = _Commit("abc", ("results/x/README.md",)).stamp()
     assert dirty["dirty"] is True and dirty["changed"] == ["results/x/README.md"]
