@@ -173,8 +173,7 @@ def check_table(frame: pd.DataFrame, kind: str, env: str, where: Path) -> pd.Dat
         kind_of = want.get(col)
         numeric = pd.api.types.is_numeric_dtype(s) and not pd.api.types.is_bool_dtype(s)
         if kind_of == _STR or (kind_of is None and not numeric):
-            if not (pd.api.types.is_string_dtype(s) or pd.api.types.is_object_dtype(s)) \
-                    or not all(isinstance(v, str) for v in s):
+            if not _all_text(s):
                 raise _refuse(where, f"column {col!r} is {s.dtype}, not text")
             continue
         if not numeric or (kind_of == _INT and not pd.api.types.is_integer_dtype(s)):
@@ -187,6 +186,16 @@ def check_table(frame: pd.DataFrame, kind: str, env: str, where: Path) -> pd.Dat
             raise _refuse(where, f"column {col!r} holds {int(bad.sum())} non-finite values "
                           f"(row {i}: {values[i]}); a bundle holds finite numbers only")
     return frame
+
+
+def _all_text(s: pd.Series) -> bool:
+    """Every value of ``s`` is a ``str`` (no missing value). Asked of a whole column at once:
+    a loop over a bundle's ~750,000 text cells took ~2.5 s of every load."""
+    if isinstance(s.dtype, pd.StringDtype):  # its values are str or missing
+        return not bool(s.isna().any())
+    if pd.api.types.is_object_dtype(s):
+        return not len(s) or pd.api.types.infer_dtype(s, skipna=False) == "string"
+    return pd.api.types.is_string_dtype(s) and all(isinstance(v, str) for v in s)  # categorical
 
 
 def read_table(path: str | Path, env: str, kind: str | None = None) -> pd.DataFrame:

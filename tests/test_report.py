@@ -207,6 +207,26 @@ def test_vectorised_bootstrap_statistics_equal_rliable():
     assert batch.shape == (50,) and ((0 <= batch) & (batch <= 1)).all()
 
 
+def test_improvement_replicates_from_draw_counts_are_those_of_the_resampled_matrices():
+    """``improvement_samples`` counts each replicate's draws instead of building the
+    resampled matrices: the same draws and, to the bit, the same replicates (ties, NaN and
+    unequal seed counts included), so the published intervals do not move."""
+    rng = np.random.default_rng(11)
+    for nx, ny, tasks in ((10, 10, 25), (5, 3, 1), (4, 7, 6)):
+        x = rng.integers(0, 4, size=(nx, tasks)).astype(float)  # many ties
+        y = rng.integers(0, 4, size=(ny, tasks)).astype(float)
+        x[0, 0] = np.nan
+        point, samples = report.improvement_samples(x, y, reps=600,
+                                                    rng=np.random.default_rng(4))
+        draws = np.random.default_rng(4)
+        bx = report.resample_seeds(-x, 600, draws)
+        by = report.resample_seeds(-y, 600, draws)
+        expected = np.concatenate([report.improvement(bx[i:i + 250], by[i:i + 250])
+                                   for i in range(0, 600, 250)])
+        assert np.array_equal(samples, expected)
+        np.testing.assert_equal(point, rly.probability_of_improvement(-x, -y))  # NaN: NaN
+
+
 def test_identical_configurations_give_the_interval_of_one():
     """Seeds are resampled jointly across configurations: a grid of k identical copies of
     one configuration is one configuration, not k independent replicates."""

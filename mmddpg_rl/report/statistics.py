@@ -90,15 +90,32 @@ def improvement_interval(costs_x: np.ndarray, costs_y: np.ndarray, *, reps: int,
 def improvement_samples(costs_x: np.ndarray, costs_y: np.ndarray, *, reps: int,
                         rng: np.random.Generator) -> tuple[float, np.ndarray]:
     """``P(cost_X < cost_Y)`` and its ``reps`` bootstrap replicates (``improvement_interval``'s
-    resampling), for a caller that needs more of them than two quantiles."""
+    resampling), for a caller that needs more of them than two quantiles.
+
+    The replicates are ``improvement`` of the resampled matrices (the draws are
+    ``resample_seeds``'), computed without building them: a replicate's pairwise comparison
+    only counts how often it drew each seed, so its sum is ``counts_x · C · counts_y`` with
+    ``C`` the original seeds' comparison (1, ½ for a tie, 0). Those sums are multiples of ½
+    far below 2⁵³, exact in any order, so every replicate is the float ``improvement``
+    gives, in a fraction of the time and memory (``tests/test_report.py``)."""
     sx, sy = -np.asarray(costs_x, np.float64), -np.asarray(costs_y, np.float64)
     point = float(rly.probability_of_improvement(sx, sy))
-    bx = resample_seeds(sx, reps, rng)
-    by = resample_seeds(sy, reps, rng)
-    # in blocks: the pairwise comparison is [block, seeds_x, seeds_y, configurations]
-    samples = np.concatenate([improvement(bx[i:i + 250], by[i:i + 250])
-                              for i in range(0, reps, 250)])
-    return point, samples
+    (nx, tasks), ny = sx.shape, sy.shape[0]
+    cx = _draw_counts(rng.integers(0, nx, size=(reps, nx)), nx)  # resample_seeds' draws
+    cy = _draw_counts(rng.integers(0, ny, size=(reps, ny)), ny)
+    pairs = (sx[:, None, :] > sy[None, :, :]) + 0.5 * (sx[:, None, :] == sy[None, :, :])
+    sums = ((cx @ pairs.reshape(nx, ny * tasks)).reshape(reps, ny, tasks)
+            * cy[:, :, None]).sum(axis=1)
+    # the same two means as improvement's: over the seed pairs (the sum divided once by
+    # their count), then over the tasks
+    return point, (sums / (nx * ny)).mean(axis=-1)
+
+
+def _draw_counts(draws: np.ndarray, n: int) -> np.ndarray:
+    """How often each of ``n`` seeds was drawn in each row of ``draws [reps, n]``, as floats."""
+    reps = draws.shape[0]
+    flat = (draws + n * np.arange(reps)[:, None]).ravel()
+    return np.bincount(flat, minlength=reps * n).reshape(reps, n).astype(np.float64)
 
 
 def score_matrix(study: Study, env: str, protocol: str, algo: str) -> np.ndarray:
