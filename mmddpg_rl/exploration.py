@@ -2,14 +2,23 @@
 
 TorchRL's ``OrnsteinUhlenbeckProcessModule`` keeps its state under fixed root keys, so two of
 them in one policy would share (or crash on) one noise process. ``PlayerOUNoise`` gives each
-player its own state keys; everything else is TorchRL's module.
+player its own state keys; the process, its parameters and its state are TorchRL's module.
+
+Its step runs on a short path (issue 36: TorchRL's generic one cost ~230 µs of every
+collected step per player, the OU arithmetic ~40 µs of it): the same tensor operations in
+the same order on the same values, so the same noise to the bit
+(``tests/test_exploration.py`` checks it against TorchRL's own step), with the key
+lookups, shape handling and annealed sigma of the generic path read once.
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
+from tensordict.utils import expand_right
 from torchrl.data import Bounded, Composite
+from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import OrnsteinUhlenbeckProcessModule
 
 
@@ -60,7 +69,13 @@ class PlayerOUNoise(OrnsteinUhlenbeckProcessModule):
         self.player = player
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        tensordict = super().forward(tensordict)
+        if self.ou.m != 0 or tensordict.get(self.is_init_key, None) is None:
+            return self._clamped(super().forward(tensordict))  # annealing, or no is_init
+        if exploration_type() not in (ExplorationType.RANDOM, None):
+            return tensordict  # deterministic: no noise, as TorchRL's module does
+        return self._step(tensordict)
+
+    def _clamped(self, tensordict: TensorDictBase) -> TensorDictBase:
         # what ``safe=True`` does: Bounded.project clamps a value outside the box and
         # leaves one inside it as it is, which is what clamp does to it
         key = self.ou.key
@@ -68,6 +83,56 @@ class PlayerOUNoise(OrnsteinUhlenbeckProcessModule):
         low, high = self._low.expand_as(action), self._high.expand_as(action)
         tensordict.set(key, torch.clamp(action, low, high))
         return tensordict
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """TorchRL's ``_OrnsteinUhlenbeckProcess.add_sample`` followed by the clamp, op for
+        op, for a constant sigma (``ou.m == 0``, as this module builds it)."""
+        ou = self.ou
+        action = tensordict.get(ou.key)
+        is_init = self._init_mask(tensordict.get(self.is_init_key),
+                                  tensordict.get(ou.key[:-1]).batch_size)
+        if ou.steps_key in tensordict.keys():
+            noise, steps = tensordict.get(ou.noise_key), tensordict.get(ou.steps_key)
+        else:  # a first step: the process starts at rest
+            device = tensordict.device or ou._empty_tensor_device.device
+            noise = torch.zeros(action.shape, device=device)
+            steps = torch.zeros(is_init.shape, dtype=torch.long, device=device)
+        if bool(is_init.any()):  # an episode starts: its process restarts at rest
+            noise = torch.masked_fill(noise, expand_right(is_init, noise.shape), 0)
+            steps = torch.masked_fill(steps, expand_right(is_init, steps.shape), 0)
+        prev = noise + ou.x0
+        noise = (prev + ou.theta * (ou.mu - prev) * ou.dt
+                 + self._sigma_step(prev) * torch.randn_like(prev))
+        tensordict.set(ou.noise_key, noise - ou.x0)
+        low, high = self._low.expand_as(action), self._high.expand_as(action)
+        tensordict.set(ou.key, torch.clamp(action + self.eps * noise, low, high))
+        tensordict.set(ou.steps_key, steps + 1)
+        return tensordict
+
+    def _sigma_step(self, prev: torch.Tensor) -> torch.Tensor:
+        """``current_sigma(n) * sqrt(dt)`` as TorchRL computes it (a float32 tensor of
+        prev's shape); with a constant sigma the same tensor every step, made once."""
+        cached = self.__dict__.get("_sigma_cache")
+        if cached is None or cached.shape != prev.shape or cached.device != prev.device:
+            steps = torch.zeros(prev.shape, dtype=torch.long, device=prev.device)
+            cached = self.ou.current_sigma(steps) * np.sqrt(self.ou.dt)
+            self.__dict__["_sigma_cache"] = cached  # not a buffer: never saved
+        return cached
+
+    @staticmethod
+    def _init_mask(is_init: torch.Tensor, batch: torch.Size) -> torch.Tensor:
+        """``is_init`` (the done spec's shape) brought to the action group's batch shape, as
+        ``add_sample`` brings it."""
+        if is_init.ndim > 1 and is_init.shape[-1] == 1:
+            is_init = is_init.squeeze(-1)
+        if len(batch) >= is_init.ndim:
+            is_init = expand_right(is_init, batch)
+        else:
+            is_init = is_init.sum(tuple(range(len(batch), is_init.ndim)), dtype=torch.bool)
+        if is_init.shape != batch:
+            raise ValueError(f"is_init of shape {tuple(is_init.shape)} does not fit the "
+                             f"action group's batch {tuple(batch)}")
+        return is_init
 
     @property
     def state_keys(self) -> list[str]:

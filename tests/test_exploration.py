@@ -94,3 +94,33 @@ def test_noise_state_persists_across_collector_steps_and_resets_per_episode():
     assert frames["is_init"][[0, 50, 100]].all() and frames["is_init"].sum() == 3
     assert noise[[0, 50, 100]].abs().max() < 0.2 * 0.1 * 5
     assert noise[[49, 99]].abs().min() > noise[[0, 50, 100]].abs().max()
+
+
+def test_the_short_step_is_torchrls_step_to_the_bit():
+    """PlayerOUNoise's own step (issue 36) against TorchRL's generic one on the same state:
+    the same noise, steps and clipped actions to the bit, over episodes that start at random,
+    for one env, a batch of seeds and an attack's stack of envs."""
+    from torchrl.modules import OrnsteinUhlenbeckProcessModule
+
+    for batch, low in (((), -1.0), ((3,), -0.5), ((4,), -2.0)):
+        spec = Bounded(low, -low, (*batch, 2))
+        ou = PlayerOUNoise("user", spec, sigma=0.3)
+        td_a = TensorDict({"user": TensorDict({"action": torch.zeros(*batch, 2)}, batch),
+                           "is_init": torch.ones(*batch, 1, dtype=torch.bool)}, batch)
+        td_b = td_a.clone()
+        starts = torch.Generator().manual_seed(7)
+        longest = 0
+        for t in range(300):
+            action = torch.rand(*batch, 2, generator=starts) * 2 * low - low
+            init = torch.rand(*batch, 1, generator=starts) < 0.05
+            for td in (td_a, td_b):
+                td.set(("user", "action"), action.clone())
+                td.set("is_init", init | (t == 0))
+            torch.manual_seed(t)
+            td_a = ou(td_a)
+            torch.manual_seed(t)
+            td_b = ou._clamped(OrnsteinUhlenbeckProcessModule.forward(ou, td_b))
+            for key in ("_ou_noise_user", "_ou_steps_user", ("user", "action")):
+                assert torch.equal(td_a.get(key), td_b.get(key)), (batch, t, key)
+            longest = max(longest, int(td_a.get("_ou_steps_user").max()))
+        assert longest > 20  # episodes ran long enough for the noise to build up
