@@ -40,6 +40,7 @@ mates, and so its numbers, stay the same however the pieces are run.
 from __future__ import annotations
 
 import itertools
+import os
 import subprocess
 import sys
 import threading
@@ -69,6 +70,16 @@ from .runtime import check_torch_threads, resolve_torch_threads
 from .tracking import ensure_experiment, retry, tracking_uri
 
 RECIPES = PROJECT_ROOT / "recipes"
+#: The environment variable naming the executable a study's jobs start with, in place of this
+#: interpreter: a wrapper (``nice``, a scheduler's launcher) or the test suite's, which forks
+#: each job from a process with the imports done (tests/zygote_exec.py). Called as
+#: ``<it> recipes/<recipe>.py <overrides>``, as the interpreter would be.
+JOB_PYTHON = "MMDDPG_JOB_PYTHON"
+
+
+def job_python() -> str:
+    """The executable a job's recipe runs with: ``$MMDDPG_JOB_PYTHON``, else this interpreter."""
+    return os.environ.get(JOB_PYTHON) or sys.executable
 PAPER_PROTOCOLS = _PAPER  # the paper's two, always evaluated
 #: what a study may evaluate, in the order it does: the paper's two, RARL's test conditions
 #: (mass × friction, evaluated after training like the attack) and the trained attacker
@@ -317,7 +328,7 @@ def command(job: Job, cfg, uri: str, parent: str, bundle: Path | None = None,
     would log the other's tables)."""
     common = [f"mlflow.tracking_uri={uri}", f"mlflow.experiment={cfg.mlflow.experiment}"]
     if job.action == "evaluate" and job.in_bundle:
-        return [sys.executable, str(RECIPES / "bundle.py"), "action=attack",
+        return [job_python(), str(RECIPES / "bundle.py"), "action=attack",
                 f"bundle={Path(bundle).resolve()}", f"envs=[{job.env}]", f"algos=[{job.algo}]",
                 f"seeds=[{job.seed}]", f"torch_threads={run_threads(cfg)}",
                 *attack_overrides(cfg)]
@@ -331,11 +342,11 @@ def command(job: Job, cfg, uri: str, parent: str, bundle: Path | None = None,
             args += attack_overrides(cfg)
         if out_dir is not None:
             args.append(f"output_dir={out_dir}")
-        return [sys.executable, str(RECIPES / "evaluate.py"), *args]
+        return [job_python(), str(RECIPES / "evaluate.py"), *args]
     if job.action == "resume":
         resume = (f"resume=[{','.join(job.checkpoints)}]" if len(job.checkpoints) > 1
                   else f"resume={job.checkpoint}")
-        return [sys.executable, str(RECIPES / "train.py"), resume,
+        return [job_python(), str(RECIPES / "train.py"), resume,
                 "progress=log", f"torch_threads={run_threads(cfg)}"]
     seed = (f"seeds=[{','.join(map(str, job.seeds))}]" if len(job.seeds) > 1
             else f"seed={job.seed}")
@@ -345,7 +356,7 @@ def command(job: Job, cfg, uri: str, parent: str, bundle: Path | None = None,
             f"mlflow.parent_run_id={parent}", *common]
     if cfg.eval_episodes:
         args.append(f"eval_episodes={cfg.eval_episodes}")
-    return [sys.executable, str(RECIPES / "train.py"), *args, *cfg.train_overrides]
+    return [job_python(), str(RECIPES / "train.py"), *args, *cfg.train_overrides]
 
 
 def run_study(cfg, log_dir: Path) -> list[Job]:

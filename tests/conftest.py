@@ -55,6 +55,13 @@ def pytest_collection_modifyitems(config, items):
 
 
 @pytest.fixture(autouse=True, scope="session")
+def _study_jobs_forked():
+    """Study jobs started by the tests fork from this worker's recipe zygote
+    (``tests/zygote_exec.py``) instead of paying a fresh interpreter's imports each."""
+    _ZYGOTE.start_for_jobs()
+
+
+@pytest.fixture(autouse=True, scope="session")
 def _attack_partial_dir(tmp_path_factory):
     """Finished attack bounds kept for a resume (run_evaluation.attack_results) go to a
     temporary directory, not the checkout's checkpoints/ (subprocesses inherit it)."""
@@ -157,11 +164,32 @@ class _Zygote:
         # the worker's own environment, not the one a test may have patched when it
         # happened to make the first recipe run
         self.env = recipe_env(base=_WORKER_ENV)
+        sock = self.dir / f"jobs{self.count}.sock"  # a new name for a restarted zygote
+        serving = {"MMDDPG_TEST_ZYGOTE_SOCKET": str(sock),
+                   "MMDDPG_ZYGOTE_IMPORT_ENV": ",".join(_IMPORT_TIME_ENV),
+                   "MMDDPG_ZYGOTE_OWN": ",".join(sorted(_OWN_PROCESS))}
         self.proc = subprocess.Popen([sys.executable, str(Path(__file__).with_name(
-            "recipe_zygote.py"))], cwd=ROOT, env=self.env, stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE, text=True)
+            "recipe_zygote.py"))], cwd=ROOT, env={**self.env, **serving},
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         ready = self.proc.stdout.readline()
         assert ready.startswith('{"ready"'), f"the recipe zygote did not start: {ready!r}"
+        self._serve_study_jobs(sock)
+
+    def _serve_study_jobs(self, sock: Path) -> None:
+        """A study started from here on (in this worker or a recipe it runs) starts its
+        jobs through ``tests/zygote_exec.py``: forked from this zygote, the imports done."""
+        launcher = self.dir / "python"
+        launcher.write_text(f'#!/bin/sh\nexec "{sys.executable}" -S '
+                            f'"{Path(__file__).with_name("zygote_exec.py")}" "$@"\n')
+        launcher.chmod(0o755)
+        from mmddpg_rl.study import JOB_PYTHON
+
+        os.environ.update({JOB_PYTHON: str(launcher), "MMDDPG_TEST_ZYGOTE_SOCKET": str(sock),
+                           "MMDDPG_TEST_REAL_PYTHON": sys.executable})
+
+    def start_for_jobs(self) -> None:
+        if os.environ.get("MMDDPG_TEST_FORK") != "0":
+            self._start()
 
     def start(self, script: str | Path, args: list[str], cwd: Path, env: dict) -> "_Forked":
         """``python <script> <args>`` forked and running; ``script``: a recipe's file name

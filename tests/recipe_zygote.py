@@ -15,6 +15,14 @@ Protocol, one JSON line each way on stdin / stdout: a request ``{"script", "args
 "env", "out", "err", "status"}`` is answered ``{"pid": <child>}``; when the child ends,
 its return code (negative: killed by that signal, as ``subprocess`` says it) is written to
 the file ``status``. The zygote ends when its stdin closes.
+
+A study's jobs reach it through a Unix socket instead (``$MMDDPG_TEST_ZYGOTE_SOCKET``, from
+``tests/zygote_exec.py``, which a study starts as its jobs' interpreter): one JSON line
+``{"script", "args", "cwd", "env"}`` sent with the job's stdin / stdout / stderr file
+descriptors, answered ``{"pid": <child>}`` and, when the child ends, ``{"code": <return
+code>}`` on the same connection; or ``{"refused": <why>}`` for a job it must not fork (a
+script that is not a recipe, one that runs in a process of its own, an environment read at
+import time that is not the zygote's).
 """
 
 from __future__ import annotations
@@ -23,6 +31,7 @@ import json
 import os
 import runpy
 import select
+import socket
 import sys
 import traceback
 
@@ -42,17 +51,19 @@ def _preload() -> None:
     import mmddpg_rl.trainer  # noqa: F401
 
 
-def _child(req: dict) -> int:
+def _child(req: dict, fds: list[int] | None = None) -> int:
     """Become ``python <script> <args>`` run from ``cwd`` with ``env``; its exit code, with
-    which ``_leave`` ends the child."""
+    which ``_leave`` ends the child. ``fds``: its stdin, stdout and stderr (a socket
+    request's), else /dev/null and the request's ``out`` and ``err`` files."""
     try:
         os.chdir(req["cwd"])
         os.environ.clear()
         os.environ.update(req["env"])
-        null = os.open(os.devnull, os.O_RDONLY)
-        out = os.open(req["out"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-        err = os.open(req["err"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-        for fd, target in ((null, 0), (out, 1), (err, 2)):
+        if fds is None:
+            fds = [os.open(os.devnull, os.O_RDONLY),
+                   os.open(req["out"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644),
+                   os.open(req["err"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)]
+        for fd, target in zip(fds, (0, 1, 2)):
             os.dup2(fd, target)
             os.close(fd)
         sys.stdin = open(0, closefd=False)
@@ -92,7 +103,8 @@ def _leave(code: int) -> None:
     os._exit(code)
 
 
-def _reap(statuses: dict[int, str]) -> None:
+def _reap(statuses: dict[int, object]) -> None:
+    """Report every child that ended: to its status file, or to its socket connection."""
     while statuses:
         try:
             pid, status = os.waitpid(-1, os.WNOHANG)
@@ -100,24 +112,90 @@ def _reap(statuses: dict[int, str]) -> None:
             return
         if pid == 0:
             return
-        path = statuses.pop(pid, None)
-        if path is None:
+        where = statuses.pop(pid, None)
+        if where is None:
             continue
         code = os.waitstatus_to_exitcode(status)
-        with open(path + ".tmp", "w") as f:
+        if isinstance(where, socket.socket):
+            try:
+                where.sendall(json.dumps({"code": code}).encode() + b"\n")
+            except OSError:
+                pass  # the job's caller is gone
+            where.close()
+            continue
+        with open(where + ".tmp", "w") as f:
             f.write(str(code))
-        os.replace(path + ".tmp", path)
+        os.replace(where + ".tmp", where)
+
+
+def _listener() -> socket.socket | None:
+    path = os.environ.get("MMDDPG_TEST_ZYGOTE_SOCKET")
+    if not path:
+        return None
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    server.bind(path)
+    server.listen(16)
+    return server
+
+
+def _refusal(req: dict) -> str | None:
+    """Why a socket request must not be forked here (None: it may)."""
+    script = os.path.realpath(req["script"])
+    recipes = os.path.realpath(os.path.join(os.path.dirname(__file__), "..", "recipes"))
+    if os.path.dirname(script) != recipes:
+        return f"{script} is not a recipe"
+    if os.path.basename(script) in os.environ.get("MMDDPG_ZYGOTE_OWN", "").split(","):
+        return f"{os.path.basename(script)} runs in a process of its own"
+    for key in filter(None, os.environ.get("MMDDPG_ZYGOTE_IMPORT_ENV", "").split(",")):
+        if req["env"].get(key) != os.environ.get(key):
+            return f"{key} differs from the zygote's"
+    return None
+
+
+def _accept(server: socket.socket, statuses: dict[int, object]) -> None:
+    """One socket request: its job forked (or refused), its connection kept for the code."""
+    conn, _ = server.accept()
+    data, fds, _, _ = socket.recv_fds(conn, 1 << 20, 3)
+    while not data.endswith(b"\n"):
+        chunk = conn.recv(1 << 20)
+        if not chunk:
+            break
+        data += chunk
+    req = json.loads(data)
+    why = _refusal(req)
+    if why is not None or len(fds) != 3:
+        for fd in fds:
+            os.close(fd)
+        conn.sendall(json.dumps({"refused": why or "no stdio"}).encode() + b"\n")
+        conn.close()
+        return
+    pid = os.fork()
+    if pid == 0:
+        server.close()
+        for other in statuses.values():
+            if isinstance(other, socket.socket):
+                other.close()
+        conn.close()
+        req["script"] = os.path.realpath(req["script"])
+        _leave(_child(req, fds))  # in the child only
+    for fd in fds:
+        os.close(fd)
+    statuses[pid] = conn
+    conn.sendall(json.dumps({"pid": pid}).encode() + b"\n")
 
 
 def main() -> None:
     _preload()
-    statuses: dict[int, str] = {}
+    statuses: dict[int, object] = {}
+    server = _listener()
     sys.stdout.write(json.dumps({"ready": os.getpid()}) + "\n")
     sys.stdout.flush()
     while True:
-        ready, _, _ = select.select([sys.stdin], [], [], 0.05)
+        ready, _, _ = select.select([sys.stdin] + ([server] if server else []), [], [], 0.05)
         _reap(statuses)
-        if not ready:
+        if server is not None and server in ready:
+            _accept(server, statuses)
+        if sys.stdin not in ready:
             continue
         line = sys.stdin.readline()
         if not line:
@@ -126,10 +204,14 @@ def main() -> None:
         sys.stdout.flush()
         pid = os.fork()
         if pid == 0:
+            if server is not None:
+                server.close()
             _leave(_child(req))  # in the child only
         statuses[pid] = req["status"]
         sys.stdout.write(json.dumps({"pid": pid}) + "\n")
         sys.stdout.flush()
+    if server is not None:
+        server.close()
     while statuses:  # children still running when the worker left: reap, do not orphan
         _reap(statuses)
         select.select([], [], [], 0.05)
