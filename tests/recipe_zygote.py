@@ -133,8 +133,13 @@ def _listener() -> socket.socket | None:
     if not path:
         return None
     server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    server.bind(path)
-    server.listen(16)
+    try:
+        server.bind(path)  # a path too long for a socket (a deep $TMPDIR), say: no socket,
+        server.listen(16)  # and zygote_exec.py runs every job as the real interpreter
+    except OSError as exc:
+        print(f"recipe zygote: no socket for study jobs at {path}: {exc}", file=sys.stderr)
+        server.close()
+        return None
     return server
 
 
