@@ -58,7 +58,7 @@ from .evaluation.attack import CONDITIONS, AttackResult, add_family, check_same_
 from .evaluation.attack_family import WORST, family_conditions, with_worst
 from .files import remove, swap_in, temporary_name
 from .progress import Progress
-from .provenance import environment, git_commit, git_state, public_command
+from .provenance import dirty_fields, environment, git_commit, git_state, public_command
 from .run_evaluation import (attack_results, attack_settings, forget_attack_results,
                              resolve_policy, write_attack)
 from .run_tags import (ATTACK_TAG, ATTACKED_TOGETHER_TAG, attack_current, attack_node,
@@ -621,8 +621,7 @@ class _Commit:
 
     def stamp(self, **more) -> dict:
         return {**more, "at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                "commit": self.head or "unknown", "dirty": bool(self.changed),
-                **({"changed": list(self.changed)} if self.changed else {})}
+                "commit": self.head or "unknown", **dirty_fields(self.changed)}
 
 
 def attack_bundle(bundle: str | Path, *, attack: dict | None = None,

@@ -69,11 +69,12 @@ class PlayerOUNoise(OrnsteinUhlenbeckProcessModule):
         self.player = player
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if self.ou.m != 0 or tensordict.get(self.is_init_key, None) is None:
+        is_init = tensordict.get(self.is_init_key, None)
+        if self.ou.m != 0 or is_init is None:
             return self._clamped(super().forward(tensordict))  # annealing, or no is_init
         if exploration_type() not in (ExplorationType.RANDOM, None):
             return tensordict  # deterministic: no noise, as TorchRL's module does
-        return self._step(tensordict)
+        return self._step(tensordict, is_init)
 
     def _clamped(self, tensordict: TensorDictBase) -> TensorDictBase:
         # what ``safe=True`` does: Bounded.project clamps a value outside the box and
@@ -84,13 +85,12 @@ class PlayerOUNoise(OrnsteinUhlenbeckProcessModule):
         tensordict.set(key, torch.clamp(action, low, high))
         return tensordict
 
-    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+    def _step(self, tensordict: TensorDictBase, is_init: torch.Tensor) -> TensorDictBase:
         """TorchRL's ``_OrnsteinUhlenbeckProcess.add_sample`` followed by the clamp, op for
         op, for a constant sigma (``ou.m == 0``, as this module builds it)."""
         ou = self.ou
         action = tensordict.get(ou.key)
-        is_init = self._init_mask(tensordict.get(self.is_init_key),
-                                  tensordict.get(ou.key[:-1]).batch_size)
+        is_init = self._init_mask(is_init, tensordict.get(ou.key[:-1]).batch_size)
         if ou.steps_key in tensordict.keys():
             noise, steps = tensordict.get(ou.noise_key), tensordict.get(ou.steps_key)
         else:  # a first step: the process starts at rest

@@ -46,6 +46,12 @@ def git_state() -> tuple[str | None, tuple[str, ...]]:
     return checkout_state(PROJECT_ROOT)
 
 
+def dirty_fields(changed: tuple[str, ...]) -> dict:
+    """A provenance stamp's ``dirty`` flag and, when set, the ``changed`` files it follows
+    from (:func:`checkout_state`'s second item)."""
+    return {"dirty": bool(changed), **({"changed": list(changed)} if changed else {})}
+
+
 def git_commit() -> tuple[str | None, bool]:
     """``(HEAD of the project checkout, whether tracked files differ from it)``; ``(None,
     False)`` outside a git checkout."""

@@ -73,7 +73,7 @@ from .evaluation import calibration_costs
 from .files import atomic_write_text
 from .models import activation
 from .plots import plt, save  # plots first: the Agg backend
-from .provenance import environment, git_state, public_command
+from .provenance import dirty_fields, environment, git_state, public_command
 from .report import ENV_ORDER, ordered
 
 ALGOS = ("ddpg", "td3")
@@ -313,8 +313,7 @@ def _invocation() -> dict:
     import stable_baselines3
 
     head, changed = git_state()
-    return {"commit": head, "dirty": bool(changed), **({"changed": list(changed)} if changed else {}),
-            "command": public_command(),
+    return {"commit": head, **dirty_fields(changed), "command": public_command(),
             "versions": {**environment(), "stable_baselines3": stable_baselines3.__version__}}
 
 

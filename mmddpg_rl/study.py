@@ -75,11 +75,6 @@ RECIPES = PROJECT_ROOT / "recipes"
 #: each job from a process with the imports done (tests/zygote_exec.py). Called as
 #: ``<it> recipes/<recipe>.py <overrides>``, as the interpreter would be.
 JOB_PYTHON = "MMDDPG_JOB_PYTHON"
-
-
-def job_python() -> str:
-    """The executable a job's recipe runs with: ``$MMDDPG_JOB_PYTHON``, else this interpreter."""
-    return os.environ.get(JOB_PYTHON) or sys.executable
 PAPER_PROTOCOLS = _PAPER  # the paper's two, always evaluated
 #: what a study may evaluate, in the order it does: the paper's two, RARL's test conditions
 #: (mass × friction, evaluated after training like the attack) and the trained attacker
@@ -321,14 +316,20 @@ def run_threads(cfg) -> int:
     return resolve_torch_threads(cfg.torch_threads, cfg.jobs, minimum=1)
 
 
+def job_python() -> str:
+    """The executable a job's recipe runs with: ``$MMDDPG_JOB_PYTHON``, else this interpreter."""
+    return os.environ.get(JOB_PYTHON) or sys.executable
+
+
 def command(job: Job, cfg, uri: str, parent: str, bundle: Path | None = None,
             out_dir: Path | None = None) -> list[str]:
     """The recipe call of ``job``; ``out_dir``: an evaluation's own output directory (two
     evaluations started in the same second would share Hydra's time-stamped one, and each
     would log the other's tables)."""
+    python = job_python()
     common = [f"mlflow.tracking_uri={uri}", f"mlflow.experiment={cfg.mlflow.experiment}"]
     if job.action == "evaluate" and job.in_bundle:
-        return [job_python(), str(RECIPES / "bundle.py"), "action=attack",
+        return [python, str(RECIPES / "bundle.py"), "action=attack",
                 f"bundle={Path(bundle).resolve()}", f"envs=[{job.env}]", f"algos=[{job.algo}]",
                 f"seeds=[{job.seed}]", f"torch_threads={run_threads(cfg)}",
                 *attack_overrides(cfg)]
@@ -342,11 +343,11 @@ def command(job: Job, cfg, uri: str, parent: str, bundle: Path | None = None,
             args += attack_overrides(cfg)
         if out_dir is not None:
             args.append(f"output_dir={out_dir}")
-        return [job_python(), str(RECIPES / "evaluate.py"), *args]
+        return [python, str(RECIPES / "evaluate.py"), *args]
     if job.action == "resume":
         resume = (f"resume=[{','.join(job.checkpoints)}]" if len(job.checkpoints) > 1
                   else f"resume={job.checkpoint}")
-        return [job_python(), str(RECIPES / "train.py"), resume,
+        return [python, str(RECIPES / "train.py"), resume,
                 "progress=log", f"torch_threads={run_threads(cfg)}"]
     seed = (f"seeds=[{','.join(map(str, job.seeds))}]" if len(job.seeds) > 1
             else f"seed={job.seed}")
@@ -356,7 +357,7 @@ def command(job: Job, cfg, uri: str, parent: str, bundle: Path | None = None,
             f"mlflow.parent_run_id={parent}", *common]
     if cfg.eval_episodes:
         args.append(f"eval_episodes={cfg.eval_episodes}")
-    return [job_python(), str(RECIPES / "train.py"), *args, *cfg.train_overrides]
+    return [python, str(RECIPES / "train.py"), *args, *cfg.train_overrides]
 
 
 def run_study(cfg, log_dir: Path) -> list[Job]:

@@ -35,6 +35,8 @@ import socket
 import sys
 import traceback
 
+RECIPES = os.path.realpath(os.path.join(os.path.dirname(__file__), "..", "recipes"))
+
 
 def _preload() -> None:
     import mmddpg_rl.plots  # noqa: F401  (first: matplotlib's Agg back end)
@@ -143,11 +145,24 @@ def _listener() -> socket.socket | None:
     return server
 
 
+def _fork(req: dict, sockets: list, fds: list[int] | None = None) -> int:
+    """The child of either kind of request (``_child``), started; its pid. The child closes
+    ``sockets`` (the zygote's: its listener, its callers' connections; other entries are
+    ignored), so a job's caller waits on nobody's connection but its own."""
+    sys.stdout.flush()
+    pid = os.fork()
+    if pid == 0:
+        for sock in sockets:
+            if isinstance(sock, socket.socket):
+                sock.close()
+        _leave(_child(req, fds))  # in the child only
+    return pid
+
+
 def _refusal(req: dict) -> str | None:
     """Why a socket request must not be forked here (None: it may)."""
-    script = os.path.realpath(req["script"])
-    recipes = os.path.realpath(os.path.join(os.path.dirname(__file__), "..", "recipes"))
-    if os.path.dirname(script) != recipes:
+    script = req["script"]
+    if os.path.dirname(script) != RECIPES:
         return f"{script} is not a recipe"
     if os.path.basename(script) in os.environ.get("MMDDPG_ZYGOTE_OWN", "").split(","):
         return f"{os.path.basename(script)} runs in a process of its own"
@@ -167,6 +182,7 @@ def _accept(server: socket.socket, statuses: dict[int, object]) -> None:
             break
         data += chunk
     req = json.loads(data)
+    req["script"] = os.path.realpath(req["script"])
     why = _refusal(req)
     if why is not None or len(fds) != 3:
         for fd in fds:
@@ -174,18 +190,10 @@ def _accept(server: socket.socket, statuses: dict[int, object]) -> None:
         conn.sendall(json.dumps({"refused": why or "no stdio"}).encode() + b"\n")
         conn.close()
         return
-    pid = os.fork()
-    if pid == 0:
-        server.close()
-        for other in statuses.values():
-            if isinstance(other, socket.socket):
-                other.close()
-        conn.close()
-        req["script"] = os.path.realpath(req["script"])
-        _leave(_child(req, fds))  # in the child only
+    pid = _fork(req, [server, conn, *statuses.values()], fds)
+    statuses[pid] = conn
     for fd in fds:
         os.close(fd)
-    statuses[pid] = conn
     conn.sendall(json.dumps({"pid": pid}).encode() + b"\n")
 
 
@@ -206,12 +214,7 @@ def main() -> None:
         if not line:
             break  # the worker is gone
         req = json.loads(line)
-        sys.stdout.flush()
-        pid = os.fork()
-        if pid == 0:
-            if server is not None:
-                server.close()
-            _leave(_child(req))  # in the child only
+        pid = _fork(req, [server, *statuses.values()])
         statuses[pid] = req["status"]
         sys.stdout.write(json.dumps({"pid": pid}) + "\n")
         sys.stdout.flush()
