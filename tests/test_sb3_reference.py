@@ -12,9 +12,11 @@ from omegaconf import OmegaConf
 
 from conftest import compose, run_recipe
 from mmddpg_rl.errors import ConfigError
+from mmddpg_rl.claims import check_claims, markdown
+from mmddpg_rl.report import fmt_num
 from mmddpg_rl.sb3_reference import (CSV, _Scaled, compare_reference, read_provenance,
-                                     reference_markdown, reference_runs, sb3_model, sb3_settings,
-                                     settings_hash)
+                                     reference_markdown, reference_runs, reference_table,
+                                     sb3_model, sb3_settings, settings_hash)
 
 
 
@@ -99,6 +101,15 @@ def test_the_recipe_trains_resumes_and_reports_on_a_bundle(tiny_study, tmp_path)
     assert any(rel in row for rel in ("within seed noise", "lower (better)", "higher (worse)"))
     assert (bundle / "sb3_reference_reacher.png").stat().st_size > 0
     assert str(tmp_path) not in (bundle / "sb3_reference.json").read_text()
+    # CLAIMS.md gives the same comparison beside SPEC §6's, in the summary too
+    claims = markdown(check_claims(bundle, reps=200))
+    nominal = claims[claims.index("## Nominal performance vs SB3 DDPG (SPEC §6)"):]
+    assert "SB3 DDPG 50k" in nominal and "SB3 here, same budget and settings" in nominal
+    ddpg = next(line for line in nominal.splitlines() if line.startswith("| reacher | DDPG |"))
+    ref = compare_reference(reference_table(bundle)).iloc[0]  # sb3_reference.md's numbers
+    assert f"diff {fmt_num(ref['diff'], 3)} [{fmt_num(ref['diff_low'], 3)}, " in ddpg
+    assert f"SB3 {fmt_num(ref['sb3_mean'], 3)} ± " in ddpg and "(n=2)" in ddpg
+    assert "| nominal reacher ddpg | our DDPG's cost no worse than SB3's" in claims
     # the invocation that trained them is on record; the one that trained nothing adds none
     history = read_provenance(bundle)["invocations"]
     assert len(history) == 1 and history[0]["command"].endswith("jobs=2")

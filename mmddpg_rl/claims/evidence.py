@@ -18,6 +18,7 @@ from ..calibration import SB3_DDPG, SB3_SEEDS
 from ..envs import task_spec
 from ..errors import ConfigError
 from ..evaluation import protocol_grid
+from ..sb3_reference import CSV as SB3_HERE_CSV, compare_reference, reference_table
 from .rule import CONTRADICTED, FLAT_TOL, HOLDS
 from .statistics import Bootstrap, Stat, grid_mean, worst_cell
 
@@ -216,14 +217,48 @@ class Reference:
     relation: str  # higher (worse) | lower (better) | within seed noise
 
 
+@dataclass
+class SameBudget:
+    """Our DDPG's (TD3's) cost against SB3's, trained here with each bundled run's own
+    settings and seed number (the bundle's ``sb3_reference.csv``, issue 31), both on SPEC §6's
+    reference episodes: the numbers of ``sb3_reference.md``."""
+    seeds: int
+    ours: tuple[float, float]  # mean and std over seeds
+    sb3: tuple[float, float]  # ... SB3's
+    diff: Stat | None  # ours − SB3's, 95 % Welch interval; None for one seed
+    verdict: str  # HOLDS or CONTRADICTED ("" for one seed)
+    relation: str  # higher (worse) | lower (better) | within seed noise
+
+
+def same_budget(ev: Evidence) -> dict[tuple[str, str], SameBudget]:
+    """(env, algo) → :class:`SameBudget`, for what the bundle's SB3 reference covers.
+
+    One-sided like the SPEC §6 check (lower, better, holds too), though here the budgets are
+    equal: the question is whether our implementation is broken, not whether it is better."""
+    if ev.bundle is None or not (Path(ev.bundle) / SB3_HERE_CSV).exists():
+        return {}
+    out = {}
+    for r in compare_reference(reference_table(ev.bundle)).to_dict("records"):
+        diff = (Stat(r["diff"], r["diff_low"], r["diff_high"])
+                if not pd.isna(r.get("diff", np.nan)) else None)
+        out[r["env"], r["algo"]] = SameBudget(
+            int(r["seeds"]), (r["ours_mean"], r["ours_std"]), (r["sb3_mean"], r["sb3_std"]),
+            diff, "" if diff is None else CONTRADICTED if diff.low > 0 else HOLDS,
+            r.get("relation", "") if diff is not None else "one seed: no interval")
+    return out
+
+
 def nominal_rows(ev: Evidence) -> list[dict]:
     """Every algorithm's nominal cost (no force, nominal parameters) with its CI, and for
-    DDPG whether it is no worse than SB3 DDPG (SPEC §6) beyond seed noise.
+    DDPG whether it is no worse than SB3 DDPG (SPEC §6) beyond seed noise; for DDPG and TD3
+    runs the bundle's own SB3 reference covers, the same against SB3 trained here
+    (:func:`same_budget`, key ``same_budget``).
 
     One-sided because the budgets differ: the reference is SB3 after 50k steps, the study
     trains longer, and more training may lower the cost; only a cost higher than the
     reference's by more than the two seed noises says our DDPG is broken."""
     rows = []
+    here = same_budget(ev)
     for env in ev.study.envs:
         for algo in ev.study.algos(env):
             if not ev.has(env, "mismatch", algo):
@@ -244,6 +279,8 @@ def nominal_rows(ev: Evidence) -> list[dict]:
                       else "the nominal cell's episodes, not SB3's")
                 row["reference"] = Reference(mean, std, n, r, on, d,
                                              CONTRADICTED if d.low > 0 else HOLDS, relation)
+            if (env, algo) in here:
+                row["same_budget"] = here[env, algo]
             rows.append(row)
     return rows
 

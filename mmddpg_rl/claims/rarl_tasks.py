@@ -61,6 +61,9 @@ QUOTES = {
          "here RARL is in its DDPG form and the baselines are DDPG (its own learner: the "
          "like-for-like test) and TD3, in this project's discounted cost, not their "
          "undiscounted return.",
+    "SB3": "(issue 31) Reference: Stable-Baselines3's DDPG and TD3 at the same budget and "
+           "settings, run here as `results/calibration` does (the same episodes, within seed "
+           "noise).",
 }
 
 

@@ -13,6 +13,7 @@ from ..bundle_format import CALIBRATION
 from ..evaluation import CALIBRATION_RESET_SEED
 from .check import ClaimsResult, check_claims
 from .paper import QUOTES
+from .rarl_tasks import QUOTES as TASK_QUOTES
 from .rule import AT_THRESHOLD, AT_Z, FLAT_TOL, LEANING, RULE
 
 def _mc_line(res: ClaimsResult) -> str:
@@ -79,7 +80,11 @@ def _summary_lines(res: ClaimsResult) -> list[str]:
          for c in res.claims]
         + [[f"nominal {r['env']}", "our DDPG's nominal cost no worse than SB3 "
             "DDPG's (SPEC §6) beyond seed noise", f"**{r['reference'].verdict}**", ""]
-           for r in res.nominal if r.get("reference")])
+           for r in res.nominal if r.get("reference")]
+        + [[f"nominal {r['env']} {r['algo']}", f"our {report.algo_label(r['algo'])}'s cost "
+            "no worse than SB3's at equal budget and settings beyond seed noise",
+            f"**{r['same_budget'].verdict}**", ""]
+           for r in res.nominal if r.get("same_budget") and r["same_budget"].verdict])
 
 
 def _claim_lines(c, conf: str) -> list[str]:
@@ -133,27 +138,73 @@ def _sensitivity_lines(res: ClaimsResult, conf: str) -> list[str]:
 
 
 def _nominal_lines(res: ClaimsResult, conf: str) -> list[str]:
-    """Our nominal costs against SB3 DDPG's reference (SPEC §6), one row per (env, algo)."""
-    lines = ["## Nominal performance vs SB3 DDPG (SPEC §6)", "", f"> {QUOTES['nominal']}",
-             "", "Nominal cost: the mismatch grid's gear = damping = 1 cell (no force). SB3 "
-             "DDPG reference: 50k steps, 5 seeds, 50 episodes (SPEC §6); ours: the study's "
-             "budget, so the check is one-sided: more training may lower the cost. Our DDPG "
-             "is compared on the same episodes as SB3's (nominal, no force, reset seeds "
-             f"{CALIBRATION_RESET_SEED} + i: each run's `{CALIBRATION}`, `recipes/bundle.py calibrate`) where "
-             "the bundle has them, else on the nominal cell's (other reset seeds; the table "
-             "says which). It holds when the CI of our mean minus the reference, widened by "
-             "the reference's own 95 % half-width, does not lie above 0 (higher, worse, is "
-             "contradicted).", ""]
+    """Our nominal costs, one row per (env, algo), against SB3 DDPG's reference (SPEC §6)
+    and, where the bundle has one, against SB3 trained here at the same budget and settings
+    (issue 31); a bundle without the latter gets the SPEC §6 section alone, as it always
+    did."""
+    spec = any(r.get("reference") for r in res.nominal)
+    here = any(r.get("same_budget") for r in res.nominal)
+    heads, lines = ["env", "algorithm", "seeds", f"nominal cost [{conf} CI]", "std over seeds"], []
+    if spec or not here:
+        heads += ["SB3 DDPG 50k", "no worse"]
+        lines += _spec_text()
+    if here:
+        heads += ["SB3 here, same budget and settings: ours − SB3 [95 % Welch CI]", "no worse"]
+        lines += _here_text(spec)
     rows = []
     for r in res.nominal:
-        ref = r.get("reference")
-        rows.append([r["env"], report.algo_label(r["algo"]), r["seeds"], r["stat"].text(),
-                     report.fmt_num(r["std"], 3),
-                     f"{ref.mean} ± {ref.std} (n={ref.seeds}); ours on {ref.on} "
-                     f"{ref.ours.text()}; diff {ref.diff.text()}" if ref else "",
-                     f"{ref.verdict}: {ref.relation}" if ref else ""])
-    return lines + report.md_table(["env", "algorithm", "seeds", f"nominal cost [{conf} CI]",
-                                    "std over seeds", "SB3 DDPG 50k", "no worse"], rows)
+        row = [r["env"], report.algo_label(r["algo"]), r["seeds"], r["stat"].text(),
+               report.fmt_num(r["std"], 3)]
+        if spec or not here:
+            ref = r.get("reference")
+            row += [f"{ref.mean} ± {ref.std} (n={ref.seeds}); ours on {ref.on} "
+                    f"{ref.ours.text()}; diff {ref.diff.text()}" if ref else "",
+                    f"{ref.verdict}: {ref.relation}" if ref else ""]
+        if here:
+            row += _here_cells(r.get("same_budget"))
+        rows.append(row)
+    title = ("## Nominal performance vs SB3 DDPG (SPEC §6)" if spec or not here
+             else "## Nominal performance vs SB3 at equal budget and settings")
+    return [title, ""] + lines + report.md_table(heads, rows)
+
+
+def _spec_text() -> list[str]:
+    return [f"> {QUOTES['nominal']}",
+            "", "Nominal cost: the mismatch grid's gear = damping = 1 cell (no force). SB3 "
+            "DDPG reference: 50k steps, 5 seeds, 50 episodes (SPEC §6); ours: the study's "
+            "budget, so the check is one-sided: more training may lower the cost. Our DDPG "
+            "is compared on the same episodes as SB3's (nominal, no force, reset seeds "
+            f"{CALIBRATION_RESET_SEED} + i: each run's `{CALIBRATION}`, `recipes/bundle.py calibrate`) where "
+            "the bundle has them, else on the nominal cell's (other reset seeds; the table "
+            "says which). It holds when the CI of our mean minus the reference, widened by "
+            "the reference's own 95 % half-width, does not lie above 0 (higher, worse, is "
+            "contradicted).", ""]
+
+
+def _here_text(after_spec: bool) -> list[str]:
+    return ([f"> {TASK_QUOTES['SB3']}", ""]
+            + ([] if after_spec else ["Nominal cost: the mismatch grid's gear = damping = 1 "
+                                      "cell (no force), as in the claims above.", ""])
+            + ["SB3's DDPG and TD3 trained here by `recipes/sb3_reference.py` with each "
+               "bundled run's own settings and seed number (the bundle's `sb3_reference.csv`; "
+               "`sb3_reference.md` has the same numbers), both played on the reference "
+               f"episodes (nominal, no force, reset seeds {CALIBRATION_RESET_SEED} + i: each "
+               f"run's `{CALIBRATION}`). The column gives our mean ± std over seeds and SB3's, "
+               "and our mean minus SB3's with a 95 % Welch t-interval from the two samples of "
+               "per-seed means. It holds when that interval does not lie above 0: within seed "
+               "noise, or lower (better); higher, worse, is contradicted. Shown beside the "
+               "claims, it decides none of them.", ""])
+
+
+def _here_cells(sb) -> list[str]:
+    if sb is None:
+        return ["", ""]
+    f = report.fmt_num
+    sides = (f"ours {f(sb.ours[0], 3)} ± {f(sb.ours[1], 3)}, SB3 {f(sb.sb3[0], 3)} ± "
+             f"{f(sb.sb3[1], 3)} (n={sb.seeds})")
+    if sb.diff is None:
+        return [sides, sb.relation]
+    return [f"{sides}; diff {sb.diff.text()}", f"{sb.verdict}: {sb.relation}"]
 
 
 def write_claims(bundle: str | Path, out: str | Path | None = None, **kwargs) -> Path:
