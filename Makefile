@@ -4,6 +4,8 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 # the exact versions every install uses (requirements/lock.txt says how to refresh it)
 LOCK   := requirements/lock.txt
+# uv installs into .venv (pip compiles bytecode at install, and so must uv: imports read it)
+UV     := $(PY) -m uv pip install -q --python $(PY) --compile-bytecode -c $(LOCK)
 PYTEST_ARGS ?= --durations=25
 # pytest-xdist workers: one per core (the tests train single-threaded: OMP_NUM_THREADS=1 caps
 # torch_threads=auto, since two threads per worker on busy cores stall; a tiny study is shared
@@ -18,11 +20,14 @@ $(STAMP): pyproject.toml $(LOCK)
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q -c $(LOCK) --upgrade pip
 	# torch first, pinned to the machines' local CPU build, so no multi-GB CUDA wheel is pulled
-	$(PY) -m pip install -q -c $(LOCK) torch==2.13.0
-	$(PY) -m pip install -q -c $(LOCK) -e ".[test]"
+	$(PY) -m pip install -q -c $(LOCK) torch==2.13.0 uv
+	# the rest through uv (parallel downloads and bytecode compilation: 40 s where pip took
+	# 115 s on a 2-core machine), pip where uv cannot reach the registry; the same pins
+	$(UV) -e ".[test]" || $(PY) -m pip install -q -c $(LOCK) -e ".[test]"
 	# the Ray launcher plugin without its pins (it asks for cloudpickle<3; MLflow has 3.x,
 	# which works): ray itself comes with the test extra, and the tests launch through it
-	$(PY) -m pip install -q -c $(LOCK) --no-deps "hydra-ray-launcher==1.2.2"
+	$(UV) --no-deps "hydra-ray-launcher==1.2.2" || \
+		$(PY) -m pip install -q -c $(LOCK) --no-deps "hydra-ray-launcher==1.2.2"
 	# headless rendering (recipes/watch.py, tests/test_watch.py): MuJoCo's EGL back end on
 	# Mesa's libEGL, installed where it is missing and make runs as root (containers, CI)
 	ldconfig -p | grep -q libEGL_mesa || [ "$$(id -u)" != 0 ] || { apt-get update -qq && \
