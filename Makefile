@@ -19,8 +19,11 @@ PYTEST := RL_WARNINGS=0 OMP_NUM_THREADS=1 $(PY) -m pytest -q -n $(PYTEST_WORKERS
 $(STAMP): pyproject.toml $(LOCK)
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q -c $(LOCK) --upgrade pip
-	# torch first, pinned to the machines' local CPU build, so no multi-GB CUDA wheel is pulled
-	$(PY) -m pip install -q -c $(LOCK) torch==2.13.0 uv
+	$(PY) -m pip install -q -c $(LOCK) uv
+	# torch first, pinned to the machines' local CPU build, so no multi-GB CUDA wheel is pulled:
+	# uv from pip's find-links only (10 s), else pip itself (30 s), which looks there too
+	UV_FIND_LINKS="$$PIP_FIND_LINKS" $(UV) --no-index --no-deps torch==2.13.0 2>/dev/null || \
+		$(PY) -m pip install -q -c $(LOCK) torch==2.13.0
 	# the rest through uv (parallel downloads and bytecode compilation: 40 s where pip took
 	# 115 s on a 2-core machine), pip where uv cannot reach the registry; the same pins
 	$(UV) -e ".[test]" || $(PY) -m pip install -q -c $(LOCK) -e ".[test]"
