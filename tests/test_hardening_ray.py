@@ -19,7 +19,7 @@ import sys
 import pytest
 from mlflow.tracking import MlflowClient
 
-from conftest import ROOT, recipe_env, tiny_overrides
+from conftest import ROOT, recipe_env, run_recipe, tiny_overrides
 
 RAY_PYTHON = os.environ.get("RAY_PYTHON") or (
     sys.executable if importlib.util.find_spec("ray") else None)
@@ -33,9 +33,12 @@ def _sweep(tmp_path, new_store, launcher: list[str]) -> dict:
     args = ["-m", *launcher, "algo=ddpg", "seed=0,1", f"hydra.sweep.dir={tmp_path / 'multirun'}",
             *tiny_overrides(tmp_path, uri, total_steps=100, learning_starts=50, log_every=50,
                             checkpoint_every=100, buffer_size=1000)]
-    env = recipe_env()
-    proc = subprocess.run([RAY_PYTHON, str(ROOT / "recipes" / "train.py"), *args], cwd=tmp_path,
-                          env=env, capture_output=True, text=True, timeout=600)
+    if launcher or RAY_PYTHON != sys.executable:
+        proc = subprocess.run([RAY_PYTHON, str(ROOT / "recipes" / "train.py"), *args],
+                              cwd=tmp_path, env=recipe_env(), capture_output=True, text=True,
+                              timeout=600)
+    else:  # the basic launcher in this interpreter: forked from the recipe zygote, imports done
+        proc = run_recipe("train.py", args, cwd=tmp_path, check=False)
     assert proc.returncode == 0, proc.stderr[-3000:]
     client = MlflowClient(tracking_uri=uri)
     runs = client.search_runs([e.experiment_id for e in client.search_experiments()])

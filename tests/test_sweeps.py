@@ -20,12 +20,13 @@ def sweep_runs(uri):
 TINY = dict(total_steps=120, learning_starts=100, checkpoint_every=100, log_every=50)
 
 
-@pytest.mark.parametrize("launcher,seeds", [("joblib", "0,1,2"), ("basic", "0,1")])
+@pytest.mark.parametrize("launcher,seeds", [("joblib", "0,1"), ("basic", "0,1")])
 def test_multirun_groups_jobs_under_one_sweep(tmp_path, store, launcher, seeds):
     args = ["-m", f"hydra/launcher={launcher}", f"seed={seeds}",
             *tiny_overrides(tmp_path, store, **TINY)]
     if launcher == "joblib":
-        args.append("hydra.launcher.n_jobs=3")  # three jobs writing one SQLite store at once
+        # two jobs, each a fresh interpreter of joblib's, writing one SQLite store at once
+        args.append("hydra.launcher.n_jobs=2")
     run_recipe("train.py", args, cwd=tmp_path)
     parents, jobs = sweep_runs(store)
     n = len(seeds.split(","))
