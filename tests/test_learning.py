@@ -20,9 +20,9 @@ The budgets come from the costs below, of the checkpoints every 1k steps of seed
 (batches: seeds 0+1 and 2+3), 2-core AMD EPYC, 2026-12-25, zero action 9.13 (bars: 0.9x =
 8.22, 0.97x = 8.86, 0.92x = 8.40). A CPU that rounds differently plays another trajectory,
 as another seed does, so a budget is only safe where every seed measured passes, not only
-the test's seed 0. MMDDPG 3k, DDPG 4k, NR-DDPG 6k and RARL 2k are the smallest budgets at
-which every seed passes by 10 % or more (issue 34: the suite in 15 minutes; they were 5k,
-5k, 8k and 3k).
+the test's seed 0. MMDDPG 3k (a batch of two; 4k alone since, below), DDPG 4k, NR-DDPG 6k
+and RARL 2k are the smallest budgets at which every seed passes by 10 % or more (issue 34:
+the suite in 15 minutes; they were 5k, 5k, 8k and 3k).
 
 | algo | 2k | 3k | 4k | 5k | 6k | 8k |
 |---|---|---|---|---|---|---|
@@ -32,10 +32,16 @@ which every seed passes by 10 % or more (issue 34: the suite in 15 minutes; they
 | NR-DDPG | 8.21, 8.67, 8.74 | 7.51, 9.70, 7.45 | 7.50, 8.50, 7.06 | 9.38, 8.28, 6.86 | 7.77, 7.36, 6.61 | 5.99, 6.43, 7.02 |
 | TD3 | 9.22, 8.23, 9.13 | 7.73, 7.71, 8.32 | 7.18, 7.72, 8.54 | 6.81, 8.51, 7.86 | 6.72, 7.78, 7.82 | |
 | RARL (bar 17.2) | 7.81, 8.57 | 6.93, 8.12 | | | | |
+| MMDDPG lone, seeds 0-3 | 7.56, 7.38, 8.23, 9.00 | 6.98, 7.33, 7.03, 7.92 | 7.04, 7.54, 6.96, 6.79 | | | |
 
-The untrained actors (the 1k checkpoints) cost 8.87, 8.19 and 12.26: a bar near the zero
-action's tells a trained policy from an untrained one by a few per cent only. PR-DDPG and
-TD3 keep 5k, where seed 0 passes (PR-DDPG by 2 %, TD3 by 17 %): PR-DDPG passes on every seed
+Default MMDDPG is trained alone since (a lone run costs ~55 s of a worker, the batch of two
+~80-95 s; the batch path is held to lone runs' updates by tests/test_seed_batch.py and learns
+in the DDPG batch test here): at 4k every seed of 0-3 passes 0.92x the zero action (8.40) by
+10 % or more, at 3k seed 3 by 6 % only (the lone row, 2026-12-25, 14th sitting).
+
+The untrained actors (the 1k checkpoints) cost 8.87, 8.19 and 12.26 (seed 3: 9.80): a bar
+near the zero action's tells a trained policy from an untrained one by a few per cent only.
+PR-DDPG and TD3 keep 5k, where seed 0 passes (PR-DDPG by 2 %, TD3 by 17 %): PR-DDPG passes on every seed
 at every budget but never by 10 % on all three, and TD3 fails on seed 1 at 5k and on seed 2
 at 3k-4k; only 6k passes all three, a longer run than the suite's.
 """
@@ -98,9 +104,8 @@ def test_learns_to_beat_the_zero_action(tmp_path, store, zero_action_cost, algo,
     assert cost < ratio * zero_action_cost, (cost, zero_action_cost)
 
 
-# MMDDPG is held to a stronger bar, the zero action's, by
-# test_default_mmddpg_learns_to_beat_the_zero_action (3k steps, two seeds), which also
-# checks this one
+# MMDDPG is held to a stronger bar, 0.92x the zero action's, by
+# test_default_mmddpg_learns_to_beat_the_zero_action (4k steps), which also checks this one
 @pytest.mark.parametrize("algo", ["rarl"])
 def test_adversarial_training_stays_far_below_random(tmp_path, store, algo):
     cost = learn(tmp_path, store, algo, 2000)
@@ -122,12 +127,11 @@ def _batch_costs(tmp_path, store, algo, steps, seeds="[0,1]"):
 
 
 def test_default_mmddpg_learns_to_beat_the_zero_action(tmp_path, store, zero_action_cost):
-    """Two seeds of default MMDDPG trained together, 3k steps: each beats the zero action."""
-    costs = _batch_costs(tmp_path, store, "mmddpg", 3000)
-    print(f"default mmddpg seeds 0, 1 of a batch: {costs}; zero {zero_action_cost:.2f}")
-    assert max(costs) < zero_action_cost, (costs, zero_action_cost)
-    assert sum(costs) / len(costs) < 0.92 * zero_action_cost, (costs, zero_action_cost)
-    assert max(costs) < 0.5 * RANDOM_POLICY_COST, costs  # adversarial training, far below random
+    """Default MMDDPG, 4k steps alone: clearly below the zero action, far below random."""
+    cost = learn(tmp_path, store, "mmddpg", 4000)
+    print(f"default mmddpg: {cost:.2f} after 4000 steps; zero {zero_action_cost:.2f}")
+    assert cost < 0.92 * zero_action_cost, (cost, zero_action_cost)
+    assert cost < 0.5 * RANDOM_POLICY_COST, cost  # adversarial training, far below random
 
 
 def test_seeds_trained_together_learn_like_lone_runs(tmp_path, store, zero_action_cost):
