@@ -265,10 +265,13 @@ def test_ddpg_meets_sb3_on_its_own_episodes_when_the_bundle_has_them(tmp_path):
     def cost(env, algo, seed, load, rng):
         return 20 + load + rng.normal(0, 0.1)  # far above SB3's 5.12 on Reacher
 
-    root = write_bundle(tmp_path / "b", cost)
+    root = write_bundle(tmp_path / "b", cost, algos=("mmddpg", "ddpg"))
+    study, boot = bd.load_bundle(root), claims.Bootstrap(REPS, 0, 0.95)
 
     def ddpg_reference(env):
-        (row,) = [r["reference"] for r in claims.check_claims(root, reps=REPS).nominal
+        # the nominal rows alone, on the study loaded once: the calibration files are read
+        # anew by each Evidence (check_claims would load the whole bundle again)
+        (row,) = [r["reference"] for r in claims.nominal_rows(claims.Evidence(study, boot, root))
                   if r["env"] == env and r.get("reference")]
         return row
 
@@ -281,7 +284,7 @@ def test_ddpg_meets_sb3_on_its_own_episodes_when_the_bundle_has_them(tmp_path):
     assert (ref.verdict, ref.on) == (claims.HOLDS, "SB3's episodes")
     assert ref.ours.value == pytest.approx(5.0 + 0.01 * (SEEDS - 1) / 2)
     assert ddpg_reference("pusher").on == "the nominal cell's episodes, not SB3's"
-    assert "ours on SB3's episodes 5.03" in claims.markdown(claims.check_claims(root, reps=REPS))
+    assert "ours on SB3's episodes 5.03" in claims.markdown(claims.claims_of(study, root, boot))
     (bd.run_dir(root, "reacher", "ddpg", 0) / bd.CALIBRATION).unlink()
     assert ddpg_reference("reacher").verdict == claims.CONTRADICTED
 
@@ -295,7 +298,7 @@ def test_notebook_opens_a_bundle_with_its_claims(tmp_path, monkeypatch):
     from conftest import ROOT
 
     root = write_bundle(tmp_path / "b", lambda env, algo, seed, load, rng:
-                        10 + load + rng.normal(0, 0.1))
+                        10 + load + rng.normal(0, 0.1), algos=("mmddpg", "ddpg", "rarl"))
     for name in ("MMDDPG_TRACKING_URI", "MMDDPG_STUDY"):
         monkeypatch.delenv(name, raising=False)
     monkeypatch.setenv("MMDDPG_BUNDLE", str(root))
