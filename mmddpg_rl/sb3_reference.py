@@ -49,7 +49,9 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import io
 import json
+import os
 import multiprocessing as mp
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -63,7 +65,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from .bundle import run_table
-from .bundle_format import CALIBRATION, read_manifest, scan_runs
+from .bundle_format import CALIBRATION, MAX_TABLE, read_bytes, read_manifest, scan_runs
 from .bundle_write import bundle_lock
 from .calibration import HIGHER, LOWER, WITHIN, welch
 from .envs import USER_ACTION
@@ -217,10 +219,13 @@ def reference_runs(bundle: str | Path, envs=None, algos: Sequence[str] = ALGOS, 
 
 
 def read_reference(path: str | Path) -> pd.DataFrame:
+    """The reference's rows; read as a bundle's files are (``bundle_format.read_bytes``: a
+    plain file, no link followed, its size capped), since the claims check reads it too."""
     path = Path(path)
-    if not path.exists():
+    if not os.path.lexists(path):
         return pd.DataFrame(columns=COLUMNS)
-    frame = pd.read_csv(path, dtype={"settings": str, "commit": str}, keep_default_na=False)
+    frame = pd.read_csv(io.BytesIO(read_bytes(path, MAX_TABLE)),
+                        dtype={"settings": str, "commit": str}, keep_default_na=False)
     if list(frame.columns) != COLUMNS:
         raise ConfigError(f"{path} refused: columns {list(frame.columns)}, not {COLUMNS}")
     return frame

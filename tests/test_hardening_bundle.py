@@ -103,6 +103,20 @@ def test_a_symlinked_file_is_refused_by_import_and_report(bundle, tmp_path, new_
         bd.load_user_actor(bundle, "reacher", "ddpg", 0)
 
 
+def test_the_sb3_reference_is_read_as_a_bundle_file_by_the_claims(bundle, tmp_path):
+    """The claims check reads a bundle's own SB3 reference (``sb3_reference.csv``): a link
+    there is refused as any bundle file is, a header alone is no reference."""
+    from mmddpg_rl.claims import check_claims
+    from mmddpg_rl.sb3_reference import COLUMNS, CSV
+
+    (bundle / CSV).write_text(",".join(COLUMNS) + "\n")
+    assert not any(r.get("same_budget") for r in check_claims(bundle, reps=50).nominal)
+    (bundle / CSV).unlink()
+    (bundle / CSV).symlink_to("/dev/zero")
+    with pytest.raises(BadBundle, match="sb3_reference.csv refused: a symbolic link"):
+        check_claims(bundle, reps=50)
+
+
 def test_a_symlinked_run_directory_is_refused(bundle, tmp_path):
     outside = tmp_path / "elsewhere"
     shutil.move(seed_dir(bundle, 1), outside)

@@ -18,7 +18,8 @@ from ..calibration import SB3_DDPG, SB3_SEEDS
 from ..envs import task_spec
 from ..errors import ConfigError
 from ..evaluation import protocol_grid
-from ..sb3_reference import CSV as SB3_HERE_CSV, compare_reference, reference_table
+from ..sb3_reference import CSV as SB3_HERE_CSV, compare_reference, read_reference, \
+    reference_table
 from .rule import CONTRADICTED, FLAT_TOL, HOLDS
 from .statistics import Bootstrap, Stat, grid_mean, worst_cell
 
@@ -235,8 +236,8 @@ def same_budget(ev: Evidence) -> dict[tuple[str, str], SameBudget]:
 
     One-sided like the SPEC §6 check (lower, better, holds too), though here the budgets are
     equal: the question is whether our implementation is broken, not whether it is better."""
-    if ev.bundle is None or not (Path(ev.bundle) / SB3_HERE_CSV).exists():
-        return {}
+    if ev.bundle is None or not len(read_reference(Path(ev.bundle) / SB3_HERE_CSV)):
+        return {}  # no reference trained (or a header alone: an interrupted first run)
     out = {}
     for r in compare_reference(reference_table(ev.bundle)).to_dict("records"):
         diff = (Stat(r["diff"], r["diff_low"], r["diff_high"])
