@@ -141,6 +141,13 @@ def test_a_single_seed_row_says_it_has_no_interval():
     assert "nan" not in rows["td3"] and "one seed: no interval" in rows["td3"]
     assert "-170.00 | -160.00 |" in rows["td3"]
     assert "±" in rows["ddpg"] and "one seed" not in rows["ddpg"]
+    # CLAIMS.md's cell for it says the same, without a spread it does not have
+    from mmddpg_rl.claims.evidence import SameBudget
+    from mmddpg_rl.claims.render import _here_cells
+
+    cells = _here_cells(SameBudget(1, (-170.0, np.nan), (-160.0, np.nan), None, "",
+                                   "one seed: no interval"))
+    assert cells == ["ours -170.000, SB3 -160.000 (n=1)", "one seed: no interval"]
 
 
 def test_two_invocations_append_under_the_bundles_lock(tmp_path):

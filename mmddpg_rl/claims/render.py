@@ -144,7 +144,8 @@ def _nominal_lines(res: ClaimsResult, conf: str) -> list[str]:
     did."""
     spec = any(r.get("reference") for r in res.nominal)
     here = any(r.get("same_budget") for r in res.nominal)
-    heads, lines = ["env", "algorithm", "seeds", f"nominal cost [{conf} CI]", "std over seeds"], []
+    heads = ["env", "algorithm", "seeds", f"nominal cost [{conf} CI]", "std over seeds"]
+    lines = []
     if spec or not here:
         heads += ["SB3 DDPG 50k", "no worse"]
         lines += _spec_text()
@@ -199,9 +200,10 @@ def _here_text(after_spec: bool) -> list[str]:
 def _here_cells(sb) -> list[str]:
     if sb is None:
         return ["", ""]
-    f = report.fmt_num
-    sides = (f"ours {f(sb.ours[0], 3)} ± {f(sb.ours[1], 3)}, SB3 {f(sb.sb3[0], 3)} ± "
-             f"{f(sb.sb3[1], 3)} (n={sb.seeds})")
+    def spread(mean: float, std: float) -> str:  # one seed has no std: no "± nan"
+        return report.fmt_num(mean, 3) + ("" if np.isnan(std) else f" ± {report.fmt_num(std, 3)}")
+
+    sides = f"ours {spread(*sb.ours)}, SB3 {spread(*sb.sb3)} (n={sb.seeds})"
     if sb.diff is None:
         return [sides, sb.relation]
     return [f"{sides}; diff {sb.diff.text()}", f"{sb.verdict}: {sb.relation}"]
