@@ -193,3 +193,18 @@ def test_imports_inside_functions_are_of_optional_dependencies():
                 if not any(name == o or name.startswith(o + ".") for o in OPTIONAL):
                     bad.append(f"{rel}:{node.lineno} imports {name} inside a function")
     assert not bad, bad
+
+
+#: issue 34 item 4: a library function fits on a screen
+MAX_FUNCTION_LINES = 60
+
+
+def test_no_library_function_is_longer_than_a_screen():
+    long = []
+    for path in sorted((ROOT / "mmddpg_rl").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                n = node.end_lineno - node.lineno + 1
+                if n > MAX_FUNCTION_LINES:
+                    long.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name} ({n} lines)")
+    assert not long, long
