@@ -76,11 +76,13 @@ from .files import atomic_write_text
 from .models import activation
 from .plots import plt, save  # plots first: the Agg backend
 from .provenance import dirty_fields, environment, git_state, public_command
-from .report import ENV_ORDER, ordered
+from .report import ENV_ORDER, fmt_pm, ordered
 
 ALGOS = ("ddpg", "td3")
 CSV = "sb3_reference.csv"
 PROVENANCE = "sb3_reference.json"  # who trained the CSV's rows: read_provenance
+#: a comparison over one seed on each side has no spread and no interval
+ONE_SEED = "one seed: no interval"
 COLUMNS = ["env", "algo", "seed", "steps", "settings", "commit", "episode", "reset_seed",
            "discounted_cost"]
 NOMINAL = ("gear_scale", "damping_scale", "mass_scale", "friction_scale")
@@ -340,11 +342,11 @@ def _write_provenance(root: Path, this: dict, slot: int | None = None) -> int:
 
 
 # --------------------------------------------------------------------------- report
-def reference_table(bundle: str | Path) -> pd.DataFrame:
+def reference_table(bundle: str | Path, sb3: pd.DataFrame | None = None) -> pd.DataFrame:
     """Per (env, algo, seed): ``ours`` and ``sb3`` mean cost on the reference episodes, for
-    the runs with both."""
+    the runs with both; ``sb3``: the bundle's CSV already read (``read_reference``)."""
     root = Path(bundle)
-    sb3 = read_reference(root / CSV)
+    sb3 = read_reference(root / CSV) if sb3 is None else sb3
     if not len(sb3):
         raise ConfigError(f"{root / CSV}: no SB3 reference yet (run the train step first)")
     runs = reference_runs(root)
@@ -418,14 +420,10 @@ def reference_markdown(table: pd.DataFrame) -> str:
         diff = (f"{r.diff:+.2f} [{r.diff_low:+.2f}, {r.diff_high:+.2f}]"
                 if not pd.isna(getattr(r, "diff", np.nan)) else "")
         # one seed has no spread and no interval: say so instead of printing "± nan"
-        relation = getattr(r, "relation", "") if diff else "one seed: no interval"
-        lines.append(f"| {r.env} | {r.algo} | {r.seeds} | {_spread(r.ours_mean, r.ours_std)} "
-                     f"| {_spread(r.sb3_mean, r.sb3_std)} | {diff} | {relation} |")
+        relation = getattr(r, "relation", "") if diff else ONE_SEED
+        lines.append(f"| {r.env} | {r.algo} | {r.seeds} | {fmt_pm(r.ours_mean, r.ours_std)} "
+                     f"| {fmt_pm(r.sb3_mean, r.sb3_std)} | {diff} | {relation} |")
     return "\n".join(lines) + "\n"
-
-
-def _spread(mean: float, std: float) -> str:
-    return f"{mean:.2f}" if pd.isna(std) else f"{mean:.2f} ± {std:.2f}"
 
 
 def write_reference_report(bundle: str | Path, output: str | Path | None = None) -> list[Path]:

@@ -18,8 +18,8 @@ from ..calibration import SB3_DDPG, SB3_SEEDS
 from ..envs import task_spec
 from ..errors import ConfigError
 from ..evaluation import protocol_grid
-from ..sb3_reference import CSV as SB3_HERE_CSV, compare_reference, read_reference, \
-    reference_table
+from ..sb3_reference import CSV as SB3_HERE_CSV, ONE_SEED, compare_reference, \
+    read_reference, reference_table
 from .rule import CONTRADICTED, FLAT_TOL, HOLDS
 from .statistics import Bootstrap, Stat, grid_mean, worst_cell
 
@@ -236,16 +236,17 @@ def same_budget(ev: Evidence) -> dict[tuple[str, str], SameBudget]:
 
     One-sided like the SPEC §6 check (lower, better, holds too), though here the budgets are
     equal: the question is whether our implementation is broken, not whether it is better."""
-    if ev.bundle is None or not len(read_reference(Path(ev.bundle) / SB3_HERE_CSV)):
+    sb3 = None if ev.bundle is None else read_reference(Path(ev.bundle) / SB3_HERE_CSV)
+    if sb3 is None or not len(sb3):
         return {}  # no reference trained (or a header alone: an interrupted first run)
     out = {}
-    for r in compare_reference(reference_table(ev.bundle)).to_dict("records"):
+    for r in compare_reference(reference_table(ev.bundle, sb3)).to_dict("records"):
         diff = (Stat(r["diff"], r["diff_low"], r["diff_high"])
                 if not pd.isna(r.get("diff", np.nan)) else None)
         out[r["env"], r["algo"]] = SameBudget(
             int(r["seeds"]), (r["ours_mean"], r["ours_std"]), (r["sb3_mean"], r["sb3_std"]),
             diff, "" if diff is None else CONTRADICTED if diff.low > 0 else HOLDS,
-            r.get("relation", "") if diff is not None else "one seed: no interval")
+            r.get("relation", "") if diff is not None else ONE_SEED)
     return out
 
 

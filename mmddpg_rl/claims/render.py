@@ -142,11 +142,11 @@ def _nominal_lines(res: ClaimsResult, conf: str) -> list[str]:
     and, where the bundle has one, against SB3 trained here at the same budget and settings
     (issue 31); a bundle without the latter gets the SPEC §6 section alone, as it always
     did."""
-    spec = any(r.get("reference") for r in res.nominal)
     here = any(r.get("same_budget") for r in res.nominal)
+    spec = any(r.get("reference") for r in res.nominal) or not here  # the section as it was
     heads = ["env", "algorithm", "seeds", f"nominal cost [{conf} CI]", "std over seeds"]
     lines = []
-    if spec or not here:
+    if spec:
         heads += ["SB3 DDPG 50k", "no worse"]
         lines += _spec_text()
     if here:
@@ -156,7 +156,7 @@ def _nominal_lines(res: ClaimsResult, conf: str) -> list[str]:
     for r in res.nominal:
         row = [r["env"], report.algo_label(r["algo"]), r["seeds"], r["stat"].text(),
                report.fmt_num(r["std"], 3)]
-        if spec or not here:
+        if spec:
             ref = r.get("reference")
             row += [f"{ref.mean} ± {ref.std} (n={ref.seeds}); ours on {ref.on} "
                     f"{ref.ours.text()}; diff {ref.diff.text()}" if ref else "",
@@ -164,7 +164,7 @@ def _nominal_lines(res: ClaimsResult, conf: str) -> list[str]:
         if here:
             row += _here_cells(r.get("same_budget"))
         rows.append(row)
-    title = ("## Nominal performance vs SB3 DDPG (SPEC §6)" if spec or not here
+    title = ("## Nominal performance vs SB3 DDPG (SPEC §6)" if spec
              else "## Nominal performance vs SB3 at equal budget and settings")
     return [title, ""] + lines + report.md_table(heads, rows)
 
@@ -200,10 +200,8 @@ def _here_text(after_spec: bool) -> list[str]:
 def _here_cells(sb) -> list[str]:
     if sb is None:
         return ["", ""]
-    def spread(mean: float, std: float) -> str:  # one seed has no std: no "± nan"
-        return report.fmt_num(mean, 3) + ("" if np.isnan(std) else f" ± {report.fmt_num(std, 3)}")
-
-    sides = f"ours {spread(*sb.ours)}, SB3 {spread(*sb.sb3)} (n={sb.seeds})"
+    sides = (f"ours {report.fmt_pm(*sb.ours, digits=3)}, SB3 {report.fmt_pm(*sb.sb3, digits=3)}"
+             f" (n={sb.seeds})")
     if sb.diff is None:
         return [sides, sb.relation]
     return [f"{sides}; diff {sb.diff.text()}", f"{sb.verdict}: {sb.relation}"]

@@ -24,22 +24,22 @@ from .common import (ALGO_LABELS, ALGO_ORDER, ALL_CONFIG_COLUMNS, CURVE_METRIC,
 from .loading import (ATTACK_COLUMNS, ATTACK_CONDITIONS, ATTACK_FILES, CURVE_COLUMNS, Study,
                       assemble_study, attack_run_table, check_grid, curve_frame, fetch,
                       load_study, read_table, run_table, search_runs, user_cache_root)
-from .render import (attack_figure, fmt_ci, fmt_num, log_report, make_figures, markdown,
-                     md_table, versions_lines, write_report)
+from .render import (attack_figure, fmt_ci, fmt_num, fmt_pm, log_report, make_figures,
+                     markdown, md_table, versions_lines, write_report)
 from .statistics import (ATTACK_STATS, Tables, attack_matrix, attack_summary, bootstrap_ci,
                          compute_tables, improvement, improvement_interval, improvement_samples,
                          iqm_interval, learning_curve, named_rng, resample_seeds, score_matrix)
 
 #: What other modules use: loading (``load_study``, ``read_table``, ``fetch``, ...), the
 #: statistics (``bootstrap_ci``, ``named_rng``, ``resample_seeds``, ...) and the formatting
-#: (``fmt_num``, ``fmt_ci``, ``md_table``) that the claims share with the report.
+#: (``fmt_num``, ``fmt_ci``, ``fmt_pm``, ``md_table``) that the claims share with the report.
 __all__ = [
     "ALGO_LABELS", "ALGO_ORDER", "ALL_CONFIG_COLUMNS", "ATTACK_COLUMNS", "ATTACK_CONDITIONS",
     "ATTACK_FILES", "ATTACK_STATS", "CURVE_COLUMNS", "CURVE_METRIC", "DEFAULT_EXPERIMENT",
     "ENV_ORDER", "REFERENCE", "Study", "Tables",
     "algo_label", "assemble_study", "attack_figure", "attack_matrix", "attack_metrics",
     "attack_run_table", "attack_stamp", "attack_summary", "bootstrap_ci", "check_grid",
-    "compute_tables", "config_label", "curve_frame", "fetch", "fmt_ci", "fmt_num",
+    "compute_tables", "config_label", "curve_frame", "fetch", "fmt_ci", "fmt_num", "fmt_pm",
     "improvement", "improvement_interval", "improvement_samples", "iqm_interval",
     "learning_curve", "load_study", "log_report", "make_figures", "markdown", "md_table",
     "named_rng", "ordered", "read_table", "resample_seeds",

@@ -372,8 +372,10 @@ def fmt_num(v, digits: int = 2) -> str:
     return "—" if v is None or not np.isfinite(v) else f"{v:.{digits}f}"
 
 
-def _pm(m, s) -> str:
-    return fmt_num(m) if s is None or not np.isfinite(s) else f"{fmt_num(m)} ± {fmt_num(s)}"
+def fmt_pm(m, s, digits: int = 2) -> str:
+    """A mean and its spread, ``m ± s``; the mean alone where there is no spread (one seed)."""
+    return (fmt_num(m, digits) if s is None or not np.isfinite(s)
+            else f"{fmt_num(m, digits)} ± {fmt_num(s, digits)}")
 
 
 def fmt_ci(v, lo, hi, digits: int = 2) -> str:
@@ -459,10 +461,10 @@ def _summary_lines(study: Study, tables: Tables, env: str, conf: str) -> list[st
     for _, r in w.iterrows():
         iq = q[(q["protocol"] == r["protocol"]) & (q["algo"] == r["algo"])].iloc[0]
         rows.append([r["protocol"], algo_label(r["algo"]), r["seeds"],
-                     _pm(r["grid_mean"], r["grid_std"]),
-                     f"{_pm(r['worst_mean_cost'], r['worst_std_cost'])} "
+                     fmt_pm(r["grid_mean"], r["grid_std"]),
+                     f"{fmt_pm(r['worst_mean_cost'], r['worst_std_cost'])} "
                      f"({r['worst_config_label']})",
-                     _pm(r["seed_worst_mean"], r["seed_worst_std"]),
+                     fmt_pm(r["seed_worst_mean"], r["seed_worst_std"]),
                      fmt_ci(iq["iqm"], iq["ci_low"], iq["ci_high"])])
     lines = ["### Summary", ""]
     lines += md_table(["protocol", "algorithm", "seeds", "grid mean ± std",
@@ -501,7 +503,7 @@ def _configuration_lines(study: Study, tables: Tables, env: str) -> list[str]:
         rows = []
         for c in sorted(sub["config"].unique()):
             rows.append([by[algos[0]].loc[c, "config_label"]]
-                        + [_pm(by[al].loc[c, "mean_cost"], by[al].loc[c, "std_cost"])
+                        + [fmt_pm(by[al].loc[c, "mean_cost"], by[al].loc[c, "std_cost"])
                            if c in by[al].index else "—" for al in algos])
         lines += md_table(["configuration", *map(algo_label, algos)], rows)
     return lines
@@ -544,9 +546,9 @@ def _attack_lines(tables: Tables, env: str, conf: str) -> list[str]:
                    digits)
 
     rows = [[f"{r['bound']:g} N", algo_label(r["algo"]), r["seeds"],
-             _pm(r["nominal_cost"], r["nominal_cost_std"]),
-             _pm(r["random_cost"], r["random_cost_std"]),
-             _pm(r["attacker_cost"], r["attacker_cost_std"]),
+             fmt_pm(r["nominal_cost"], r["nominal_cost_std"]),
+             fmt_pm(r["random_cost"], r["random_cost_std"]),
+             fmt_pm(r["attacker_cost"], r["attacker_cost_std"]),
              ci(r, "attacker_cost"), ci(r, "attacker_rise", 100, 1), ci(r, "random_rise", 100, 1)]
             for _, r in t.iterrows()]
     return ["### Trained attacker", ""] + md_table(
